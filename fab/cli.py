@@ -1,0 +1,79 @@
+"""The `voxfab` operator CLI (typer). Commands live in small modules that register themselves here."""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from design.schema import SchemaError
+from fab import __version__
+from fab.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, VoxfabError
+
+app = typer.Typer(
+    name="voxfab",
+    help="Inverse design and DIW printing of voxel-encoded hard-magnetic soft beams.\n\n"
+    "Main job: voxfab run quarter_circle --out run/  (design, compile, check, estimate, print on the "
+    "simulated printer).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"voxfab {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version."
+    ),
+) -> None:
+    """voxfab: design -> compile -> check -> estimate -> print."""
+
+
+def _register_all() -> None:
+    from fab import cli_check, cli_design, cli_fab, cli_print, cli_printer
+
+    for mod in (cli_design, cli_fab, cli_check, cli_printer, cli_print):
+        mod.register(app)
+
+
+_register_all()
+
+
+def fail(message: str, code: int) -> None:
+    """Print one line to stderr and exit with ``code``."""
+    typer.echo(f"voxfab: error: {message}", err=True)
+    raise SystemExit(code)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point: runs the app, turning known errors into one line and an exit code."""
+    try:
+        app(args=argv, standalone_mode=True)
+    except SystemExit as exc:
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 1
+    except VoxfabError as exc:
+        typer.echo(f"voxfab: error: {exc}", err=True)
+        return exc.exit_code
+    except SchemaError as exc:
+        typer.echo(f"voxfab: error: {exc}", err=True)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        typer.echo("voxfab: interrupted", err=True)
+        return EXIT_INTERRUPTED
+    return 0
+
+
+def run() -> None:
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    run()

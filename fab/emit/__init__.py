@@ -1,0 +1,1 @@
+"""Emitters: toolpath IR -> program text, one module per dialect."""

@@ -1,0 +1,1 @@
+"""Printers behind one interface; back ends chosen by the profile's connection kind."""

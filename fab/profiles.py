@@ -1,0 +1,229 @@
+"""Printer profiles: YAML files describing a machine, its nozzles, inks, dispensers and dialect.
+
+Validated strictly on load (unknown, missing or ill-typed keys name the file and the key). Shipped
+profiles live in ``printer_profiles/``; a profile is named by its file stem or given as a path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import yaml
+
+from design.schema import SchemaError, from_dict
+from fab.errors import BadInput
+
+PROFILE_DIR = Path(__file__).resolve().parent.parent / "printer_profiles"
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One machine axis: travel limits (machine frame), speed and acceleration limits."""
+
+    min_mm: float
+    max_mm: float
+    max_speed_mm_s: float
+    max_accel_mm_s2: float
+
+    def __post_init__(self) -> None:
+        if not self.max_mm > self.min_mm:
+            raise ValueError(f"max_mm {self.max_mm} must exceed min_mm {self.min_mm}")
+        if not (self.max_speed_mm_s > 0 and self.max_accel_mm_s2 > 0):
+            raise ValueError("max_speed_mm_s and max_accel_mm_s2 must be positive")
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Motion limits and cornering model used by the time estimator and the simulated printer."""
+
+    x: Axis
+    y: Axis
+    z: Axis
+    max_accel_mm_s2: float  # path acceleration limit
+    junction: Literal["deviation", "square_corner", "stop"] = "deviation"
+    junction_deviation_mm: float = 0.013
+    square_corner_velocity_mm_s: float = 5.0
+    command_overhead_s: float = 0.0  # fixed per-command cost where the controller has one
+
+
+@dataclass(frozen=True)
+class Nozzle:
+    """Nozzle geometry: bore, outer diameter at the tip, and the cone above it."""
+
+    inner_diameter_mm: float
+    outer_diameter_mm: float
+    cone_half_angle_deg: float = 30.0  # 0 = straight barrel
+    cone_height_mm: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.inner_diameter_mm < self.outer_diameter_mm:
+            raise ValueError("need 0 < inner_diameter_mm < outer_diameter_mm")
+
+
+@dataclass(frozen=True)
+class Valve:
+    """How a tool's valve is switched: a controller digital output, M-codes, or a dispenser command."""
+
+    kind: Literal["digital_output", "mcode", "dispenser"]
+    output: int | None = None  # digital output bit for kind=digital_output
+    on_command: str | None = None  # template for kind=mcode, e.g. "M42 P4 S255"
+    off_command: str | None = None
+    switch_s: float = 0.01  # time for the valve to switch
+
+
+@dataclass(frozen=True)
+class Tool:
+    """A nozzle on the machine: which ink it carries, its offset from tool 0 and its valve."""
+
+    name: str
+    ink: str  # key into Profile.inks
+    offset_mm: tuple[float, float, float]
+    valve: Valve
+    nozzle: Nozzle
+    dispenser: str | None = None  # key into Profile.dispensers
+
+
+@dataclass(frozen=True)
+class Ink:
+    """An ink: magnetised or not, its calibration, and the pressure it prints at."""
+
+    magnetised: bool
+    pressure_psi: float
+    # +1: a filament's magnetization points along its print direction; -1: against it.
+    direction_sign: int = 1
+    m_density_kA_m: float | None = None  # M of one filament (calibration); None for inactive ink
+
+    def __post_init__(self) -> None:
+        if self.direction_sign not in (1, -1):
+            raise ValueError(f"direction_sign must be 1 or -1, got {self.direction_sign}")
+        if not self.pressure_psi > 0:
+            raise ValueError(f"pressure_psi must be positive, got {self.pressure_psi}")
+
+
+@dataclass(frozen=True)
+class Dispenser:
+    """A pneumatic dispenser (Nordson EFD Ultimus V) on a serial port."""
+
+    kind: Literal["ultimus", "none"] = "ultimus"
+    port: str | None = None
+    baudrate: int = 115200
+    timeout_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class Process:
+    """DIW process settings: raster, heights, speeds, dwells for pneumatic lag, clearances."""
+
+    filament_width_mm: float
+    layer_height_mm: float
+    lift_height_mm: float  # above the top of printed material for travels between filaments
+    print_speed_mm_s: float
+    travel_speed_mm_s: float
+    z_speed_mm_s: float
+    start_dwell_s: float  # dwell after opening the valve to build flow
+    stop_dwell_s: float  # dwell after closing the valve (tail)
+    lead_in_mm: float = 0.0
+    lead_out_mm: float = 0.0
+    clearance_mm: float = 0.2  # minimum nozzle clearance over printed material
+    safe_z_mm: float = 10.0  # height for tool changes and parking
+    tool_change_s: float = 2.0
+    ink_swap_s: float = 120.0  # operator time for a manual syringe swap
+    prime_length_mm: float = 5.0
+    plate_origin_mm: tuple[float, float] = (10.0, 10.0)  # where the first beam's root sits
+    beam_spacing_mm: float = 5.0  # minimum gap between beams on one plate
+    park_mm: tuple[float, float, float] = (0.0, 0.0, 20.0)
+    max_layers: int = 8
+
+
+@dataclass(frozen=True)
+class Connection:
+    """Which back end drives the machine and how to reach it."""
+
+    kind: Literal["simulated", "gcode-serial", "aerotech"]
+    port: str | None = None  # device path or pyserial URL (socket://host:8000)
+    baudrate: int = 115200
+    timeout_s: float = 5.0
+    rx_buffer_bytes: int = 127  # firmware receive buffer: bytes in flight never exceed it
+    resend_limit: int = 10
+
+
+@dataclass(frozen=True)
+class Dialect:
+    """Program dialect and the command templates it is written with."""
+
+    name: Literal["gcode", "aerobasic"]
+    start: tuple[str, ...] = ()  # lines emitted after the header (enable, home, units ...)
+    end: tuple[str, ...] = ()  # lines emitted at the end (after valves are closed and the nozzle parked)
+    pause: str | None = None  # operator pause template, e.g. 'M0 {message}'
+    decimals: int = 4
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A printer profile: everything the compiler, checks, estimator, emitters and drivers need."""
+
+    name: str
+    description: str
+    dialect: Dialect
+    motion: Motion
+    process: Process
+    tools: tuple[Tool, ...]
+    inks: dict[str, Ink]
+    connection: Connection
+    dispensers: dict[str, Dispenser] | None = None
+
+    def __post_init__(self) -> None:
+        if not self.tools:
+            raise ValueError("tools: at least one tool is required")
+        for i, t in enumerate(self.tools):
+            if t.ink not in self.inks:
+                raise ValueError(f"tools[{i}].ink: unknown ink {t.ink!r} (inks: {', '.join(self.inks)})")
+            if t.dispenser is not None and t.dispenser not in (self.dispensers or {}):
+                raise ValueError(f"tools[{i}].dispenser: unknown dispenser {t.dispenser!r}")
+        if not any(ink.magnetised for ink in self.inks.values()):
+            raise ValueError("inks: need a magnetised ink")
+
+    def tool_for_ink(self, magnetised: bool) -> int | None:
+        """Index of the first tool loaded with a magnetised (or inactive) ink, None if there is none."""
+        for i, t in enumerate(self.tools):
+            if self.inks[t.ink].magnetised == magnetised:
+                return i
+        return None
+
+    @property
+    def manual_swap(self) -> bool:
+        """True when one nozzle carries every ink and the operator swaps syringes."""
+        return len(self.tools) == 1
+
+
+def shipped_profiles() -> list[str]:
+    return sorted(p.stem for p in PROFILE_DIR.glob("*.yaml"))
+
+
+def resolve_profile_path(name_or_path: str) -> Path:
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        return p
+    cand = PROFILE_DIR / f"{name_or_path}.yaml"
+    if cand.exists():
+        return cand
+    raise BadInput(f"unknown profile {name_or_path!r} (shipped: {', '.join(shipped_profiles())})")
+
+
+def load_profile(name_or_path: str) -> Profile:
+    """Load and validate a profile by shipped name or path; raises BadInput naming file and key."""
+    path = resolve_profile_path(name_or_path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise BadInput(f"{path}: no such profile file") from None
+    except yaml.YAMLError:
+        raise BadInput(f"{path}: not valid YAML") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BadInput(f"{path}: cannot read: {exc}") from None
+    try:
+        return from_dict(Profile, data, str(path))
+    except SchemaError as exc:
+        raise BadInput(str(exc)) from None
