@@ -38,9 +38,9 @@ def _root(
 
 
 def _register_all() -> None:
-    from fab import cli_check, cli_design, cli_fab, cli_print, cli_printer
+    from fab import cli_check, cli_design, cli_fab, cli_print, cli_printer, cli_profiles
 
-    for mod in (cli_design, cli_fab, cli_check, cli_printer, cli_print):
+    for mod in (cli_design, cli_fab, cli_profiles, cli_check, cli_printer, cli_print):
         mod.register(app)
 
 
