@@ -1,0 +1,152 @@
+"""The job journal: an append-only, flushed JSON-lines record of a print, readable after any crash.
+
+The first record names the job (program hash, profile, line count); later records say which program
+lines the machine confirmed and what happened (pauses, safe stops, faults, completion). A torn last
+line (the process died mid-write) is ignored on read, so a journal is always readable. Resume starts
+after the last line the machine confirmed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from fab.errors import BadInput
+
+JOURNAL_VERSION = 1
+
+
+@dataclass(frozen=True)
+class JobInfo:
+    """What identifies a job: the program, its hash and the profile it was compiled for."""
+
+    program: str  # path of the program file
+    content_sha256: str
+    profile: str
+    profile_sha256: str
+    lines_total: int
+    port: str | None = None
+    dispenser_port: str | None = None
+    design: str | None = None
+    beams: list[dict[str, Any]] = field(default_factory=list)  # BeamPlacements, for decoding deposits
+
+
+@dataclass
+class JournalState:
+    """What a journal says about its job after replay."""
+
+    job: JobInfo
+    last_confirmed: int = -1  # index of the last program line the machine confirmed (-1: none)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    done: bool = False
+    aborted: bool = False
+    torn_tail: bool = False
+
+    @property
+    def resume_at(self) -> int:
+        return self.last_confirmed + 1
+
+
+class Journal:
+    """Append-only writer. Every record is one JSON line, flushed; fsync on milestones."""
+
+    def __init__(self, path: str | os.PathLike, job: JobInfo | None = None, *, fsync_every: int = 200):
+        self.path = Path(path)
+        self._fsync_every = fsync_every
+        self._since_sync = 0
+        exists = self.path.exists() and self.path.stat().st_size > 0
+        if job is None and not exists:
+            raise BadInput(f"{self.path}: no such journal")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - kept open for the job
+        if exists:
+            self._repair_tail()
+        if job is not None and not exists:
+            self._write({"type": "job", "version": JOURNAL_VERSION, **job.__dict__}, sync=True)
+
+    def _repair_tail(self) -> None:
+        """A torn last line (crash mid-write) is cut off before appending, so the file stays valid."""
+        data = self.path.read_bytes()
+        if data and not data.endswith(b"\n"):
+            cut = data.rfind(b"\n") + 1
+            self._fh.close()
+            with open(self.path, "r+b") as fh:
+                fh.truncate(cut)
+            self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115
+
+    def _write(self, record: dict[str, Any], *, sync: bool = False) -> None:
+        record.setdefault("t", round(time.time(), 3))
+        self._fh.write(json.dumps(record, separators=(",", ":")) + "\n")
+        self._fh.flush()
+        self._since_sync += 1
+        if sync or self._since_sync >= self._fsync_every:
+            os.fsync(self._fh.fileno())
+            self._since_sync = 0
+
+    def confirmed(self, line_index: int) -> None:
+        """The machine confirmed program line ``line_index`` (0-based)."""
+        self._write({"type": "ok", "line": line_index})
+
+    def event(self, kind: str, **data: Any) -> None:
+        """A milestone (pause, resume, safe_stop, fault, abort, done ...): always fsynced."""
+        self._write({"type": kind, **data}, sync=True)
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self._fh.close()
+
+    def __enter__(self) -> Journal:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_journal(path: str | os.PathLike) -> JournalState:
+    """Replay a journal; raises BadInput for a file that is not a voxfab journal."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise BadInput(f"{path}: no such journal") from None
+    except OSError as exc:
+        raise BadInput(f"{path}: cannot read journal: {exc}") from None
+    lines = raw.split(b"\n")
+    torn = bool(lines and lines[-1])
+    if torn:
+        lines = lines[:-1]
+    records = []
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            records.append(json.loads(line))
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise BadInput(f"{path}: line {i + 1} is not a journal record") from None
+    if not records or records[0].get("type") != "job":
+        raise BadInput(f"{path}: not a voxfab job journal")
+    head = {k: v for k, v in records[0].items() if k not in ("type", "version", "t")}
+    try:
+        job = JobInfo(**head)
+    except TypeError:
+        raise BadInput(f"{path}: journal header is not a voxfab job") from None
+    state = JournalState(job=job, torn_tail=torn)
+    for rec in records[1:]:
+        kind = rec.get("type")
+        if kind == "ok":
+            state.last_confirmed = max(state.last_confirmed, int(rec["line"]))
+        else:
+            state.events.append(rec)
+            if kind == "done":
+                state.done = True
+            elif kind == "abort":
+                state.aborted = True
+            elif kind == "resume":
+                state.aborted = False
+    return state
