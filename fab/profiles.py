@@ -6,13 +6,15 @@ profiles live in ``printer_profiles/``; a profile is named by its file stem or g
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 import yaml
 
-from design.schema import SchemaError, from_dict
+from design.schema import SchemaError, from_dict, to_dict
 from fab.errors import BadInput
 
 PROFILE_DIR = Path(__file__).resolve().parent.parent / "printer_profiles"
@@ -71,6 +73,14 @@ class Valve:
     on_command: str | None = None  # template for kind=mcode, e.g. "M42 P4 S255"
     off_command: str | None = None
     switch_s: float = 0.01  # time for the valve to switch
+
+    def __post_init__(self) -> None:
+        if self.kind == "digital_output" and (self.output is None or self.output < 0):
+            raise ValueError("valve kind digital_output needs output (a bit number >= 0)")
+        if self.kind == "mcode" and not (self.on_command and self.off_command):
+            raise ValueError("valve kind mcode needs on_command and off_command")
+        if self.switch_s < 0:
+            raise ValueError(f"switch_s must be >= 0, got {self.switch_s}")
 
 
 @dataclass(frozen=True)
@@ -159,6 +169,12 @@ class Dialect:
     pause: str | None = None  # operator pause template, e.g. 'M0 {message}'
     decimals: int = 4
 
+    def __post_init__(self) -> None:
+        if not 0 <= self.decimals <= 6:
+            raise ValueError(f"decimals must be 0..6, got {self.decimals}")
+        if self.pause is not None and self.pause.count("{message}") != 1:
+            raise ValueError(f"pause must contain {{message}} exactly once, got {self.pause!r}")
+
 
 @dataclass(frozen=True)
 class Profile:
@@ -227,3 +243,43 @@ def load_profile(name_or_path: str) -> Profile:
         return from_dict(Profile, data, str(path))
     except SchemaError as exc:
         raise BadInput(str(exc)) from None
+
+
+def _without_defaults(obj: object) -> object:
+    """to_dict(obj) with every field equal to its dataclass default left out (recursively)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        out = {}
+        for f in dataclasses.fields(obj):
+            if not f.init:
+                continue
+            value = getattr(obj, f.name)
+            if f.default is not dataclasses.MISSING and value == f.default:
+                continue
+            out[f.name] = _without_defaults(value)
+        return out
+    if isinstance(obj, (list, tuple)):
+        return [_without_defaults(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: _without_defaults(v) for k, v in obj.items()}
+    return obj
+
+
+def canonical_yaml(profile: Profile) -> str:
+    """The profile as canonical YAML: sorted keys, block style, defaults left out.
+
+    Leaving defaults out makes the hash independent of comments, key order, number spelling and of
+    optional fields added to the schema later, so a program stays valid for an unchanged machine.
+    """
+    return yaml.safe_dump(
+        _without_defaults(profile), sort_keys=True, default_flow_style=False, allow_unicode=True, width=1000
+    )
+
+
+def profile_sha256(profile: Profile) -> str:
+    """sha256 (hex) of :func:`canonical_yaml`: what a program header pins its profile with."""
+    return hashlib.sha256(canonical_yaml(profile).encode("utf-8")).hexdigest()
+
+
+def profile_to_dict(profile: Profile) -> dict:
+    """Every field of the profile (defaults included) as a plain dict, for `profiles show --json`."""
+    return to_dict(profile)
