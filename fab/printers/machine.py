@@ -1,0 +1,624 @@
+"""A strict machine model that executes program lines of both dialects as a firmware would.
+
+The simulated printer and the virtual firmwares (Marlin-like, A3200-like) run every program line
+through :class:`Machine`: it parses strictly (an unknown command, word or number format is refused),
+checks every move against the profile's travel, keeps position / tool / valve state, records what
+was deposited (in plate coordinates) and advances a simulated clock with a lookahead motion planner
+(trapezoids, junction speeds, per-axis limits) written independently of ``fab/timing.py`` so the two
+can check each other.
+
+Conventions (documented so firmware and tests agree):
+
+- Home is ``(x.min_mm, y.min_mm, z.max_mm)``: a DIW gantry homes with the nozzle up, away from the
+  plate. A fresh machine stands at home but is *not homed*: in the G-code dialect a move before
+  ``G28`` is refused ("Home XYZ first", Marlin's NO_MOTION_BEFORE_HOMING) unless
+  ``require_homing=False``; in the AeroBasic dialect a move of an axis that was not ``ENABLE``d is
+  refused (the A3200 needs enabled axes, homing is optional).
+- Program coordinates are machine coordinates; a deposit of tool ``j`` is recorded at
+  ``machine - tools[j].offset_mm`` (the plate frame of fab/toolpath.py).
+- The clock advances per planner segment: moves are buffered and planned together until a command
+  that needs the machine at rest (dwell, valve, pause, home, M400, M114 ...) arrives, so moves
+  separated by such a command come to a stop, as in fab/timing.py.
+- ``M112`` kills the machine: valves closed, nozzle lifted (the simulation is kinder than a real
+  M112, which only stops), then every command is refused until a new Machine is made.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+from fab.profiles import Axis, Motion, Profile
+
+Vec3 = tuple[float, float, float]
+
+STEPS_PER_MM = 100.0  # only for the "Count" part of the M114 report (Marlin prints stepper steps)
+_EPS_MM = 1e-6  # tolerance on travel limits and heights (program numbers are rounded to decimals)
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)\Z")
+_TOOL_COMMENT = re.compile(r"tool T(\d+) -> T(\d+)\Z")
+_DO = re.compile(r"\$DO\[(\d+)\]\.X = ([01])\Z")
+_AXES = "XYZ"
+
+
+class CommandError(Exception):
+    """A line the machine refuses; the message reads as the firmware's error text.
+
+    ``kind`` tells a virtual firmware how to answer: ``unknown`` (no such command: Marlin echoes
+    "Unknown command", the A3200 answers ``!``), ``syntax`` (bad word or number), ``limit`` (move
+    outside the travel: an axis fault on the A3200), ``state`` (not homed / not enabled / paused),
+    ``halted`` (killed by M112).
+    """
+
+    def __init__(self, message: str, kind: str = "syntax"):
+        super().__init__(message)
+        self.kind = kind
+
+
+@dataclass(frozen=True)
+class Deposit:
+    """One filament segment deposited by ``tool`` while its valve was open (plate coordinates)."""
+
+    start_xyz_plate: Vec3
+    end_xyz_plate: Vec3
+    tool: int
+    line_index: int
+
+
+@dataclass(frozen=True)
+class _Move:
+    start: Vec3
+    end: Vec3
+    feed_mm_s: float
+
+
+# ---------------------------------------------------------------------------------------------
+# Motion planner (own implementation; fab/timing.py is the independent estimator it is tested against)
+
+
+def _axis_limits(u: tuple[float, float, float], motion: Motion, feed: float) -> tuple[float, float]:
+    """Cruise speed and acceleration of a move along unit vector ``u``: tightest over its axes."""
+    v = feed
+    a = motion.max_accel_mm_s2
+    for ui, ax in zip(u, (motion.x, motion.y, motion.z)):
+        c = abs(ui)
+        if c > 1e-12:
+            v = min(v, ax.max_speed_mm_s / c)
+            a = min(a, ax.max_accel_mm_s2 / c)
+    return v, a
+
+
+def _trapezoid_time(d: float, v0: float, v1: float, vc: float, a: float) -> float:
+    """Time to cover ``d`` starting at ``v0``, ending at ``v1``, cruising at most at ``vc``."""
+    peak2 = (2.0 * a * d + v0 * v0 + v1 * v1) / 2.0
+    if peak2 >= vc * vc:
+        d_acc = (vc * vc - v0 * v0) / (2.0 * a)
+        d_dec = (vc * vc - v1 * v1) / (2.0 * a)
+        return (vc - v0) / a + (vc - v1) / a + max(0.0, d - d_acc - d_dec) / vc
+    vp = math.sqrt(max(peak2, 0.0))
+    return max(0.0, vp - v0) / a + max(0.0, vp - v1) / a
+
+
+def plan_segment(moves: list[_Move], motion: Motion, stop_at_junctions: bool = False) -> float:
+    """Seconds to run ``moves`` from rest to rest with lookahead (backward then forward pass).
+
+    Junction speed: Marlin/Klipper junction deviation, v^2 = a * jd * sin(t/2) / (1 - sin(t/2)),
+    with jd from the profile (``deviation``) or from the square-corner velocity as Klipper derives it
+    (``square_corner``: jd = scv^2 (sqrt2 - 1) / a); ``stop`` stops at every junction.
+    """
+    segs = []
+    for m in moves:
+        dx = [e - s for s, e in zip(m.start, m.end)]
+        d = math.sqrt(sum(c * c for c in dx))
+        if d < 1e-12:
+            continue
+        u = (dx[0] / d, dx[1] / d, dx[2] / d)
+        vc, a = _axis_limits(u, motion, m.feed_mm_s)
+        segs.append((d, u, vc, a))
+    n = len(segs)
+    if n == 0:
+        return 0.0
+    # junction limit (entry v^2 of move i); 0 at the segment start
+    junction2 = [0.0] * n
+    stop = stop_at_junctions or motion.junction == "stop"
+    for i in range(1, n):
+        if stop:
+            continue
+        _, up, vcp, ap = segs[i - 1]
+        _, u, vc, a = segs[i]
+        acc = min(ap, a)
+        cos_t = -(up[0] * u[0] + up[1] * u[1] + up[2] * u[2])  # cos of the angle between the moves' lines
+        cap2 = min(vcp, vc) ** 2
+        if cos_t > 0.999999:  # reversal
+            v2 = 0.0
+        elif cos_t < -0.999999:  # straight on
+            v2 = cap2
+        else:
+            if motion.junction == "square_corner":
+                jd = motion.square_corner_velocity_mm_s**2 * (math.sqrt(2.0) - 1.0) / acc
+            else:
+                jd = motion.junction_deviation_mm
+            sin_h = math.sqrt(0.5 * (1.0 - cos_t))
+            v2 = min(cap2, acc * jd * sin_h / (1.0 - sin_h))
+        junction2[i] = v2
+    # backward pass: entry v^2 reachable so that every later move can still brake to rest
+    entry2 = [0.0] * n
+    nxt = 0.0
+    for i in range(n - 1, -1, -1):
+        d, _, vc, a = segs[i]
+        entry2[i] = min(junction2[i], vc * vc, nxt + 2.0 * a * d)
+        nxt = entry2[i]
+    # forward pass: what acceleration from the previous entry actually reaches
+    total = 0.0
+    v0_2 = 0.0
+    for i in range(n):
+        d, _, vc, a = segs[i]
+        v0_2 = min(v0_2, entry2[i])
+        exit_limit = entry2[i + 1] if i + 1 < n else 0.0
+        v1_2 = min(exit_limit, v0_2 + 2.0 * a * d)
+        total += _trapezoid_time(d, math.sqrt(v0_2), math.sqrt(v1_2), vc, a)
+        v0_2 = v1_2
+    return total
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.6f}".rstrip("0").rstrip(".") if v != int(v) else str(int(v))
+
+
+def _number(word: str, line: str) -> float:
+    body = word[1:]
+    if not _NUMBER.match(body):
+        raise CommandError(f'Malformed number "{word}" in "{line}"', "syntax")
+    return float(body)
+
+
+def _parse_command(text: str) -> tuple[str, list[str]]:
+    """Split a G/M command into its normalised code ("G1", "M42") and its parameter words."""
+    words = text.split()
+    head = words[0].upper()
+    if len(head) < 2 or head[0] not in "GM" or not head[1:].isdigit():
+        raise CommandError(f'Unknown command: "{words[0]}"', "unknown")
+    return f"{head[0]}{int(head[1:])}", words[1:]
+
+
+class Machine:
+    """Executes one program line at a time, strictly, for the profile's dialect."""
+
+    def __init__(self, profile: Profile, *, require_homing: bool = True):
+        self.profile = profile
+        self.dialect = profile.dialect.name
+        self.motion = profile.motion
+        self._axes: tuple[Axis, Axis, Axis] = (profile.motion.x, profile.motion.y, profile.motion.z)
+        self.home_mm: Vec3 = (self._axes[0].min_mm, self._axes[1].min_mm, self._axes[2].max_mm)
+        zoff = max(0.0, max(t.offset_mm[2] for t in profile.tools))
+        # every nozzle at least safe_z above the plate, within the Z travel
+        self.safe_z_mm: float = min(self._axes[2].max_mm, profile.process.safe_z_mm + zoff)
+        self.position_mm: Vec3 = self.home_mm
+        self.open_valves: set[int] = set()
+        self.active_tool: int = 0
+        self.deposits: list[Deposit] = []
+        self.paused_for_operator: str | None = None
+        self.halted: bool = False
+        self.executed: list[int] = []  # line indices accepted, in order
+        self.homed: set[str] = set() if require_homing and self.dialect == "gcode" else set(_AXES)
+        self.enabled: set[str] = set(_AXES) if self.dialect == "gcode" else set()
+        self.absolute = True
+        self.unit_mm = 1.0  # G21/G71 mm; G20/G70 inch
+        self.feed_per_s = False  # AeroBasic time base: G75 minutes (the A3200 default) or G76 seconds
+        self.feed_mm_s: float = profile.process.travel_speed_mm_s
+        self.velocity_blending = self.dialect == "gcode"  # AeroBasic VELOCITY ON blends moves
+        self.pins: dict[int, int] = {}  # M42 pin / $DO bit states
+        self._committed_s = 0.0
+        self._pending: list[_Move] = []
+        self._pending_s: float | None = 0.0
+        self._next_index = 0
+        self._line = 0  # index of the line being executed
+        self._homing_required = require_homing
+        self._valves = self._valve_table()
+        self._pause_re = self._pause_regex()
+
+    # -- state ---------------------------------------------------------------------------------
+
+    @property
+    def clock_s(self) -> float:
+        """Simulated seconds since power-on, including the planned moves not yet flushed."""
+        if self._pending_s is None:
+            self._pending_s = plan_segment(self._pending, self.motion, not self.velocity_blending)
+        return self._committed_s + self._pending_s
+
+    def is_safe(self) -> bool:
+        """Every valve closed and the nozzle at or above the safe Z."""
+        return not self.open_valves and self.position_mm[2] >= self.safe_z_mm - _EPS_MM
+
+    def safe_state(self) -> None:
+        """Close every valve and lift the nozzle straight up to the safe Z (never lowers it)."""
+        self._flush()
+        for tool in sorted(self.open_valves):
+            self._committed_s += self.profile.tools[tool].valve.switch_s
+        self.open_valves.clear()
+        x, y, z = self.position_mm
+        if z < self.safe_z_mm:
+            lift = _Move((x, y, z), (x, y, self.safe_z_mm), self._axes[2].max_speed_mm_s)
+            self._committed_s += plan_segment([lift], self.motion)
+            self.position_mm = (x, y, self.safe_z_mm)
+
+    def resume_operator(self) -> None:
+        """The operator confirmed an M0 / MSGPAUSE: accept commands again."""
+        self.paused_for_operator = None
+
+    def advance_clock(self, seconds: float) -> None:
+        """Add time spent outside the program (operator, link waits) to the clock."""
+        self._flush()
+        self._committed_s += max(0.0, seconds)
+
+    def report_position(self) -> str:
+        """The M114 position report, in Marlin's format."""
+        x, y, z = self.position_mm
+        cx, cy, cz = (round(c * STEPS_PER_MM) for c in self.position_mm)
+        return f"X:{x:.2f} Y:{y:.2f} Z:{z:.2f} E:0.00 Count X:{cx} Y:{cy} Z:{cz}"
+
+    # -- execution -----------------------------------------------------------------------------
+
+    def execute(self, line: str, index: int | None = None) -> str | None:
+        """Execute one program line (no line number or checksum); a reply text for queries.
+
+        Raises CommandError (firmware's text) and leaves the state unchanged for a refused line.
+        ``index`` is the line's index in the program (for deposits); by default lines are counted.
+        """
+        idx = self._next_index if index is None else index
+        self._line = idx
+        if self.halted:
+            raise CommandError("Printer halted. kill() called!", "halted")
+        text = line.strip()
+        pause = self._pause_re.match(text) if self._pause_re else None
+        if pause is None:
+            text = self._strip_comment(text, idx)
+        if not text:
+            self._accept(idx)
+            return None
+        if self.paused_for_operator is not None:
+            raise CommandError(f"Paused for operator: {self.paused_for_operator}", "state")
+        if pause is not None:
+            self._operator_pause(pause.group(1) if pause.groups() else "")
+            reply = None
+        elif self.dialect == "gcode":
+            reply = self._gcode(text)
+        else:
+            reply = self._aerobasic(text)
+        self._accept(idx)
+        if self.motion.command_overhead_s:
+            self._committed_s += self.motion.command_overhead_s
+        return reply
+
+    def _accept(self, idx: int) -> None:
+        self.executed.append(idx)
+        self._next_index = idx + 1
+
+    def _strip_comment(self, text: str, idx: int) -> str:
+        marker = ";" if self.dialect == "gcode" else "//"
+        pos = text.find(marker)
+        if pos < 0:
+            return text
+        comment = text[pos + len(marker) :].strip()
+        code = text[:pos].strip()
+        if not code:
+            m = _TOOL_COMMENT.match(comment)
+            if m:
+                self._tool_change(int(m.group(1)), int(m.group(2)))
+        return code
+
+    def _tool_change(self, a: int, b: int) -> None:
+        n = len(self.profile.tools)
+        if not (0 <= a < n and 0 <= b < n):
+            raise CommandError(f"Tool change T{a} -> T{b}: this machine has tools T0..T{n - 1}", "state")
+        if a != self.active_tool:
+            raise CommandError(f"Tool change from T{a} but T{self.active_tool} is active", "state")
+        if self.open_valves:
+            raise CommandError(f"Tool change T{a} -> T{b} with a valve open", "state")
+        self.active_tool = b
+
+    # -- valves and pauses ---------------------------------------------------------------------
+
+    def _valve_table(self) -> dict[str, tuple[str, int]]:
+        """Normalised valve command text -> ("on"|"off", tool)."""
+        table: dict[str, tuple[str, int]] = {}
+        for i, t in enumerate(self.profile.tools):
+            v = t.valve
+            if self.dialect == "aerobasic":
+                if v.kind == "digital_output" and v.output is not None:
+                    table[f"$DO[{v.output}].X = 1"] = ("on", i)
+                    table[f"$DO[{v.output}].X = 0"] = ("off", i)
+                elif v.kind == "mcode" and v.on_command and v.off_command:
+                    table[" ".join(v.on_command.split())] = ("on", i)
+                    table[" ".join(v.off_command.split())] = ("off", i)
+            else:
+                if v.kind == "mcode" and v.on_command and v.off_command:
+                    table[self._norm_gcode(v.on_command)] = ("on", i)
+                    table[self._norm_gcode(v.off_command)] = ("off", i)
+                elif v.kind == "digital_output" and v.output is not None:
+                    table[f"M42 P{v.output} S255"] = ("on", i)
+                    table[f"M42 P{v.output} S0"] = ("off", i)
+        return table
+
+    @staticmethod
+    def _norm_gcode(text: str) -> str:
+        words = text.split()
+        head = words[0].upper()
+        if len(head) > 1 and head[0] in "GM" and head[1:].isdigit():
+            head = f"{head[0]}{int(head[1:])}"
+        return " ".join([head, *(w.upper() for w in words[1:])])
+
+    def _pause_regex(self) -> re.Pattern[str] | None:
+        tpl = self.profile.dialect.pause
+        if not tpl or "{message}" not in tpl:
+            return None
+        before, after = tpl.split("{message}", 1)
+        return re.compile(re.escape(before.lstrip()) + r"(.*?)" + re.escape(after.rstrip()) + r"\Z")
+
+    def _valve(self, action: str, tool: int) -> None:
+        self._flush()
+        if action == "on":
+            if tool in self.open_valves:
+                return
+            self.open_valves.add(tool)
+            self.active_tool = tool
+        else:
+            if tool not in self.open_valves:
+                return
+            self.open_valves.discard(tool)
+        self._committed_s += self.profile.tools[tool].valve.switch_s
+
+    def _operator_pause(self, message: str) -> None:
+        self._flush()
+        self.paused_for_operator = message or "paused"
+
+    # -- motion --------------------------------------------------------------------------------
+
+    def _flush(self) -> None:
+        if self._pending:
+            self._committed_s = self.clock_s
+            self._pending = []
+        self._pending_s = 0.0
+
+    def _move(self, target: dict[str, float], feed_mm_s: float | None) -> None:
+        if feed_mm_s is not None:
+            if not feed_mm_s > 0:
+                raise CommandError(f"Invalid feedrate F{_fmt(feed_mm_s)}: must be positive", "syntax")
+        new = list(self.position_mm)
+        for axis, value in target.items():
+            k = _AXES.index(axis)
+            v = value * self.unit_mm
+            new[k] = v if self.absolute else new[k] + v
+        for k, axis in enumerate(_AXES):
+            if axis in target and axis not in self.enabled:
+                raise CommandError(f"Axis {axis} is disabled: ENABLE {axis} first", "state")
+            if axis in target and axis not in self.homed:
+                raise CommandError("Home XYZ first", "state")
+            ax = self._axes[k]
+            if not (ax.min_mm - _EPS_MM <= new[k] <= ax.max_mm + _EPS_MM):
+                raise CommandError(self._limit_text(axis, new[k], ax), "limit")
+        if feed_mm_s is not None:
+            self.feed_mm_s = feed_mm_s
+        end = (new[0], new[1], new[2])
+        start = self.position_mm
+        if end == start:
+            return
+        self._pending.append(_Move(start, end, self.feed_mm_s))
+        self._pending_s = None
+        self._record_deposit(_Move(start, end, self.feed_mm_s))
+        self.position_mm = end
+
+    def _limit_text(self, axis: str, value: float, ax: Axis) -> str:
+        lim = f"{_fmt(ax.min_mm)}..{_fmt(ax.max_mm)} mm"
+        if self.dialect == "aerobasic":
+            side = "CW" if value > ax.max_mm else "CCW"
+            return (
+                f"{axis} axis: {side} software limit fault (target {_fmt(round(value, 6))} mm, travel {lim})"
+            )
+        return f"Move outside travel: {axis}{_fmt(round(value, 6))} (limits {lim})"
+
+    def _home(self, axes: str) -> None:
+        """Home the named axes: Z up first, then X and Y, at each axis' top speed."""
+        self._flush()
+        x, y, z = self.position_mm
+        hx, hy, hz = self.home_mm
+        moves = []
+        if "Z" in axes and z != hz:
+            moves.append(_Move((x, y, z), (x, y, hz), self._axes[2].max_speed_mm_s))
+            z = hz
+        nx = hx if "X" in axes else x
+        ny = hy if "Y" in axes else y
+        if (nx, ny) != (x, y):
+            moves.append(
+                _Move((x, y, z), (nx, ny, z), min(self._axes[0].max_speed_mm_s, self._axes[1].max_speed_mm_s))
+            )
+        for m in moves:  # homing stops between axes
+            self._committed_s += plan_segment([m], self.motion)
+            self._record_deposit(m)
+        self.position_mm = (nx, ny, z)
+        self.homed |= set(axes)
+
+    def _record_deposit(self, m: _Move) -> None:
+        for tool in sorted(self.open_valves):
+            off = self.profile.tools[tool].offset_mm
+            self.deposits.append(
+                Deposit(
+                    (m.start[0] - off[0], m.start[1] - off[1], m.start[2] - off[2]),
+                    (m.end[0] - off[0], m.end[1] - off[1], m.end[2] - off[2]),
+                    tool,
+                    self._line,
+                )
+            )
+
+    def _dwell(self, seconds: float) -> None:
+        if seconds < 0:
+            raise CommandError(f"Invalid dwell {_fmt(seconds)} s: must not be negative", "syntax")
+        self._flush()
+        self._committed_s += seconds
+
+    # -- G-code dialect ------------------------------------------------------------------------
+
+    def _params(self, code: str, words: list[str], allowed: str, line: str) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for w in words:
+            letter = w[0].upper()
+            if letter not in allowed:
+                raise CommandError(f'Unknown parameter "{w}" for {code}', "syntax")
+            if letter in out:
+                raise CommandError(f'Duplicate parameter "{w}" for {code}', "syntax")
+            out[letter] = _number(w, line)
+        return out
+
+    def _gcode(self, text: str) -> str | None:
+        norm = self._norm_gcode(text)
+        if norm in self._valves:
+            action, tool = self._valves[norm]
+            self._valve(action, tool)
+            return None
+        code, words = _parse_command(text)
+        if code in ("G0", "G1"):
+            p = self._params(code, words, "XYZF", text)
+            feed = p.pop("F") * self.unit_mm / 60.0 if "F" in p else None
+            self._move(p, feed)
+        elif code == "G4":
+            p = self._params(code, words, "PS", text)
+            if len(p) != 1:
+                raise CommandError("G4 needs exactly one of P<ms> or S<s>", "syntax")
+            self._dwell(p["P"] / 1000.0 if "P" in p else p["S"])
+        elif code in ("G20", "G21"):
+            self._params(code, words, "", text)
+            self.unit_mm = 25.4 if code == "G20" else 1.0
+        elif code in ("G90", "G91"):
+            self._params(code, words, "", text)
+            self.absolute = code == "G90"
+        elif code == "G28":
+            axes = ""
+            for w in words:
+                letter = w[0].upper()
+                if letter not in _AXES or (len(w) > 1 and not _NUMBER.match(w[1:])):
+                    raise CommandError(f'Unknown parameter "{w}" for G28', "syntax")
+                axes += letter
+            self._home(axes or _AXES)
+        elif code == "G92":
+            p = self._params(code, words, "E", text)
+            if p.get("E", 0.0) != 0.0:
+                raise CommandError("G92: this pneumatic machine has no extruder axis", "syntax")
+        elif code in ("M0", "M1"):
+            self._operator_pause(" ".join(words))
+        elif code == "M117":
+            pass  # LCD message
+        elif code in ("M17",):
+            self._params(code, words, "", text)
+        elif code in ("M18", "M84"):
+            self._params(code, words, "XYZS", text)
+            self._flush()
+            if self._homing_required:
+                self.homed = set()  # steppers off: position lost
+        elif code in ("M82", "M83"):
+            self._params(code, words, "", text)
+        elif code == "M42":
+            p = self._params(code, words, "PS", text)
+            if "P" not in p or "S" not in p or p["P"] != int(p["P"]) or not 0 <= p["S"] <= 255:
+                raise CommandError(f'M42 needs P<pin> and S<0..255>: "{text}"', "syntax")
+            self._flush()
+            self.pins[int(p["P"])] = int(p["S"])
+        elif code == "M105":
+            return "T:0.00 /0.00 B:0.00 /0.00 @:0 B@:0"
+        elif code == "M110":
+            self._params(code, words, "N", text)
+        elif code == "M112":
+            self.safe_state()
+            self.halted = True
+        elif code == "M114":
+            self._params(code, words, "", text)
+            self._flush()
+            return self.report_position()
+        elif code == "M115":
+            return "FIRMWARE_NAME:voxfab-simulated-machine SOURCE_CODE_URL:local PROTOCOL_VERSION:1.0"
+        elif code == "M400":
+            self._params(code, words, "", text)
+            self._flush()
+        else:
+            raise CommandError(f'Unknown command: "{text.split()[0]}"', "unknown")
+        return None
+
+    # -- AeroBasic dialect ---------------------------------------------------------------------
+
+    def _axis_list(self, words: list[str], text: str) -> str:
+        axes = ""
+        for w in words:
+            if w.upper() not in _AXES:
+                raise CommandError(f'Unknown axis "{w}" in "{text}"', "syntax")
+            axes += w.upper()
+        if not axes:
+            raise CommandError(f'No axes given in "{text}"', "syntax")
+        return axes
+
+    def _aerobasic(self, text: str) -> str | None:
+        norm = " ".join(text.split())
+        if norm in self._valves:
+            action, tool = self._valves[norm]
+            self._valve(action, tool)
+            return None
+        m = _DO.match(norm)
+        if m:
+            self._flush()
+            self.pins[int(m.group(1))] = int(m.group(2))
+            return None
+        words = norm.split()
+        head = words[0].upper()
+        if head == "ENABLE":
+            self.enabled |= set(self._axis_list(words[1:], text))
+        elif head == "DISABLE":
+            axes = self._axis_list(words[1:], text)
+            self._flush()
+            self.enabled -= set(axes)
+        elif head == "HOME":
+            axes = self._axis_list(words[1:], text)
+            missing = [a for a in axes if a not in self.enabled]
+            if missing:
+                raise CommandError(f"Axis {missing[0]} is disabled: ENABLE {missing[0]} first", "state")
+            self._home(axes)
+        elif head == "DWELL":
+            if len(words) != 2:
+                raise CommandError(f'DWELL needs one time in seconds: "{text}"', "syntax")
+            self._dwell(_number("D" + words[1], text))
+        elif head == "VELOCITY":
+            if len(words) != 2 or words[1].upper() not in ("ON", "OFF"):
+                raise CommandError(f'VELOCITY needs ON or OFF: "{text}"', "syntax")
+            self._flush()
+            self.velocity_blending = words[1].upper() == "ON"
+        elif head == "ACKNOWLEDGEALL":
+            if len(words) != 1:
+                raise CommandError(f'ACKNOWLEDGEALL takes no arguments: "{text}"', "syntax")
+        else:
+            code, params = _parse_command(norm)
+            if code in ("G0", "G1"):
+                p = self._params(code, params, "XYZF", text)
+                feed = None
+                if "F" in p:
+                    f = p.pop("F") * self.unit_mm
+                    feed = f if self.feed_per_s else f / 60.0
+                if code == "G0" and feed is None:
+                    feed = min(a.max_speed_mm_s for a in self._axes)
+                self._move(p, feed)
+            elif code in ("G70", "G71"):
+                self._params(code, params, "", text)
+                self.unit_mm = 25.4 if code == "G70" else 1.0
+            elif code in ("G75", "G76"):
+                self._params(code, params, "", text)
+                self.feed_per_s = code == "G76"
+            elif code in ("G90", "G91"):
+                self._params(code, params, "", text)
+                self.absolute = code == "G90"
+            elif code == "G4":
+                p = self._params(code, params, "F", text)
+                if "F" not in p:
+                    raise CommandError("G4 needs F<seconds>", "syntax")
+                self._dwell(p["F"])
+            else:
+                raise CommandError(f'Unknown command: "{words[0]}"', "unknown")
+        return None
