@@ -1,0 +1,341 @@
+"""A Marlin-like virtual firmware: Marlin 2.x's serial line protocol in front of the machine model.
+
+Serve it on a pty (``serve_marlin(profile)`` or ``PtyServer(VirtualMarlin(profile))``) and drive it
+with any host. What it reproduces, checked against the Marlin source (MarlinFirmware/Marlin):
+
+- ``Marlin/src/gcode/queue.cpp`` ``get_serial_commands()``: a line must start with ``N`` to be
+  numbered; for ``M110`` the number is taken from its second ``N``; the line-number check
+  (``gcode_N != last_N + 1 && !M110``) comes before the checksum check (XOR of every byte before
+  the last ``*``); a numbered line without ``*`` is refused; unnumbered lines are executed
+  unchecked; ``;`` starts a comment; empty lines are skipped.
+- ``gcode_line_error()``: ``"Error:" + <text> + last_N``, then ``flush_and_request_resend()``:
+  ``"Resend: " + (last_N + 1)``. Marlin up to 2.0.x (queue.cpp at 3b3ec2cf) then sends ``ok``;
+  later 2.0.9+ (queue.cpp at 012c1a4d) sends no ``ok`` and empties the RX buffer first. Both are
+  offered: ``ok_after_resend=True`` (default) or ``False`` (no ``ok``, RX drained).
+- ``language.h``: STR_ERR_LINE_NO "Line Number is not Last Line Number+1, Last Line: ",
+  STR_ERR_CHECKSUM_MISMATCH "checksum mismatch, Last Line: ", STR_ERR_NO_CHECKSUM "No Checksum
+  with line number, Last Line: ", STR_RESEND "Resend: ", STR_OK "ok", STR_ERR_KILLED "Printer
+  halted. kill() called!", STR_BUSY_PROCESSING "busy: processing" (printed with SERIAL_ECHO_MSG,
+  so ``echo:busy: processing``), STR_UNKNOWN_COMMAND ``Unknown command: "`` (``echo:`` prefix).
+- ``MarlinCore.cpp`` ``setup()``: ``start`` is the first line after a reset (a board resets when a
+  host opens the port, DTR); ``M112`` kills: the error line, then silence until the next reset.
+
+Machine refusals that are not "unknown command" (a move outside the travel, not homed, a bad
+number) are answered ``Error:<text>`` then ``ok``: a host must treat a non-protocol ``Error:`` as a
+fault. The receive buffer is modelled as ``rx_buffer_bytes`` of bytes received and not yet
+acknowledged (the line executing counts until its ``ok``); bytes beyond it are lost, as a real UART
+ring loses them, and ``overflow_bytes`` / ``max_fill`` record it so a test can assert a host never
+overflows it.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from dataclasses import dataclass, fields
+
+from fab.printers.machine import CommandError, Machine
+from fab.profiles import Profile
+
+STR_OK = "ok"
+STR_RESEND = "Resend: "
+STR_ERR_LINE_NO = "Line Number is not Last Line Number+1, Last Line: "
+STR_ERR_CHECKSUM_MISMATCH = "checksum mismatch, Last Line: "
+STR_ERR_NO_CHECKSUM = "No Checksum with line number, Last Line: "
+STR_ERR_KILLED = "Printer halted. kill() called!"
+STR_BUSY_PROCESSING = "busy: processing"
+STR_START = "start"
+BOOT_LINES = ("start", "echo:voxfab virtual Marlin (Marlin 2.x serial protocol)")
+
+_GARBLE_CHARS = "~#&%@!?^{}|<>" + "".join(chr(c) for c in range(0x80, 0x9F))
+_CORRUPT_CHARS = "ABCDEFGHIJKLMOPQRSTUVWXYZ0123456789. "
+
+
+def checksum(payload: str) -> int:
+    """Marlin's line checksum: XOR of every byte of ``N<n> <cmd>`` (before ``*``)."""
+    cs = 0
+    for b in payload.encode("latin-1"):
+        cs ^= b
+    return cs
+
+
+@dataclass
+class MarlinFaults:
+    """Seeded fault injection; rates are probabilities per numbered line received.
+
+    resend: a good line is refused with a checksum error (as if noise hit it); checksum: one byte of
+    the received line is corrupted before parsing (the real parse path then rejects it); lose: the
+    line's bytes vanish; drop_ok: the ``ok`` is not sent; garble: a reply line is garbled;
+    reset_at_line: the board resets (``start``) when this line number arrives; silent: never answer.
+    """
+
+    seed: int = 0
+    resend: float = 0.0
+    checksum: float = 0.0
+    lose: float = 0.0
+    drop_ok: float = 0.0
+    garble: float = 0.0
+    reset_at_line: int | None = None
+    silent: bool = False
+
+    @classmethod
+    def parse(cls, spec: str) -> MarlinFaults:
+        """Parse ``"resend=0.02,checksum=0.02,drop_ok=0.01,seed=3,silent"``; ValueError names the key."""
+        out = cls()
+        names = {f.name: f for f in fields(cls)}
+        for item in filter(None, (s.strip() for s in spec.split(","))):
+            key, _, value = item.partition("=")
+            key = key.strip().replace("-", "_")
+            if key not in names:
+                raise ValueError(f"unknown fault {key!r} (known: {', '.join(names)})")
+            try:
+                if key == "silent":
+                    setattr(out, key, value.strip().lower() in ("", "1", "true", "yes", "on"))
+                elif key in ("seed", "reset_at_line"):
+                    setattr(out, key, int(value))
+                else:
+                    rate = float(value)
+                    if not 0.0 <= rate <= 1.0:
+                        raise ValueError
+                    setattr(out, key, rate)
+            except ValueError:
+                raise ValueError(f"fault {key}: bad value {value!r}") from None
+        return out
+
+
+class VirtualMarlin:
+    """The firmware as a PtyServer handler: bytes in, bytes out, plus timed output in ``tick``."""
+
+    def __init__(
+        self,
+        profile: Profile,
+        *,
+        rx_buffer_bytes: int | None = None,
+        ok_after_resend: bool = True,
+        faults: MarlinFaults | None = None,
+        time_scale: float = 0.0,
+        keepalive_s: float = 2.0,
+        require_homing: bool = True,
+    ):
+        self.profile = profile
+        self.rx_buffer_bytes = rx_buffer_bytes or profile.connection.rx_buffer_bytes
+        self.ok_after_resend = ok_after_resend
+        self.faults = faults or MarlinFaults()
+        self.time_scale = time_scale  # real seconds per simulated second of machine time (0: instant)
+        self.keepalive_s = keepalive_s  # Marlin's DEFAULT_KEEPALIVE_INTERVAL is 2 s
+        self.require_homing = require_homing
+        self._rng = random.Random(self.faults.seed)
+        # statistics that outlive resets
+        self.executed: list[str] = []  # every command executed, in order (after the protocol layer)
+        self.max_fill = 0
+        self.overflow_bytes = 0
+        self.resets = 0
+        self.errors_sent = 0
+        self.injected: dict[str, int] = {}
+        self._reset_done = False
+        self._boot()
+
+    # ---- state -------------------------------------------------------------------------------
+    def _boot(self) -> None:
+        """Power-on / reset state: a fresh machine, line number 0, empty buffers."""
+        self.machine = Machine(self.profile, require_homing=self.require_homing)
+        self.last_n = 0
+        self.halted = False
+        self._rx = bytearray()
+        self._exec_bytes = 0  # bytes of the line executing (not yet acknowledged)
+        self._busy_until: float | None = None
+        self._pending_reply: list[str] = []
+        self._next_keepalive = 0.0
+
+    def reset(self) -> bytes:
+        """A board reset (DTR on connect, or the watchdog): state lost, ``start`` printed."""
+        self.resets += 1
+        self._boot()
+        return self._out(list(BOOT_LINES))
+
+    def on_connect(self) -> bytes:
+        return b"" if self.faults.silent else self.reset()
+
+    def on_disconnect(self) -> None:
+        self._rx.clear()
+
+    # ---- I/O ---------------------------------------------------------------------------------
+    def __call__(self, data: bytes) -> bytes:
+        """Receive bytes from the host; return the bytes the firmware writes back."""
+        if self.faults.silent or self.halted:
+            return b""
+        room = self.rx_buffer_bytes - len(self._rx) - self._exec_bytes
+        if len(data) > room:
+            self.overflow_bytes += len(data) - max(room, 0)
+            data = data[: max(room, 0)]
+        self._rx += data
+        self.max_fill = max(self.max_fill, len(self._rx) + self._exec_bytes)
+        return self._process(time.monotonic())
+
+    def tick(self, now: float) -> bytes:
+        """Timed output: the ``ok`` of a finished long command, ``busy:`` keepalives meanwhile."""
+        if self._busy_until is None or self.halted:
+            return b""
+        if now >= self._busy_until:
+            self._busy_until = None
+            out = self._out(self._pending_reply)
+            self._pending_reply = []
+            self._exec_bytes = 0
+            return out + self._process(now)
+        if now >= self._next_keepalive:
+            self._next_keepalive = now + self.keepalive_s
+            return self._out(["echo:" + STR_BUSY_PROCESSING])
+        return b""
+
+    def _out(self, lines: list[str]) -> bytes:
+        out = []
+        for line in lines:
+            if self.faults.garble and self._rng.random() < self.faults.garble:
+                self._count("garble")
+                n = max(1, len(line) // 2)
+                start = self._rng.randrange(0, max(1, len(line) - n + 1))
+                junk = "".join(self._rng.choice(_GARBLE_CHARS) for _ in range(n))
+                line = line[:start] + junk + line[start + n :]
+            out.append(line.encode("latin-1", "replace") + b"\n")
+        return b"".join(out)
+
+    def _count(self, key: str) -> None:
+        self.injected[key] = self.injected.get(key, 0) + 1
+
+    # ---- protocol ----------------------------------------------------------------------------
+    def _process(self, now: float) -> bytes:
+        out: list[bytes] = []
+        while self._busy_until is None and not self.halted:
+            nl = -1
+            for i, b in enumerate(self._rx):
+                if b in (10, 13):
+                    nl = i
+                    break
+            if nl < 0:
+                break
+            raw = bytes(self._rx[:nl])
+            del self._rx[: nl + 1]
+            self._exec_bytes = len(raw) + 1
+            replies, duration_s = self._line(raw.decode("latin-1"))
+            if duration_s > 0 and self.time_scale > 0:
+                self._busy_until = now + duration_s * self.time_scale
+                self._next_keepalive = now + self.keepalive_s
+                self._pending_reply = replies
+                break
+            out.append(self._out(replies))
+            self._exec_bytes = 0
+        return b"".join(out)
+
+    def _error(self, text: str) -> list[str]:
+        """gcode_line_error(): the error with last_N, Resend last_N+1, ok or RX drained."""
+        self.errors_sent += 1
+        lines = [f"Error:{text}{self.last_n}", f"{STR_RESEND}{self.last_n + 1}"]
+        if self.ok_after_resend:
+            lines.append(STR_OK)
+        else:
+            self._rx.clear()  # Marlin 2.0.9+: while (read_serial() != -1) {}
+        return lines
+
+    def _line(self, line: str) -> tuple[list[str], float]:
+        """One received line -> (reply lines, machine seconds it takes)."""
+        f = self.faults
+        command = line.split(";", 1)[0]  # ';' starts a comment: the rest is not stored
+        command = command.lstrip(" ")
+        if not command.strip():
+            return [], 0.0
+        numbered = command.startswith("N")
+        if numbered:
+            if f.lose and self._rng.random() < f.lose:
+                self._count("lose")
+                return [], 0.0
+            if f.checksum and self._rng.random() < f.checksum:
+                self._count("checksum")
+                i = self._rng.randrange(len(command))
+                repl = self._rng.choice([c for c in _CORRUPT_CHARS if c != command[i]])
+                command = command[:i] + repl + command[i + 1 :]
+            is_m110 = "M110" in command
+            npos = 0
+            if is_m110:
+                second = command.find("N", 4)
+                if second >= 0:
+                    npos = second
+            gcode_n = _strtol(command[npos + 1 :])
+            if gcode_n != self.last_n + 1 and not is_m110:
+                return self._error(STR_ERR_LINE_NO), 0.0
+            star = command.rfind("*")
+            if star < 0:
+                return self._error(STR_ERR_NO_CHECKSUM), 0.0
+            if _strtol(command[star + 1 :]) != checksum(command[:star]):
+                return self._error(STR_ERR_CHECKSUM_MISMATCH), 0.0
+            if f.resend and self._rng.random() < f.resend:
+                self._count("resend")
+                return self._error(STR_ERR_CHECKSUM_MISMATCH), 0.0
+            self.last_n = gcode_n
+            if f.reset_at_line is not None and gcode_n == f.reset_at_line and not self._reset_done:
+                self._reset_done = True
+                self._count("reset")
+                self.resets += 1
+                self._boot()
+                return list(BOOT_LINES), 0.0
+            body = command[:star]
+            space = body.find(" ")
+            text = body[space + 1 :].strip() if space >= 0 else ""
+        else:
+            star = command.rfind("*")
+            text = (command[:star] if star >= 0 else command).strip()
+        return self._execute(text)
+
+    def _execute(self, text: str) -> tuple[list[str], float]:
+        f = self.faults
+        word = text.split(" ", 1)[0].upper()
+        if word == "M112":
+            self.machine.execute("M112")
+            self.halted = True
+            self.executed.append(text)
+            return [f"Error:{STR_ERR_KILLED}"], 0.0
+        if word == "M110":  # the protocol layer already took the number
+            return [STR_OK], 0.0
+        before = self.machine.clock_s
+        try:
+            reply = self.machine.execute(text)
+        except CommandError as exc:
+            if exc.kind == "unknown":
+                return [f"echo:{exc}", STR_OK], 0.0
+            return [f"Error:{exc}", STR_OK], 0.0
+        self.executed.append(text)
+        duration_s = max(0.0, self.machine.clock_s - before)
+        if f.drop_ok and self._rng.random() < f.drop_ok:
+            self._count("drop_ok")
+            ok: list[str] = []
+        else:
+            ok = [STR_OK]
+        if reply is None:
+            return ok, duration_s
+        if word == "M105":  # Marlin prints the temperatures on the ok line
+            return ([f"{STR_OK} {reply}"] if ok else []), duration_s
+        return [reply, *ok], duration_s
+
+
+def _strtol(s: str) -> int:
+    """C strtol(s, nullptr, 10): optional spaces and sign, then digits; 0 when there are none."""
+    s = s.lstrip(" ")
+    sign = 1
+    if s[:1] in ("+", "-"):
+        sign = -1 if s[0] == "-" else 1
+        s = s[1:]
+    digits = ""
+    for ch in s:
+        if ch not in "0123456789":
+            break
+        digits += ch
+    return sign * int(digits) if digits else 0
+
+
+def serve_marlin(profile: Profile, **kwargs):
+    """Start a VirtualMarlin on a new pty; returns (server, firmware). ``server.path`` is the device."""
+    from fab.virtual.pty import PtyServer
+
+    fw = VirtualMarlin(profile, **kwargs)
+    server = PtyServer(fw)
+    server.start()
+    return server, fw
