@@ -241,7 +241,11 @@ class TimeEstimate:
         }
 
 
-_STOPPING_OPS = (DispenseOn, DispenseOff, Dwell, ToolChange, OperatorPause)
+def _offset(profile: Profile, tool: int, op_index: int) -> tuple[float, float, float]:
+    if not 0 <= tool < len(profile.tools):
+        where = "toolpath start_tool" if op_index < 0 else f"op {op_index}"
+        raise BadInput(f"{where}: tool {tool} is not in profile {profile.name!r}")
+    return tuple(float(c) for c in profile.tools[tool].offset_mm)
 
 
 def estimate(toolpath: Toolpath, profile: Profile) -> TimeEstimate:
@@ -257,28 +261,34 @@ def estimate(toolpath: Toolpath, profile: Profile) -> TimeEstimate:
     cat = np.zeros(n, dtype=np.int8)  # 0 other, 1 printing, 2 travel, 3 lifts
     dwells = valve = tools = operator = 0.0
     pending_stop = False
-    pos = tuple(toolpath.start)
+    # moves are timed in machine coordinates (plate + active tool's offset): a tool change does not
+    # move the machine even though the active nozzle tip jumps in the plate frame
+    tool = toolpath.start_tool
+    off = _offset(profile, tool, -1)
+    pos = tuple(toolpath.start[j] + off[j] for j in range(3))
     overhead = motion.command_overhead_s
     n_cmd = 0
     for i, op in enumerate(toolpath.ops):
         if isinstance(op, Travel):
             move_idx.append(i)
+            to = (op.to[0] + off[0], op.to[1] + off[1], op.to[2] + off[2])
             starts.append(pos)
-            ends.append(op.to)
+            ends.append(to)
             feeds.append(op.feed_mm_s)
             stop_flags.append(pending_stop)
             pending_stop = False
             cat[i] = 3 if op.kind in ("lift", "lower") else 2
-            pos = op.to
+            pos = to
         elif isinstance(op, Print):
             move_idx.append(i)
+            to = (op.end[0] + off[0], op.end[1] + off[1], op.end[2] + off[2])
             starts.append(pos)
-            ends.append(op.end)
+            ends.append(to)
             feeds.append(op.feed_mm_s)
             stop_flags.append(pending_stop)
             pending_stop = False
             cat[i] = 1
-            pos = op.end
+            pos = to
         elif isinstance(op, Comment):
             continue
         else:
@@ -296,6 +306,7 @@ def estimate(toolpath: Toolpath, profile: Profile) -> TimeEstimate:
             elif isinstance(op, ToolChange):
                 t = proc.tool_change_s
                 tools += t
+                off = _offset(profile, op.to_tool, i)
             elif isinstance(op, OperatorPause):
                 t = proc.ink_swap_s
                 operator += t

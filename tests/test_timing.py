@@ -305,7 +305,8 @@ def test_estimate_breakdown_adds_up():
     # every move here is separated by a stopping op, so each is a lone move from rest
     assert est.printing_s == pytest.approx(one((10, 0, 0.3), (20, 0, 0.3), 5.0, m).total_s)
     assert est.lifts_s == pytest.approx(one((20, 0, 0.3), (20, 0, 1.3), 5.0, m).total_s)
-    travel = one((0, 0, 0), (10, 0, 0.3), 20.0, m).total_s + one((20, 0, 1.3), (10, 0, 1.3), 20.0, m).total_s
+    # after the tool change the plate target (10, 0, 1.3) of T1 is machine (40, 0, 1.3): a 20 mm move
+    travel = one((0, 0, 0), (10, 0, 0.3), 20.0, m).total_s + one((20, 0, 1.3), (40, 0, 1.3), 20.0, m).total_s
     assert est.travel_s == pytest.approx(travel)
     assert sum(est.breakdown().values()) == pytest.approx(est.total_s)
     assert sum(est.by_layer_s.values()) == pytest.approx(est.total_s)
