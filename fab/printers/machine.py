@@ -37,6 +37,7 @@ STEPS_PER_MM = 100.0  # only for the "Count" part of the M114 report (Marlin pri
 _EPS_MM = 1e-6  # tolerance on travel limits and heights (program numbers are rounded to decimals)
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)\Z")
 _TOOL_COMMENT = re.compile(r"tool T(\d+) -> T(\d+)\Z")
+_INK_COMMENT = re.compile(r"ink T(\d+) (\S+)\Z")
 _DO = re.compile(r"\$DO\[(\d+)\]\.X = ([01])\Z")
 _AXES = "XYZ"
 
@@ -63,6 +64,7 @@ class Deposit:
     end_xyz_plate: Vec3
     tool: int
     line_index: int
+    ink: str | None = None  # the tool's ink when deposited (changes on a manual syringe swap)
 
 
 @dataclass(frozen=True)
@@ -110,7 +112,7 @@ def plan_segment(moves: list[_Move], motion: Motion, stop_at_junctions: bool = F
     for m in moves:
         dx = [e - s for s, e in zip(m.start, m.end)]
         d = math.sqrt(sum(c * c for c in dx))
-        if d < 1e-12:
+        if d < 1e-9:
             continue
         u = (dx[0] / d, dx[1] / d, dx[2] / d)
         vc, a = _axis_limits(u, motion, m.feed_mm_s)
@@ -118,29 +120,28 @@ def plan_segment(moves: list[_Move], motion: Motion, stop_at_junctions: bool = F
     n = len(segs)
     if n == 0:
         return 0.0
+    if motion.junction == "square_corner":  # Klipper: jd from the square-corner velocity and max accel
+        jd = motion.square_corner_velocity_mm_s**2 * (math.sqrt(2.0) - 1.0) / motion.max_accel_mm_s2
+    else:
+        jd = motion.junction_deviation_mm
     # junction limit (entry v^2 of move i); 0 at the segment start
     junction2 = [0.0] * n
     stop = stop_at_junctions or motion.junction == "stop"
     for i in range(1, n):
         if stop:
             continue
-        _, up, vcp, ap = segs[i - 1]
-        _, u, vc, a = segs[i]
+        dp, up, vcp, ap = segs[i - 1]
+        d, u, vc, a = segs[i]
+        cos_t = -(up[0] * u[0] + up[1] * u[1] + up[2] * u[2])  # -1 straight on, +1 reversal
+        if cos_t > 0.999999:
+            continue  # a reversal stops
+        cos_t = max(cos_t, -0.999999)
+        sin_h = math.sqrt(0.5 * (1.0 - cos_t))
+        tan_h = sin_h / math.sqrt(0.5 * (1.0 + cos_t))
+        r = sin_h / (1.0 - sin_h)
         acc = min(ap, a)
-        cos_t = -(up[0] * u[0] + up[1] * u[1] + up[2] * u[2])  # cos of the angle between the moves' lines
-        cap2 = min(vcp, vc) ** 2
-        if cos_t > 0.999999:  # reversal
-            v2 = 0.0
-        elif cos_t < -0.999999:  # straight on
-            v2 = cap2
-        else:
-            if motion.junction == "square_corner":
-                jd = motion.square_corner_velocity_mm_s**2 * (math.sqrt(2.0) - 1.0) / acc
-            else:
-                jd = motion.junction_deviation_mm
-            sin_h = math.sqrt(0.5 * (1.0 - cos_t))
-            v2 = min(cap2, acc * jd * sin_h / (1.0 - sin_h))
-        junction2[i] = v2
+        # deviation arc speed; the arc must touch each move no further than its middle (Klipper)
+        junction2[i] = min(r * jd * acc, 0.5 * min(d * a, dp * ap) * tan_h, vcp * vcp, vc * vc)
     # backward pass: entry v^2 reachable so that every later move can still brake to rest
     entry2 = [0.0] * n
     nxt = 0.0
@@ -199,6 +200,7 @@ class Machine:
         self.position_mm: Vec3 = self.home_mm
         self.open_valves: set[int] = set()
         self.active_tool: int = 0
+        self.tool_inks: list[str] = [t.ink for t in profile.tools]  # updated by "ink T<t> <ink>" notes
         self.deposits: list[Deposit] = []
         self.paused_for_operator: str | None = None
         self.halted: bool = False
@@ -244,6 +246,10 @@ class Machine:
             lift = _Move((x, y, z), (x, y, self.safe_z_mm), self._axes[2].max_speed_mm_s)
             self._committed_s += plan_segment([lift], self.motion)
             self.position_mm = (x, y, self.safe_z_mm)
+
+    def set_valve(self, tool: int, open_: bool) -> None:
+        """Switch a tool's valve directly (the controller's own action, e.g. on a host pause)."""
+        self._valve("on" if open_ else "off", tool)
 
     def resume_operator(self) -> None:
         """The operator confirmed an M0 / MSGPAUSE: accept commands again."""
@@ -308,6 +314,9 @@ class Machine:
             m = _TOOL_COMMENT.match(comment)
             if m:
                 self._tool_change(int(m.group(1)), int(m.group(2)))
+            m = _INK_COMMENT.match(comment)
+            if m:
+                self._ink_note(int(m.group(1)), m.group(2))
         return code
 
     def _tool_change(self, a: int, b: int) -> None:
@@ -319,6 +328,17 @@ class Machine:
         if self.open_valves:
             raise CommandError(f"Tool change T{a} -> T{b} with a valve open", "state")
         self.active_tool = b
+
+    def _ink_note(self, tool: int, ink: str) -> None:
+        if not 0 <= tool < len(self.profile.tools):
+            raise CommandError(
+                f"Ink note for T{tool}: this machine has tools T0..T{len(self.profile.tools) - 1}", "state"
+            )
+        if ink not in self.profile.inks:
+            raise CommandError(f"Ink note for T{tool}: unknown ink {ink!r}", "state")
+        if tool in self.open_valves:
+            raise CommandError(f"Ink change on T{tool} with its valve open", "state")
+        self.tool_inks[tool] = ink
 
     # -- valves and pauses ---------------------------------------------------------------------
 
@@ -450,6 +470,7 @@ class Machine:
                     (m.end[0] - off[0], m.end[1] - off[1], m.end[2] - off[2]),
                     tool,
                     self._line,
+                    self.tool_inks[tool],
                 )
             )
 
