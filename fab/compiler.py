@@ -269,7 +269,6 @@ class _Builder:
         if pr.manual_swap:
             if self.loaded[self.tool] == magnetised:
                 return
-            self.lift_to(max(self.p.safe_z_mm, self.top_z + self.p.lift_height_mm), prov)
             self._park(prov)
             ink = "magnetic" if magnetised else "inactive"
             self.ops.append(
@@ -317,12 +316,15 @@ class _Builder:
         self.lift_to(self.top_z + self.p.lift_height_mm, pv)
 
     def _park(self, prov: Provenance) -> None:
-        """Move the machine to where tool 0's nozzle would be at park_mm (same place for every tool)."""
+        """Move the machine to where tool 0's nozzle would be at park_mm (same place for every tool).
+
+        Lifts first to the highest of park Z, safe Z and lift height above the material.
+        """
         off0 = self.pr.tools[0].offset_mm
         off = self.pr.tools[self.tool].offset_mm
         px, py, pz = (self.p.park_mm[i] + off0[i] - off[i] for i in range(3))
-        z = max(pz, self.pos[2])
-        self.move((self.pos[0], self.pos[1], z), "lift", prov)
+        z = max(pz, self.pos[2], self.p.safe_z_mm, self.top_z + self.p.lift_height_mm)
+        self.lift_to(z, prov)
         self.move((px, py, z), "park", prov)
         if pz < z - _EPS:
             self.move((px, py, pz), "park", prov)
@@ -384,7 +386,6 @@ class _Builder:
         for t in sorted(self.open):
             self.ops.append(DispenseOff(t, NO_PROV))
         self.open.clear()
-        self.lift_to(max(self.p.safe_z_mm, self.top_z + self.p.lift_height_mm), NO_PROV)
         self._park(NO_PROV)
 
 
@@ -408,6 +409,7 @@ def beam_codes(design: Design, profile: Profile, policy: str) -> np.ndarray:
         direction_sign=sign,
         costs=costs,
         allow_inactive=has_inactive,
+        start_magnetised=profile.inks[profile.tools[0].ink].magnetised,
     )
 
 

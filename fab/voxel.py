@@ -161,11 +161,11 @@ def _layer_types(codes: np.ndarray) -> tuple[int, ...]:
     """Per layer: 1 = magnetised only, 0 = inactive only, 2 = both inks."""
     has_ina = (codes == _I).any(axis=0)
     has_mag = (codes != _I).any(axis=0)
-    return tuple(int(2 if (a and b) else (1 if b else 0)) for a, b in zip(has_mag, has_ina))
+    return tuple(int(2 if (mag and ina) else (1 if mag else 0)) for mag, ina in zip(has_mag, has_ina))
 
 
-def _switches_of_types(types: Sequence[int]) -> int:
-    held: int | None = None
+def _switches_of_types(types: Sequence[int], held: int = 1) -> int:
+    """Ink switches for a sequence of layer types, starting with ink ``held`` in the nozzle."""
     switches = 0
     for t in types:
         inks = [1, 0] if t == 2 else [t]
@@ -179,12 +179,12 @@ def _switches_of_types(types: Sequence[int]) -> int:
     return switches
 
 
-def _best_layer_order(codes: np.ndarray) -> tuple[np.ndarray, int]:
+def _best_layer_order(codes: np.ndarray, held: int) -> tuple[np.ndarray, int]:
     """Apply the global layer permutation with fewest ink switches (identity on ties)."""
     types = _layer_types(codes)
     n = len(types)
     best_perm = tuple(range(n))
-    best = _switches_of_types(types)
+    best = _switches_of_types(types, held)
     if best == 0 or len(set(types)) == 1:
         return codes, best
     if n <= 6:
@@ -195,19 +195,19 @@ def _best_layer_order(codes: np.ndarray) -> tuple[np.ndarray, int]:
             for order in itertools.permutations((0, 1, 2))
         )
     for perm in perms:
-        sw = _switches_of_types([types[j] for j in perm])
+        sw = _switches_of_types([types[j] for j in perm], held)
         if sw < best:
             best, best_perm = sw, perm
     return codes[:, list(best_perm)], best
 
 
-def count_switches(codes: np.ndarray) -> int:
+def count_switches(codes: np.ndarray, start_magnetised: bool = True) -> int:
     """Ink switches to print a (m, n) symbol array layer by layer, starting each layer with the ink in hand.
 
     Layers containing both inks cost one switch each; a layer with one ink costs one switch when it
-    differs from the ink held at the end of the previous layer.
+    differs from the ink held at the end of the previous layer (``start_magnetised``: ink at start).
     """
-    held: int | None = None  # 1 = magnetised, 0 = inactive
+    held: int | None = 1 if start_magnetised else 0  # 1 = magnetised, 0 = inactive
     switches = 0
     for j in range(codes.shape[1]):
         col = codes[:, j]
@@ -255,6 +255,7 @@ def levels_to_codes(
     direction_sign: int = 1,
     costs: StackCosts | None = None,
     allow_inactive: bool = True,
+    start_magnetised: bool = True,
 ) -> np.ndarray:
     """As ``levels_to_stacks`` but returns the (m, n) int8 code array (0 = I, 1 = L, 2 = R)."""
     if policy not in POLICIES:
@@ -277,7 +278,7 @@ def levels_to_codes(
         if any(c.shape[0] == 0 for c in cands):
             continue
         cost, codes = _dp(cands, costs)
-        codes, sw = _best_layer_order(codes)
+        codes, sw = _best_layer_order(codes, 1 if start_magnetised else 0)
         total = cost + sw * costs.switch_s
         if best is None or total < best[0] - 1e-9:
             best = (total, sw, codes)
@@ -303,11 +304,13 @@ def levels_to_stacks(
     direction_sign: int = 1,
     costs: StackCosts | None = None,
     allow_inactive: bool = True,
+    start_magnetised: bool = True,
 ) -> tuple[Stack, ...]:
     """One stack (bottom layer first) per voxel realising each level under ``policy``.
 
     ``direction_sign``: the magnetised ink's calibration (+1: magnetization along the print direction).
     ``allow_inactive=False`` when the machine has no inactive ink (then every remainder must cancel).
+    ``start_magnetised``: the ink in the nozzle when the beam starts (for counting ink switches).
     """
     codes = levels_to_codes(
         levels,
@@ -316,6 +319,7 @@ def levels_to_stacks(
         direction_sign=direction_sign,
         costs=costs,
         allow_inactive=allow_inactive,
+        start_magnetised=start_magnetised,
     )
     return codes_to_stacks(codes)
 
