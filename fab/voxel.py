@@ -17,8 +17,11 @@ voxels that minimises the estimated print time of the beam (``StackCosts``): eac
 between adjacent voxels in a layer breaks a continuous filament run (a magnetised run costs one
 valve/lift cycle per filament row; an inactive run one serpentine), each magnetised voxel layer costs
 its travel back, and each ink switch costs a tool change (or an operator's syringe swap). Ink switches
-are a whole-layer property, so the DP is repeated for each set of layers allowed to hold inactive ink
-and the cheapest total (DP cost + switch cost of the result) wins; ties keep the canonical order.
+are a whole-layer property, so the DP is repeated for each number c of layers allowed to hold inactive
+ink, the result's layers are permuted (the DP cost is permutation invariant) to the order with the
+fewest switches, and the cheapest total (DP cost + switch cost) wins; ties keep the canonical order.
+The run/voxel part is an exact optimum; the switch part is a heuristic (it matched brute force on the
+test cases in tests/test_voxel.py).
 """
 
 from __future__ import annotations
