@@ -379,15 +379,12 @@ class Machine:
         return re.compile(re.escape(before.lstrip()) + r"(.*?)" + re.escape(after.rstrip()) + r"\Z")
 
     def _valve(self, action: str, tool: int) -> None:
+        """Switch a valve; every valve command costs the valve's switch time (as fab/timing.py counts)."""
         self._flush()
         if action == "on":
-            if tool in self.open_valves:
-                return
             self.open_valves.add(tool)
             self.active_tool = tool
         else:
-            if tool not in self.open_valves:
-                return
             self.open_valves.discard(tool)
         self._committed_s += self.profile.tools[tool].valve.switch_s
 

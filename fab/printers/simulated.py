@@ -305,9 +305,9 @@ class SimulatedPrinter(Printer):
 
     # -- results -------------------------------------------------------------------------------
 
-    def filaments(self) -> list[tuple[tuple[float, float, float], tuple[float, float, float], int]]:
-        """Deposits as (start_xyz, end_xyz, tool) in plate coordinates (fab.decode's input)."""
-        return [(d.start_xyz_plate, d.end_xyz_plate, d.tool) for d in self.machine.deposits]
+    def filaments(self) -> list[tuple]:
+        """Deposits as (start_xyz, end_xyz, tool, ink) in plate coordinates (fab.decode's input)."""
+        return [(d.start_xyz_plate, d.end_xyz_plate, d.tool, d.ink) for d in self.machine.deposits]
 
     def decode_levels(self, beams: Sequence) -> list[tuple[int, ...]]:
         """Levels per beam decoded from what was really deposited (fab.decode.decode_filaments)."""
