@@ -20,6 +20,7 @@ motion); serial is for set-points: units, steady mode, pressure.
 
 from __future__ import annotations
 
+import socket
 from dataclasses import dataclass
 
 import serial
@@ -98,6 +99,17 @@ def pressure_data(pressure_psi: float) -> str:
     return f"{int(round(pressure_psi * 10)):04d}"
 
 
+def no_delay(ser: serial.SerialBase) -> None:
+    """Disable Nagle on a ``socket://`` link: request/reply traffic of small packets would otherwise
+    wait for delayed ACKs (tens of ms per exchange); a no-op for real serial ports."""
+    sock = getattr(ser, "_socket", None)
+    if sock is not None:
+        try:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        except OSError:
+            pass
+
+
 @dataclass
 class Exchange:
     """One command sent and the dispenser's answer (for logs and tests)."""
@@ -125,6 +137,7 @@ class UltimusDispenser:
             self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.timeout_s)
         except (serial.SerialException, ValueError, OSError) as exc:
             raise PrinterIOError(f"{self.name}: cannot open Ultimus port {self.port}: {exc}") from None
+        no_delay(self._ser)
 
     def close(self) -> None:
         ser, self._ser = self._ser, None

@@ -1,0 +1,579 @@
+"""Aerotech A3200 back end: AeroBasic lines over the ASCII command interface (pyserial URL or device).
+
+One command at a time (the reply to line n arrives before line n+1 is sent), so every reply code
+belongs to exactly one program line:
+
+- ``%`` done; ``!`` the controller refused the line as invalid -> safe stop, MachineFault naming it;
+- ``#`` fault -> ``~LASTERROR`` for the controller's text, safe stop, MachineFault carrying the text;
+  the controller stays faulted until the operator confirms and the CLI calls ``acknowledge_faults()``
+  (the only place ``ACKNOWLEDGEALL`` is ever sent);
+- ``$`` (command timeout), no reply, a garbled reply or a lost link -> a probe, a safe stop as far as
+  the link allows, PrinterIOError.
+
+Safe stop = every tool's valve output off (``$DO[bit].X = 0``), ``ABORT X Y Z``, a straight lift to
+the safe Z. At job start each dispenser gets its ink's pressure (psi, steady mode) through the
+Ultimus driver. Reply format and commands: see fab/virtual/a3200.py (sources cited there).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import threading
+from collections.abc import Callable, Mapping
+
+import serial
+
+from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
+from fab.printers.base import Printer, Progress, ProgressCallback, Status
+from fab.printers.dispensers import UltimusDispenser, no_delay
+from fab.profiles import Profile
+
+CODES = "%!#$"
+PROBE = "~VERSION"
+_WORD = re.compile(r"([XYZF])(-?\d+(?:\.\d*)?|-?\.\d+)", re.IGNORECASE)
+_DO = re.compile(r"\$DO\[(\d+)\]\.X\s*=\s*([01])\Z")
+_TOOL = re.compile(r"//\s*tool T(\d+) -> T(\d+)\s*\Z")
+_LONG_WAIT_S = 3600.0  # a pause the operator confirms on the controller, a homing cycle
+
+
+class AerotechPrinter(Printer):
+    """The A3200 driver behind the Printer interface.
+
+    ``port``: pyserial URL (``socket://host:8000``) or device; default ``profile.connection.port``.
+    ``dispenser_port``: a port (one dispenser), ``name=port,name=port`` or a mapping per dispenser
+    name, ``"none"`` to skip pressures; default: the ports in ``profile.dispensers``.
+    ``on_operator_pause(message)``: called for a pause line instead of sending it (returns when the
+    operator has confirmed); without it the pause goes to the controller, which waits for its OK.
+    ``log(text)``: every line sent (``> ...``) and received (``< ...``).
+    """
+
+    def __init__(
+        self,
+        profile: Profile,
+        port: str | None = None,
+        dispenser_port: str | Mapping[str, str] | None = None,
+        *,
+        timeout_s: float | None = None,
+        on_operator_pause: Callable[[str], None] | None = None,
+        log: Callable[[str], None] | None = None,
+        require_header: bool = True,
+    ):
+        if profile.dialect.name != "aerobasic":
+            raise BadInput(
+                f"profile {profile.name}: dialect is {profile.dialect.name!r}, the A3200 needs aerobasic"
+            )
+        self.profile = profile
+        self.port = port or profile.connection.port
+        if not self.port:
+            raise BadInput(f"profile {profile.name}: connection.port is not set and no --port was given")
+        self.timeout_s = float(timeout_s if timeout_s is not None else profile.connection.timeout_s)
+        self.dispenser_ports = self._dispenser_ports(dispenser_port)
+        self.on_operator_pause = on_operator_pause
+        self.log = log
+        self.require_header = require_header
+        self._ser: serial.SerialBase | None = None
+        self._io = threading.RLock()
+        self._abort = threading.Event()
+        self._running = threading.Event()
+        self._resume = threading.Event()
+        self._resume.set()
+        self._state = "idle"
+        self._last_error: str | None = None
+        self.version: str | None = None
+        self.pressures_set: dict[str, float] = {}
+        self.sent: list[str] = []  # every command written to the controller, in order
+        # host-side view of the machine (from the lines confirmed), for status()
+        self._pos: list[float | None] = [None, None, None]
+        self._absolute = True
+        self._feed_per_s = False
+        self._tool: int | None = None
+        self._enabled = False
+        self._valve_bits = {
+            t.valve.output: i for i, t in enumerate(profile.tools) if t.valve.kind == "digital_output"
+        }
+        self._open: set[int] = set()
+        z_off = max(0.0, max(t.offset_mm[2] for t in profile.tools))
+        self.safe_z_mm = min(profile.motion.z.max_mm, profile.process.safe_z_mm + z_off)
+        self._pause_re = _pause_regex(profile.dialect.pause)
+
+    # ---- configuration ------------------------------------------------------------------------------
+    def _dispenser_ports(self, given: str | Mapping[str, str] | None) -> dict[str, str]:
+        """Dispenser name -> port for every dispenser a tool uses (empty: pressures are not set)."""
+        used = [t.dispenser for t in self.profile.tools if t.dispenser is not None]
+        names = list(dict.fromkeys(used))
+        table = self.profile.dispensers or {}
+        if given is None:
+            return {n: table[n].port for n in names if table[n].kind == "ultimus" and table[n].port}
+        if isinstance(given, str):
+            if given.strip().lower() == "none":
+                return {}
+            if "=" not in given:
+                if len(names) != 1:
+                    raise BadInput(
+                        f"dispenser port {given!r}: profile {self.profile.name} has dispensers "
+                        f"{', '.join(names) or '(none)'}; give name=port,name=port"
+                    )
+                return {names[0]: given.strip()}
+            pairs: dict[str, str] = {}
+            for part in given.split(","):
+                name, sep, port = part.partition("=")
+                if not sep or not name.strip() or not port.strip():
+                    raise BadInput(f"dispenser port {given!r}: expected name=port,name=port, got {part!r}")
+                pairs[name.strip()] = port.strip()
+            given = pairs
+        unknown = [n for n in given if n not in names]
+        if unknown:
+            raise BadInput(
+                f"dispenser port: unknown dispenser {unknown[0]!r} (profile {self.profile.name} uses "
+                f"{', '.join(names) or 'none'})"
+            )
+        return dict(given)
+
+    def _pressures(self) -> dict[str, float]:
+        """Dispenser name -> the pressure of the ink its tool carries."""
+        out: dict[str, float] = {}
+        for t in self.profile.tools:
+            if t.dispenser is None or t.dispenser not in self.dispenser_ports:
+                continue
+            p = self.profile.inks[t.ink].pressure_psi
+            if t.dispenser in out and out[t.dispenser] != p:
+                raise BadInput(f"dispenser {t.dispenser}: tools need {out[t.dispenser]:g} and {p:g} psi")
+            out[t.dispenser] = p
+        return out
+
+    # ---- connection ---------------------------------------------------------------------------------
+    def connect(self) -> None:
+        if self._ser is not None:
+            return
+        self._open_port()
+        try:
+            code, data = self._transact(PROBE, self.timeout_s)
+        except PrinterIOError as exc:
+            self.close()
+            raise PrinterIOError(f"{self.port}: no A3200 answering: {exc}") from None
+        if code != "%":
+            self.close()
+            raise PrinterIOError(
+                f"{self.port}: answers {code + data!r} to {PROBE}, not an A3200 ASCII interface"
+            )
+        self.version = data
+        self._check_faults()
+
+    def _open_port(self) -> None:
+        try:
+            self._ser = serial.serial_for_url(
+                self.port,
+                baudrate=self.profile.connection.baudrate,
+                timeout=self.timeout_s,
+                write_timeout=self.timeout_s,
+            )
+        except (serial.SerialException, ValueError, OSError) as exc:
+            self._ser = None
+            raise PrinterIOError(f"cannot open A3200 port {self.port}: {exc}") from None
+        no_delay(self._ser)
+
+    def _check_faults(self) -> None:
+        """A controller that is already faulted is reported (state fault) and refuses to run."""
+        code, data = self._transact("~STATUS (X, AxisFault) (Y, AxisFault) (Z, AxisFault)", self.timeout_s)
+        faults = data.split() if code == "%" else []
+        if code == "%" and len(faults) == 3 and all(f.lstrip("-").isdigit() for f in faults):
+            if any(int(f) for f in faults):
+                self._state = "fault"
+                self._last_error = self._lasterror() or f"axis faults {' '.join(faults)}"
+        elif code != "%":
+            raise PrinterIOError(f"{self.port}: unexpected reply {code + data!r} to ~STATUS")
+
+    def close(self) -> None:
+        with self._io:
+            ser, self._ser = self._ser, None
+            if ser is not None:
+                try:
+                    ser.close()
+                except (serial.SerialException, OSError):
+                    pass
+
+    # ---- wire -----------------------------------------------------------------------------------------
+    def _transact(self, text: str, timeout_s: float) -> tuple[str, str]:
+        """Send one command, read one reply line -> (code, data). PrinterIOError on timeout/garble/link."""
+        with self._io:
+            ser = self._ser
+            if ser is None:
+                raise PrinterIOError(f"A3200 at {self.port} is not connected")
+            try:
+                ser.timeout = timeout_s
+                ser.write(text.encode("ascii") + b"\n")
+                ser.flush()
+                self.sent.append(text)
+                if self.log:
+                    self.log(f"> {text}")
+                raw = ser.read_until(b"\n")
+            except (serial.SerialException, OSError) as exc:
+                raise _LinkLost(f"link to A3200 at {self.port} lost: {exc}") from None
+            except UnicodeEncodeError:
+                raise BadInput(f"line {text!r} is not ASCII") from None
+        if self.log and raw:
+            self.log(f"< {raw.decode('ascii', 'replace').rstrip()}")
+        if not raw.endswith(b"\n"):
+            if raw:
+                raise _Garbled(f"incomplete reply {raw!r} to {text!r}")
+            raise _NoReply(f"no reply to {text!r} within {timeout_s:g} s")
+        try:
+            line = raw.decode("ascii").rstrip("\r\n")
+        except UnicodeDecodeError:
+            raise _Garbled(f"garbled reply {raw!r} to {text!r}") from None
+        if not line or line[0] not in CODES:
+            raise _Garbled(f"garbled reply {raw!r} to {text!r}")
+        return line[0], line[1:]
+
+    def _lasterror(self) -> str | None:
+        try:
+            code, data = self._transact("~LASTERROR", self.timeout_s)
+        except PrinterIOError:
+            return None
+        return data.strip() if code == "%" else None
+
+    def _probe(self) -> bool:
+        """After a timeout or garble: does the controller still answer? Drains stale replies."""
+        try:
+            with self._io:
+                assert self._ser is not None
+                self._ser.reset_input_buffer()
+                self._transact(PROBE, self.timeout_s)
+                return True
+        except (PrinterIOError, AssertionError, serial.SerialException, OSError):
+            return False
+
+    # ---- safe stop --------------------------------------------------------------------------------
+    def _safe_stop(self) -> list[str]:
+        """Valves off for every tool, ABORT, lift straight up to the safe Z; returns what failed."""
+        problems: list[str] = []
+
+        def step(cmd: str, timeout_s: float) -> str | None:
+            try:
+                with self._io:
+                    if self._ser is not None:
+                        self._ser.reset_input_buffer()
+                code, data = self._transact(cmd, timeout_s)
+            except (PrinterIOError, serial.SerialException, OSError) as exc:
+                problems.append(f"{cmd}: {exc}")
+                return None
+            if code != "%":
+                problems.append(f"{cmd}: controller answered {code}{data}")
+                return None
+            return data
+
+        for bit, tool in sorted(self._valve_bits.items()):
+            if step(f"$DO[{bit}].X = 0", self.timeout_s) is not None:
+                self._open.discard(tool)
+        step("ABORT X Y Z", self.timeout_s)
+        z_txt = step("~STATUS (Z, ProgramPositionCommand)", self.timeout_s)
+        try:
+            z = float(z_txt) if z_txt is not None else self._pos[2]
+        except ValueError:
+            z = self._pos[2]
+        if z is None or z < self.safe_z_mm - 1e-6:
+            lift_s = self.timeout_s + 2.0 * self.profile.motion.z.max_mm / self.profile.process.z_speed_mm_s
+            for cmd in ("G71", "G76", "G90"):
+                step(cmd, self.timeout_s)
+            self._feed_per_s, self._absolute = True, True
+            if (
+                step(f"G1 Z{_num(self.safe_z_mm)} F{_num(self.profile.process.z_speed_mm_s)}", lift_s)
+                is not None
+            ):
+                self._pos[2] = self.safe_z_mm
+        return problems
+
+    def _stop_summary(self, problems: list[str]) -> str:
+        if not problems:
+            return f"stopped safely: valves closed, nozzle lifted to Z{_num(self.safe_z_mm)}"
+        return "safe stop INCOMPLETE, check the machine: " + "; ".join(problems)
+
+    def _fail_io(self, where: str, exc: PrinterIOError) -> PrinterIOError:
+        """A link problem during a job: probe, reconnect if the link is gone, stop safely, report."""
+        if isinstance(exc, _LinkLost):
+            self.close()
+            try:
+                self._open_port()
+                alive = True
+            except PrinterIOError:
+                alive = False
+        else:
+            alive = self._probe()
+        if alive:
+            summary = self._stop_summary(self._safe_stop())
+        else:
+            summary = "controller does not answer the probe: valve state unknown, check the machine"
+        self._state = "aborted"
+        self._last_error = f"{where}: {exc}"
+        return PrinterIOError(f"{where}: {exc}; {summary}")
+
+    # ---- job ----------------------------------------------------------------------------------------
+    def run(self, lines: list[str], on_progress: ProgressCallback | None = None, start_at: int = 0) -> None:
+        lines = [ln.rstrip("\r\n") for ln in lines]
+        first = self._body_start(lines)
+        if not 0 <= start_at <= len(lines):
+            raise BadInput(f"start_at {start_at} is outside the program (0..{len(lines)})")
+        self.connect()
+        if self._state == "fault":
+            raise MachineFault(
+                f"A3200 at {self.port} has an unacknowledged fault: {self._last_error}; "
+                "acknowledge it (voxfab asks) before printing"
+            )
+        self._abort.clear()
+        self._running.set()
+        self._state = "running"
+        try:
+            self._set_pressures()
+            confirmed = 0
+            comment: str | None = None
+            for i in range(max(start_at, first), len(lines)):
+                text = lines[i].strip()
+                if not text or text.startswith("//"):
+                    m = _TOOL.match(text)
+                    if m:
+                        self._tool = int(m.group(2))
+                    elif text.startswith("// @"):
+                        comment = text[2:].strip()
+                    continue
+                self._wait_if_paused()
+                if self._abort.is_set():
+                    raise self._aborted()
+                pause = self._pause_re.match(text) if self._pause_re else None
+                if pause is not None and self.on_operator_pause is not None:
+                    self._state = "paused"
+                    self.on_operator_pause(pause.group(1))
+                    self._state = "running"
+                else:
+                    self._line(i, text, _LONG_WAIT_S if pause is not None else self._expected_s(text))
+                confirmed += 1
+                if on_progress is not None:
+                    on_progress(Progress(i, len(lines), confirmed, comment))
+            problems = self._finish()
+            if problems:
+                raise PrinterIOError(f"{self.port}: program ended but " + self._stop_summary(problems))
+            self._state = "done"
+        except KeyboardInterrupt:
+            self._state = "aborted"
+            summary = self._stop_summary(self._safe_stop())
+            raise VoxfabError(f"interrupted by the operator; {summary}", exit_code=EXIT_INTERRUPTED) from None
+        finally:
+            self._running.clear()
+
+    def _body_start(self, lines: list[str]) -> int:
+        """Verify the header (profile, hashes) and return the index of the first body line."""
+        if lines and lines[0].startswith("// voxfab program"):
+            from fab.emit.header import HEADER_LINES, verify_program
+
+            verify_program(lines, self.profile)
+            return HEADER_LINES
+        if self.require_header:
+            raise BadInput("program: no voxfab header (first line must be '// voxfab program 1')")
+        return 0
+
+    def _set_pressures(self) -> None:
+        """Each dispenser: units psi, steady mode, its ink's pressure (before any motion)."""
+        table = self.profile.dispensers or {}
+        for name, psi in self._pressures().items():
+            d = table[name]
+            with UltimusDispenser(
+                self.dispenser_ports[name], baudrate=d.baudrate, timeout_s=d.timeout_s, name=name
+            ) as u:
+                u.set_units_psi()
+                u.set_steady_mode()
+                u.set_pressure_psi(psi)
+            self.pressures_set[name] = psi
+
+    def _line(self, i: int, text: str, timeout_s: float) -> None:
+        """Send program line i and handle its reply code; raises after a safe stop."""
+        where = f"program line {i + 1} ({text!r})"
+        with self._io:  # an abort() from another thread cannot slip between this check and the send
+            if self._abort.is_set():
+                raise self._aborted()
+            try:
+                code, data = self._transact(text, timeout_s)
+            except PrinterIOError as exc:
+                raise self._fail_io(where, exc) from None
+        if code == "%":
+            self._track(text)
+            return
+        if code == "#":
+            err = self._lasterror() or "(~LASTERROR gave no text)"
+            summary = self._stop_summary(self._safe_stop())
+            self._state, self._last_error = "fault", err
+            raise MachineFault(
+                f"A3200 fault at {where}: {err}; {summary}; the controller stays faulted until the "
+                "operator acknowledges it"
+            )
+        if code == "!":
+            summary = self._stop_summary(self._safe_stop())
+            self._state = "aborted"
+            self._last_error = f"invalid command at {where}"
+            raise MachineFault(f"A3200 rejected {where} as an invalid command ('!'); {summary}")
+        # '$': the controller gave up on the command (CommandTimeout): its state is uncertain
+        raise self._fail_io(where, PrinterIOError("the controller timed out executing it ('$')"))
+
+    def _finish(self) -> list[str]:
+        """End of program: make sure every valve is closed and the nozzle is up."""
+        problems: list[str] = []
+        for bit, tool in sorted(self._valve_bits.items()):
+            if tool in self._open:
+                code, data = self._transact(f"$DO[{bit}].X = 0", self.timeout_s)
+                if code == "%":
+                    self._open.discard(tool)
+                else:
+                    problems.append(f"$DO[{bit}].X = 0: {code}{data}")
+        z = self._pos[2]
+        if self._enabled and z is not None and z < self.safe_z_mm - 1e-6:
+            problems += self._safe_stop()
+        return problems
+
+    def _aborted(self) -> VoxfabError:
+        with self._io:
+            summary = self._stop_summary(self._safe_stop())
+        self._state = "aborted"
+        return VoxfabError(f"print aborted by the operator; {summary}", exit_code=EXIT_INTERRUPTED)
+
+    def _wait_if_paused(self) -> None:
+        """Hold between lines while paused, but only where no valve is open (between filaments)."""
+        if self._resume.is_set() or self._open:
+            return
+        self._state = "paused"
+        while not self._resume.wait(0.05):
+            if self._abort.is_set():
+                break
+        if not self._abort.is_set():
+            self._state = "running"
+
+    # ---- host-side tracking ---------------------------------------------------------------------
+    def _track(self, text: str) -> None:
+        norm = " ".join(text.split())
+        up = norm.upper()
+        m = _DO.match(norm)
+        if m:
+            tool = self._valve_bits.get(int(m.group(1)))
+            if tool is not None:
+                (self._open.add if m.group(2) == "1" else self._open.discard)(tool)
+                if m.group(2) == "1":
+                    self._tool = tool
+            return
+        head = up.split()[0]
+        if head in ("G90", "G91"):
+            self._absolute = head == "G90"
+        elif head in ("G75", "G76"):
+            self._feed_per_s = head == "G76"
+        elif head == "ENABLE":
+            self._enabled = True
+        elif head == "DISABLE":
+            self._enabled = False
+        elif head == "HOME":
+            axes = up.split()[1:]
+            home = (self.profile.motion.x.min_mm, self.profile.motion.y.min_mm, self.profile.motion.z.max_mm)
+            for k, a in enumerate("XYZ"):
+                if a in axes:
+                    self._pos[k] = home[k]
+        elif head in ("G0", "G1", "G00", "G01", "LINEAR"):
+            for letter, value in _WORD.findall(norm):
+                k = "XYZ".find(letter.upper())
+                if k >= 0:
+                    v = float(value)
+                    cur = self._pos[k]
+                    self._pos[k] = v if self._absolute or cur is None else cur + v
+
+    def _expected_s(self, text: str) -> float:
+        """Reply timeout for a line: the link timeout plus how long the machine may take to run it."""
+        up = " ".join(text.split()).upper()
+        head = up.split()[0]
+        if head == "DWELL":
+            try:
+                return self.timeout_s + float(up.split()[1])
+            except (IndexError, ValueError):
+                return self.timeout_s
+        if head == "HOME":
+            return _LONG_WAIT_S
+        if head in ("G0", "G1", "G00", "G01", "LINEAR"):
+            words = {a.upper(): float(v) for a, v in _WORD.findall(up)}
+            d2 = 0.0
+            for k, a in enumerate("XYZ"):
+                if a in words:
+                    cur = self._pos[k]
+                    if cur is None:
+                        ax = (self.profile.motion.x, self.profile.motion.y, self.profile.motion.z)[k]
+                        d2 += (ax.max_mm - ax.min_mm) ** 2
+                    else:
+                        target = words[a] if self._absolute else cur + words[a]
+                        d2 += (target - cur) ** 2
+            feed = words.get("F")
+            feed_mm_s = (feed if self._feed_per_s else feed / 60.0) if feed else 1.0
+            # 2x the cruise time for acceleration and the ASCII round trip
+            return self.timeout_s + 2.0 * math.sqrt(d2) / max(feed_mm_s, 1e-3)
+        return self.timeout_s
+
+    # ---- interface ---------------------------------------------------------------------------------
+    def pause(self) -> None:
+        """Hold at the next line boundary where no valve is open (between filaments)."""
+        self._resume.clear()
+
+    def resume(self) -> None:
+        self._resume.set()
+        if self._state == "paused":
+            self._state = "running"
+
+    def abort(self) -> None:
+        """Stop now: valves off, ABORT, lift. A running job raises at its next line boundary."""
+        self._abort.set()
+        self._resume.set()
+        if self._ser is None:
+            return
+        with self._io:
+            problems = self._safe_stop()
+        self._state = "aborted"
+        if problems:
+            self._last_error = self._stop_summary(problems)
+
+    def acknowledge_faults(self) -> None:
+        """ACKNOWLEDGEALL: the CLI calls this only after the operator has confirmed."""
+        self.connect()
+        code, data = self._transact("ACKNOWLEDGEALL", self.timeout_s)
+        if code != "%":
+            raise MachineFault(
+                f"A3200 refused ACKNOWLEDGEALL: {code}{data} {self._lasterror() or ''}".rstrip()
+            )
+        self._state = "idle"
+        self._last_error = None
+
+    def status(self) -> Status:
+        pos = tuple(self._pos) if all(p is not None for p in self._pos) else None
+        return Status(
+            connected=self._ser is not None,
+            state=self._state,
+            position_mm=pos,  # type: ignore[arg-type]
+            tool=self._tool,
+            valves_open=tuple(sorted(self._open)),
+            last_error=self._last_error,
+            extra={"port": self.port, "version": self.version, "pressures_psi": dict(self.pressures_set)},
+        )
+
+
+class _LinkLost(PrinterIOError):
+    """The serial/TCP link failed (closed, EOF, OS error)."""
+
+
+class _NoReply(PrinterIOError):
+    """Nothing came back within the timeout."""
+
+
+class _Garbled(PrinterIOError):
+    """Something came back that is not a reply line."""
+
+
+def _num(v: float) -> str:
+    s = f"{v:.4f}".rstrip("0").rstrip(".")
+    return "0" if s in ("-0", "") else s
+
+
+def _pause_regex(template: str | None) -> re.Pattern[str] | None:
+    if not template or "{message}" not in template:
+        return None
+    before, after = template.split("{message}", 1)
+    return re.compile(re.escape(before.strip()) + r"\s*(.*?)" + re.escape(after.strip()) + r"\Z")
