@@ -191,6 +191,8 @@ def walk(
                     f"{where}: offset {op.offset_mm} differs from the profile's T{op.to_tool} offset {want}"
                 )
             body.append(f"{c} tool T{op.from_tool} -> T{op.to_tool}")
+            # the machine does not move: the new nozzle's tip is where the offsets put it
+            pos = tuple(pos[k] + offsets[active][k] - want[k] for k in range(3))
             active = op.to_tool
             last_axes[:] = [None, None, None]
         elif isinstance(op, OperatorPause):

@@ -8,7 +8,8 @@ with the emitters, so emit -> read round trips test both.
 
 What the text cannot carry is inferred and documented: a Travel is a "lift" (pure +Z), "lower"
 (pure -Z) or "travel"; a Dwell right after a valve opens/closes is "start_flow"/"stop_flow", else
-"other"; a magnetic Print's direction is the sign of its X motion (0 if it has none); the toolpath
+"other"; after a tool change the new nozzle's tip is where the offsets put it (the machine does
+not move); a magnetic Print's direction is the sign of its X motion (0 if it has none); the toolpath
 starts at the first move's target (the program does not say where the nozzle was before it).
 """
 
@@ -128,6 +129,9 @@ class _Reader:
             self.ops.append(ToolChange(a, b, self.p.tools[b].offset_mm, self.prov))
             self.active = b
             self.need_all_axes = True
+            if self.pos is not None:  # the machine does not move: the new tip is offset from the old
+                off = self.offsets[b]
+                self.plate_pos = (self.pos[0] - off[0], self.pos[1] - off[1], self.pos[2] - off[2])
             return
         mt = _INK.fullmatch(text)
         if mt:
