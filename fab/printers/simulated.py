@@ -82,6 +82,7 @@ class _Controller:
         self.connected = True
         self.faulted: str | None = None
         self.replays = 0
+        self.fault_done = False
 
     def host_lost(self) -> None:
         """Watchdog: the host link dropped, so close the valves and lift."""
@@ -94,8 +95,6 @@ class _Controller:
             raise _Disconnected()
         if self.silent:
             raise _Silent()
-        if self.faulted is not None and n > self.last_n:
-            return self._send([f"fault {self.faulted}"])  # refuses new lines until acknowledged
         if corrupt or _cs(f"N{n} {text}") != cs:
             return self._send([f"rs {n}"])  # checksum mismatch: ask for the line again
         if n == self.last_n:  # a duplicate: the host missed our reply; do not execute again
@@ -107,9 +106,11 @@ class _Controller:
             self.silent = True
             raise _Silent()
         self.last_n = n
-        if self.faulted is None and self.faults.fault_at == index:
+        if self.faulted is None and self.faults.fault_at == index and not self.fault_done:
             self.faulted = self.faults.fault_text
-            self.cached = [f"fault {self.faulted}"]
+            self.fault_done = True  # the planned fault happens once
+        if self.faulted is not None:
+            self.cached = [f"fault {self.faulted}"]  # refuses every line until acknowledged
         else:
             try:
                 reply = self.machine.execute(text, index)
