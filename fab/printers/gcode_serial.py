@@ -346,9 +346,7 @@ class GcodeSerialPrinter(Printer):
                         probe = False
                     wire = self._wire[self._send_n]
                     if self._in_flight and self._in_flight + len(wire) > self.rx_buffer_bytes:
-                        if not probe:
-                            break
-                        # a probe follows a silence: the firmware has consumed what it got
+                        break
                     self._ledger.append(_InFlight(self._send_n, len(wire), probe))
                     self._in_flight += len(wire)
                     self.max_in_flight = max(self.max_in_flight, self._in_flight)
@@ -428,8 +426,9 @@ class GcodeSerialPrinter(Printer):
                 self._settle(self._ledger.popleft())
                 self._drop_stale()  # the firmware answered a line sent after the stale ones
             return
-        self._swallow_ok = False
         m = _RESEND.match(text)
+        if not m:
+            self._swallow_ok = False
         if m:
             self._probes_unanswered = 0
             self._on_resend(int(m.group(1)))
@@ -442,6 +441,9 @@ class GcodeSerialPrinter(Printer):
             for key, kind in _PROTOCOL_ERRORS.items():
                 if low.startswith(key):
                     self._last_comm_error = kind
+                    # where Resend: is followed by ok, that ok answers this error even if the
+                    # Resend line itself arrives garbled
+                    self._swallow_ok = bool(self._ok_after_resend)
                     return
             raise _Fault(body)
         if lower.startswith("echo:unknown command"):
