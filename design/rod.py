@@ -59,7 +59,9 @@ BOUNDARIES = ("cantilever", "inchworm_half")
 
 _TRUST_RAD = 0.6  # largest |delta theta| of one Newton step (rad): a trust limit on the quadratic model
 _ARMIJO = 1e-4
-_MAX_BACKTRACK = 12
+_MAX_BACKTRACK = 6  # step halvings (x 1/4 each) before the damping mu is raised instead
+_TOL_RAMP = 1e-4  # scaled-gradient tolerance on the intermediate load steps
+_KICK_RAD = 0.1  # size of the step off a saddle along its negative-curvature mode (rad)
 
 
 def _positive(name: str, value: float) -> None:
@@ -197,184 +199,243 @@ def _as_batch(magnetization: np.ndarray) -> np.ndarray:
     return m
 
 
-class _Batch:
-    """Discrete energy, gradient and Hessian for a batch: unknowns theta_1..theta_{N-1} (theta_0 = 0)."""
-
-    def __init__(self, weights: np.ndarray, q: float, phi: float, nodes: int) -> None:
-        self.w = weights  # (P, n) exact load weights of the free nodes
-        self.q = q
-        self.phi = phi
-        self.h = 1.0 / (nodes - 1)
-        self.n = nodes - 1
-        # lumped length of each free node (interior h, tip h/2): g_i / l_i is the discrete ODE residual
-        self.lump = np.full(self.n, self.h)
-        self.lump[-1] = 0.5 * self.h
-
-    def elastic_grad(self, th: np.ndarray) -> np.ndarray:
-        d = np.diff(th, axis=1, prepend=0.0)  # theta_i - theta_{i-1}, theta_0 = 0
-        g = d.copy()
-        g[:, :-1] -= d[:, 1:]
-        return g / self.h
-
-    def energy(self, th: np.ndarray, t: float, cos_: np.ndarray) -> np.ndarray:
-        d = np.diff(th, axis=1, prepend=0.0)
-        return np.einsum("ij,ij->i", d, d) / (2.0 * self.h) - (t * self.q) * np.einsum(
-            "ij,ij->i", self.w, cos_
-        )
-
-    def grad(self, th: np.ndarray, t: float, sin_: np.ndarray) -> np.ndarray:
-        return self.elastic_grad(th) + (t * self.q) * self.w * sin_
-
-    def hess_diag(self, t: float, cos_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Main diagonal of the elastic part plus the magnetic diagonal q t W cos(theta - phi)."""
-        mag = (t * self.q) * self.w * cos_
-        ediag = np.full(self.n, 2.0 / self.h)
-        ediag[-1] = 1.0 / self.h
-        return ediag[None, :] + mag, mag
-
-    def scaled_residual(self, g: np.ndarray) -> np.ndarray:
-        return np.max(np.abs(g) / self.lump, axis=1) / (1.0 + abs(self.q))
+def _stack_off(eblk: np.ndarray, n: int) -> np.ndarray:
+    """Off-diagonal of P stacked n x n blocks with per-block constant coupling eblk (P,)."""
+    e = np.repeat(eblk, n)
+    e[n - 1 :: n] = 0.0  # no coupling between stacked designs
+    return e[:-1]
 
 
-def _offdiag(p: int, n: int, h: float) -> np.ndarray:
-    e = np.full((p, n), -1.0 / h)
-    e[:, -1] = 0.0  # no coupling between stacked designs
-    return e.ravel()[:-1]
-
-
-def _pd_pivots_ok(diag: np.ndarray, h: float) -> np.ndarray:
-    """Per design: is the tridiagonal (diag, -1/h) positive definite? (Sylvester: all L D L^T pivots > 0)."""
-    e2 = 1.0 / (h * h)
+def _pd_pivots(diag: np.ndarray, eblk: np.ndarray) -> np.ndarray:
+    """Per block: is the tridiagonal (diag, eblk) positive definite? (Sylvester: all L D L^T pivots > 0)."""
+    e2 = eblk * eblk
     piv = diag[:, 0].copy()
     ok = piv > 0
     for i in range(1, diag.shape[1]):
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             piv = diag[:, i] - e2 / piv
         ok &= piv > 0
     return ok
 
 
-def _solve_pd(diag: np.ndarray, rhs: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Solve the stacked tridiagonal systems (diag, -1/h) x = rhs; returns (x, positive_definite).
-
-    One LAPACK dptsv call for the whole batch when every block is positive definite (the common
-    case); otherwise the indefinite blocks are found and reported, and only the others are solved."""
+def _pd_blocks(diag: np.ndarray, eblk: np.ndarray, info: int | None = None) -> np.ndarray:
+    """Positive definiteness of each stacked block. LAPACK dpttrf factors block after block and stops
+    at the first failing one, so the blocks before it are positive definite; the rest go to the
+    vectorised pivot recursion. ``info``: a dptsv/dpttrf result already known for these blocks."""
     p, n = diag.shape
-    d_, e_, x, info = lapack.dptsv(diag.ravel(), _offdiag(p, n, h), rhs.reshape(-1, 1))
+    if info is None:
+        _d, _e, info = lapack.dpttrf(diag.ravel(), _stack_off(eblk, n))
+    ok = np.ones(p, dtype=bool)
+    if info > 0:
+        bad = (info - 1) // n
+        ok[bad] = False
+        ok[bad + 1 :] = _pd_pivots(diag[bad + 1 :], eblk[bad + 1 :])
+    return ok
+
+
+def _solve_pd(diag: np.ndarray, eblk: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve the stacked tridiagonal systems (diag, eblk) x = rhs; returns (x, positive_definite).
+
+    One LAPACK dptsv call (L D L^T) for the whole batch when every block is positive definite (the
+    common case); otherwise the indefinite blocks are found and only the others are solved."""
+    p, n = diag.shape
+    _d, _e, x, info = lapack.dptsv(diag.ravel(), _stack_off(eblk, n), rhs.reshape(-1, 1))
     if info == 0:
         return x.reshape(p, n), np.ones(p, dtype=bool)
-    if info < 0:  # pragma: no cover - argument error, cannot happen with our shapes
-        raise RuntimeError(f"LAPACK dptsv argument error {info}")
-    ok = _pd_pivots_ok(diag, h)
+    ok = _pd_blocks(diag, eblk, info)
     out = np.zeros((p, n))
     if ok.any():
         k = int(ok.sum())
-        d_, e_, xs, info = lapack.dptsv(diag[ok].ravel(), _offdiag(k, n, h), rhs[ok].reshape(-1, 1))
-        if info != 0:  # pragma: no cover - pivots said PD; guard against round-off disagreement
-            bad = np.flatnonzero(ok)
-            ok[bad] = False
-            return out, ok
-        out[ok] = xs.reshape(k, n)
+        _d, _e, xs, info = lapack.dptsv(diag[ok].ravel(), _stack_off(eblk[ok], n), rhs[ok].reshape(-1, 1))
+        if info == 0:
+            out[ok] = xs.reshape(k, n)
+        else:  # pragma: no cover - round-off disagreement between the two tests: report as indefinite
+            ok[:] = False
     return out, ok
 
 
+class _Mesh:
+    """The fixed parts of the discrete problem on n = N - 1 free nodes (theta_0 = 0 is clamped)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.h = 1.0 / n
+        self.kdiag = np.full(n, 2.0 / self.h)  # elastic stiffness K = (1/h) tridiag(-1, 2, -1), tip 1
+        self.kdiag[-1] = 1.0 / self.h
+        self.lump = np.full(n, self.h)  # lumped length: g_i / lump_i is the discrete ODE residual
+        self.lump[-1] = 0.5 * self.h
+
+    def kmul(self, th: np.ndarray) -> np.ndarray:
+        """K @ theta for each row (the elastic gradient)."""
+        d = np.diff(th, axis=1, prepend=0.0)  # theta_i - theta_{i-1}
+        g = d
+        g[:, :-1] -= d[:, 1:]
+        return g * (1.0 / self.h)
+
+    def energy(self, th: np.ndarray, w: np.ndarray, qt: float, cos_: np.ndarray) -> np.ndarray:
+        d = np.diff(th, axis=1, prepend=0.0)
+        return np.einsum("ij,ij->i", d, d) * (0.5 / self.h) - qt * np.einsum("ij,ij->i", w, cos_)
+
+
+def _negative_curvature(mesh: _Mesh, diag0: np.ndarray) -> np.ndarray:
+    """Lowest mode of the pencil (H, K) by inverse iteration with H + mu K made positive definite;
+    normalised to max |v| = 1 and oriented so the tip turns counter-clockwise (theta > 0)."""
+    p, n = diag0.shape
+    mu = np.full(p, 0.5)
+    ok = np.zeros(p, dtype=bool)
+    for _ in range(40):
+        need = ~ok
+        if not need.any():
+            break
+        mu[need] *= 2.0
+        ok[need] = _pd_blocks(diag0[need] + mu[need, None] * mesh.kdiag, -(1.0 + mu[need]) / mesh.h)
+    diag = diag0 + mu[:, None] * mesh.kdiag
+    eblk = -(1.0 + mu) / mesh.h
+    v = np.tile(np.linspace(1.0 / n, 1.0, n), (p, 1))
+    for _ in range(6):
+        v, _ok = _solve_pd(diag, eblk, mesh.kmul(v.copy()))
+        v /= np.maximum(np.max(np.abs(v), axis=1, keepdims=True), 1e-300)
+    return v * np.where(v[:, -1] < 0, -1.0, 1.0)[:, None]
+
+
 def _newton(
-    b: _Batch,
+    mesh: _Mesh,
+    w: np.ndarray,
+    qt: float,
+    qscale: float,
+    phi: float,
     th: np.ndarray,
-    t: float,
     tol: float,
     max_iter: int,
     iters: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Damped Newton at load fraction t for all designs; returns (theta, converged, residual).
+    sc: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """Levenberg-Marquardt-damped Newton on the energy at load qt for every design at once.
 
-    Works on the shrinking set of unconverged designs only."""
+    The damping is in the elastic metric, H + mu K (still tridiagonal): mu = 0 is pure Newton, large mu
+    a K-preconditioned gradient step; mu grows when H + mu K is indefinite or the Armijo backtracking
+    fails, and shrinks after full steps. Converged designs leave the working arrays (compaction).
+    ``sc``: (sin, cos) of theta - phi if known. Returns (theta, converged, residual, sc)."""
     p = th.shape[0]
-    th = th.copy()
+    h = mesh.h
+    th_out = th.copy()
     conv = np.zeros(p, dtype=bool)
     res = np.full(p, np.inf)
-    act = np.arange(p)
-    bw = _Batch(b.w, b.q, b.phi, b.n + 1)
-    ang = th - b.phi
-    sin_, cos_ = np.sin(ang), np.cos(ang)
-    for _ in range(max_iter + 1):
-        if act.size == 0:
-            break
-        bw.w = b.w[act]
-        tha = th[act]
-        sa, ca = sin_[act], cos_[act]
-        g = bw.grad(tha, t, sa)
-        r = bw.scaled_residual(g)
-        diag, mag = bw.hess_diag(t, ca)
-        res[act] = r
+    idx = np.arange(p)
+    TH = th.copy()
+    W = w
+    S, C = (np.sin(TH - phi), np.cos(TH - phi)) if sc is None else (sc[0].copy(), sc[1].copy())
+    s_out, c_out = S.copy(), C.copy()
+    MU = np.zeros(p)
+    E = mesh.energy(TH, W, qt, C)
+    inv_lump = (1.0 / mesh.lump) / (1.0 + abs(qscale))
+    for it in range(max_iter + 1):
+        G = mesh.kmul(TH)
+        G += qt * (W * S)
+        r = np.max(np.abs(G) * inv_lump, axis=1)
+        res[idx] = r
+        MAG = W * C
+        MAG *= qt
         small = r <= tol
         if small.any():
-            pd = _pd_pivots_ok(diag[small], bw.h)
-            idx = np.flatnonzero(small)
-            done = idx[pd]
-            conv[act[done]] = True
-            keep = np.ones(act.size, dtype=bool)
-            keep[done] = False
-            act, tha, sa, ca, g, diag, mag = (a[keep] for a in (act, tha, sa, ca, g, diag, mag))
-            bw.w = b.w[act]
-            if act.size == 0:
-                break
-        if _ == max_iter:
+            sel = np.flatnonzero(small)
+            pd = _pd_blocks(mesh.kdiag + MAG[sel], np.full(sel.size, -1.0 / h))
+            done = sel[pd]
+            conv[idx[done]] = True
+            th_out[idx[done]] = TH[done]
+            s_out[idx[done]], c_out[idx[done]] = S[done], C[done]
+            sad = sel[~pd]
+            if sad.size and it < max_iter:  # stationary but unstable: leave along negative curvature
+                kick = _KICK_RAD * _negative_curvature(mesh, mesh.kdiag + MAG[sad])
+                TH[sad] += kick
+                S[sad], C[sad] = _rotate(S[sad], C[sad], kick)
+                E[sad] = mesh.energy(TH[sad], W[sad], qt, C[sad])
+                G[sad] = 0.0  # no Newton step from the stale gradient this iteration
+            if done.size:
+                keep = np.ones(idx.size, dtype=bool)
+                keep[done] = False
+                TH, S, C, W, MU, E, G, MAG, idx = (a[keep] for a in (TH, S, C, W, MU, E, G, MAG, idx))
+        if it == max_iter or idx.size == 0:
             break
-        iters[act] += 1
-        step, pd = _solve_pd(diag, -g, bw.h)
-        if not pd.all():
-            bad = ~pd
-            shift = np.maximum(0.0, -mag[bad].min(axis=1)) * 1.01 + 1e-12
-            sd, _ok = _solve_pd(diag[bad] + shift[:, None], -g[bad], bw.h)
-            # at (near) a saddle the gradient vanishes: add the negative-curvature direction
-            gn = np.max(np.abs(g[bad]), axis=1)
-            v = _negative_curvature(diag[bad], shift, bw.h)
-            scale = np.where(gn < 1e-8, 0.1, 0.0)
-            step[bad] = sd + scale[:, None] * v
-        # trust limit
-        smax = np.max(np.abs(step), axis=1)
-        fac = np.minimum(1.0, _TRUST_RAD / np.maximum(smax, 1e-300))
-        step *= fac[:, None]
-        e0 = bw.energy(tha, t, ca)
-        slope = np.einsum("ij,ij->i", g, step)
-        alpha = np.ones(act.size)
-        pending = np.arange(act.size)
-        new_th = tha.copy()
-        new_s, new_c = sa.copy(), ca.copy()
-        for _bt in range(_MAX_BACKTRACK):
-            trial = tha[pending] + alpha[pending, None] * step[pending]
-            angt = trial - b.phi
-            st, ct = np.sin(angt), np.cos(angt)
-            bsub = _Batch(bw.w[pending], b.q, b.phi, b.n + 1)
-            et = bsub.energy(trial, t, ct)
-            okk = et <= e0[pending] + _ARMIJO * alpha[pending] * np.minimum(slope[pending], 0.0) + 1e-14 * (
-                1.0 + np.abs(e0[pending])
-            )
-            acc = pending[okk]
-            new_th[acc], new_s[acc], new_c[acc] = trial[okk], st[okk], ct[okk]
-            pending = pending[~okk]
-            if pending.size == 0:
+        iters[idx] += 1
+        # damped Newton direction
+        onepmu = 1.0 + MU
+        DI = onepmu[:, None] * mesh.kdiag
+        DI += MAG
+        step, ok = _solve_pd(DI, -onepmu / h, -G)
+        for _ in range(30):
+            if ok.all():
                 break
-            alpha[pending] *= 0.5
-        if pending.size:  # no decrease found: take the smallest trial step anyway (flagged by residual)
-            trial = tha[pending] + alpha[pending, None] * step[pending]
-            new_th[pending] = trial
-            new_s[pending], new_c[pending] = np.sin(trial - b.phi), np.cos(trial - b.phi)
-        th[act], sin_[act], cos_[act] = new_th, new_s, new_c
-    return th, conv, res
+            bad = np.flatnonzero(~ok)
+            MU[bad] = np.maximum(4.0 * MU[bad], 1.0)
+            d2 = (1.0 + MU[bad])[:, None] * mesh.kdiag + MAG[bad]
+            step[bad], ok[bad] = _solve_pd(d2, -(1.0 + MU[bad]) / h, -G[bad])
+        smax = np.max(np.abs(step), axis=1)
+        if smax.max() > _TRUST_RAD:  # trust limit on the quadratic model
+            fac = np.minimum(1.0, _TRUST_RAD / smax)
+            step *= fac[:, None]
+            smax *= fac
+        slope = np.einsum("ij,ij->i", G, step)
+        # Armijo backtracking, vectorised: the full step for all, then only the rejected ones
+        TT = TH + step
+        ST, CT = _rotate(S, C, step, TT - phi)
+        ET = mesh.energy(TT, W, qt, CT)
+        slack = 1e-13 * (1.0 + np.abs(E))
+        good = (ET <= E + _ARMIJO * slope + slack) | (smax < 1e-9)
+        full = good.copy()
+        pend = np.flatnonzero(~good)
+        a = 1.0
+        for _bt in range(_MAX_BACKTRACK):
+            if pend.size == 0:
+                break
+            a *= 0.25
+            d = a * step[pend]
+            tt = TH[pend] + d
+            st, ct = _rotate(S[pend], C[pend], d, tt - phi)
+            et = mesh.energy(tt, W[pend], qt, ct)
+            ok2 = (et <= E[pend] + _ARMIJO * a * slope[pend] + slack[pend]) | (a * smax[pend] < 1e-9)
+            acc = pend[ok2]
+            TT[acc], ST[acc], CT[acc], ET[acc] = tt[ok2], st[ok2], ct[ok2], et[ok2]
+            good[acc] = True
+            pend = pend[~ok2]
+        if good.all():
+            TH, S, C, E = TT, ST, CT, ET
+        else:
+            TH[good], S[good], C[good], E[good] = TT[good], ST[good], CT[good], ET[good]
+        MU[full] *= 0.25
+        MU[MU < 1e-3] = 0.0
+        MU[~good] = np.maximum(4.0 * MU[~good], 1.0)
+    th_out[idx], s_out[idx], c_out[idx] = TH, S, C
+    return th_out, conv, res, (s_out, c_out)
 
 
-def _negative_curvature(diag: np.ndarray, shift: np.ndarray, h: float) -> np.ndarray:
-    """Approximate lowest eigenvector of H (a few inverse iterations with the PD shifted matrix),
-    normalised to max 1 and oriented so the tip turns counter-clockwise (positive theta)."""
-    p, n = diag.shape
-    v = np.tile(np.linspace(1.0 / n, 1.0, n), (p, 1))
-    for _ in range(4):
-        v, _ok = _solve_pd(diag + shift[:, None], v, h)
-        v /= np.maximum(np.max(np.abs(v), axis=1, keepdims=True), 1e-300)
-    sign = np.where(v[:, -1] < 0, -1.0, 1.0)
-    return v * sign[:, None]
+def _rotate(
+    s: np.ndarray, c: np.ndarray, d: np.ndarray, x: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(sin, cos) of an angle moved by d, from (s, c) = (sin, cos) of the old angle, by the addition
+    theorem with sin d and cos d from their Taylor series cut where the next term is below 1e-17:
+    cheaper than np.sin + np.cos for the small steps of Newton's endgame. ``x`` (the new angle) lets
+    large steps use the library functions instead."""
+    dmax = float(np.max(np.abs(d))) if d.size else 0.0
+    k = 1  # number of series terms beyond the first
+    term = dmax
+    while k < 12:
+        term = term * dmax * dmax / ((2 * k) * (2 * k + 1))
+        if term < 1e-17:
+            break
+        k += 1
+    if k > 3 and x is not None:  # large steps: the library functions are cheaper than a long series
+        return np.sin(x), np.cos(x)
+    z = d * d
+    sd = np.ones_like(d)  # sin d / d, Horner from the highest term
+    cd = np.ones_like(d)  # cos d
+    for j in range(k, 0, -1):
+        sd *= z * (-1.0 / ((2 * j) * (2 * j + 1)))
+        sd += 1.0
+        cd *= z * (-1.0 / ((2 * j - 1) * (2 * j)))
+        cd += 1.0
+    sd *= d
+    return s * cd + c * sd, c * cd - s * sd
 
 
 def default_steps(q_eff: float) -> int:
@@ -410,29 +471,19 @@ def solve(
     nn = problem.nodes
     q = problem.q_full
     phi = problem.field_angle_rad
-    w = (m @ voxel_load_weights(nvox, nn))[:, 1:].copy()
-    b = _Batch(w, q, phi, nn)
+    w = np.ascontiguousarray((m @ voxel_load_weights(nvox, nn))[:, 1:])
+    mesh = _Mesh(nn - 1)
     q_eff = q * (float(np.max(np.abs(m))) if m.size else 0.0)
     nsteps = default_steps(q_eff) if steps is None else int(steps)
     iters = np.zeros(p, dtype=int)
     th = np.zeros((p, nn - 1))
-    prev = th.copy()
-    t_prev = 0.0
-    tol_mid = max(tol, 1e-5)
-    conv = np.ones(p, dtype=bool)
-    res = np.zeros(p)
+    sc = (np.full_like(th, math.sin(-phi)), np.full_like(th, math.cos(-phi)))
     for k in range(1, nsteps + 1):
-        t = k / nsteps
-        if k >= 2:  # secant predictor from the last two converged loads
-            pred = th + (t - t_prev) / (t_prev - (k - 2) / nsteps) * (th - prev)
-        else:
-            pred = th
-        prev, t_prev = th, t
+        # relaxation continuation: each load step starts from the previous equilibrium, as the beam
+        # does when the field is ramped (no extrapolating predictor: it can jump across a barrier)
         last = k == nsteps
-        th, conv_k, res = _newton(b, pred, t, tol if last else tol_mid, max_iter, iters)
-        if not last:
-            conv &= conv_k | (res < 1e-2)
-    conv &= conv_k
+        tol_k = tol if last else max(tol, _TOL_RAMP)
+        th, conv, res, sc = _newton(mesh, w, q * k / nsteps, q, phi, th, tol_k, max_iter, iters, sc)
     theta = np.concatenate([np.zeros((p, 1)), th], axis=1)
     x, y = _centreline(theta, problem.length_m)
     if problem.boundary == "inchworm_half":
@@ -480,10 +531,10 @@ def hessian_tridiagonal(problem: RodProblem, magnetization: np.ndarray, theta_ra
     m = _as_batch(magnetization)
     nn = problem.nodes
     w = (m @ voxel_load_weights(m.shape[1], nn))[:, 1:]
-    b = _Batch(w, problem.q_full, problem.field_angle_rad, nn)
+    mesh = _Mesh(nn - 1)
     th = np.atleast_2d(np.asarray(theta_rad, dtype=float))[:, 1:]
-    diag, _mag = b.hess_diag(1.0, np.cos(th - problem.field_angle_rad))
-    return diag, np.full(nn - 2, -1.0 / b.h)
+    diag = mesh.kdiag + problem.q_full * w * np.cos(th - problem.field_angle_rad)
+    return diag, np.full(nn - 2, -1.0 / mesh.h)
 
 
 __all__ = [
