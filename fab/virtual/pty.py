@@ -85,10 +85,17 @@ class PtyServer:
         return path
 
     def serve_forever(self) -> None:
-        """Serve in the calling thread until close() (from another thread) or KeyboardInterrupt."""
+        """Serve until close() (from another thread) or KeyboardInterrupt, then close.
+
+        Runs the loop in the calling thread, or, if start() already runs it in the background,
+        waits for it."""
         self.open()
         try:
-            self._loop()
+            if self._thread is None:
+                self._loop()
+            else:
+                while not self._stop.wait(0.2):
+                    pass
         finally:
             self.close()
 
