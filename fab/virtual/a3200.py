@@ -246,7 +246,12 @@ class VirtualA3200:
             if item == "axisfault":
                 return str(st.axis_fault[target])
             if item == "digitaloutput":
-                return str(sum(1 << b for b, v in m.pins.items() if v))
+                bits = {b for b, v in m.pins.items() if v}
+                for t in m.open_valves:  # valve outputs are tracked as open valves by the machine
+                    valve = self.profile.tools[t].valve
+                    if valve.kind == "digital_output" and valve.output is not None:
+                        bits.add(valve.output)
+                return str(sum(1 << b for b in bits))
             return None
         if target.isdigit() and 0 <= int(target) <= 32:
             if item == "taskstate":
