@@ -1,9 +1,176 @@
-"""CLI commands (placeholder module: commands register here)."""
+"""`voxfab simulator serve` (a virtual firmware on a pty) and `voxfab ports` (serial ports on this host)."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import signal
+import sys
+import threading
+
 import typer
+
+from fab.errors import BadInput
+from fab.profiles import load_profile
+
+KINDS = ("marlin", "a3200", "ultimus")
+
+simulator_app = typer.Typer(
+    help="Virtual firmwares on a pseudo-terminal, to rehearse a print or test a driver without hardware.\n\n"
+    "Example: voxfab simulator serve --profile marlin-pneumatic --faults resend=0.02,seed=1",
+    no_args_is_help=True,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def parse_faults(cls: type, spec: str | None, option: str = "--faults"):
+    """Build a faults dataclass from ``key=value,...`` (bare ``key`` = true); BadInput names the key."""
+    if not spec:
+        return cls()
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    values: dict[str, object] = {}
+    for item in filter(None, (s.strip() for s in spec.split(","))):
+        key, eq, raw = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if key not in names:
+            raise BadInput(f"{option}: unknown fault {key!r} (known: {', '.join(names)})")
+        kind = str(names[key].type)
+        raw = raw.strip()
+        try:
+            if "bool" in kind:
+                if eq and raw.lower() not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
+                    raise ValueError
+                values[key] = (not eq) or raw.lower() in ("1", "true", "yes", "on")
+            elif "int" in kind:
+                values[key] = int(raw)
+            elif "float" in kind:
+                rate = float(raw)
+                if not 0.0 <= rate <= 1.0:
+                    raise ValueError
+                values[key] = rate
+            else:
+                values[key] = raw
+        except ValueError:
+            raise BadInput(f"{option}: fault {key}: bad value {raw!r} ({kind})") from None
+    return cls(**values)
+
+
+def _serve_marlin(profile, faults_spec, resend_without_ok: bool, time_scale: float):
+    from fab.virtual.marlin import MarlinFaults, VirtualMarlin
+    from fab.virtual.pty import PtyServer
+
+    faults = parse_faults(MarlinFaults, faults_spec)
+    fw = VirtualMarlin(profile, faults=faults, ok_after_resend=not resend_without_ok, time_scale=time_scale)
+    server = PtyServer(fw)
+    return server, server.start()
+
+
+def _serve_other(kind: str, profile, faults_spec, transport: str, tcp_port: int):
+    if kind == "a3200":
+        from fab.virtual import a3200
+
+        faults = parse_faults(a3200.A3200Faults, faults_spec)
+        server, address, _ = a3200.serve(profile, transport=transport, port=tcp_port, faults=faults)
+    else:
+        from fab.virtual import ultimus
+
+        faults = parse_faults(ultimus.UltimusFaults, faults_spec)
+        server, address, _ = ultimus.serve(transport=transport, port=tcp_port, faults=faults)
+    return server, address
+
+
+@simulator_app.command("serve")
+def serve(
+    profile: str = typer.Option(..., "--profile", "-p", help="Printer profile (shipped name or YAML path)."),
+    kind: str = typer.Option(
+        None, "--kind", help="marlin | a3200 | ultimus (default: from the profile's dialect)."
+    ),
+    faults: str = typer.Option(
+        None,
+        "--faults",
+        help="Fault injection, key=value list, e.g. 'resend=0.02,checksum=0.02,drop_ok=0.01,seed=3' "
+        "(marlin: resend checksum lose drop_ok garble reset_at_line silent seed).",
+    ),
+    resend_without_ok: bool = typer.Option(
+        False, "--resend-without-ok", help="Marlin: answer Resend: without ok (as Marlin 2.0.9+ does)."
+    ),
+    time_scale: float = typer.Option(
+        0.0, "--time-scale", help="Marlin: real seconds per machine second (0 = instant, 1 = real time)."
+    ),
+    transport: str = typer.Option("pty", "--transport", help="a3200/ultimus: pty or tcp."),
+    tcp_port: int = typer.Option(0, "--tcp-port", help="a3200/ultimus with --transport tcp (0 = any)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the address as JSON."),
+) -> None:
+    """Serve a virtual firmware and print its device path (first line of stdout) until Ctrl-C.
+
+    Example: voxfab simulator serve --profile simulated --kind marlin --faults resend=0.05,seed=1
+    """
+    prof = load_profile(profile)
+    if kind is None:
+        kind = "marlin" if prof.dialect.name == "gcode" else "a3200"
+    if kind not in KINDS:
+        raise BadInput(f"--kind: {kind!r} is not one of {', '.join(KINDS)}")
+    if transport not in ("pty", "tcp"):
+        raise BadInput(f"--transport: {transport!r} is not pty or tcp")
+    if kind == "marlin" and transport != "pty":
+        raise BadInput("--transport: the virtual Marlin is served on a pty only")
+    if time_scale < 0:
+        raise BadInput(f"--time-scale: must be >= 0, got {time_scale:g}")
+    if kind == "marlin":
+        server, address = _serve_marlin(prof, faults, resend_without_ok, time_scale)
+    else:
+        server, address = _serve_other(kind, prof, faults, transport, tcp_port)
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if json_out:
+        typer.echo(json.dumps({"address": address, "kind": kind, "profile": prof.name}))
+    else:
+        typer.echo(address)
+    sys.stdout.flush()
+    typer.echo(f"virtual {kind} for profile {prof.name!r} on {address}; Ctrl-C to stop", err=True)
+    try:
+        while not stop.wait(0.2):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
+    typer.echo("stopped", err=True)
+
+
+def list_ports() -> list[dict]:
+    """Serial ports pyserial finds on this host (device, description, hardware id)."""
+    from serial.tools import list_ports as lp
+
+    return [
+        {"device": p.device, "description": p.description, "hwid": p.hwid}
+        for p in sorted(lp.comports(), key=lambda p: p.device)
+    ]
+
+
+def ports(json_out: bool = typer.Option(False, "--json", help="Print JSON instead of a table.")) -> None:
+    """List the serial ports on this host (for connection.port in a profile).
+
+    Example: voxfab ports --json
+    """
+    rows = list_ports()
+    if json_out:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    if not rows:
+        typer.echo("no serial ports found (a virtual one: voxfab simulator serve --profile simulated)")
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table("device", "description", "hardware id")
+    for r in rows:
+        table.add_row(r["device"], r["description"], r["hwid"])
+    Console().print(table)
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to the voxfab app."""
+    """Add `simulator serve` and `ports` to the voxfab app."""
+    app.add_typer(simulator_app, name="simulator")
+    app.command("ports")(ports)
