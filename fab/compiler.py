@@ -297,16 +297,16 @@ class _Builder:
             self._prime(prov)
 
     def _prime(self, prov: Provenance) -> None:
-        """A prime line off the part (before the roots, one row per prime) to start the ink flowing."""
+        """A prime line off the part to start the ink flowing (one fresh row per prime).
+
+        Placed in the first free row below the beams (in Y), above them, or before the roots, where
+        neither the active nozzle nor any idle one (offset by the tool offsets) is over a footprint
+        and the machine stays inside its travel.
+        """
         self.primed.add((self.tool, self.loaded[self.tool]))
         if self.p.prime_length_mm <= 0:
             return
-        pitch = self.p.filament_width_mm
-        x1 = self.x_min - self.p.beam_spacing_mm
-        x0 = x1 - self.p.prime_length_mm
-        span = max(self.y_max - self.y_min, pitch)
-        y = self.y_min + (self.primes * 2 * pitch) % span
-        self.primes += 1
+        x0, x1, y = self._prime_row()
         z = self.p.layer_height_mm
         pv = NO_PROV
         self.go(x0, y, z, pv)
@@ -314,6 +314,44 @@ class _Builder:
         self.deposit((x1, y, z), self.loaded[self.tool], 1 if self.loaded[self.tool] else 0, pv)
         self.valve_off(pv)
         self.lift_to(self.top_z + self.p.lift_height_mm, pv)
+
+    def _prime_row(self) -> tuple[float, float, float]:
+        p, pitch, j = self.p, self.p.filament_width_mm, self.primes
+        self.primes += 1
+        gap = p.beam_spacing_mm
+        xr = self.x_min
+        cands = [
+            (xr, xr + p.prime_length_mm, self.y_min - gap - j * 2 * pitch),
+            (xr, xr + p.prime_length_mm, self.y_max + gap + j * 2 * pitch),
+            (
+                xr - gap - p.prime_length_mm,
+                xr - gap,
+                self.y_min + (j * 2 * pitch) % max(self.y_max - self.y_min, pitch),
+            ),
+        ]
+        for c in cands:
+            if self._prime_ok(*c):
+                return c
+        return cands[-1]
+
+    def _prime_ok(self, x0: float, x1: float, y: float) -> bool:
+        off = self.pr.tools[self.tool].offset_mm
+        m = self.pr.motion
+        for x in (x0, x1):
+            if not (m.x.min_mm <= x + off[0] <= m.x.max_mm and m.y.min_mm <= y + off[1] <= m.y.max_mm):
+                return False
+        margin = self.p.beam_spacing_mm / 2.0
+        for other in self.pr.tools:
+            dx, dy = off[0] - other.offset_mm[0], off[1] - other.offset_mm[1]
+            for b in self.beams:
+                bx, by = b.origin_mm
+                if (
+                    x0 + dx < bx + b.length_mm + margin
+                    and x1 + dx > bx - margin
+                    and by - margin < y + dy < by + b.width_mm + margin
+                ):
+                    return False
+        return True
 
     def _park(self, prov: Provenance) -> None:
         """Move the machine to where tool 0's nozzle would be at park_mm (same place for every tool).

@@ -256,10 +256,18 @@ def test_four_dog_legs_on_one_plate():
         for pt in (op.start, op.end):
             assert b.origin_mm[0] - 1e-9 <= pt[0] <= b.origin_mm[0] + b.length_mm + 1e-9
             assert b.origin_mm[1] < pt[1] < b.origin_mm[1] + b.width_mm
-    # prime lines are off every footprint
-    for op in tp.ops:
-        if isinstance(op, Print) and op.prov.beam is None:
-            assert max(op.start[0], op.end[0]) <= x0 - spacing + 1e-9
+    # prime lines are off every footprint, for the active and for the idle nozzle
+    primes = [op for op in tp.ops if isinstance(op, Print) and op.prov.beam is None]
+    assert {op.tool for op in primes} == {0, 1}
+    for op in primes:
+        for tool in SIM.tools:
+            d = [a - b for a, b in zip(SIM.tools[op.tool].offset_mm, tool.offset_mm)]
+            for b in tp.beams:
+                lo, hi = sorted((op.start[0] + d[0], op.end[0] + d[0]))
+                y = op.start[1] + d[1]
+                inside_y = b.origin_mm[1] - spacing / 2 < y < b.origin_mm[1] + b.width_mm + spacing / 2
+                inside_x = lo < b.origin_mm[0] + b.length_mm and hi > b.origin_mm[0]
+                assert not (inside_x and inside_y)
     assert decode(tp, SIM) == [leg.levels for leg in legs]
     # one plate: at most one ink switch per layer for the whole plate
     assert summary(tp, SIM)["tool_changes"] <= 2
