@@ -397,7 +397,7 @@ def _collisions(
     reach = np.minimum(shape.r0 + rise / shape.slope, shape.r_top) + TOL_MM
     qi, fi = tree.query(_path_geoms(m0[moves], m1[moves]), predicate="dwithin", distance=reach)
     mv = moves[qi]
-    keep = (dep_op[fi] < w.op[mv]) & (tops[fi] > zmin[qi] + required[mv] + Z_TOL_MM)
+    keep = (dep_op[fi] < w.op[mv]) & (tops[fi] > zmin[qi] - required[mv] + Z_TOL_MM)
     mv, fi = mv[keep], fi[keep]
     if mv.size == 0:
         return []
