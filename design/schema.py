@@ -34,6 +34,9 @@ def _convert(tp: Any, value: Any, where: str, key: str) -> Any:
         args = get_args(tp)
         if value is None and type(None) in args:
             return None
+        real = [a for a in args if a is not type(None)]
+        if len(real) == 1:  # Optional[X]: X's own error names the exact key inside a nested value
+            return _convert(real[0], value, where, key)
         errors = []
         for arg in args:
             if arg is type(None):
