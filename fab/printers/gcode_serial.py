@@ -586,7 +586,9 @@ class GcodeSerialPrinter(Printer):
         proc = self.profile.process
         feed = proc.z_speed_mm_s * 60.0
         z = self._position[2]
-        safe_z = min(self.profile.motion.z.max_mm, proc.safe_z_mm)
+        # every nozzle safe_z above the plate (tools may sit lower than tool 0), within the travel
+        zoff = max(0.0, max(t.offset_mm[2] for t in self.profile.tools))
+        safe_z = min(self.profile.motion.z.max_mm, proc.safe_z_mm + zoff)
         if z is not None and self._absolute:
             if z < safe_z:
                 cmds.append(f"G0 Z{safe_z:g} F{feed:g}")
