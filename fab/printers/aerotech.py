@@ -149,9 +149,15 @@ class AerotechPrinter(Printer):
         self._open_port()
         try:
             code, data = self._transact(PROBE, self.timeout_s)
+        except _Garbled as exc:
+            self.close()
+            raise PrinterIOError(f"{self.port} answers, but not as an A3200 ASCII interface: {exc}") from None
         except PrinterIOError as exc:
             self.close()
-            raise PrinterIOError(f"{self.port}: no A3200 answering: {exc}") from None
+            raise PrinterIOError(
+                f"{self.port}: no A3200 answering ({exc}): wrong port, controller off, or the ASCII "
+                "command interface not enabled?"
+            ) from None
         if code != "%":
             self.close()
             raise PrinterIOError(
@@ -334,7 +340,7 @@ class AerotechPrinter(Printer):
                     if m:
                         self._tool = int(m.group(2))
                     elif text.startswith("// @"):
-                        comment = text[2:].strip()
+                        comment = text
                     continue
                 self._wait_if_paused()
                 if self._abort.is_set():
@@ -349,6 +355,8 @@ class AerotechPrinter(Printer):
                 confirmed += 1
                 if on_progress is not None:
                     on_progress(Progress(i, len(lines), confirmed, comment))
+            if self._abort.is_set():
+                raise self._aborted()
             problems = self._finish()
             if problems:
                 raise PrinterIOError(f"{self.port}: program ended but " + self._stop_summary(problems))
@@ -357,6 +365,12 @@ class AerotechPrinter(Printer):
             self._state = "aborted"
             summary = self._stop_summary(self._safe_stop())
             raise VoxfabError(f"interrupted by the operator; {summary}", exit_code=EXIT_INTERRUPTED) from None
+        except VoxfabError:
+            raise  # every path that raises one has already stopped safely
+        except Exception:  # a failing progress/pause callback: stop safely, then let it propagate
+            self._state = "aborted"
+            self._safe_stop()
+            raise
         finally:
             self._running.clear()
 
