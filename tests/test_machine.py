@@ -347,3 +347,25 @@ def test_random_lines_either_apply_exactly_or_change_nothing(cmds):
                 assert m.position_mm[k] == pytest.approx(expect)
                 ax = (SIM.motion.x, SIM.motion.y, SIM.motion.z)[k]
                 assert ax.min_mm - 1e-6 <= m.position_mm[k] <= ax.max_mm + 1e-6
+
+
+@pytest.mark.parametrize("shape", ["random", "fine_arc"])
+def test_windowed_planner_clock_equals_one_full_lookahead_pass(shape):
+    """The machine commits moves in windows as lines arrive; the total must equal planning them all at once."""
+    r = np.random.default_rng(0)
+    if shape == "random":
+        pts = [(float(x), float(y), float(z)) for x, y, z in r.uniform((1, 1, 0), (199, 199, 99), (600, 3))]
+    else:  # 0.05 mm chords: the window must grow past a braking distance (1.25 mm at 50 mm/s)
+        t = np.arange(2000) * 1e-3
+        pts = [(100 + 50 * math.cos(a), 100 + 50 * math.sin(a), 5.0) for a in t]
+    lines = [f"G1 X{x:.4f} Y{y:.4f} Z{z:.4f} F3000" for x, y, z in pts]
+    m = Machine(SIM, require_homing=False)
+    clocks = []
+    for ln in lines:
+        m.execute(ln)
+        clocks.append(m.clock_s)  # queried every line, as a virtual firmware does
+    q = [m.home_mm] + [tuple(float(w[1:]) for w in ln.split()[1:4]) for ln in lines]
+    full = plan_segment([_Move(a, b, 50.0) for a, b in zip(q[:-1], q[1:])], SIM.motion)
+    assert m.clock_s == pytest.approx(full, rel=1e-12)
+    # the clock includes the window planned to rest; a next move may only shorten that braking
+    assert all(b >= a - 0.01 for a, b in zip(clocks, clocks[1:]))

@@ -28,11 +28,13 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from fab.profiles import Axis, Motion, Profile
 
 Vec3 = tuple[float, float, float]
 
+LOOKAHEAD = 16  # planner window: at least this many moves are committed at a time
 STEPS_PER_MM = 100.0  # only for the "Count" part of the M114 report (Marlin prints stepper steps)
 _EPS_MM = 1e-6  # tolerance on travel limits and heights (program numbers are rounded to decimals)
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)\Z")
@@ -106,60 +108,98 @@ def plan_segment(moves: list[_Move], motion: Motion, stop_at_junctions: bool = F
 
     Junction speed: Marlin/Klipper junction deviation, v^2 = a * jd * sin(t/2) / (1 - sin(t/2)),
     with jd from the profile (``deviation``) or from the square-corner velocity as Klipper derives it
-    (``square_corner``: jd = scv^2 (sqrt2 - 1) / a); ``stop`` stops at every junction.
+    (``square_corner``: jd = scv^2 (sqrt2 - 1) / a), and the deviation arc may reach no further than
+    the middle of either move (Klipper); ``stop`` stops at every junction; a reversal always stops.
     """
-    segs = []
-    for m in moves:
-        dx = [e - s for s, e in zip(m.start, m.end)]
-        d = math.sqrt(sum(c * c for c in dx))
-        if d < 1e-9:
-            continue
-        u = (dx[0] / d, dx[1] / d, dx[2] / d)
-        vc, a = _axis_limits(u, motion, m.feed_mm_s)
-        segs.append((d, u, vc, a))
-    n = len(segs)
-    if n == 0:
+    return sum(plan_moves(moves, motion, stop_at_junctions)[0])
+
+
+def plan_moves(
+    moves: list[_Move], motion: Motion, stop_at_junctions: bool = False, entry2: float = 0.0
+) -> tuple[list[float], list[float]]:
+    """(time_s, exit v^2) of each move, entering the first at speed^2 ``entry2`` and ending at rest."""
+    segs: list[_Seg] = []
+    index = []
+    for k, m in enumerate(moves):
+        seg = _segment(m, motion)
+        if seg is not None:
+            j2 = _junction2(segs[-1], seg, motion, stop_at_junctions) if segs else entry2
+            segs.append(seg._replace(junction2=j2))
+            index.append(k)
+    times = [0.0] * len(moves)
+    exits = [entry2] * len(moves)
+    t, e = _passes(segs, entry2)
+    for i, k in enumerate(index):
+        times[k], exits[k] = t[i], e[i]
+    if len(index) < len(moves):  # a zero-length move carries the speed through
+        real = set(index)
+        for k in range(1, len(moves)):
+            if k not in real:
+                exits[k] = exits[k - 1]
+    return times, exits
+
+
+class _Seg(NamedTuple):
+    length_mm: float
+    unit: tuple[float, float, float]
+    v_max: float
+    accel: float
+    junction2: float  # max entry v^2 from cornering with the previous move
+
+
+def _segment(m: _Move, motion: Motion) -> _Seg | None:
+    """A move's length, direction and limits; None for a zero-length move."""
+    dx = (m.end[0] - m.start[0], m.end[1] - m.start[1], m.end[2] - m.start[2])
+    d = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
+    if d < 1e-9:
+        return None
+    u = (dx[0] / d, dx[1] / d, dx[2] / d)
+    vc, a = _axis_limits(u, motion, m.feed_mm_s)
+    return _Seg(d, u, vc, a, 0.0)
+
+
+def _junction2(prev: _Seg, seg: _Seg, motion: Motion, stop_at_junctions: bool) -> float:
+    """Max squared speed through the junction of two moves (0 for a stop or a reversal)."""
+    if stop_at_junctions or motion.junction == "stop":
         return 0.0
     if motion.junction == "square_corner":  # Klipper: jd from the square-corner velocity and max accel
         jd = motion.square_corner_velocity_mm_s**2 * (math.sqrt(2.0) - 1.0) / motion.max_accel_mm_s2
     else:
         jd = motion.junction_deviation_mm
-    # junction limit (entry v^2 of move i); 0 at the segment start
-    junction2 = [0.0] * n
-    stop = stop_at_junctions or motion.junction == "stop"
-    for i in range(1, n):
-        if stop:
-            continue
-        dp, up, vcp, ap = segs[i - 1]
-        d, u, vc, a = segs[i]
-        cos_t = -(up[0] * u[0] + up[1] * u[1] + up[2] * u[2])  # -1 straight on, +1 reversal
-        if cos_t > 0.999999:
-            continue  # a reversal stops
-        cos_t = max(cos_t, -0.999999)
-        sin_h = math.sqrt(0.5 * (1.0 - cos_t))
-        tan_h = sin_h / math.sqrt(0.5 * (1.0 + cos_t))
-        r = sin_h / (1.0 - sin_h)
-        acc = min(ap, a)
-        # deviation arc speed; the arc must touch each move no further than its middle (Klipper)
-        junction2[i] = min(r * jd * acc, 0.5 * min(d * a, dp * ap) * tan_h, vcp * vcp, vc * vc)
-    # backward pass: entry v^2 reachable so that every later move can still brake to rest
-    entry2 = [0.0] * n
+    up, u = prev.unit, seg.unit
+    cos_t = -(up[0] * u[0] + up[1] * u[1] + up[2] * u[2])  # -1 straight on, +1 reversal
+    if cos_t > 0.999999:
+        return 0.0
+    cos_t = max(cos_t, -0.999999)
+    sin_h = math.sqrt(0.5 * (1.0 - cos_t))
+    tan_h = sin_h / math.sqrt(0.5 * (1.0 + cos_t))
+    r = sin_h / (1.0 - sin_h)
+    acc = min(prev.accel, seg.accel)
+    arc = 0.5 * min(seg.length_mm * seg.accel, prev.length_mm * prev.accel) * tan_h
+    return min(r * jd * acc, arc, prev.v_max**2, seg.v_max**2)
+
+
+def _passes(segs: list[_Seg], entry2: float) -> tuple[list[float], list[float]]:
+    """Lookahead over planned segments: (time_s, exit v^2) of each, ending at rest."""
+    n = len(segs)
+    ent = [0.0] * n
     nxt = 0.0
-    for i in range(n - 1, -1, -1):
-        d, _, vc, a = segs[i]
-        entry2[i] = min(junction2[i], vc * vc, nxt + 2.0 * a * d)
-        nxt = entry2[i]
-    # forward pass: what acceleration from the previous entry actually reaches
-    total = 0.0
-    v0_2 = 0.0
-    for i in range(n):
-        d, _, vc, a = segs[i]
-        v0_2 = min(v0_2, entry2[i])
-        exit_limit = entry2[i + 1] if i + 1 < n else 0.0
-        v1_2 = min(exit_limit, v0_2 + 2.0 * a * d)
-        total += _trapezoid_time(d, math.sqrt(v0_2), math.sqrt(v1_2), vc, a)
+    for i in range(n - 1, -1, -1):  # backward: every later move can still brake to rest
+        d, _, vc, a, j2 = segs[i]
+        j2 = entry2 if i == 0 else j2
+        ent[i] = min(j2, vc * vc, nxt + 2.0 * a * d)
+        nxt = ent[i]
+    times = [0.0] * n
+    exits = [0.0] * n
+    v0_2 = entry2
+    for i in range(n):  # forward: what acceleration from the previous entry actually reaches
+        d, _, vc, a, _ = segs[i]
+        v0_2 = min(v0_2, ent[i])
+        v1_2 = min(ent[i + 1] if i + 1 < n else 0.0, v0_2 + 2.0 * a * d)
+        times[i] = _trapezoid_time(d, math.sqrt(v0_2), math.sqrt(v1_2), vc, a)
+        exits[i] = v1_2
         v0_2 = v1_2
-    return total
+    return times, exits
 
 
 # ---------------------------------------------------------------------------------------------
@@ -214,8 +254,10 @@ class Machine:
         self.velocity_blending = self.dialect == "gcode"  # AeroBasic VELOCITY ON blends moves
         self.pins: dict[int, int] = {}  # M42 pin / $DO bit states
         self._committed_s = 0.0
-        self._pending: list[_Move] = []
+        self._pending: list[_Seg] = []  # the planner window
+        self._last_seg: _Seg | None = None
         self._pending_s: float | None = 0.0
+        self._entry2 = 0.0  # squared speed entering the first pending move
         self._next_index = 0
         self._line = 0  # index of the line being executed
         self._homing_required = require_homing
@@ -228,7 +270,8 @@ class Machine:
     def clock_s(self) -> float:
         """Simulated seconds since power-on, including the planned moves not yet flushed."""
         if self._pending_s is None:
-            self._pending_s = plan_segment(self._pending, self.motion, not self.velocity_blending)
+            times, _ = _passes(self._pending, self._entry2)
+            self._pending_s = sum(times)
         return self._committed_s + self._pending_s
 
     def is_safe(self) -> bool:
@@ -399,6 +442,45 @@ class Machine:
             self._committed_s = self.clock_s
             self._pending = []
         self._pending_s = 0.0
+        self._entry2 = 0.0
+        self._last_seg = None
+
+    def _plan(self, move: _Move) -> None:
+        """Add a move to the planner window (its limits and junction computed once)."""
+        seg = _segment(move, self.motion)
+        if seg is None:
+            return
+        if self._last_seg is not None:
+            seg = seg._replace(
+                junction2=_junction2(self._last_seg, seg, self.motion, not self.velocity_blending)
+            )
+        self._last_seg = seg
+        self._pending.append(seg)
+        self._pending_s = None
+        if len(self._pending) % LOOKAHEAD == 0:
+            self._commit_head()
+
+    def _commit_head(self) -> None:
+        """Keep the planner window bounded: commit the oldest moves once their plan is final.
+
+        A move's plan can no longer change when the moves behind it are long enough to brake from
+        the window's top speed, so the stop assumed at the window's end cannot bind: committing then
+        gives the same clock as one full lookahead pass (fab/timing.py). A real firmware's fixed
+        16-block buffer would be slower on runs of sub-millimetre moves; these programs have none.
+        """
+        top2 = max(seg.v_max for seg in self._pending) ** 2
+        reach = 0.0
+        tail = len(self._pending)
+        while tail > 0 and reach < top2:
+            tail -= 1
+            reach += 2.0 * self._pending[tail].accel * self._pending[tail].length_mm
+        if tail < LOOKAHEAD:
+            return
+        times, exits = _passes(self._pending, self._entry2)
+        self._committed_s += sum(times[:tail])
+        self._entry2 = exits[tail - 1]
+        self._pending = self._pending[tail:]
+        self._pending_s = None
 
     def _move(self, target: dict[str, float], feed_mm_s: float | None) -> None:
         if feed_mm_s is not None:
@@ -423,8 +505,7 @@ class Machine:
         start = self.position_mm
         if end == start:
             return
-        self._pending.append(_Move(start, end, self.feed_mm_s))
-        self._pending_s = None
+        self._plan(_Move(start, end, self.feed_mm_s))
         self._record_deposit(_Move(start, end, self.feed_mm_s))
         self.position_mm = end
 

@@ -225,7 +225,7 @@ class SimulatedPrinter(Printer):
                 if self.realtime > 0:
                     lag = (self.machine.clock_s - t0_sim) / self.realtime - (time.monotonic() - t0_wall)
                     if lag > 0:
-                        time.sleep(lag)
+                        self._abort.wait(lag)  # an abort from another thread cuts the wait short
                 if on_progress is not None:
                     on_progress(Progress(i, len(lines), i + 1 - start_at, comment))
             self._state = "done"
