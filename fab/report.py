@@ -1,0 +1,218 @@
+"""Report writer: titled sections of text, tables and charts, as one self-contained HTML file (PNGs
+embedded as base64) or as Markdown with the PNGs written beside it. Every file is written atomically.
+
+Sections are small dataclasses so other commands can build their own reports from the same parts;
+chart helpers return PNG bytes (matplotlib, Agg backend).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from design.schema import write_atomic  # noqa: E402
+from fab.errors import BadInput  # noqa: E402
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@dataclass(frozen=True)
+class Text:
+    """A paragraph of plain text (blank lines split paragraphs)."""
+
+    text: str
+
+
+@dataclass(frozen=True)
+class Table:
+    title: str
+    columns: Sequence[str]
+    rows: Sequence[Sequence[object]]
+
+
+@dataclass(frozen=True)
+class Chart:
+    """A PNG chart; ``name`` is the file stem it gets beside a Markdown report."""
+
+    title: str
+    png: bytes
+    name: str
+    caption: str = ""
+
+
+Section = Text | Table | Chart
+
+
+@dataclass
+class Report:
+    title: str
+    sections: list[Section] = field(default_factory=list)
+
+    def add(self, *sections: Section) -> Report:
+        self.sections.extend(sections)
+        return self
+
+
+# --------------------------------------------------------------------------- charts
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def bar_chart(
+    labels: Sequence[str],
+    values: Sequence[float],
+    *,
+    title: str,
+    xlabel: str,
+    ylabel: str,
+    stacked: dict[str, Sequence[float]] | None = None,
+) -> bytes:
+    """Bars of ``values`` per label, or stacked bars (one series per key of ``stacked``)."""
+    fig, ax = plt.subplots(figsize=(7.0, 3.8))
+    x = range(len(labels))
+    if stacked:
+        bottom = [0.0] * len(labels)
+        for name, series in stacked.items():
+            ax.bar(x, series, bottom=bottom, label=name)
+            bottom = [b + s for b, s in zip(bottom, series)]
+        ax.legend(fontsize=8, ncol=2)
+    else:
+        ax.bar(x, values, color="#2b6cb0")
+    ax.set_xticks(list(x), labels)
+    ax.set_title(title)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(axis="y", alpha=0.3)
+    return _png(fig)
+
+
+def line_chart(
+    x: Sequence[float],
+    series: dict[str, Sequence[float]],
+    *,
+    title: str,
+    xlabel: str,
+    ylabel: str,
+    logy: bool = False,
+    annotate: bool = True,
+) -> bytes:
+    """One marked line per series against ``x``; values are written beside the points."""
+    fig, ax = plt.subplots(figsize=(7.0, 4.0))
+    for name, ys in series.items():
+        ax.plot(x, ys, marker="o", label=name)
+        if annotate:
+            for xi, yi in zip(x, ys):
+                ax.annotate(f"{yi:.0f}", (xi, yi), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    if logy:
+        ax.set_yscale("log")
+    ax.set_title(title)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_xticks(list(x))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=9)
+    return _png(fig)
+
+
+# --------------------------------------------------------------------------- writers
+
+
+def _cell(v: object) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}" if abs(v) < 1e4 else f"{v:.0f}"
+    return str(v)
+
+
+def _slug(s: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_-]+", "-", s).strip("-") or "chart"
+
+
+def render_html(report: Report) -> str:
+    e = html.escape
+    out = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        f"<title>{e(report.title)}</title>",
+        "<style>body{font-family:system-ui,sans-serif;max-width:60rem;margin:2rem auto;padding:0 1rem}"
+        "table{border-collapse:collapse;margin:1rem 0}td,th{border:1px solid #ccc;padding:.25rem .6rem;"
+        "text-align:right}th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}"
+        "img{max-width:100%}figcaption{color:#555;font-size:.9rem}</style></head><body>",
+        f"<h1>{e(report.title)}</h1>",
+    ]
+    for s in report.sections:
+        if isinstance(s, Text):
+            out += [f"<p>{e(p.strip())}</p>" for p in s.text.split("\n\n") if p.strip()]
+        elif isinstance(s, Table):
+            out.append(f"<h2>{e(s.title)}</h2><table><tr>")
+            out.append("".join(f"<th>{e(str(c))}</th>" for c in s.columns) + "</tr>")
+            for r in s.rows:
+                out.append("<tr>" + "".join(f"<td>{e(_cell(c))}</td>" for c in r) + "</tr>")
+            out.append("</table>")
+        elif isinstance(s, Chart):
+            b64 = base64.b64encode(s.png).decode("ascii")
+            out.append(
+                f'<h2>{e(s.title)}</h2><figure><img alt="{e(s.title)}" src="data:image/png;base64,{b64}">'
+                + (f"<figcaption>{e(s.caption)}</figcaption>" if s.caption else "")
+                + "</figure>"
+            )
+    out.append("</body></html>")
+    return "\n".join(out) + "\n"
+
+
+def render_markdown(report: Report, png_names: dict[int, str]) -> str:
+    out = [f"# {report.title}", ""]
+    for i, s in enumerate(report.sections):
+        if isinstance(s, Text):
+            out += [s.text.strip(), ""]
+        elif isinstance(s, Table):
+            out += [f"## {s.title}", ""]
+            out.append("| " + " | ".join(str(c) for c in s.columns) + " |")
+            out.append("|" + "|".join("---" for _ in s.columns) + "|")
+            out += ["| " + " | ".join(_cell(c) for c in r) + " |" for r in s.rows]
+            out.append("")
+        elif isinstance(s, Chart):
+            out += [f"## {s.title}", "", f"![{s.title}]({png_names[i]})", ""]
+            if s.caption:
+                out += [s.caption, ""]
+    return "\n".join(out)
+
+
+def write_report(report: Report, path: str | Path) -> list[Path]:
+    """Write ``report`` as ``.html`` (self-contained) or ``.md`` (PNGs beside it); returns the files."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".html", ".htm", ".md"):
+        raise BadInput(f"--report {path}: the report must end in .html or .md")
+    for s in report.sections:
+        if isinstance(s, Chart) and not s.png.startswith(PNG_MAGIC):
+            raise ValueError(f"chart {s.title!r} is not a PNG")
+    try:
+        if suffix == ".md":
+            names: dict[int, str] = {}
+            written = []
+            for i, s in enumerate(report.sections):
+                if isinstance(s, Chart):
+                    names[i] = f"{path.stem}_{_slug(s.name)}.png"
+                    write_atomic(path.with_name(names[i]), s.png)
+                    written.append(path.with_name(names[i]))
+            write_atomic(path, render_markdown(report, names))
+            return [path, *written]
+        write_atomic(path, render_html(report))
+        return [path]
+    except OSError as exc:
+        raise BadInput(f"--report {path}: cannot write: {exc.strerror or exc}") from None
