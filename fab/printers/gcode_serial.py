@@ -640,13 +640,9 @@ class GcodeSerialPrinter(Printer):
     def pause(self) -> None:
         """Stop sending new lines (lines already sent finish)."""
         self._pause.set()
-        if self._state == "running":
-            self._state = "paused"
 
     def resume(self) -> None:
         self._pause.clear()
-        if self._state == "paused":
-            self._state = "running"
 
     def abort(self) -> None:
         """Valves off, lift, stop. From another thread during run(): run() stops and raises."""
@@ -679,7 +675,7 @@ class GcodeSerialPrinter(Printer):
         known = all(p is not None for p in pos)
         return Status(
             connected=self._ser is not None,
-            state=self._state,
+            state="paused" if self._state == "running" and self._pause.is_set() else self._state,
             position_mm=(pos[0], pos[1], pos[2]) if known else None,  # type: ignore[arg-type]
             tool=self._tool,
             valves_open=tuple(sorted(self._valves_open)),

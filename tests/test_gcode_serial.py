@@ -1,0 +1,322 @@
+"""The G-code serial driver against the virtual Marlin over a real pty: exactly-once streaming under
+faults, the receive-buffer window, resets, refusals, aborts and bad ports."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import operator
+import threading
+import time
+
+import pytest
+
+from fab.errors import EXIT_INTERRUPTED, MachineFault, PrinterIOError, VoxfabError
+from fab.printers.gcode_serial import GcodeSerialPrinter, frame, program_commands
+from fab.profiles import load_profile
+from fab.virtual.marlin import MarlinFaults, serve_marlin
+from fab.virtual.pty import PtyServer
+
+PROTOCOL = {"M105", "M110 N0"}
+
+
+def profile_with(timeout_s: float = 0.1, rx: int = 127, resend_limit: int = 10):
+    p = load_profile("simulated")
+    conn = dataclasses.replace(
+        p.connection, kind="gcode-serial", timeout_s=timeout_s, rx_buffer_bytes=rx, resend_limit=resend_limit
+    )
+    return dataclasses.replace(p, connection=conn)
+
+
+def program(n_lines: int) -> list[str]:
+    """A G-code program like the emitter's: header comments, start lines, travels and valve-on prints."""
+    lines = ["; voxfab program 1", "G21", "G90", "M83", "G28"]
+    i = 0
+    while len(lines) < n_lines:
+        x, y = 20 + i % 60, 20 + (i // 60) % 60
+        if i % 5 == 0:
+            lines += [f"; @ beam=0 layer=0 voxels={i}-{i} filament={i}", "M42 P4 S255", f"G1 X{x + 1} F300"]
+            lines += ["M42 P4 S0"]
+        lines.append(f"G0 X{x} Y{y} Z1.3 F1200")
+        i += 1
+    return lines[:n_lines]
+
+
+def executed_program(fw) -> list[str]:
+    return [c for c in fw.executed if c not in PROTOCOL]
+
+
+@pytest.fixture
+def marlin():
+    servers = []
+
+    def make(profile, **kw):
+        server, fw = serve_marlin(profile, **kw)
+        servers.append(server)
+        return server, fw
+
+    yield make
+    for s in servers:
+        s.close()
+
+
+def test_frame_is_numbered_and_checksummed():
+    assert frame(4, "G92 E0") == b"N4 G92 E0*67\n"  # the RepRap wiki's example
+    payload = "N123 G1 X10.5 Y-3 F1200"
+    assert (
+        frame(123, "G1 X10.5 Y-3 F1200")
+        == f"{payload}*{functools.reduce(operator.xor, payload.encode())}\n".encode()
+    )
+
+
+def test_program_commands_strip_comments_and_blanks():
+    lines = ["; header", "", "G28 ; home", "  G0 X1  ", "; @ beam=0"]
+    assert program_commands(lines) == [("G28", 2), ("G0 X1", 3)]
+    assert program_commands(lines, start_at=3) == [("G0 X1", 3)]
+
+
+@pytest.mark.parametrize(
+    ("ok_after_resend", "n_lines", "faults"),
+    [
+        # 5 % in all: resend requests, corrupted lines, dropped oks (Marlin <= 2.0.x: Resend then ok)
+        (True, 10_000, dict(resend=1 / 60, checksum=1 / 60, drop_ok=1 / 60)),
+        # Marlin 2.0.9+: Resend without ok, RX drained; plus lost lines and garbled replies
+        (False, 3_000, dict(resend=0.01, checksum=0.01, drop_ok=0.01, lose=0.01, garble=0.01)),
+    ],
+)
+def test_streaming_under_faults_executes_every_line_once_in_order(marlin, ok_after_resend, n_lines, faults):
+    profile = profile_with()
+    server, fw = marlin(profile, faults=MarlinFaults(seed=11, **faults), ok_after_resend=ok_after_resend)
+    lines = program(n_lines)
+    progress = []
+    with GcodeSerialPrinter(profile, server.path) as pr:
+        pr.run(lines, on_progress=progress.append)
+        stats = pr.status().extra
+    expected = program_commands(lines)
+    assert executed_program(fw)[:-1] == [c for c, _ in expected]
+    assert executed_program(fw)[-1] == "M400"
+    assert [p.line_index for p in progress] == [i for _, i in expected]
+    assert [p.confirmed for p in progress] == list(range(1, len(expected) + 1))
+    assert progress[-1].comment is not None and progress[-1].comment.startswith("; @ beam=0")
+    # the firmware saw the faults, and never had more bytes than its buffer
+    assert sum(fw.injected.values()) > 0.03 * len(expected)
+    assert fw.overflow_bytes == 0 and fw.max_fill <= profile.connection.rx_buffer_bytes
+    assert stats["max_in_flight_bytes"] <= profile.connection.rx_buffer_bytes
+    assert stats["resends"] > 0
+
+
+def test_window_keeps_several_lines_in_flight(marlin):
+    """A window, not stop-and-wait: with no faults the firmware buffer is used up to its size."""
+    profile = profile_with(rx=100)
+    server, fw = marlin(profile)
+    with GcodeSerialPrinter(profile, server.path) as pr:
+        pr.run(program(400))
+    assert fw.max_fill > 2 * 30  # more than two ~30-byte lines at once
+    assert fw.max_fill <= 100 and fw.overflow_bytes == 0
+
+
+def test_reset_mid_print_stops_safely(marlin):
+    profile = profile_with()
+    server, fw = marlin(profile, faults=MarlinFaults(reset_at_line=300))
+    notes = []
+    pr = GcodeSerialPrinter(profile, server.path, log=lambda d, t: notes.append((d, t)))
+    pr.connect()
+    with pytest.raises(MachineFault) as err:
+        pr.run(program(2000))
+    msg = str(err.value)
+    assert "reset" in msg and "\n" not in msg
+    assert fw.resets == 2  # connect + the injected one
+    # after the reset the driver re-synchronised and closed every tool's valve
+    after = fw.executed[fw.executed.index("M110 N0") + 1 :] if "M110 N0" in fw.executed else fw.executed
+    assert "M42 P4 S0" in after and "M42 P5 S0" in after
+    assert not fw.machine.open_valves
+    assert pr.status().state == "fault"
+    assert len(executed_program(fw)) < 2000
+    pr.close()
+
+
+def test_refused_line_stops_with_the_firmware_text_valves_closed_and_lifted(marlin):
+    profile = profile_with()
+    server, fw = marlin(profile)
+    lines = program(200)
+    lines[150:150] = ["M42 P4 S255", "G1 X999 F300"]  # valve open, then a move outside the travel
+    with GcodeSerialPrinter(profile, server.path) as pr:
+        with pytest.raises(MachineFault) as err:
+            pr.run(lines)
+    assert "X999" in str(err.value) or "travel" in str(err.value).lower()
+    assert fw.machine.is_safe()  # every valve closed, nozzle at the safe height
+    assert "G1 X999 F300" not in fw.executed
+
+
+def test_abort_from_another_thread_closes_valves_and_lifts(marlin):
+    profile = profile_with()
+    server, fw = marlin(profile)
+    lines = program(1000)
+    # a long print: the valve stays open for 400 lines, so the abort lands while it is open
+    lines += (
+        ["M42 P4 S255"] + [f"G1 X{20 + (i % 100) * 0.5:g} Y80 Z1.3 F300" for i in range(400)] + ["M42 P4 S0"]
+    )
+    lines += program(1000)[5:]
+    pr = GcodeSerialPrinter(profile, server.path)
+    pr.connect()
+    seen = {"open_at_abort": None}
+
+    def on_progress(p):
+        if p.line_index == 1200 and seen["open_at_abort"] is None:
+            seen["open_at_abort"] = set(fw.machine.open_valves)
+            threading.Thread(target=pr.abort).start()
+
+    with pytest.raises(VoxfabError) as err:
+        pr.run(lines, on_progress=on_progress)
+    assert err.value.exit_code == EXIT_INTERRUPTED and "\n" not in str(err.value)
+    assert seen["open_at_abort"] == {0}
+    assert fw.machine.is_safe() and not fw.machine.open_valves
+    assert len(executed_program(fw)) < 1300
+    assert pr.status().state == "aborted" and pr.status().valves_open == ()
+    pr.abort()  # twice is fine
+    assert fw.machine.is_safe()
+    pr.close()
+
+
+def test_emergency_stop_closes_valves_then_kills(marlin):
+    profile = profile_with()
+    server, fw = marlin(profile)
+    pr = GcodeSerialPrinter(profile, server.path)
+    pr.connect()
+    pr.run(["G28", "G0 X20 Y20 Z1", "M42 P4 S255"])
+    assert fw.machine.open_valves == {0}
+    pr.emergency_stop()
+    deadline = time.monotonic() + 2
+    while not fw.halted and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert fw.halted and not fw.machine.open_valves
+    assert fw.executed[-3:] == ["M42 P4 S0", "M42 P5 S0", "M112"]
+    pr.close()
+
+
+def test_busy_keepalives_extend_the_timeout(marlin):
+    profile = profile_with(timeout_s=0.15)
+    server, fw = marlin(profile, time_scale=1.0, keepalive_s=0.05, require_homing=False)
+    with GcodeSerialPrinter(profile, server.path) as pr:
+        t0 = time.monotonic()
+        pr.run(["G4 P600"])
+        assert time.monotonic() - t0 >= 0.6
+        assert pr.status().extra["probes"] == 0
+    assert executed_program(fw) == ["G4 P600", "M400"]
+
+
+def test_without_keepalives_a_timeout_probes_and_recovers(marlin):
+    profile = profile_with(timeout_s=0.15)
+    server, fw = marlin(profile, time_scale=1.0, keepalive_s=60.0, require_homing=False)
+    with GcodeSerialPrinter(profile, server.path) as pr:
+        pr.run(["G4 P400"])
+        assert pr.status().extra["probes"] >= 1
+    assert [c for c in fw.executed if c != "M105"] == ["G4 P400", "M400"]
+
+
+def test_endless_resends_are_capped(marlin):
+    profile = profile_with(resend_limit=4)
+    server, fw = marlin(profile, faults=MarlinFaults(resend=1.0))
+    with GcodeSerialPrinter(profile, server.path) as pr:
+        with pytest.raises(PrinterIOError, match="resent 4 times") as err:
+            pr.run(program(50))
+    assert "\n" not in str(err.value)
+    assert executed_program(fw) == []
+
+
+def test_wrong_port_is_one_clear_error():
+    pr = GcodeSerialPrinter(profile_with(), "/dev/voxfab-no-such-port")
+    with pytest.raises(PrinterIOError) as err:
+        pr.connect()
+    msg = str(err.value)
+    assert "/dev/voxfab-no-such-port" in msg and "\n" not in msg
+    assert err.value.exit_code == 3
+
+
+def test_no_port_configured():
+    with pytest.raises(PrinterIOError, match="connection.port"):
+        GcodeSerialPrinter(profile_with(), None).connect()
+
+
+def test_silent_port_is_no_answer(marlin):
+    profile = profile_with(timeout_s=0.1)
+    server, fw = marlin(profile, faults=MarlinFaults(silent=True))
+    pr = GcodeSerialPrinter(profile, server.path, max_probes=2)
+    t0 = time.monotonic()
+    with pytest.raises(PrinterIOError, match="no answer") as err:
+        pr.connect()
+    assert time.monotonic() - t0 < 2.0
+    assert "\n" not in str(err.value) and not fw.machine.open_valves
+    assert pr.status().connected is False
+
+
+class _Garbage:
+    """A device that is no printer: it echoes what it gets, backwards, with noise."""
+
+    def __call__(self, data: bytes) -> bytes:
+        return b"\xff\xfe" + data[::-1] + b"\n"
+
+    def on_connect(self) -> bytes:
+        return b"READY>\n"
+
+
+def test_not_a_printer_pty():
+    server = PtyServer(_Garbage())
+    try:
+        pr = GcodeSerialPrinter(profile_with(timeout_s=0.1), server.start(), max_probes=2)
+        with pytest.raises(PrinterIOError, match="not as a Marlin-like printer") as err:
+            pr.connect()
+        assert "\n" not in str(err.value)
+    finally:
+        server.close()
+
+
+def test_loop_url_echo_is_not_a_printer():
+    pr = GcodeSerialPrinter(profile_with(timeout_s=0.1), "loop://", max_probes=1)
+    with pytest.raises(PrinterIOError, match="not as a Marlin-like printer"):
+        pr.connect()
+
+
+def test_pause_holds_new_lines_and_resume_finishes(marlin):
+    profile = profile_with()
+    server, fw = marlin(profile)
+    lines = program(300)
+    pr = GcodeSerialPrinter(profile, server.path)
+    pr.connect()
+    pr.pause()
+    worker = threading.Thread(target=pr.run, args=(lines,))
+    worker.start()
+    time.sleep(0.3)
+    assert executed_program(fw) == [] and pr.status().state == "paused"
+    pr.resume()
+    worker.join(10)
+    assert executed_program(fw)[:-1] == [c for c, _ in program_commands(lines)]
+    assert pr.status().state == "done"
+    pr.close()
+
+
+def test_log_hook_sees_every_line_both_ways(marlin):
+    profile = profile_with()
+    server, fw = marlin(profile)
+    log = []
+    with GcodeSerialPrinter(profile, server.path, log=lambda d, t: log.append((d, t))) as pr:
+        pr.run(["G28", "G0 X20 Y20 Z5 F600", "M114"])
+        status = pr.status()
+    sent = [t for d, t in log if d == ">"]
+    received = [t for d, t in log if d == "<"]
+    assert sent[0] == "N0 M110 N0*125"
+    assert sent[1:] == [
+        frame(i, c).decode().strip() for i, c in enumerate(["G28", "G0 X20 Y20 Z5 F600", "M114", "M400"], 1)
+    ]
+    assert received[0] == "start" and received.count("ok") >= 5
+    assert any(r.startswith("X:20.00 Y:20.00 Z:5.00") for r in received)
+    assert status.position_mm == (20.0, 20.0, 5.0) and status.state == "done"
+
+
+def test_line_longer_than_the_buffer_is_refused_before_sending(marlin):
+    profile = profile_with(rx=40)
+    server, fw = marlin(profile)
+    with GcodeSerialPrinter(profile, server.path) as pr:
+        with pytest.raises(PrinterIOError, match="rx_buffer_bytes"):
+            pr.run(["G28", "G0 X10.1234 Y10.1234 Z10.1234 F1200.5"])
+    assert "G0 X10.1234 Y10.1234 Z10.1234 F1200.5" not in fw.executed
