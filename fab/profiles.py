@@ -18,6 +18,7 @@ from design.schema import SchemaError, from_dict, to_dict
 from fab.errors import BadInput
 
 PROFILE_DIR = Path(__file__).resolve().parent.parent / "printer_profiles"
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when present: same result, 10x faster
 
 
 @dataclass(frozen=True)
@@ -232,7 +233,7 @@ def load_profile(name_or_path: str) -> Profile:
     """Load and validate a profile by shipped name or path; raises BadInput naming file and key."""
     path = resolve_profile_path(name_or_path)
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_YAML_LOADER)
     except FileNotFoundError:
         raise BadInput(f"{path}: no such profile file") from None
     except yaml.YAMLError:
