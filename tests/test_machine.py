@@ -369,3 +369,17 @@ def test_windowed_planner_clock_equals_one_full_lookahead_pass(shape):
     assert m.clock_s == pytest.approx(full, rel=1e-12)
     # the clock includes the window planned to rest; a next move may only shorten that braking
     assert all(b >= a - 0.01 for a, b in zip(clocks, clocks[1:]))
+
+
+def test_strict_moves_hold_gcode_to_the_program_format():
+    m = run(SIM, [*START_G, "G0 X20 Y20 Z0.3 F600"], strict_moves=True)
+    with pytest.raises(CommandError, match=r"^G1 print move with every valve closed \(a travel is G0\)$"):
+        m.execute("G1 X21")
+    m.execute("M42 P4 S255")
+    with pytest.raises(CommandError, match=r"^G0 travel with the valve of T0 open \(a print move is G1\)$"):
+        m.execute("G0 X21")
+    m.execute("G1 X21")
+    assert len(m.deposits) == 1
+    # a firmware (the default) takes both, as Marlin does
+    loose = run(SIM, [*START_G, "G0 X20 Y20 Z0.3 F600", "G1 X21", "M42 P4 S255", "G0 X22"])
+    assert [d.end_xyz_plate[0] for d in loose.deposits] == [22.0]

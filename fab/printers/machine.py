@@ -19,6 +19,10 @@ Conventions (documented so firmware and tests agree):
 - The clock advances per planner segment: moves are buffered and planned together until a command
   that needs the machine at rest (dwell, valve, pause, home, M400, M114 ...) arrives, so moves
   separated by such a command come to a stop, as in fab/timing.py.
+- ``strict_moves=True`` (the simulated printer) also holds G-code programs to docs/program-format.md:
+  a ``G0`` with a valve open or a ``G1`` with every valve closed is refused; a firmware takes both.
+- AeroBasic moves stop at every junction unless ``VELOCITY ON`` (as the A3200 does without it);
+  G-code moves blend with the profile's junction model.
 - ``M112`` kills the machine: valves closed, nozzle lifted (the simulation is kinder than a real
   M112, which only stops), then every command is refused until a new Machine is made.
 """
@@ -228,7 +232,7 @@ def _parse_command(text: str) -> tuple[str, list[str]]:
 class Machine:
     """Executes one program line at a time, strictly, for the profile's dialect."""
 
-    def __init__(self, profile: Profile, *, require_homing: bool = True):
+    def __init__(self, profile: Profile, *, require_homing: bool = True, strict_moves: bool = False):
         self.profile = profile
         self.dialect = profile.dialect.name
         self.motion = profile.motion
@@ -261,6 +265,7 @@ class Machine:
         self._next_index = 0
         self._line = 0  # index of the line being executed
         self._homing_required = require_homing
+        self._strict_moves = strict_moves and self.dialect == "gcode"
         self._valves = self._valve_table()
         self._pause_re = self._pause_regex()
 
@@ -509,6 +514,14 @@ class Machine:
         self._record_deposit(_Move(start, end, self.feed_mm_s))
         self.position_mm = end
 
+    def _check_move_kind(self, code: str) -> None:
+        """docs/program-format.md: G0 travels with every valve closed, G1 prints with one open."""
+        if code == "G0" and self.open_valves:
+            tools = ", ".join(f"T{t}" for t in sorted(self.open_valves))
+            raise CommandError(f"G0 travel with the valve of {tools} open (a print move is G1)", "state")
+        if code == "G1" and not self.open_valves:
+            raise CommandError("G1 print move with every valve closed (a travel is G0)", "state")
+
     def _limit_text(self, axis: str, value: float, ax: Axis) -> str:
         lim = f"{_fmt(ax.min_mm)}..{_fmt(ax.max_mm)} mm"
         if self.dialect == "aerobasic":
@@ -580,6 +593,8 @@ class Machine:
         code, words = _parse_command(text)
         if code in ("G0", "G1"):
             p = self._params(code, words, "XYZF", text)
+            if self._strict_moves:
+                self._check_move_kind(code)
             feed = p.pop("F") * self.unit_mm / 60.0 if "F" in p else None
             self._move(p, feed)
         elif code == "G4":

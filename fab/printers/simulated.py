@@ -166,7 +166,7 @@ class SimulatedPrinter(Printer):
         self.realtime = float(realtime)
         self.operator = operator
         self.verify_header = verify_header
-        self.machine = Machine(profile, require_homing=require_homing)
+        self.machine = Machine(profile, require_homing=require_homing, strict_moves=True)
         self.stats = LinkStats()
         self._rng = random.Random(self.faults.seed)
         self._controller = _Controller(self.machine, self.faults, self._rng)
