@@ -1,9 +1,382 @@
-"""CLI commands (placeholder module: commands register here)."""
+"""`voxfab print` and `voxfab run`: the operator's print workflow at the printer."""
 
 from __future__ import annotations
 
+import json
+import sys
+import time
+from pathlib import Path
+
 import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from fab.errors import EXIT_FAILED, EXIT_INTERRUPTED, BadInput, VoxfabError
+from fab.journal import JobInfo, Journal, read_journal
+from fab.profiles import Profile, load_profile, profile_sha256
+
+err = Console(stderr=True)
+
+
+def _out_paths(job_program: Path | None, first_input: Path, profile: Profile, program: Path | None):
+    ext = ".pgm" if profile.dialect.name == "aerobasic" else ".gcode"
+    prog = program or job_program or first_input.with_suffix(ext)
+    return prog, prog.with_suffix(prog.suffix + ".journal.jsonl"), prog.with_suffix(prog.suffix + ".log")
+
+
+class _Log:
+    """print.log: every line sent and received, with a timestamp; flushed as it goes."""
+
+    def __init__(self, path: Path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(path, "a", encoding="utf-8")  # noqa: SIM115 - open for the job
+        self.t0 = time.monotonic()
+
+    def __call__(self, direction: str, text: str) -> None:
+        self._fh.write(f"{time.monotonic() - self.t0:10.3f} {direction} {text}\n")
+        self._fh.flush()
+
+    def note(self, text: str) -> None:
+        self("#", text)
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def _parse_at(comment: str | None) -> tuple[str, str]:
+    """(layer, voxels) from a '; @ beam=0 layer=1 voxels=2-4 filament=0' provenance comment."""
+    if not comment:
+        return "-", "-"
+    parts = dict(p.split("=", 1) for p in comment.split() if "=" in p)
+    return parts.get("layer", "-"), parts.get("voxels", "-")
+
+
+def _operator(yes: bool, log: _Log, progress: Progress | None):
+    def ask(message: str) -> bool:
+        log.note(f"operator pause: {message}")
+        if yes or not sys.stdin.isatty():
+            log.note("operator pause confirmed (--yes or no terminal)")
+            return True
+        if progress is not None:
+            progress.stop()
+        try:
+            ok = typer.confirm(f"\nOperator: {message}\nDone? continue printing", default=True)
+        finally:
+            if progress is not None:
+                progress.start()
+        log.note(f"operator answered {'continue' if ok else 'abort'}")
+        return ok
+
+    return ask
+
+
+def print_job(
+    inputs: list[Path],
+    profile_name: str | None,
+    *,
+    port: str | None = None,
+    dispenser_port: str | None = None,
+    yes: bool = False,
+    resume: Path | None = None,
+    program: Path | None = None,
+    journal_path: Path | None = None,
+    log_path: Path | None = None,
+    policy: str = "auto",
+    force: bool = False,
+    realtime: float = 0.0,
+    faults: str | None = None,
+    quiet: bool = False,
+) -> dict:
+    """Preflight, print with a journal and progress, resume after a stop; returns a summary dict."""
+    from fab import workflow
+    from fab.checks import has_errors
+    from fab.emit.header import verify_program
+    from fab.printers.factory import open_printer
+    from fab.printers.faults import FaultPlan
+    from fab.printers.simulated import SimulatedPrinter
+
+    at = 0
+    st = read_journal(resume) if resume is not None else None
+    profile = load_profile(profile_name or (st.job.profile if st is not None else "simulated"))
+    if st is not None:
+        prog_path = Path(st.job.program)
+        if not prog_path.is_absolute():
+            prog_path = (resume.parent / prog_path).resolve() if not prog_path.exists() else prog_path
+        lines = workflow.read_program_lines(prog_path)
+        workflow.check_job_matches(st.job, lines, profile, str(resume))
+        header = verify_program(lines, profile, source=str(prog_path))
+        if st.done:
+            return {
+                "status": "done",
+                "message": "the journal says this job is complete",
+                "program": str(prog_path),
+            }
+        port = port if port is not None else st.job.port
+        dispenser_port = dispenser_port if dispenser_port is not None else st.job.dispenser_port
+        beams = workflow.beams_from_json(st.job.beams)
+        at = st.resume_at
+        journal_path, prog = resume, prog_path
+        log_path = log_path or prog.with_suffix(prog.suffix + ".log")
+        findings = []
+    else:
+        if not inputs:
+            raise BadInput("give a design file or a program (or --resume JOURNAL)")
+        first = Path(inputs[0])
+        prog0, j0, l0 = _out_paths(None, first, profile, program)
+        is_prog = workflow.is_program_file(first)
+        if is_prog:
+            prog0, j0, l0 = _out_paths(first, first, profile, None)
+        journal_path = journal_path or j0
+        if journal_path.exists() and journal_path.stat().st_size > 0:  # before anything is written
+            raise BadInput(
+                f"{journal_path}: a journal for an earlier job is there: resume it with "
+                f"--resume {journal_path}, or give --journal NEW"
+            )
+        job = workflow.prepare(inputs, profile, policy=policy, program_out=None if is_prog else prog0)
+        prog = job.program_path or prog0
+        lines, header, beams = job.lines, job.header, job.beams
+        findings = job.findings
+        log_path = log_path or l0
+        errors = [f for f in findings if f.severity == "error"]
+        if has_errors(findings):
+            if not force:
+                first_err = errors[0]
+                raise VoxfabError(
+                    f"checks found {len(errors)} error(s), first: {first_err.kind}: {first_err.message} "
+                    "(voxfab check shows all; --force prints anyway)",
+                    exit_code=EXIT_FAILED,
+                )
+            err.print(f"[yellow]--force: printing despite {len(errors)} check error(s)[/]")
+    simulated = port is None or profile.connection.kind == "simulated"
+    plate_path = Path(str(journal_path) + ".plate") if simulated else None
+    if simulated and resume is not None:
+        plate_last, _ = workflow.read_plate(plate_path)
+        at = max(at, plate_last + 1)  # the machine's own record may be one line ahead of the journal
+    plan = FaultPlan.parse(faults) if faults else None
+    printer = open_printer(profile, port, dispenser_port=dispenser_port, faults=plan)
+    if isinstance(printer, SimulatedPrinter) and realtime:
+        printer.realtime = realtime
+    log = _Log(log_path)
+    journal = Journal(
+        journal_path,
+        JobInfo(
+            program=str(prog),
+            content_sha256=header.content_sha256,
+            profile=profile.name,
+            profile_sha256=profile_sha256(profile),
+            lines_total=len(lines),
+            port=port,
+            dispenser_port=dispenser_port,
+            design=",".join(str(p) for p in inputs) if inputs else None,
+            beams=workflow.beams_to_json(beams),
+        )
+        if resume is None
+        else None,
+    )
+    plate = workflow.PlateLog(plate_path) if simulated else None
+    clock = workflow.line_clock(lines, profile)
+    total_est = clock[-1] if clock else 0.0
+    progress = None
+    if not quiet:
+        progress = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total} lines"),
+            TextColumn("layer {task.fields[layer]} voxel {task.fields[voxel]}"),
+            TimeElapsedColumn(),
+            TextColumn("ETA {task.fields[eta]}"),
+            console=err,
+            transient=False,
+        )
+    operator = _operator(yes, log, progress)
+    workflow.attach_io(printer, log=log, operator=operator)
+    result = {
+        "program": str(prog),
+        "journal": str(journal_path),
+        "log": str(log_path),
+        "profile": profile.name,
+    }
+    state = {"last": at - 1, "t0": time.monotonic(), "start": at}
+
+    log_lines = isinstance(printer, SimulatedPrinter)  # real drivers log through their own hook
+
+    def on_line(i: int, comment: str | None) -> None:
+        journal.confirmed(i)
+        if log_lines:
+            log(">", lines[i])
+            log("<", "ok")
+        state["last"] = i
+        if progress is not None:
+            layer, vox = _parse_at(comment)
+            done_est = clock[i] - (clock[state["start"] - 1] if state["start"] > 0 else 0.0)
+            wall = time.monotonic() - state["t0"]
+            rate = wall / done_est if done_est > 0 else 0.0
+            eta_s = (total_est - clock[i]) * rate if rate else total_est - clock[i]
+            progress.update(task, completed=i + 1, layer=layer, voxel=vox, eta=f"{eta_s:,.0f} s")
+
+    task = None
+    try:
+        with printer:
+            log.note(f"connected: {type(printer).__name__} port={port or 'simulated'}")
+            if progress is not None:
+                progress.start()
+                task = progress.add_task(
+                    "printing" if resume is None else "resuming",
+                    total=len(lines),
+                    completed=at,
+                    layer="-",
+                    voxel="-",
+                    eta="-",
+                )
+            while True:
+                preamble: list[str] = []
+                if at > 0:
+                    mstate, _ = workflow.replay(lines, profile, at)
+                    preamble = workflow.resume_preamble(profile, mstate)
+                    journal.event(
+                        "resume",
+                        at=at,
+                        position_mm=list(mstate.position_mm),
+                        tool=mstate.tool,
+                        valves=list(mstate.open_valves),
+                    )
+                    log.note(f"resume at line {at + 1}: {len(preamble)} preamble lines")
+                else:
+                    journal.event("start")
+                try:
+                    workflow.run_lines(printer, lines, at=at, preamble=preamble, on_line=on_line, plate=plate)
+                    break
+                except (KeyboardInterrupt, VoxfabError) as exc:
+                    interrupted = isinstance(exc, KeyboardInterrupt) or exc.exit_code == EXIT_INTERRUPTED
+                    try:
+                        printer.abort()
+                    except VoxfabError:
+                        pass
+                    st = printer.status()
+                    journal.event(
+                        "safe_stop" if interrupted else "fault",
+                        line=state["last"],
+                        error=None if interrupted else str(exc),
+                        position_mm=list(st.position_mm) if st.position_mm else None,
+                        valves_open=list(st.valves_open),
+                    )
+                    log.note(f"safe stop after line {state['last'] + 1}: {exc or 'Ctrl-C'}")
+                    if not interrupted:
+                        raise
+                    if progress is not None:
+                        progress.stop()
+                    choice = "a"
+                    if not yes and sys.stdin.isatty():
+                        err.print(
+                            f"\n[bold yellow]Stopped safely[/] after line {state['last'] + 1} of {len(lines)}: "
+                            "valves closed, nozzle lifted."
+                        )
+                        try:
+                            choice = typer.prompt("Resume or abort? [r/a]", default="a").strip().lower()[:1]
+                        except (KeyboardInterrupt, EOFError, typer.Abort):
+                            choice = "a"
+                    if choice != "r":
+                        journal.event("abort", line=state["last"])
+                        raise VoxfabError(
+                            f"print stopped by the operator after line {state['last'] + 1}; valves closed, "
+                            f"nozzle lifted; resume with: voxfab print --resume {journal_path} "
+                            f"--profile {profile.name}",
+                            exit_code=EXIT_INTERRUPTED,
+                        ) from None
+                    at = state["last"] + 1
+                    if plate is not None:
+                        at = max(at, workflow.read_plate(plate_path)[0] + 1)
+                    if progress is not None:
+                        progress.start()
+            journal.event("done", line=state["last"])
+            st = printer.status()
+            result.update(status="done", lines=len(lines), estimated_time_s=round(header.estimated_time_s, 3))
+            if "clock_s" in st.extra:
+                result["machine_time_s"] = round(st.extra["clock_s"], 3)
+    finally:
+        if progress is not None:
+            progress.stop()
+        journal.close()
+        log.close()
+        if plate is not None:
+            plate.close()
+    if plate is not None and beams:
+        from fab.decode import DecodeError, decode_filaments
+
+        _, deps = workflow.read_plate(plate_path)
+        try:
+            levels = decode_filaments(deps, beams, profile)
+        except DecodeError as exc:
+            result.update(decoded=None, decode_error=str(exc), matches_design=False)
+        else:
+            want = [list(b.levels) for b in beams]
+            result.update(decoded=[list(v) for v in levels], matches_design=[list(v) for v in levels] == want)
+        result["deposits"] = len(deps)
+    return result
 
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to the voxfab app."""
+    """Add `print` (and `run`) to the voxfab app."""
+
+    @app.command("print")
+    def print_cmd(
+        inputs: list[Path] = typer.Argument(
+            None, help="Design file(s) (.yaml) or one program (.gcode/.pgm)."
+        ),
+        profile: str = typer.Option(
+            "simulated", "--profile", "-p", help="Printer profile name or YAML path."
+        ),
+        port: str = typer.Option(
+            None, "--port", help="Serial device or URL (socket://host:8000). None: simulated."
+        ),
+        dispenser_port: str = typer.Option(None, "--dispenser-port", help="Ultimus dispenser serial port."),
+        yes: bool = typer.Option(
+            False, "--yes", "-y", help="Do not ask: confirm operator pauses, abort on Ctrl-C."
+        ),
+        resume: Path = typer.Option(None, "--resume", help="Continue the job of this journal."),
+        program: Path = typer.Option(None, "--program", help="Where to write the compiled program."),
+        journal: Path = typer.Option(
+            None, "--journal", help="Journal path (default: PROGRAM.journal.jsonl)."
+        ),
+        log: Path = typer.Option(
+            None, "--log", help="Log of every line sent and received (default: PROGRAM.log)."
+        ),
+        policy: str = typer.Option("auto", "--policy", help="Layer-stack policy: inactive, cancel or auto."),
+        force: bool = typer.Option(False, "--force", help="Print even if the checks find errors."),
+        realtime: float = typer.Option(
+            0.0, "--realtime", help="Simulated printer pace (1 = real time; 0 = fast)."
+        ),
+        faults: str = typer.Option(None, "--faults", help="Simulated faults, e.g. 'seed=1,drop_reply=0.05'."),
+        as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    ) -> None:
+        """Print a design or program: preflight checks, live progress, journal, safe stop on Ctrl-C.
+
+        Example: voxfab print design.yaml --profile simulated --yes
+        Resume:  voxfab print --resume design.gcode.journal.jsonl --profile simulated
+        """
+        result = print_job(
+            list(inputs or []),
+            profile,
+            port=port,
+            dispenser_port=dispenser_port,
+            yes=yes,
+            resume=resume,
+            program=program,
+            journal_path=journal,
+            log_path=log,
+            policy=policy,
+            force=force,
+            realtime=realtime,
+            faults=faults,
+            quiet=as_json,
+        )
+        if as_json:
+            typer.echo(json.dumps(result, indent=2))
+            return
+        t = Table(title="print", show_header=False)
+        for k, v in result.items():
+            t.add_row(k, str(v))
+        Console().print(t)
+        if result.get("matches_design") is False:
+            raise typer.Exit(EXIT_FAILED)

@@ -1,0 +1,359 @@
+"""The operator's print workflow: prepare a job, preflight it, print it with a journal, resume it.
+
+Pure orchestration over the compiler, checks, estimator, emitters and printers; the CLI
+(fab/cli_print.py) adds the terminal: progress bar, prompts, Ctrl-C.
+
+Resume: the journal says which program lines the machine confirmed. To continue at line ``at`` the
+state the program had there (machine position, active tool, inks, open valves) is rebuilt by
+replaying lines ``[:at]`` on the Machine model, and a short preamble re-establishes it on the real
+machine: start lines (enable/home), every valve closed, up to safe Z, over to the position, down,
+valves opened again with the start dwell. Then the program continues at ``at``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from design.designfile import Design, DesignFileError, load_design
+from fab.emit.header import MARKERS, ProgramHeader, parse_header, verify_program
+from fab.errors import BadInput
+from fab.printers.machine import CommandError, Machine
+from fab.profiles import Profile, profile_sha256
+from fab.toolpath import BeamPlacement, Toolpath
+
+PROGRAM_MAGIC_PREFIXES = tuple(f"{m} voxfab program" for m in MARKERS.values())
+
+
+@dataclass
+class PreparedJob:
+    """A program ready to print, with what it was made from and what was found about it."""
+
+    lines: list[str]
+    header: ProgramHeader
+    profile: Profile
+    toolpath: Toolpath | None
+    designs: list[Design] = field(default_factory=list)
+    findings: list = field(default_factory=list)
+    estimated_time_s: float = 0.0
+    program_path: Path | None = None
+
+    @property
+    def beams(self) -> tuple[BeamPlacement, ...]:
+        return self.toolpath.beams if self.toolpath is not None else ()
+
+
+def is_program_file(path: Path) -> bool:
+    """True when the file starts with a voxfab program header (either dialect)."""
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            first = fh.readline().strip()
+    except OSError:
+        return False
+    return first.startswith(PROGRAM_MAGIC_PREFIXES)
+
+
+def read_program_lines(path: Path) -> list[str]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise BadInput(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BadInput(f"{path}: cannot read: {exc}") from None
+    return text.split("\n")[:-1] if text.endswith("\n") else text.split("\n")
+
+
+def load_designs(paths: Sequence[Path]) -> list[Design]:
+    designs = []
+    for p in paths:
+        if not Path(p).exists():
+            raise BadInput(f"{p}: no such file")
+        try:
+            designs.append(load_design(p))
+        except DesignFileError as exc:
+            raise BadInput(str(exc)) from None
+    return designs
+
+
+def prepare(
+    inputs: Sequence[Path],
+    profile: Profile,
+    *,
+    policy: str = "auto",
+    program_out: Path | None = None,
+    run_checks: bool = True,
+) -> PreparedJob:
+    """Design files -> compiled, checked, timed program (written to ``program_out``), or a program file.
+
+    A program file is verified against the profile (header, hashes) and read back into a toolpath
+    for the checks. Raises BadInput for bad input; check findings are returned, not raised.
+    """
+    from fab import checks, timing
+    from fab.emit import emit_program, write_program
+
+    inputs = [Path(p) for p in inputs]
+    if not inputs:
+        raise BadInput("no input: give a design file (design.yaml) or a program")
+    for p in inputs:
+        if not p.exists():
+            raise BadInput(f"{p}: no such file")
+    if len(inputs) == 1 and is_program_file(inputs[0]):
+        from fab.emit.reader import read_program
+
+        lines = read_program_lines(inputs[0])
+        header = verify_program(lines, profile, source=str(inputs[0]))
+        toolpath = read_program(lines, profile, source=str(inputs[0]))
+        findings = checks.run_checks(toolpath, profile, None) if run_checks else []
+        return PreparedJob(
+            lines=lines,
+            header=header,
+            profile=profile,
+            toolpath=toolpath,
+            findings=findings,
+            estimated_time_s=header.estimated_time_s,
+            program_path=inputs[0],
+        )
+    if any(is_program_file(p) for p in inputs):
+        raise BadInput("give either one program or one or more design files, not a mix")
+    from fab.compiler import compile_job
+
+    designs = load_designs(inputs)
+    toolpath = compile_job(designs, profile, policy=policy)
+    findings = checks.run_checks(toolpath, profile, designs) if run_checks else []
+    est = timing.estimate(toolpath, profile)
+    name = "+".join(d.name for d in designs)
+    lines = emit_program(toolpath, profile, design_name=name, estimated_time_s=est.total_s)
+    header, _ = parse_header(lines)
+    if program_out is not None:
+        write_program(program_out, lines)
+    return PreparedJob(
+        lines=lines,
+        header=header,
+        profile=profile,
+        toolpath=toolpath,
+        designs=designs,
+        findings=findings,
+        estimated_time_s=est.total_s,
+        program_path=program_out,
+    )
+
+
+@dataclass(frozen=True)
+class MachineState:
+    """What the program has made of the machine just before a line: for resume and progress."""
+
+    position_mm: tuple[float, float, float]  # machine coordinates
+    tool: int
+    open_valves: tuple[int, ...]
+    tool_inks: tuple[str, ...]
+
+
+def replay(lines: Sequence[str], profile: Profile, upto: int) -> tuple[MachineState, list[float]]:
+    """Run ``lines[:upto]`` on the Machine model; the state before line ``upto`` and the clock per line.
+
+    The clock (the estimator's motion model) after each line gives the ETA's time base.
+    """
+    m = Machine(profile, require_homing=False)
+    clock = []
+    for i in range(upto):
+        try:
+            m.execute(lines[i], i)
+        except CommandError as exc:
+            raise BadInput(f"program line {i + 1}: {exc} (cannot rebuild the machine state)") from None
+        if m.paused_for_operator is not None:
+            m.advance_clock(profile.process.ink_swap_s)
+            m.resume_operator()
+        clock.append(m.clock_s)
+    state = MachineState(
+        position_mm=tuple(float(v) for v in m.position_mm),
+        tool=m.active_tool,
+        open_valves=tuple(sorted(m.open_valves)),
+        tool_inks=tuple(m.tool_inks),
+    )
+    return state, clock
+
+
+def line_clock(lines: Sequence[str], profile: Profile) -> list[float]:
+    """Estimated machine seconds at the end of each line (for progress and ETA)."""
+    return replay(lines, profile, len(lines))[1]
+
+
+def _spec(profile: Profile):
+    from fab.emit import aerobasic, gcode
+
+    return {"gcode": gcode.SPEC, "aerobasic": aerobasic.SPEC}[profile.dialect.name]
+
+
+def resume_preamble(profile: Profile, state: MachineState) -> list[str]:
+    """Lines that bring a freshly started machine to ``state``: lift, move over, lower, open."""
+    from fab.emit._walk import fmt_num
+
+    spec = _spec(profile)
+    c = MARKERS[profile.dialect.name]
+    dec = profile.dialect.decimals
+    z_axis = profile.motion.z
+    zoff = max(0.0, max(t.offset_mm[2] for t in profile.tools))
+    safe_z = min(z_axis.max_mm, profile.process.safe_z_mm + zoff)
+    x, y, z = state.position_mm
+    travel = profile.process.travel_speed_mm_s * spec.feed_scale
+    zfeed = profile.process.z_speed_mm_s * spec.feed_scale
+    out = [f"{c} voxfab resume: re-establish position, tool and valves"]
+    out += list(profile.dialect.start)
+    out += [spec.valve(profile, t, False) for t in range(len(profile.tools))]
+    out.append(f"{spec.travel_word} Z{fmt_num(safe_z, dec)} F{fmt_num(zfeed, dec)}")
+    if state.tool != 0:
+        out.append(f"{c} tool T0 -> T{state.tool}")
+    for t, ink in enumerate(state.tool_inks):
+        if ink != profile.tools[t].ink:
+            out.append(f"{c} ink T{t} {ink}")
+    out.append(f"{spec.travel_word} X{fmt_num(x, dec)} Y{fmt_num(y, dec)} F{fmt_num(travel, dec)}")
+    out.append(f"{spec.travel_word} Z{fmt_num(z, dec)} F{fmt_num(zfeed, dec)}")
+    for t in state.open_valves:
+        out.append(spec.valve(profile, t, True))
+    if state.open_valves and profile.process.start_dwell_s > 0:
+        out.append(spec.dwell(profile.process.start_dwell_s, dec))
+    return out
+
+
+class PlateLog:
+    """The simulated machine's persistent memory: every executed line and what it deposited.
+
+    Written before the journal records the line, so after a crash the plate log is at least as far
+    as the journal; resume then starts after the later of the two. Append-only, flushed JSON lines.
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - kept open for the job
+        self._seen = 0
+
+    def record(self, line_index: int, deposits: Sequence) -> None:
+        new = deposits[self._seen :]
+        self._seen = len(deposits)
+        rec = {
+            "line": line_index,
+            "deposits": [[list(d.start_xyz_plate), list(d.end_xyz_plate), d.tool, d.ink] for d in new],
+        }
+        self._fh.write(json.dumps(rec, separators=(",", ":")) + "\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self._fh.close()
+
+
+def read_plate(path: str | os.PathLike) -> tuple[int, list[tuple]]:
+    """(last executed program line or -1, deposits as (start, end, tool, ink)) from a plate log."""
+    last, deps = -1, []
+    try:
+        raw = Path(path).read_bytes()
+    except FileNotFoundError:
+        return last, deps
+    for line in raw.split(b"\n"):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            continue  # a torn last line
+        last = max(last, int(rec["line"]))
+        deps += [(tuple(s), tuple(e), int(t), ink) for s, e, t, ink in rec["deposits"]]
+    return last, deps
+
+
+def beams_to_json(beams: Sequence[BeamPlacement]) -> list[dict]:
+    from design.schema import to_dict
+
+    return [to_dict(b) for b in beams]
+
+
+def beams_from_json(data: Sequence[dict]) -> tuple[BeamPlacement, ...]:
+    out = []
+    for b in data:
+        b = dict(b)
+        b["origin_mm"] = tuple(b["origin_mm"])
+        b["levels"] = tuple(b["levels"])
+        out.append(BeamPlacement(**b))
+    return tuple(out)
+
+
+def check_job_matches(job_info, lines: Sequence[str], profile: Profile, source: str) -> None:
+    """BadInput unless the journal's job is this program on this profile."""
+    header, _ = parse_header(lines, source=source)
+    if job_info.content_sha256 != header.content_sha256:
+        raise BadInput(f"{source}: the journal is from another job (program content differs)")
+    if job_info.profile != profile.name or job_info.profile_sha256 != profile_sha256(profile):
+        raise BadInput(
+            f"{source}: the journal's job was for profile {job_info.profile!r}, not {profile.name!r}"
+        )
+
+
+ProgressFn = Callable[[int, str | None], None]  # (program line index confirmed, latest @ comment)
+
+
+def attach_io(
+    printer, *, log: Callable[[str, str], None] | None, operator: Callable[[str], bool] | None
+) -> None:
+    """Give a printer back end the log hook and operator prompt in the form it takes."""
+    from fab.printers.simulated import SimulatedPrinter
+
+    if isinstance(printer, SimulatedPrinter):
+        printer.operator = operator
+        return
+    kind = type(printer).__name__
+    if kind == "AerotechPrinter":
+        if log is not None:
+            printer.log = lambda text: log(text[:1], text[2:])
+        if operator is not None:
+
+            def _pause(message: str) -> None:
+                if not operator(message):
+                    raise KeyboardInterrupt
+
+            printer.on_operator_pause = _pause
+        return
+    if log is not None and hasattr(printer, "log"):
+        printer.log = log
+    if operator is not None and hasattr(printer, "operator"):
+        printer.operator = operator
+
+
+def run_lines(
+    printer,
+    lines: Sequence[str],
+    *,
+    at: int,
+    preamble: Sequence[str],
+    on_line: Callable[[int, str | None], None],
+    plate: PlateLog | None = None,
+) -> None:
+    """Send ``preamble`` then ``lines[at:]``; ``on_line(program_index, comment)`` per confirmed line.
+
+    A fresh job (at == 0, no preamble) goes to the printer whole, header included, so a back end that
+    verifies the header does; a resumed one goes as preamble + rest with header checks done by us.
+    """
+    from fab.printers.base import Progress
+
+    if at == 0 and not preamble:
+        send, offset, skip = list(lines), 0, 0
+    else:
+        if hasattr(printer, "verify_header"):
+            printer.verify_header = False
+        send = list(preamble) + list(lines[at:])
+        offset, skip = at - len(preamble), len(preamble)
+
+    def cb(p: Progress) -> None:
+        if p.line_index < skip:
+            return
+        i = p.line_index + offset
+        if plate is not None:
+            plate.record(i, printer.deposits)
+        on_line(i, p.comment)
+
+    printer.run(send, on_progress=cb, start_at=0)
