@@ -383,3 +383,18 @@ def test_strict_moves_hold_gcode_to_the_program_format():
     # a firmware (the default) takes both, as Marlin does
     loose = run(SIM, [*START_G, "G0 X20 Y20 Z0.3 F600", "G1 X21", "M42 P4 S255", "G0 X22"])
     assert [d.end_xyz_plate[0] for d in loose.deposits] == [22.0]
+
+
+def test_homing_lifts_first_then_moves_xy_at_top_speed_by_hand():
+    m = run(SIM, [*START_G, "G0 X60 Y80 Z10 F6000"])
+    c0 = m.clock_s
+    m.execute("G28")
+    assert m.position_mm == (0.0, 0.0, 100.0)
+    z = 90 / 10 + 10 / 200  # Z: 90 mm at 10 mm/s, 200 mm/s^2
+    # then the XY diagonal (-60, -80), 100 mm long: axis shares 0.6 and 0.8 leave the path limits
+    # min(100, 100/0.6, 100/0.8) = 100 mm/s and min(1000, 1000/0.6, 1000/0.8) = 1000 mm/s^2
+    xy = 100 / 100 + 100 / 1000
+    assert m.clock_s - c0 == pytest.approx(z + xy, rel=1e-12)
+    m.execute("G0 X10 Z50")
+    m.execute("G28 X")  # only X
+    assert m.position_mm == (0.0, 0.0, 50.0)

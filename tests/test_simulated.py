@@ -387,3 +387,46 @@ def test_factory_aerotech_back_end():
 
     aero = pytest.importorskip("fab.printers.aerotech")
     assert isinstance(open_printer(AERO, "socket://127.0.0.1:9", dispenser_port=None), aero.AerotechPrinter)
+
+
+def test_resend_storm_gives_up_after_the_profile_limit_and_ends_safe():
+    lines = long_program(5)
+    pr = SimulatedPrinter(SIM, FaultPlan(seed=2, resend=0.95), verify_header=False)
+    with pytest.raises(PrinterIOError, match=f"resent {SIM.connection.resend_limit} times"):
+        pr.run(lines)
+    assert pr.machine.is_safe()
+    assert pr.machine.executed == list(range(len(pr.machine.executed)))  # in order, no duplicate
+
+
+def test_abort_while_paused_and_status_while_running():
+    tp, lines = handbuilt_job(SIM)
+    pr = SimulatedPrinter(SIM)
+    seen = {}
+
+    def cb(p):
+        if p.line_index == 20:
+            s = pr.status()
+            seen["running"] = (s.state, s.connected, s.extra["lines_executed"])
+            pr.pause()
+            threading.Timer(0.05, lambda: (seen.setdefault("paused", pr.status().state), pr.abort())).start()
+
+    with pytest.raises(VoxfabError) as ei:
+        pr.run(lines, on_progress=cb)
+    assert ei.value.exit_code == EXIT_INTERRUPTED
+    assert seen == {"running": ("running", True, 21), "paused": "paused"}
+    assert pr.machine.is_safe() and pr.machine.executed == list(range(21))
+    assert pr.status().state == "aborted"
+
+
+def test_disconnected_printer_refuses_to_reconnect_and_close_is_safe():
+    lines = long_program(3)
+    pr = SimulatedPrinter(SIM, FaultPlan(disconnect_at=8), verify_header=False)
+    with pytest.raises(PrinterIOError):
+        pr.run(lines)
+    with pytest.raises(PrinterIOError, match="disconnected"):
+        pr.connect()
+    pr.close()
+    assert pr.machine.is_safe() and not pr.status().connected
+    with SimulatedPrinter(SIM, verify_header=False) as p2:  # context manager connects and closes
+        p2.run(lines[:9])  # ends with the valve open, low: run itself makes it safe
+        assert p2.machine.is_safe() and p2.status().state == "done"
