@@ -92,7 +92,7 @@ def test_hand_written_gcode_program():
         OperatorPause("hello there", None, NO_PROV),
         Comment("just a note", NO_PROV),
     )
-    assert tp.start_tool == 0 and tp.start == (40.0, 25.0, 1.0) and tp.profile == "simulated"
+    assert tp.start_tool == 0 and tp.start == (0.0, 0.0, 0.0) and tp.profile == "simulated"  # homed
 
 
 def test_hand_written_aerobasic_program():
@@ -117,7 +117,7 @@ def test_hand_written_aerobasic_program():
     ]
     tp = read_program(program(AERO, body), AERO)
     p = Provenance(beam=0, layer=2, voxels=(1, 4), filament=3)
-    assert tp.start_tool == 1
+    assert tp.start_tool == 1 and tp.start == (-50.0, 0.0, 0.0)  # machine origin, seen from T1
     assert tp.ops == (
         Travel((20.0, 20.0, 5.0), 40.0, "travel", NO_PROV),
         Travel((20.0, 20.0, 0.9), 10.0, "lower", p),
@@ -451,3 +451,21 @@ def test_round_trip_compiled_beams(data, which, policy):
     quantum = 1e-3 if profile.dialect.name == "gcode" else 10.0**-profile.dialect.decimals
     assert_same_ops(tp, read, profile.dialect.decimals, quantum)
     assert read.start_tool == tp.start_tool
+
+
+@pytest.mark.parametrize("which", ["simulated", "aerotech-a3200-dual", "marlin-pneumatic"])
+def test_program_time_estimate_equals_the_toolpaths(which):
+    """E's estimator gives the same time for the compiled toolpath and for the program read back."""
+    timing = pytest.importorskip("fab.timing")
+    from design.designfile import Beam, Design, Field
+
+    profile = load_profile(which)
+    design = Design(
+        beam=Beam(length_mm=20.0, voxel_length_mm=2.0, layers=3),
+        levels=(3, 2, 1, 0, -1, -2, -3, 3, 0, 1),
+        field=Field(40.0),
+    )
+    tp = compiler.compile_job([design], profile)
+    read = read_program(emit_program(tp, profile, design_name="t"), profile)
+    a, b = timing.estimate(tp, profile).total_s, timing.estimate(read, profile).total_s
+    assert a > 10 and abs(a - b) <= 1e-3 * a, (a, b)

@@ -9,8 +9,9 @@ with the emitters, so emit -> read round trips test both.
 What the text cannot carry is inferred and documented: a Travel is a "lift" (pure +Z), "lower"
 (pure -Z) or "travel"; a Dwell right after a valve opens/closes is "start_flow"/"stop_flow", else
 "other"; after a tool change the new nozzle's tip is where the offsets put it (the machine does
-not move); a magnetic Print's direction is the sign of its X motion (0 if it has none); the toolpath
-starts at the first move's target (the program does not say where the nozzle was before it).
+not move); a magnetic Print's direction is the sign of its X motion (0 if it has none); the program
+starts at the machine origin (its start lines home the machine), as the compiler assumes, in the
+plate frame of the first tool (the first tool-change comment's or valve's tool, else T0).
 """
 
 from __future__ import annotations
@@ -160,9 +161,6 @@ class _Reader:
         self.pos = machine
         off = self.offsets[self.active]
         plate = (machine[0] - off[0], machine[1] - off[1], machine[2] - off[2])
-        if self.start is None:
-            self.start = plate
-            self.plate_pos = plate
         prev = self.plate_pos
         assert prev is not None
         feed_mm_s = feed / 60.0 if self.dialect == "gcode" else feed
@@ -292,6 +290,10 @@ def read_program(lines: Sequence[str] | str, profile: Profile, *, source: str = 
     middle = body[len(start) : len(body) - len(end)]
     r.active = _start_tool(middle, r)
     start_tool = r.active
+    # the start lines home the machine: before the first move it is at the machine origin
+    off = r.offsets[start_tool]
+    r.pos = [0.0, 0.0, 0.0]
+    r.plate_pos = r.start = (-off[0], -off[1], -off[2])
     for i, line in enumerate(middle):
         r.lineno = HEADER_LINES + len(start) + i + 1
         r.line(line)
@@ -301,7 +303,7 @@ def read_program(lines: Sequence[str] | str, profile: Profile, *, source: str = 
         ops=tuple(r.ops),
         profile=profile.name,
         beams=(),
-        start=r.start if r.start is not None else (0.0, 0.0, 0.0),
+        start=r.start,
         start_tool=start_tool,
         meta={"header": header, "source": source},
     )
