@@ -1,0 +1,188 @@
+"""Streaming throughput to the virtual Marlin over a real pty: the windowed driver vs stop-and-wait.
+
+Both senders number and checksum every line and talk to the same firmware on the same pty, in the
+same run, so the ratio is meaningful on a loaded machine. Target: >= 2,000 lines/s windowed.
+
+    python tools/bench_serial.py                    # 10,000 lines, firmware in this process
+    python tools/bench_serial.py --firmware subprocess --faults resend=0.01,drop_ok=0.01 --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import serial  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.progress import Progress  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from fab.printers.gcode_serial import GcodeSerialPrinter, frame, program_commands  # noqa: E402
+from fab.profiles import load_profile  # noqa: E402
+from fab.virtual.marlin import MarlinFaults, VirtualMarlin  # noqa: E402
+from fab.virtual.pty import PtyServer  # noqa: E402
+
+TARGET_LINES_S = 2000.0
+
+
+def make_program(n: int) -> list[str]:
+    """A program shaped like the emitter's output: start lines, travels, valve-switched prints."""
+    lines = ["G21", "G90", "M83", "G28"]
+    i = 0
+    while len(lines) < n:
+        x, y = 20 + i % 60, 20 + (i // 60) % 60
+        if i % 5 == 0:
+            lines += ["M42 P4 S255", f"G1 X{x + 1}.25 F300", "M42 P4 S0"]
+        lines.append(f"G0 X{x}.5 Y{y}.75 Z1.3 F1200")
+        i += 1
+    return lines[:n]
+
+
+class Firmware:
+    """The virtual Marlin, in this process (a PtyServer thread) or as `voxfab simulator serve`."""
+
+    def __init__(self, profile_name: str, where: str, faults: str | None):
+        self.where = where
+        self.proc: subprocess.Popen | None = None
+        self.server: PtyServer | None = None
+        if where == "subprocess":
+            cmd = [sys.executable, "-m", "fab.cli", "simulator", "serve", "--profile", profile_name]
+            if faults:
+                cmd += ["--faults", faults]
+            self.proc = subprocess.Popen(
+                cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=os.environ
+            )
+            self.path = self.proc.stdout.readline().strip()
+        else:
+            fw = VirtualMarlin(load_profile(profile_name), faults=MarlinFaults.parse(faults or ""))
+            self.server = PtyServer(fw)
+            self.path = self.server.start()
+
+    def close(self) -> None:
+        if self.server is not None:
+            self.server.close()
+        if self.proc is not None:
+            self.proc.terminate()
+            self.proc.wait(10)
+
+
+def stop_and_wait(path: str, commands: list[str], advance) -> float:
+    """The printcore way: one numbered line, wait for its ok, the next. Returns seconds."""
+    with serial.serial_for_url(path, baudrate=115200, timeout=2.0) as ser:
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:  # boot: start + echo line
+            if ser.readline().startswith(b"echo:"):
+                break
+        t0 = time.perf_counter()
+        ser.write(frame(0, "M110 N0"))
+        _wait_ok(ser)
+        for n, cmd in enumerate(commands, start=1):
+            ser.write(frame(n, cmd))
+            _wait_ok(ser)
+            if n % 200 == 0:
+                advance(200)
+        return time.perf_counter() - t0
+
+
+def _wait_ok(ser: serial.Serial) -> None:
+    while True:
+        line = ser.readline()
+        if not line:
+            raise RuntimeError("stop-and-wait: no ok within 2 s")
+        if line.startswith(b"ok"):
+            return
+        if line.startswith(b"Resend"):
+            raise RuntimeError("stop-and-wait sender does not handle resends: run it without --faults")
+
+
+def windowed(path: str, profile, lines: list[str], advance) -> tuple[float, dict]:
+    pr = GcodeSerialPrinter(profile, path)
+    pr.connect()
+    t0 = time.perf_counter()
+    pr.run(lines, on_progress=lambda p: advance(1))
+    dt = time.perf_counter() - t0
+    stats = pr.status().extra
+    pr.close()
+    return dt, stats
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--lines", type=int, default=10_000)
+    ap.add_argument("--profile", default="simulated")
+    ap.add_argument("--firmware", choices=("inprocess", "subprocess"), default="inprocess")
+    ap.add_argument("--faults", default=None, help="faults for the windowed run only (marlin spec)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+
+    profile = load_profile(args.profile)
+    profile = dataclasses.replace(
+        profile, connection=dataclasses.replace(profile.connection, kind="gcode-serial", timeout_s=0.5)
+    )
+    lines = make_program(args.lines)
+    commands = [c for c, _ in program_commands(lines)]
+    rows = []
+    console = Console(stderr=True)
+    with Progress(console=console, transient=True) as bar:
+        task = bar.add_task("stop-and-wait", total=len(commands))
+        fw = Firmware(args.profile, args.firmware, None)
+        try:
+            saw = stop_and_wait(fw.path, commands, lambda k: bar.advance(task, k))
+        finally:
+            fw.close()
+        rows.append({"sender": "stop-and-wait", "lines": len(commands), "seconds": saw})
+        task = bar.add_task("windowed", total=len(commands))
+        fw = Firmware(args.profile, args.firmware, args.faults)
+        try:
+            win, stats = windowed(fw.path, profile, lines, lambda k: bar.advance(task, k))
+        finally:
+            fw.close()
+        rows.append({"sender": "windowed", "lines": len(commands), "seconds": win, **stats})
+    for r in rows:
+        r["lines_per_s"] = r["lines"] / r["seconds"]
+        r["ratio_vs_stop_and_wait"] = r["lines_per_s"] / rows[0]["lines_per_s"]
+    result = {
+        "firmware": args.firmware,
+        "rx_buffer_bytes": profile.connection.rx_buffer_bytes,
+        "faults": args.faults,
+        "target_lines_per_s": TARGET_LINES_S,
+        "meets_target": rows[1]["lines_per_s"] >= TARGET_LINES_S,
+        "rows": rows,
+    }
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        table = Table(
+            title=f"G-code streaming over a pty ({args.firmware} firmware, rx buffer "
+            f"{profile.connection.rx_buffer_bytes} B, faults: {args.faults or 'none'})"
+        )
+        for col in ("sender", "lines", "seconds", "lines/s", "ratio", "resends", "probes"):
+            table.add_column(col, justify="left" if col == "sender" else "right")
+        for r in rows:
+            table.add_row(
+                r["sender"],
+                str(r["lines"]),
+                f"{r['seconds']:.2f}",
+                f"{r['lines_per_s']:.0f}",
+                f"{r['ratio_vs_stop_and_wait']:.2f}",
+                str(r.get("resends", "-")),
+                str(r.get("probes", "-")),
+            )
+        Console().print(table)
+        verdict = "meets" if result["meets_target"] else "MISSES"
+        print(
+            f"windowed {rows[1]['lines_per_s']:.0f} lines/s {verdict} the {TARGET_LINES_S:.0f} lines/s target"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
