@@ -362,8 +362,41 @@ def test_fault_plan_validation_and_parsing():
     ]:
         with pytest.raises(BadInput, match=key):
             FaultPlan.parse(spec)
-    with pytest.raises(VoxfabError):
-        SimulatedPrinter(SIM, realtime=-1)
+    for bad in (-1, float("nan"), "fast"):
+        with pytest.raises(BadInput, match="realtime"):
+            SimulatedPrinter(SIM, realtime=bad)
+
+
+def test_bad_run_arguments_are_bad_input_and_nothing_runs():
+    tp, lines = handbuilt_job(SIM)
+    pr = SimulatedPrinter(SIM)
+    for kw, key in [({"start_at": -1}, "start_at"), ({"start_at": len(lines) + 1}, "start_at")]:
+        with pytest.raises(BadInput, match=key):
+            pr.run(lines, **kw)
+    with pytest.raises(BadInput, match="lines must be text"):
+        pr.run([b"G28"])
+    assert pr.machine.executed == []
+    pr.run("\n".join(lines) + "\n")  # a whole program text works too
+    assert pr.decode_levels(tp.beams) == [(1, -1)]
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    p_drop=st.floats(0, 0.2),
+    p_garble=st.floats(0, 0.2),
+    p_resend=st.floats(0, 0.2),
+    stall=st.integers(0, 60),
+)
+def test_any_recoverable_fault_mix_executes_every_line_once_and_prints_the_same(
+    seed, p_drop, p_garble, p_resend, stall
+):
+    tp, lines = handbuilt_job(SIM)
+    plan = FaultPlan(seed, drop_reply=p_drop, garble=p_garble, resend=p_resend, timeout_at=stall)
+    pr = SimulatedPrinter(SIM, plan)
+    pr.run(lines)
+    assert pr.machine.executed == list(range(len(lines)))
+    assert approx_deposits(pr) == rounded(expected_prints(tp))
 
 
 # -- factory -----------------------------------------------------------------------------------

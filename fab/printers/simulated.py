@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from fab.errors import EXIT_INTERRUPTED, MachineFault, PrinterIOError, VoxfabError
+from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
 from fab.printers.base import Printer, Progress, ProgressCallback, Status
 from fab.printers.faults import FaultPlan
 from fab.printers.machine import CommandError, Deposit, Machine
@@ -159,8 +159,10 @@ class SimulatedPrinter(Printer):
         verify_header: bool = True,
         require_homing: bool = True,
     ):
-        if not realtime >= 0:
-            raise VoxfabError(f"realtime must be >= 0, got {realtime!r}", exit_code=2)
+        if not (isinstance(realtime, (int, float)) and 0 <= realtime < float("inf")):
+            raise BadInput(
+                f"realtime: must be a speed-up factor >= 0 (0 = as fast as possible), got {realtime!r}"
+            )
         self.profile = profile
         self.faults = faults or FaultPlan()
         self.realtime = float(realtime)
@@ -195,9 +197,13 @@ class SimulatedPrinter(Printer):
 
     def run(self, lines: list[str], on_progress: ProgressCallback | None = None, start_at: int = 0) -> None:
         """Run ``lines`` from ``start_at``; returns when done, raises VoxfabError otherwise, always safe."""
+        if isinstance(lines, str):  # a whole program text
+            lines = lines.split("\n")[:-1] if lines.endswith("\n") else lines.split("\n")
+        if not all(isinstance(ln, str) for ln in lines):
+            raise BadInput("program: lines must be text (str), one program line each")
         lines = [ln[:-1] if ln.endswith("\n") else ln for ln in lines]
-        if not 0 <= start_at <= len(lines):
-            raise VoxfabError(f"start_at {start_at} outside the program (0..{len(lines)})", exit_code=2)
+        if not (isinstance(start_at, int) and 0 <= start_at <= len(lines)):
+            raise BadInput(f"start_at: {start_at!r} is outside the program (0..{len(lines)})")
         if self.verify_header:
             from fab.emit.header import verify_program
 
