@@ -213,6 +213,7 @@ class TimeEstimate:
     valve_s: float
     overhead_s: float
     by_layer_s: dict[str, float]  # "0", "1", ... by provenance layer; "other" for ops without one
+    by_layer_breakdown_s: dict[str, dict[str, float]]  # the same, split by category
     moves: int
     stops: int  # junctions where the machine comes to rest because of a non-motion op
     per_op_s: np.ndarray = field(repr=False)  # time of each op, in toolpath order
@@ -236,9 +237,33 @@ class TimeEstimate:
             "total_s": self.total_s,
             **self.breakdown(),
             "by_layer_s": dict(self.by_layer_s),
+            "by_layer_breakdown_s": {k: dict(v) for k, v in self.by_layer_breakdown_s.items()},
             "moves": self.moves,
             "stops": self.stops,
         }
+
+
+_CAT = {
+    1: "printing_s",
+    2: "travel_s",
+    3: "lifts_s",
+    4: "dwells_s",
+    5: "tool_changes_s",
+    6: "operator_s",
+    7: "valve_s",
+}
+
+
+_CODE = {
+    Comment: 0,
+    Print: 1,
+    Travel: 2,
+    Dwell: 4,
+    ToolChange: 5,
+    OperatorPause: 6,
+    DispenseOn: 7,
+    DispenseOff: 7,
+}
 
 
 def _offset(profile: Profile, tool: int, op_index: int) -> tuple[float, float, float]:
@@ -250,110 +275,110 @@ def _offset(profile: Profile, tool: int, op_index: int) -> tuple[float, float, f
 
 def estimate(toolpath: Toolpath, profile: Profile) -> TimeEstimate:
     """Estimate the print time of ``toolpath`` on ``profile``'s machine (see the module docstring)."""
-    n = len(toolpath.ops)
+    ops = toolpath.ops
+    n = len(ops)
     proc, motion = profile.process, profile.motion
-    per_op = np.zeros(n)
-    move_idx: list[int] = []
-    starts: list[tuple] = []
-    ends: list[tuple] = []
-    feeds: list[float] = []
-    stop_flags: list[bool] = []
-    cat = np.zeros(n, dtype=np.int8)  # 0 other, 1 printing, 2 travel, 3 lifts
-    dwells = valve = tools = operator = 0.0
-    pending_stop = False
-    # moves are timed in machine coordinates (plate + active tool's offset): a tool change does not
-    # move the machine even though the active nozzle tip jumps in the plate frame
-    tool = toolpath.start_tool
-    off = _offset(profile, tool, -1)
-    pos = tuple(toolpath.start[j] + off[j] for j in range(3))
+    nt = len(profile.tools)
+    offs = np.array([_offset(profile, t, -1) for t in range(nt)], dtype=float).reshape(nt, 3)
+    _offset(profile, toolpath.start_tool, -1)
+    # a few list comprehensions over the ops, then numpy (a Python loop per op is the slow part)
+    types = [type(op) for op in ops]
+    for i, t in enumerate(types):
+        if t not in _CODE:
+            raise BadInput(f"op {i}: unknown op type {t.__name__}")
+    cat = np.fromiter((_CODE[t] for t in types), dtype=np.int8, count=n)
+    layer_of = np.array([op.prov.layer for op in ops], dtype=float).reshape(n)
+    layer_of = np.where(np.isnan(layer_of), -1, layer_of).astype(np.int64)
+    own = np.zeros(n)
+    is_move = (cat == 1) | (cat == 2)
+    idx = np.flatnonzero(is_move)
+    moves = [op for op, t in zip(ops, types) if t is Travel or t is Print]
+    cat[idx[[type(op) is Travel and op.kind in ("lift", "lower") for op in moves]]] = 3
+    # dwells
+    dw = np.flatnonzero(cat == 4)
+    secs = np.array([ops[i].seconds for i in dw.tolist()], dtype=float)
+    bad = ~(np.isfinite(secs) & (secs >= 0))
+    if bad.any():
+        i = int(dw[np.flatnonzero(bad)[0]])
+        raise BadInput(f"op {i}: dwell seconds must be >= 0, got {ops[i].seconds!r}")
+    own[dw] = secs
+    # valves
+    vv = np.flatnonzero(cat == 7)
+    vtool = np.array([ops[i].tool for i in vv.tolist()], dtype=np.int64)
+    bad = (vtool < 0) | (vtool >= nt)
+    if bad.any():
+        i = int(vv[np.flatnonzero(bad)[0]])
+        raise BadInput(f"op {i}: tool {ops[i].tool} is not in profile {profile.name!r}")
+    own[vv] = np.array([t.valve.switch_s for t in profile.tools])[vtool] if vv.size else 0.0
+    # tool changes and operator pauses
+    tc = np.flatnonzero(cat == 5)
+    to_tool = [ops[i].to_tool for i in tc.tolist()]
+    for i, t in zip(tc.tolist(), to_tool):
+        _offset(profile, t, i)
+    own[tc] = proc.tool_change_s
+    own[cat == 6] = proc.ink_swap_s
+    printing = travel = lifts_s = 0.0
+    stops = 0
+    if idx.size:
+        # the active tool of each move (machine = plate + its offset) and where the machine must stop
+        tool_seq = np.array([toolpath.start_tool, *to_tool], dtype=np.int64)
+        mtool = tool_seq[np.searchsorted(tc, idx, side="right")]
+        ends = np.array([op.to if type(op) is Travel else op.end for op in moves], dtype=float).reshape(-1, 3)
+        feeds = np.array([op.feed_mm_s for op in moves], dtype=float)
+        mach_end = ends + offs[mtool]
+        start0 = np.asarray(toolpath.start, dtype=float) + offs[toolpath.start_tool]
+        mach_start = np.vstack([start0[None, :], mach_end[:-1]])
+        cs = np.concatenate(([0], np.cumsum(cat >= 4)))  # stopping ops before each op index
+        prev = np.concatenate(([0], idx[:-1] + 1))
+        stop_before = (cs[idx] - cs[prev]) > 0
+        stops = int(stop_before.sum())
+        mt = estimate_moves(mach_start, mach_end, feeds, motion, stop_before)
+        own[idx] = mt.time_s
+        mc = cat[idx]
+        printing = float(mt.time_s[mc == 1].sum())
+        travel = float(mt.time_s[mc == 2].sum())
+        lifts_s = float(mt.time_s[mc == 3].sum())
     overhead = motion.command_overhead_s
-    n_cmd = 0
-    for i, op in enumerate(toolpath.ops):
-        if isinstance(op, Travel):
-            move_idx.append(i)
-            to = (op.to[0] + off[0], op.to[1] + off[1], op.to[2] + off[2])
-            starts.append(pos)
-            ends.append(to)
-            feeds.append(op.feed_mm_s)
-            stop_flags.append(pending_stop)
-            pending_stop = False
-            cat[i] = 3 if op.kind in ("lift", "lower") else 2
-            pos = to
-        elif isinstance(op, Print):
-            move_idx.append(i)
-            to = (op.end[0] + off[0], op.end[1] + off[1], op.end[2] + off[2])
-            starts.append(pos)
-            ends.append(to)
-            feeds.append(op.feed_mm_s)
-            stop_flags.append(pending_stop)
-            pending_stop = False
-            cat[i] = 1
-            pos = to
-        elif isinstance(op, Comment):
-            continue
-        else:
-            pending_stop = True
-            if isinstance(op, Dwell):
-                if not (math.isfinite(op.seconds) and op.seconds >= 0):
-                    raise BadInput(f"op {i}: dwell seconds must be >= 0, got {op.seconds!r}")
-                t = op.seconds
-                dwells += t
-            elif isinstance(op, (DispenseOn, DispenseOff)):
-                if not 0 <= op.tool < len(profile.tools):
-                    raise BadInput(f"op {i}: tool {op.tool} is not in profile {profile.name!r}")
-                t = profile.tools[op.tool].valve.switch_s
-                valve += t
-            elif isinstance(op, ToolChange):
-                t = proc.tool_change_s
-                tools += t
-                off = _offset(profile, op.to_tool, i)
-            elif isinstance(op, OperatorPause):
-                t = proc.ink_swap_s
-                operator += t
-            else:  # pragma: no cover - the IR has no other op types
-                raise BadInput(f"op {i}: unknown op type {type(op).__name__}")
-            per_op[i] += t
-        n_cmd += 1
-        per_op[i] += overhead
-    if move_idx:
-        mt = estimate_moves(
-            np.asarray(starts, dtype=float),
-            np.asarray(ends, dtype=float),
-            np.asarray(feeds, dtype=float),
-            motion,
-            np.asarray(stop_flags, dtype=bool),
-        )
-        idx = np.asarray(move_idx)
-        per_op[idx] += mt.time_s
-        move_t = np.zeros(n)
-        move_t[idx] = mt.time_s
-        printing = float(move_t[cat == 1].sum())
-        travel = float(move_t[cat == 2].sum())
-        lifts = float(move_t[cat == 3].sum())
-    else:
-        printing = travel = lifts = 0.0
+    n_cmd = int((cat != 0).sum())
+    per_op = own + overhead * (cat != 0)
+    dwells = float(own[cat == 4].sum())
+    valve = float(own[cat == 7].sum())
+    tools = float(own[cat == 5].sum())
+    operator = float(own[cat == 6].sum())
+    # by layer (provenance), vectorised: -1 collects the ops that have no layer
+    present = np.unique(layer_of[per_op > 0])
+    order = [int(v) for v in present if v >= 0] + ([-1] if (present < 0).any() else [])
+    slot = np.searchsorted(present, layer_of)
+    slot = np.clip(slot, 0, max(len(present) - 1, 0))
     by_layer: dict[str, float] = {}
-    for i, op in enumerate(toolpath.ops):
-        if per_op[i]:
-            layer = op.prov.layer
-            key = "other" if layer is None else str(layer)
-            by_layer[key] = by_layer.get(key, 0.0) + float(per_op[i])
-    by_layer = dict(
-        sorted(by_layer.items(), key=lambda kv: (kv[0] == "other", int(kv[0]) if kv[0].isdigit() else 0))
-    )
-    stops = int(sum(stop_flags))
+    by_layer_cat: dict[str, dict[str, float]] = {}
+    if len(present):
+        tot = np.bincount(slot, weights=per_op, minlength=len(present))
+        per_cat = {
+            c: np.bincount(slot, weights=own * (cat == code), minlength=len(present))
+            for code, c in _CAT.items()
+        }
+        ovh = np.bincount(slot, weights=overhead * (cat != 0), minlength=len(present))
+        for lay in order:
+            j = int(np.searchsorted(present, lay))
+            key = "other" if lay < 0 else str(lay)
+            by_layer[key] = float(tot[j])
+            row = {c: float(per_cat[c][j]) for c in _CAT.values()}
+            row["overhead_s"] = float(ovh[j])
+            by_layer_cat[key] = {c: row[c] for c in TimeEstimate.CATEGORIES}
     return TimeEstimate(
         total_s=float(per_op.sum()),
         printing_s=printing,
         travel_s=travel,
-        lifts_s=lifts,
+        lifts_s=lifts_s,
         dwells_s=dwells,
         tool_changes_s=tools,
         operator_s=operator,
         valve_s=valve,
         overhead_s=overhead * n_cmd,
         by_layer_s=by_layer,
-        moves=len(move_idx),
+        by_layer_breakdown_s=by_layer_cat,
+        moves=int(idx.size),
         stops=stops,
         per_op_s=per_op,
     )

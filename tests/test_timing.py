@@ -311,6 +311,12 @@ def test_estimate_breakdown_adds_up():
     assert sum(est.breakdown().values()) == pytest.approx(est.total_s)
     assert sum(est.by_layer_s.values()) == pytest.approx(est.total_s)
     assert set(est.by_layer_s) == {"0", "1", "other"}
+    for key, row in est.by_layer_breakdown_s.items():
+        assert sum(row.values()) == pytest.approx(est.by_layer_s[key])
+    for c, v in est.breakdown().items():
+        assert sum(row[c] for row in est.by_layer_breakdown_s.values()) == pytest.approx(v)
+    assert est.by_layer_breakdown_s["1"]["tool_changes_s"] == pytest.approx(prof.process.tool_change_s)
+    assert est.by_layer_breakdown_s["0"]["printing_s"] == pytest.approx(est.printing_s)
     assert est.per_op_s.shape == (len(tp.ops),)
     assert est.stops == 3  # the print, the lift and the last travel each start from rest
     d = est.to_dict()
