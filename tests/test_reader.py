@@ -469,3 +469,59 @@ def test_program_time_estimate_equals_the_toolpaths(which):
     read = read_program(emit_program(tp, profile, design_name="t"), profile)
     a, b = timing.estimate(tp, profile).total_s, timing.estimate(read, profile).total_s
     assert a > 10 and abs(a - b) <= 1e-3 * a, (a, b)
+
+
+_LINE_ALPHABET = (
+    st.sampled_from(list("GMXYZFPST0123456789.-+ ;/@=$[]DOWELtoiknamgcv>\"'e,")) | st.characters()
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    which=st.sampled_from(["golden-gcode.yaml", "golden-aerobasic.yaml"]),
+    index=st.integers(0, 10_000),
+    text=st.text(_LINE_ALPHABET, max_size=40),
+)
+def test_any_edited_line_is_refused_cleanly_or_read(which, index, text):
+    """Replace one body line by arbitrary text (and re-hash it): BadInput or a toolpath, never a crash."""
+    profile = load_profile(str(GOLDEN / which))
+    name = "handbuilt.gcode" if which == "golden-gcode.yaml" else "handbuilt.pgm"
+    _, lines, _ = golden(name)
+    body = lines[9:]
+    body[index % len(body)] = text
+    try:
+        tp = read_program(program(profile, body), profile)
+    except BadInput as exc:
+        assert str(exc).startswith("program: ")
+    else:
+        assert isinstance(tp, Toolpath)
+
+
+@settings(max_examples=150, deadline=None)
+@given(index=st.integers(0, 8), text=st.text(_LINE_ALPHABET, max_size=80))
+def test_any_edited_header_line_is_refused_cleanly(index, text):
+    """A header line replaced by arbitrary text: BadInput (or, for the free-text design/tool_version, accepted)."""
+    profile, lines, _ = golden("handbuilt.gcode")
+    bad = list(lines)
+    bad[index] = text
+    try:
+        header = verify_program(bad, profile)
+    except BadInput:
+        return
+    # design name and tool version are free text; the estimate may be any number of seconds
+    assert index in (1, 5) or bad == lines or (index == 6 and text.startswith("; estimated_time_s: ")), (
+        index,
+        text,
+    )
+    assert header.body_lines == len(lines) - 9
+
+
+@pytest.mark.parametrize(
+    "key,value",
+    [("estimated_time_s", "nan"), ("estimated_time_s", "-1.0"), ("body_lines", "5_0"), ("body_lines", " 50")],
+)
+def test_header_numbers_are_strict(key, value):
+    profile, lines, _ = golden("handbuilt.gcode")
+    bad = [f"; {key}: {value}" if ln.startswith(f"; {key}: ") else ln for ln in lines]
+    with pytest.raises(BadInput, match=f"header: {key} is not"):
+        verify_program(bad, profile)

@@ -29,6 +29,8 @@ KEYS = (
 HEADER_LINES = 1 + len(KEYS)
 MARKERS = {"gcode": ";", "aerobasic": "//"}
 _HEX64 = re.compile(r"[0-9a-f]{64}")
+_SECONDS = re.compile(r"[0-9]+(?:\.[0-9]+)?")
+_COUNT = re.compile(r"0|[1-9][0-9]*")
 
 
 @dataclass(frozen=True)
@@ -104,14 +106,14 @@ def parse_header(lines: Sequence[str] | str, *, source: str = "program") -> tupl
         if not line.startswith(prefix):
             raise BadInput(f"{source}: line {i}: expected '{prefix.strip()} ...', got {line[:60]!r}")
         raw[key] = line[len(prefix) :]
-    try:
-        est = float(raw["estimated_time_s"])
-        n_body = int(raw["body_lines"])
-    except ValueError:
+    if not _SECONDS.fullmatch(raw["estimated_time_s"]):
         raise BadInput(
-            f"{source}: header: bad number in estimated_time_s={raw['estimated_time_s']!r} "
-            f"or body_lines={raw['body_lines']!r}"
-        ) from None
+            f"{source}: header: estimated_time_s is not a number of seconds: {raw['estimated_time_s'][:40]!r}"
+        )
+    if not _COUNT.fullmatch(raw["body_lines"]):
+        raise BadInput(f"{source}: header: body_lines is not a line count: {raw['body_lines'][:40]!r}")
+    est = float(raw["estimated_time_s"])
+    n_body = int(raw["body_lines"])
     for key in ("profile_sha256", "content_sha256"):
         if not _HEX64.fullmatch(raw[key]):
             raise BadInput(f"{source}: header: {key} is not a sha256 hex digest: {raw[key][:70]!r}")
