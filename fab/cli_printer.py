@@ -55,12 +55,18 @@ def parse_faults(cls: type, spec: str | None, option: str = "--faults"):
     return cls(**values)
 
 
-def _serve_marlin(profile, faults_spec, resend_without_ok: bool, time_scale: float):
+def _serve_marlin(profile, faults_spec, resend_without_ok: bool, time_scale: float, advanced_ok: bool):
     from fab.virtual.marlin import MarlinFaults, VirtualMarlin
     from fab.virtual.pty import PtyServer
 
     faults = parse_faults(MarlinFaults, faults_spec)
-    fw = VirtualMarlin(profile, faults=faults, ok_after_resend=not resend_without_ok, time_scale=time_scale)
+    fw = VirtualMarlin(
+        profile,
+        faults=faults,
+        ok_after_resend=not resend_without_ok,
+        time_scale=time_scale,
+        advanced_ok=advanced_ok,
+    )
     server = PtyServer(fw)
     return server, server.start()
 
@@ -94,6 +100,9 @@ def serve(
     resend_without_ok: bool = typer.Option(
         False, "--resend-without-ok", help="Marlin: answer Resend: without ok (as Marlin 2.0.9+ does)."
     ),
+    advanced_ok: bool = typer.Option(
+        False, "--advanced-ok", help="Marlin: ADVANCED_OK replies (ok N<line> P<planner> B<queue>)."
+    ),
     time_scale: float = typer.Option(
         0.0, "--time-scale", help="Marlin: real seconds per machine second (0 = instant, 1 = real time)."
     ),
@@ -117,7 +126,7 @@ def serve(
     if time_scale < 0:
         raise BadInput(f"--time-scale: must be >= 0, got {time_scale:g}")
     if kind == "marlin":
-        server, address = _serve_marlin(prof, faults, resend_without_ok, time_scale)
+        server, address = _serve_marlin(prof, faults, resend_without_ok, time_scale, advanced_ok)
     else:
         server, address = _serve_other(kind, prof, faults, transport, tcp_port)
     stop = threading.Event()

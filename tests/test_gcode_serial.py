@@ -105,6 +105,19 @@ def test_streaming_under_faults_executes_every_line_once_in_order(marlin, ok_aft
     assert stats["resends"] > 0
 
 
+def test_advanced_ok_makes_lost_oks_free(marlin):
+    """Marlin's ADVANCED_OK names the line in each ok: lost oks need no timeout probe."""
+    profile = profile_with(timeout_s=0.3)
+    server, fw = marlin(profile, faults=MarlinFaults(seed=3, drop_ok=0.05), advanced_ok=True)
+    lines = program(3000)
+    with GcodeSerialPrinter(profile, server.path) as pr:
+        pr.run(lines)
+        probes = pr.status().extra["probes"]
+    assert fw.injected["drop_ok"] > 100
+    assert executed_program(fw)[:-1] == [c for c, _ in program_commands(lines)]
+    assert probes <= 1  # only if the very last ok (M400's) is the one lost
+
+
 def test_window_keeps_several_lines_in_flight(marlin):
     """A window, not stop-and-wait: with no faults the firmware buffer is used up to its size."""
     profile = profile_with(rx=100)

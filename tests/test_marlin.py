@@ -97,6 +97,15 @@ def test_resend_without_ok_drains_the_rx_buffer(profile):
     assert f.executed == []
 
 
+def test_advanced_ok_format(profile):
+    # queue.cpp ok_to_send(): "ok", then " N<n>" for a numbered line, then " P<planner> B<queue>"
+    f = VirtualMarlin(profile, advanced_ok=True)
+    f.reset()
+    assert f(L(0, "M110 N0")) == b"ok N0 P15 B3\n"
+    assert f(L(1, "G28")) == b"ok N1 P15 B3\n"
+    assert f(b"G28\n") == b"ok P15 B3\n"
+
+
 def test_unnumbered_lines_run_unchecked(fw):
     assert fw(b"G28\n") == b"ok\n"
     assert fw.last_n == 0

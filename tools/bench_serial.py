@@ -49,7 +49,7 @@ def make_program(n: int) -> list[str]:
 class Firmware:
     """The virtual Marlin, in this process (a PtyServer thread) or as `voxfab simulator serve`."""
 
-    def __init__(self, profile_name: str, where: str, faults: str | None):
+    def __init__(self, profile_name: str, where: str, faults: str | None, advanced_ok: bool = False):
         self.where = where
         self.proc: subprocess.Popen | None = None
         self.server: PtyServer | None = None
@@ -57,12 +57,16 @@ class Firmware:
             cmd = [sys.executable, "-m", "fab.cli", "simulator", "serve", "--profile", profile_name]
             if faults:
                 cmd += ["--faults", faults]
+            if advanced_ok:
+                cmd.append("--advanced-ok")
             self.proc = subprocess.Popen(
                 cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=os.environ
             )
             self.path = self.proc.stdout.readline().strip()
         else:
-            fw = VirtualMarlin(load_profile(profile_name), faults=MarlinFaults.parse(faults or ""))
+            fw = VirtualMarlin(
+                load_profile(profile_name), faults=MarlinFaults.parse(faults or ""), advanced_ok=advanced_ok
+            )
             self.server = PtyServer(fw)
             self.path = self.server.start()
 
@@ -120,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile", default="simulated")
     ap.add_argument("--firmware", choices=("inprocess", "subprocess"), default="inprocess")
     ap.add_argument("--faults", default=None, help="faults for the windowed run only (marlin spec)")
+    ap.add_argument("--advanced-ok", action="store_true", help="firmware answers ok N<line> (windowed run)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
@@ -140,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
             fw.close()
         rows.append({"sender": "stop-and-wait", "lines": len(commands), "seconds": saw})
         task = bar.add_task("windowed", total=len(commands))
-        fw = Firmware(args.profile, args.firmware, args.faults)
+        fw = Firmware(args.profile, args.firmware, args.faults, args.advanced_ok)
         try:
             win, stats = windowed(fw.path, profile, lines, lambda k: bar.advance(task, k))
         finally:
@@ -153,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         "firmware": args.firmware,
         "rx_buffer_bytes": profile.connection.rx_buffer_bytes,
         "faults": args.faults,
+        "advanced_ok": args.advanced_ok,
         "target_lines_per_s": TARGET_LINES_S,
         "meets_target": rows[1]["lines_per_s"] >= TARGET_LINES_S,
         "rows": rows,

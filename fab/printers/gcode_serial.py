@@ -21,6 +21,8 @@ How it streams (the reasoning, so the rules can be checked):
 - ``start`` mid-print is a reset: the job stops (valves off, lift) and MachineFault is raised.
 - The end of a program is ``M400`` (wait for moves). ``abort()`` = every tool's valve off, lift, M400;
   ``emergency_stop()`` = valves off then ``M112``.
+- ``ok N<n> P.. B..`` (Marlin's ADVANCED_OK) settles every line up to ``n`` at once, so a lost
+  ``ok`` costs nothing there.
 - Reply lines with bytes outside printable ASCII are treated as garbled and ignored (logged).
 """
 
@@ -42,6 +44,7 @@ from fab.profiles import Profile
 LogHook = Callable[[str, str], None]  # (direction ">" sent | "<" received | "!" note, text)
 
 _RESEND = re.compile(r"(?:Resend|rs)[: ]\s*N?:?(\d+)\s*\Z", re.IGNORECASE)
+_ADVANCED_OK = re.compile(r"ok n(\d+)\b")
 _MOVE_WORD = re.compile(r"([XYZ])([-+]?\d*\.?\d+)")
 _PRINTABLE = re.compile(r"[\x20-\x7e]*\Z")
 _PROTOCOL_ERRORS = {
@@ -420,6 +423,14 @@ class GcodeSerialPrinter(Printer):
                     self._settle(e)
                     if e.probe:
                         break
+                self._drop_stale()
+                return
+            numbered = _ADVANCED_OK.match(lower)
+            if numbered:  # ADVANCED_OK names the line: every line up to it was executed
+                n = int(numbered.group(1))
+                while self._ledger and self._ledger[0].n <= n:
+                    self._settle(self._ledger.popleft())
+                self._acked = max(self._acked, min(n, self._send_n - 1))
                 self._drop_stale()
                 return
             if self._ledger:

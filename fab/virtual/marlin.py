@@ -22,7 +22,8 @@ with any host. What it reproduces, checked against the Marlin source (MarlinFirm
 
 Machine refusals that are not "unknown command" (a move outside the travel, not homed, a bad
 number) are answered ``Error:<text>`` then ``ok``: a host must treat a non-protocol ``Error:`` as a
-fault. The receive buffer is modelled as ``rx_buffer_bytes`` of bytes received and not yet
+fault. With ``advanced_ok`` the ``ok`` carries the line number as Marlin's ADVANCED_OK does
+(queue.cpp ``ok_to_send()``: ``ok N<n> P<planner free> B<queue free>``). The receive buffer is modelled as ``rx_buffer_bytes`` of bytes received and not yet
 acknowledged (the line executing counts until its ``ok``); bytes beyond it are lost, as a real UART
 ring loses them, and ``overflow_bytes`` / ``max_fill`` record it so a test can assert a host never
 overflows it.
@@ -116,6 +117,7 @@ class VirtualMarlin:
         time_scale: float = 0.0,
         keepalive_s: float = 2.0,
         require_homing: bool = True,
+        advanced_ok: bool = False,
     ):
         self.profile = profile
         self.rx_buffer_bytes = rx_buffer_bytes or profile.connection.rx_buffer_bytes
@@ -124,6 +126,7 @@ class VirtualMarlin:
         self.time_scale = time_scale  # real seconds per simulated second of machine time (0: instant)
         self.keepalive_s = keepalive_s  # Marlin's DEFAULT_KEEPALIVE_INTERVAL is 2 s
         self.require_homing = require_homing
+        self.advanced_ok = advanced_ok  # Marlin's ADVANCED_OK: "ok N<n> P<planner> B<queue>"
         self._rng = random.Random(self.faults.seed)
         # statistics that outlive resets
         self.executed: list[str] = []  # every command executed, in order (after the protocol layer)
@@ -280,12 +283,19 @@ class VirtualMarlin:
             body = command[:star]
             space = body.find(" ")
             text = body[space + 1 :].strip() if space >= 0 else ""
-        else:
-            star = command.rfind("*")
-            text = (command[:star] if star >= 0 else command).strip()
-        return self._execute(text)
+            return self._execute(text, gcode_n)
+        star = command.rfind("*")
+        text = (command[:star] if star >= 0 else command).strip()
+        return self._execute(text, None)
 
-    def _execute(self, text: str) -> tuple[list[str], float]:
+    def _ok(self, n: int | None) -> str:
+        """ok_to_send(): plain ``ok``, or with ADVANCED_OK the line number and free planner/queue slots."""
+        if not self.advanced_ok:
+            return STR_OK
+        # BLOCK_BUFFER_SIZE 16 and BUFSIZE 4 (Marlin defaults); this model runs each line at once
+        return f"{STR_OK}{'' if n is None else f' N{n}'} P15 B3"
+
+    def _execute(self, text: str, n: int | None) -> tuple[list[str], float]:
         f = self.faults
         word = text.split(" ", 1)[0].upper()
         if word == "M112":
@@ -294,21 +304,21 @@ class VirtualMarlin:
             self.executed.append(text)
             return [f"Error:{STR_ERR_KILLED}"], 0.0
         if word == "M110":  # the protocol layer already took the number
-            return [STR_OK], 0.0
+            return [self._ok(n)], 0.0
         before = self.machine.clock_s
         try:
             reply = self.machine.execute(text)
         except CommandError as exc:
             if exc.kind == "unknown":
-                return [f"echo:{exc}", STR_OK], 0.0
-            return [f"Error:{exc}", STR_OK], 0.0
+                return [f"echo:{exc}", self._ok(n)], 0.0
+            return [f"Error:{exc}", self._ok(n)], 0.0
         self.executed.append(text)
         duration_s = max(0.0, self.machine.clock_s - before)
         if f.drop_ok and self._rng.random() < f.drop_ok:
             self._count("drop_ok")
             ok: list[str] = []
         else:
-            ok = [STR_OK]
+            ok = [self._ok(n)]
         if reply is None:
             return ok, duration_s
         if word == "M105":  # Marlin prints the temperatures on the ok line
