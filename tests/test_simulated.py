@@ -74,9 +74,16 @@ def test_handbuilt_program_deposits_exactly_the_toolpath_prints(dialect):
 def test_manual_swap_program_asks_the_operator_and_decodes():
     tp, lines = handbuilt_job(SWAP)
     asked = []
-    pr = SimulatedPrinter(SWAP, operator=lambda msg: asked.append(msg) or True)
+
+    def operator(msg):
+        st_ = pr.status()
+        asked.append((msg, st_.state, st_.valves_open))
+        return True
+
+    pr = SimulatedPrinter(SWAP, operator=operator)
     pr.run(lines)
-    assert asked == ["load the inactive ink syringe, then resume"]
+    # asked once, while paused, with the valve closed
+    assert asked == [("load the inactive ink syringe, then resume", "paused", ())]
     assert approx_deposits(pr) == rounded(expected_prints(tp))
     assert {d.ink for d in pr.deposits} == {"magnetic", "inactive"}  # one tool, two inks
     assert pr.decode_levels(tp.beams) == [(1, -1)]
@@ -101,9 +108,13 @@ def test_compiled_job_prints_and_decodes_to_the_design_levels(name):
     profile = load_profile(name)
     tp = compiler.compile_job(DESIGNS, profile)
     lines = emit.emit_program(tp, profile, design_name="ab")
-    pr = SimulatedPrinter(profile)
+    at_pause = []
+    pr = SimulatedPrinter(profile, operator=lambda msg: at_pause.append(pr.machine.is_safe()) or True)
     pr.run(lines)
     assert pr.decode_levels(tp.beams) == [d.levels for d in DESIGNS]
+    # a compiled syringe swap happens with the valve closed and the nozzle at the safe Z
+    assert at_pause == [True] * sum(1 for op in tp.ops if type(op).__name__ == "OperatorPause")
+    assert bool(at_pause) == profile.manual_swap
     assert approx_deposits(pr) == rounded(expected_prints(tp))
 
 
@@ -197,9 +208,11 @@ def test_abort_at_every_line_leaves_the_machine_safe(dialect):
 
 
 @settings(max_examples=30, deadline=None)
-@given(k=st.integers(0, 10_000), dialect=st.sampled_from(["gcode", "aerobasic"]), seed=st.integers(0, 99))
-def test_abort_anywhere_under_faults_is_safe(k, dialect, seed):
-    profile = PROFILES[dialect]
+@given(
+    k=st.integers(0, 10_000), name=st.sampled_from(["gcode", "aerobasic", "swap"]), seed=st.integers(0, 99)
+)
+def test_abort_anywhere_under_faults_is_safe(k, name, seed):
+    profile = {**PROFILES, "swap": SWAP}[name]
     _, lines = handbuilt_job(profile)
     k %= len(lines) - 1
     pr = SimulatedPrinter(profile, FaultPlan(seed, drop_reply=0.1, garble=0.1, resend=0.1))
