@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import pytest
 import serial
 from hypothesis import given, settings
@@ -146,6 +148,9 @@ def test_driver_sets_units_mode_pressure_over_a_pty(unit_pty):
         assert u.history[2].payload == "\x0208PS  0300F2\x03"
     s = unit.state
     assert (s.units, s.mode, s.pressure_psi, s.dispensing) == ("00", "steady", 30.0, True)
+    deadline = time.monotonic() + 2.0  # the last EOT is written after the last answer: let it arrive
+    while unit.eots < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
     assert unit.eots == 4 and unit.junk_bytes == 0
 
 

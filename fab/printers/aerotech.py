@@ -290,6 +290,24 @@ class AerotechPrinter(Printer):
                 self._pos[2] = self.safe_z_mm
         return problems
 
+    def _reconnect(self) -> bool:
+        """Reopen a lost link for the safe stop, only if the same controller answers on it.
+
+        A device path can come back as another device (a re-enumerated USB port, a reused pty):
+        the controller must answer the probe with the version it gave at connect.
+        """
+        self.close()
+        try:
+            self._open_port()
+            code, data = self._transact(PROBE, self.timeout_s)
+        except PrinterIOError:
+            self.close()
+            return False
+        if code != "%" or data != self.version:
+            self.close()
+            return False
+        return True
+
     def _stop_summary(self, problems: list[str]) -> str:
         if not problems:
             return f"stopped safely: valves closed, nozzle lifted to Z{_num(self.safe_z_mm)}"
@@ -298,18 +316,17 @@ class AerotechPrinter(Printer):
     def _fail_io(self, where: str, exc: PrinterIOError) -> PrinterIOError:
         """A link problem during a job: probe, reconnect if the link is gone, stop safely, report."""
         if isinstance(exc, _LinkLost):
-            self.close()
-            try:
-                self._open_port()
-                alive = True
-            except PrinterIOError:
-                alive = False
+            alive = self._reconnect()
         else:
             alive = self._probe()
         if alive:
             summary = self._stop_summary(self._safe_stop())
         else:
-            summary = "controller does not answer the probe: valve state unknown, check the machine"
+            summary = (
+                "the link could not be re-established"
+                if isinstance(exc, _LinkLost)
+                else "controller does not answer the probe"
+            ) + ": valve state unknown, check the machine"
         self._state = "aborted"
         self._last_error = f"{where}: {exc}"
         return PrinterIOError(f"{where}: {exc}; {summary}")
