@@ -302,15 +302,21 @@ def build_report(job: Job, profile: Profile, est: TimeEstimate, points: list[Swe
         rp.Table("Breakdown", ["category", "seconds", "share"], breakdown_rows(est)),
     )
     layers = list(est.by_layer_s)
+    stacked = {
+        LABELS[c]: [est.by_layer_breakdown_s[k][c] for k in layers]
+        for c in est.CATEGORIES
+        if any(est.by_layer_breakdown_s[k][c] > 0 for k in layers)
+    }
     rep.add(
         rp.Chart(
             "Time per layer",
             rp.bar_chart(
                 [("layer " + k) if k != "other" else "other" for k in layers],
                 [est.by_layer_s[k] for k in layers],
-                title="Estimated time per layer",
+                title="Estimated time per layer, by category",
                 xlabel="layer (provenance); other = start, primes, tool changes, park",
                 ylabel="time (s)",
+                stacked=stacked,
             ),
             "per_layer",
             "Ops without a layer (start, prime lines, parking) are counted under 'other'.",

@@ -83,14 +83,14 @@ def bar_chart(
     stacked: dict[str, Sequence[float]] | None = None,
 ) -> bytes:
     """Bars of ``values`` per label, or stacked bars (one series per key of ``stacked``)."""
-    fig, ax = plt.subplots(figsize=(7.0, 3.8))
+    fig, ax = plt.subplots(figsize=(7.5 if stacked else 7.0, 3.8))
     x = range(len(labels))
     if stacked:
         bottom = [0.0] * len(labels)
         for name, series in stacked.items():
             ax.bar(x, series, bottom=bottom, label=name)
             bottom = [b + s for b, s in zip(bottom, series)]
-        ax.legend(fontsize=8, ncol=2)
+        ax.legend(fontsize=8, bbox_to_anchor=(1.01, 1.0), loc="upper left", frameon=False)
     else:
         ax.bar(x, values, color="#2b6cb0")
     ax.set_xticks(list(x), labels)
