@@ -201,6 +201,7 @@ class _Builder:
         self.primes = 0
         self.open: set[int] = set()
         self.prov_cache: dict[tuple, Provenance] = {}
+        self.rows_y: dict[int, np.ndarray] = {}
         self.x_min = min(b.origin_mm[0] for b in beams)
         self.y_min = min(b.origin_mm[1] for b in beams)
         self.y_max = max(b.origin_mm[1] + b.width_mm for b in beams)
@@ -374,7 +375,9 @@ class _Builder:
         xs = x0 + run.first * b.voxel_length_mm
         xe = x0 + (run.last + 1) * b.voxel_length_mm
         at_root, at_tip = run.first == 0, run.last == len(b.levels) - 1
-        ys = beam_rows_y(y0, b.width_mm, self.p.filament_width_mm)
+        ys = self.rows_y.get(run.beam)
+        if ys is None:
+            ys = self.rows_y[run.beam] = beam_rows_y(y0, b.width_mm, self.p.filament_width_mm)
         z = layer_z(run.layer, b.layer_height_mm)
         voxels = tuple(range(run.first, run.last + 1))
         if run.symbol == "I":
@@ -503,26 +506,38 @@ def check_machine_travel(tp: Toolpath, profile: Profile) -> None:
     """Every move end (machine = plate + active tool offset) lies inside the machine travel."""
     m = profile.motion
     tool = tp.start_tool
-    for op in tp.ops:
-        if isinstance(op, ToolChange):
-            tool = op.to_tool
-            continue
-        if isinstance(op, Travel):
-            pt = op.to
-        elif isinstance(op, Print):
-            pt = op.end
+    pts, tools, idx = [], [], []
+    for i, op in enumerate(tp.ops):
+        t = type(op)
+        if t is Travel:
+            pts.append(op.to)
+        elif t is Print:
+            pts.append(op.end)
         else:
+            if t is ToolChange:
+                tool = op.to_tool
             continue
-        off = profile.tools[tool].offset_mm
-        for i, ax in enumerate((m.x, m.y, m.z)):
-            v = pt[i] + off[i]
-            if v < ax.min_mm - 1e-6 or v > ax.max_mm + 1e-6:
-                what = f"beam {op.prov.beam}" if op.prov.beam is not None else getattr(op, "kind", "print")
-                raise BadInput(
-                    f"{what} move to plate {tuple(round(c, 3) for c in pt)} is outside the machine travel "
-                    f"for tool {tool} ({profile.tools[tool].name}): {'xyz'[i]} = {v:.3f} mm, "
-                    f"motion.{'xyz'[i]} allows {ax.min_mm}..{ax.max_mm}"
-                )
+        tools.append(tool)
+        idx.append(i)
+    if not pts:
+        return
+    offsets = np.asarray([t.offset_mm for t in profile.tools], float)
+    mach = np.asarray(pts, float) + offsets[np.asarray(tools)]
+    lo = np.array([m.x.min_mm, m.y.min_mm, m.z.min_mm]) - 1e-6
+    hi = np.array([m.x.max_mm, m.y.max_mm, m.z.max_mm]) + 1e-6
+    bad = np.flatnonzero(((mach < lo) | (mach > hi)).any(axis=1))
+    if bad.size == 0:
+        return
+    k = int(bad[0])
+    op, tool, pt = tp.ops[idx[k]], tools[k], pts[k]
+    a = int(np.flatnonzero((mach[k] < lo) | (mach[k] > hi))[0])
+    ax = (m.x, m.y, m.z)[a]
+    what = f"beam {op.prov.beam}" if op.prov.beam is not None else getattr(op, "kind", "print")
+    raise BadInput(
+        f"{what} move to plate {tuple(round(c, 3) for c in pt)} is outside the machine travel "
+        f"for tool {tool} ({profile.tools[tool].name}): {'xyz'[a]} = {mach[k, a]:.3f} mm, "
+        f"motion.{'xyz'[a]} allows {ax.min_mm}..{ax.max_mm}"
+    )
 
 
 def path_lengths(tp: Toolpath, profile: Profile | None = None) -> tuple[float, float]:

@@ -227,27 +227,40 @@ def count_switches(codes: np.ndarray, start_magnetised: bool = True) -> int:
     return switches
 
 
-def _dp(cands: list[np.ndarray], costs: StackCosts) -> tuple[float, np.ndarray]:
-    """Minimum-cost choice of one candidate per voxel; returns (cost, (m, n) codes)."""
+def _cost_vectors(costs: StackCosts) -> tuple[np.ndarray, np.ndarray]:
     run_cost = np.array([costs.inactive_run_s, costs.magnetised_run_s, costs.magnetised_run_s])
     vox_cost = np.array([0.0, costs.magnetised_voxel_s, costs.magnetised_voxel_s])
-    node0 = cands[0]
+    return run_cost, vox_cost
+
+
+@lru_cache(maxsize=8192)
+def _transition(prev_key: tuple, cur_key: tuple, costs: StackCosts) -> np.ndarray:
+    """(Sp, Sc) cost of going from each candidate of the previous voxel to each of this one:
+    a new run for every layer whose symbol changes, plus this voxel's magnetised layers."""
+    prev, cur = _candidates(*prev_key), _candidates(*cur_key)
+    run_cost, vox_cost = _cost_vectors(costs)
+    differ = prev[:, None, :] != cur[None, :, :]  # (Sp, Sc, n)
+    return (differ * run_cost[cur][None, :, :]).sum(axis=2) + vox_cost[cur].sum(axis=1)[None, :]
+
+
+def _dp(keys: list[tuple], costs: StackCosts) -> tuple[float, np.ndarray]:
+    """Minimum-cost choice of one candidate per voxel; returns (cost, (m, n) codes)."""
+    run_cost, vox_cost = _cost_vectors(costs)
+    node0 = _candidates(*keys[0])
     total = run_cost[node0].sum(axis=1) + vox_cost[node0].sum(axis=1)
     back: list[np.ndarray] = []
-    for prev, cur in zip(cands, cands[1:]):
-        differ = prev[:, None, :] != cur[None, :, :]  # (Sp, Sc, n)
-        edge = (differ * run_cost[cur][None, :, :]).sum(axis=2)
-        tot = total[:, None] + edge
+    for pk, ck in zip(keys, keys[1:]):
+        tot = total[:, None] + _transition(pk, ck, costs)
         arg = np.argmin(tot, axis=0)  # first minimum: keeps the canonical predecessor on ties
         back.append(arg)
-        total = tot[arg, np.arange(cur.shape[0])] + vox_cost[cur].sum(axis=1)
+        total = tot.min(axis=0)
     best = int(np.argmin(total))
     cost = float(total[best])
     choice = [best]
     for arg in reversed(back):
         choice.append(int(arg[choice[-1]]))
     choice.reverse()
-    return cost, np.stack([c[i] for c, i in zip(cands, choice)])
+    return cost, np.stack([_candidates(*k)[i] for k, i in zip(keys, choice)])
 
 
 def levels_to_codes(
@@ -277,10 +290,10 @@ def levels_to_codes(
     costs = costs or StackCosts()
     best: tuple[float, int, np.ndarray] | None = None
     for mask in _masks(layers):
-        cands = [_candidates(lv, layers, policy, direction_sign, allow_inactive, mask) for lv in levels]
-        if any(c.shape[0] == 0 for c in cands):
+        keys = [(lv, layers, policy, direction_sign, allow_inactive, mask) for lv in levels]
+        if any(_candidates(*k).shape[0] == 0 for k in set(keys)):
             continue
-        cost, codes = _dp(cands, costs)
+        cost, codes = _dp(keys, costs)
         codes, sw = _best_layer_order(codes, 1 if start_magnetised else 0)
         total = cost + sw * costs.switch_s
         if best is None or total < best[0] - 1e-9:
