@@ -42,7 +42,16 @@ def _magnetised_sign(profile: Profile, tool: int, ink: str | None) -> int:
             f"deposit with tool {tool}: the profile {profile.name} has {len(profile.tools)} tools"
         )
     tool_ink = profile.inks[profile.tools[tool].ink]
-    magnetised = tool_ink.magnetised if ink is None else ink == "magnetic"
+    if ink is None:
+        magnetised = tool_ink.magnetised
+    elif ink in ("magnetic", "inactive"):
+        magnetised = ink == "magnetic"
+    elif ink in profile.inks:  # an ink named by its profile key
+        magnetised = profile.inks[ink].magnetised
+    else:
+        raise DecodeError(
+            f"deposit with ink {ink!r}: expected 'magnetic', 'inactive' or an ink of the profile"
+        )
     if not magnetised:
         return 0
     if tool_ink.magnetised:
@@ -56,8 +65,8 @@ def decode_filaments(
 ) -> list[tuple[int, ...]]:
     """Levels per beam from deposits ``(start_xyz, end_xyz, tool[, ink])`` in plate coordinates.
 
-    ``ink`` ("magnetic"/"inactive") is needed only where one nozzle's syringe was swapped by hand;
-    without it a deposit carries the ink of its tool in the profile.
+    ``ink`` ("magnetic"/"inactive", or an ink key of the profile) is needed only where one nozzle's
+    syringe was swapped by hand; without it a deposit carries the ink of its tool in the profile.
     """
     n = len(filaments)
     s = np.zeros((n, 3))

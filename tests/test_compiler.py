@@ -273,6 +273,22 @@ def test_four_dog_legs_on_one_plate():
     assert summary(tp, SIM)["tool_changes"] <= 2
 
 
+def test_plate_of_beams_with_different_layers_and_heights():
+    a = design([3, -3, 1], 3, voxel_mm=2.0, name="three")
+    b = design([2, -1, 0, 1], 2, voxel_mm=1.5, name="two", layer_height_mm=0.32)
+    c = design([1], 1, voxel_mm=4.0, name="one")
+    tp = compile_job([a, b, c], SIM, policy="auto")
+    walk(tp, SIM)
+    assert decode(tp, SIM) == [a.levels, b.levels, c.levels]
+    heights = {0: 0.3, 1: 0.32, 2: 0.3}
+    last_layer = -1
+    for op in beam_prints(tp):
+        assert op.start[2] == pytest.approx((op.prov.layer + 1) * heights[op.prov.beam])
+        assert op.prov.layer < tp.beams[op.prov.beam].layers
+        assert op.prov.layer >= last_layer  # the plate is printed layer by layer
+        last_layer = op.prov.layer
+
+
 def test_direction_sign_minus_one_prints_against_magnetization():
     inks = dict(SIM.inks)
     inks["magnetic"] = dataclasses.replace(inks["magnetic"], direction_sign=-1)

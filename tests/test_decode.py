@@ -84,6 +84,15 @@ def test_stray_height_is_an_error():
         decode_filaments(fil, [b], SIM)
 
 
+def test_ink_named_by_profile_key_or_kind():
+    b = placement([1, 0], 1)
+    y = 10.24
+    fil = [((10.0, y, 0.3), (12.0, y, 0.3), 0, "magnetic"), ((12.0, y, 0.3), (14.0, y, 0.3), 0, "inactive")]
+    assert decode_filaments(fil, [b], MARLIN) == [(1, 0)]
+    with pytest.raises(DecodeError, match="ink 'glitter'"):
+        decode_filaments([((10.0, y, 0.3), (12.0, y, 0.3), 0, "glitter")], [b], MARLIN)
+
+
 def test_bad_filament_tuples():
     b = placement([1], 1)
     with pytest.raises(DecodeError, match=r"filaments\[0\]: expected"):
