@@ -343,8 +343,9 @@ def run_lines(
     if at == 0 and not preamble:
         send, offset, skip = list(lines), 0, 0
     else:
-        if hasattr(printer, "verify_header"):
-            printer.verify_header = False
+        for attr in ("verify_header", "require_header"):  # the header was verified by prepare/resume
+            if hasattr(printer, attr):
+                setattr(printer, attr, False)
         send = list(preamble) + list(lines[at:])
         offset, skip = at - len(preamble), len(preamble)
 
