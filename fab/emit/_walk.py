@@ -7,6 +7,7 @@ closed, a toolpath left with a valve open ...) with BadInput naming the op.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from fab.toolpath import (
 _FORBIDDEN_IN_MESSAGE = (";", "*", '"', "//", "\n", "\r")
 
 
+@functools.lru_cache(maxsize=1 << 16)  # coordinates repeat a lot (rows, layer heights, feeds)
 def fmt_num(value: float, decimals: int) -> str:
     """A number as the program format writes it: fixed decimals, trailing zeros trimmed, never -0."""
     if not math.isfinite(value):
