@@ -6,6 +6,8 @@ import threading
 import time
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fab.emit.header import make_header
 from fab.errors import (
@@ -66,11 +68,11 @@ def program(body=BODY, profile=PROFILE):
 class Rig:
     """A virtual A3200 and two virtual Ultimus units, served on ptys (or TCP)."""
 
-    def __init__(self, transport="pty", faults=None, unit_faults=None):
+    def __init__(self, transport="pty", faults=None, unit_faults=None, units=True):
         self.server, self.address, self.ctl = a3200.serve(PROFILE, transport=transport, faults=faults)
         self.units = {}
         self._servers = [self.server]
-        for name in ("ultimus0", "ultimus1"):
+        for name in ("ultimus0", "ultimus1") if units else ():
             srv, addr, unit = ultimus.serve(transport="pty", faults=(unit_faults or {}).get(name))
             self._servers.append(srv)
             self.units[name] = (addr, unit)
@@ -312,7 +314,7 @@ def test_abort_at_every_line_leaves_the_controller_safe():
     lines = program()
     indices = [i for i, ln in enumerate(lines) if ln in COMMANDS]
     for k in indices:
-        r = Rig()
+        r = Rig(units=False)
         try:
             pr = r.printer(dispenser_port="none")
 
@@ -430,3 +432,27 @@ def test_dispenser_port_forms(rig):
             AerotechPrinter(PROFILE, rig.address, bad)
     with pytest.raises(BadInput, match="dialect is 'gcode'"):
         AerotechPrinter(load_profile("simulated"), rig.address)
+
+
+FAULT_KINDS = {
+    "fault": (lambda k: A3200Faults(fault_at=k), MachineFault, EXIT_FAULT),
+    "garble": (lambda k: A3200Faults(garble_at=k, seed=k), PrinterIOError, EXIT_PRINTER),
+    "timeout": (lambda k: A3200Faults(timeout_at=k), PrinterIOError, EXIT_PRINTER),
+}
+
+
+@settings(max_examples=15, deadline=None)
+@given(k=st.integers(0, len(COMMANDS) - 1), kind=st.sampled_from(sorted(FAULT_KINDS)))
+def test_any_fault_at_any_line_ends_safe_with_the_documented_exit_code(k, kind):
+    make, error, code = FAULT_KINDS[kind]
+    r = Rig(faults=make(k), units=False)
+    try:
+        pr = r.printer(dispenser_port="none")
+        with pytest.raises(error) as ei:
+            pr.run(program())
+        assert ei.value.exit_code == code
+        assert r.ctl.is_safe(), (kind, k, r.ctl.valves_open, r.ctl.machine.position_mm)
+        assert "ACKNOWLEDGEALL" not in r.ctl.state.received
+        assert "\n" not in str(ei.value)  # one line for the CLI
+    finally:
+        r.close()

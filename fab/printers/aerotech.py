@@ -521,7 +521,13 @@ class AerotechPrinter(Printer):
             except (IndexError, ValueError):
                 return self.timeout_s
         if head == "HOME":
-            return _LONG_WAIT_S
+            # each named axis over its whole travel at a tenth of its top speed, and back off
+            axes = [a for a in up.split()[1:] if a in "XYZ"] or list("XYZ")
+            m = self.profile.motion
+            ax = {"X": m.x, "Y": m.y, "Z": m.z}
+            return self.timeout_s + sum(
+                2.0 * (ax[a].max_mm - ax[a].min_mm) / (0.1 * ax[a].max_speed_mm_s) for a in axes
+            )
         if head in ("G0", "G1", "G00", "G01", "LINEAR"):
             words = {a.upper(): float(v) for a, v in _WORD.findall(up)}
             d2 = 0.0
