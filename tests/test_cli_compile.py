@@ -162,3 +162,30 @@ def test_help_has_an_example(capsys):
     assert "Example: voxfab compile" in stdout
     for opt in ("--profile", "--policy", "--plot", "--json", "--force"):
         assert opt in stdout
+
+
+def _colour_pixels(png: bytes, hex_colour: str, tol: float = 0.04) -> int:
+    import io
+
+    import matplotlib.image
+    import numpy as np
+    from matplotlib.colors import to_rgb
+
+    img = matplotlib.image.imread(io.BytesIO(png), format="png")[..., :3]
+    return int((np.abs(img - np.array(to_rgb(hex_colour))).max(axis=2) < tol).sum())
+
+
+def test_plot_colours_follow_magnetization():
+    from fab.compiler import compile_job
+    from fab.plot_toolpath import INACTIVE, MINUS_X, PLUS_X, render_png
+
+    prof = load_profile("simulated")
+    plus = Design(beam=Beam(length_mm=10, voxel_length_mm=5, layers=2), levels=(2, 2), field=Field(40.0))
+    png = render_png(compile_job([plus], prof), prof)
+    assert _colour_pixels(png, PLUS_X) > 20000
+    # absent colours appear only in the legend's patches (and grey in anti-aliased text): < 1500 px
+    assert _colour_pixels(png, MINUS_X) < 1500 and _colour_pixels(png, INACTIVE) < 1500
+    minus = Design(beam=Beam(length_mm=10, voxel_length_mm=5, layers=2), levels=(-2, -1), field=Field(40.0))
+    png = render_png(compile_job([minus], prof, policy="inactive"), prof)
+    assert _colour_pixels(png, MINUS_X) > 20000 and _colour_pixels(png, INACTIVE) > 20000
+    assert _colour_pixels(png, PLUS_X) < 1500

@@ -301,6 +301,29 @@ def test_direction_sign_minus_one_prints_against_magnetization():
     assert decode(tp, SIM) == [(-2, 2)]  # the same path read with the other calibration
 
 
+def test_deterministic():
+    d = design([3, -1, 0, 2, -3, 1, 1], 3, voxel_mm=2.0)
+    a, b = compile_job([d], SIM), compile_job([d], SIM)
+    assert a.ops == b.ops and a.beams == b.beams
+
+
+@pytest.mark.parametrize("profile_name", list(PROFILES))
+def test_independent_checks_find_no_errors(profile_name):
+    """fab.checks (collisions with nozzle cone and idle nozzle, travel, coverage, audit) on compiled
+    beams of every shipped profile, both layouts: no errors."""
+    from fab.checks import run_checks
+
+    profile = PROFILES[profile_name]
+    rng = random.Random(11)
+    legs = [
+        design([rng.randint(-2, 2) for _ in range(6)], 2, voxel_mm=20 / 6, width_mm=1.5) for _ in range(2)
+    ]
+    for naive in (False, True):
+        tp = compile_job(legs, profile, policy="auto", naive=naive)
+        errors = [f for f in run_checks(tp, profile, legs) if f.severity == "error"]
+        assert not errors, errors[0].message
+
+
 # --- bad input -------------------------------------------------------------------------------------
 
 

@@ -131,6 +131,23 @@ def test_round_trip_decode_compile(g, policy, naive):
     assert decode_filaments(pieces, tp.beams, SIM) == [tuple(levels)]
 
 
+@settings(max_examples=10, deadline=None)
+@given(
+    st.lists(
+        st.integers(1, 4).flatmap(
+            lambda n: st.tuples(st.just(n), st.lists(st.integers(-n, n), min_size=1, max_size=12))
+        ),
+        min_size=1,
+        max_size=4,
+    ),
+    st.sampled_from(["inactive", "cancel", "auto"]),
+)
+def test_round_trip_plate(beams, policy):
+    ds = [design(levels, n, 1.5, 0.96) for n, levels in beams]
+    tp = compile_job(ds, MARLIN, policy=policy)
+    assert decode(tp, MARLIN) == [tuple(levels) for _, levels in beams]
+
+
 @pytest.mark.parametrize("policy", ["inactive", "cancel", "auto"])
 def test_round_trip_full_width_50_voxels(policy):
     levels = [(i * 5 + 2) % 7 - 3 for i in range(50)]
