@@ -212,6 +212,22 @@ def test_profile_that_cannot_be_emitted():
         check_profile(load_profile(name))
 
 
+def test_feed_that_rounds_to_zero_is_refused():
+    aero = load_profile("aerotech-a3200-dual")
+    coarse = dataclasses.replace(aero, dialect=dataclasses.replace(aero.dialect, decimals=0))
+    with pytest.raises(BadInput, match="rounds to F0 at 0 decimals"):
+        emit_program(_tp([Travel((1.0, 1.0, 1.0), 0.4)], profile=aero.name), coarse, design_name="t")
+
+
+def test_dispenser_valves_cannot_be_written_in_a_program():
+    sim = _sim()
+    tools = tuple(
+        dataclasses.replace(t, valve=dataclasses.replace(t.valve, kind="dispenser")) for t in sim.tools
+    )
+    with pytest.raises(BadInput, match="must be mcode for G-code, got 'dispenser'"):
+        check_profile(dataclasses.replace(sim, tools=tools))
+
+
 def test_design_name_must_be_one_line():
     with pytest.raises(BadInput, match="one line"):
         emit_program(_tp([]), _sim(), design_name="a\nb")

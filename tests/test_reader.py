@@ -381,7 +381,7 @@ def random_toolpath(profile, seed: int) -> Toolpath:
                 end = (r(rng.uniform(0, 60)), cur[1] if rng.random() < 0.7 else r(rng.uniform(0, 60)), cur[2])
                 ink = rng.choice(("magnetic", "inactive"))
                 direction = 0 if ink == "inactive" else (1 if end[0] > cur[0] else -1)
-                ops.append(Print(cur, end, r(rng.uniform(0.5, 20)), tool, ink, direction, p))
+                ops.append(Print(cur, end, r(rng.uniform(1.0, 20)), tool, ink, direction, p))
                 cur = end
             ops.append(DispenseOff(tool, p))
             ops.append(Dwell(round(rng.uniform(0, 1), 3), "stop_flow", p))
@@ -414,9 +414,12 @@ def random_toolpath(profile, seed: int) -> Toolpath:
 @given(
     seed=st.integers(0, 2**32 - 1),
     which=st.sampled_from(["simulated", "aerotech-a3200-dual", "marlin-pneumatic"]),
+    decimals=st.sampled_from([None, 0, 1, 2, 6]),
 )
-def test_round_trip_random_toolpaths(seed, which):
+def test_round_trip_random_toolpaths(seed, which, decimals):
     profile = load_profile(which)
+    if decimals is not None:  # the precision claim holds for every dialect.decimals
+        profile = dataclasses.replace(profile, dialect=dataclasses.replace(profile.dialect, decimals=decimals))
     tp = random_toolpath(profile, seed)
     lines = emit_program(tp, profile, design_name=f"random {seed}")
     read = read_program(lines, profile)

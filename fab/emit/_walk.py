@@ -134,7 +134,10 @@ def walk(
         if not changed:
             changed = [0, 1, 2]
         words = [word] + [f"{'XYZ'[k]}{vals[k]}" for k in changed]
-        words.append(f"F{fmt_num(feed_mm_s * spec.feed_scale, dec)}")
+        feed = fmt_num(feed_mm_s * spec.feed_scale, dec)
+        if feed == "0":
+            raise BadInput(f"{where}: feed {feed_mm_s!r} mm/s rounds to F0 at {dec} decimals")
+        words.append(f"F{feed}")
         last_axes[:] = vals
         return " ".join(words)
 
