@@ -254,6 +254,12 @@ def test_not_a_voxfab_program():
         read_program(bad, SIM)
 
 
+def test_crlf_line_endings_are_named():
+    profile, lines, _ = golden("handbuilt.gcode")
+    with pytest.raises(BadInput, match="CRLF line endings"):
+        read_program("\r\n".join(lines) + "\r\n", profile)
+
+
 def test_reads_text_and_lines_with_newlines():
     profile, lines, _ = golden("handbuilt.pgm")
     a = read_program("\n".join(lines) + "\n", profile)
@@ -419,7 +425,9 @@ def random_toolpath(profile, seed: int) -> Toolpath:
 def test_round_trip_random_toolpaths(seed, which, decimals):
     profile = load_profile(which)
     if decimals is not None:  # the precision claim holds for every dialect.decimals
-        profile = dataclasses.replace(profile, dialect=dataclasses.replace(profile.dialect, decimals=decimals))
+        profile = dataclasses.replace(
+            profile, dialect=dataclasses.replace(profile.dialect, decimals=decimals)
+        )
     tp = random_toolpath(profile, seed)
     lines = emit_program(tp, profile, design_name=f"random {seed}")
     read = read_program(lines, profile)

@@ -95,6 +95,8 @@ def parse_header(lines: Sequence[str] | str, *, source: str = "program") -> tupl
         raise BadInput(f"{source}: empty file, not a voxfab program")
     first = lines[0]
     marker = next((m for m in MARKERS.values() if first == f"{m} {MAGIC}"), None)
+    if marker is None and first.endswith("\r"):
+        raise BadInput(f"{source}: has CRLF line endings (edited on Windows?): convert it back to LF")
     if marker is None:
         raise BadInput(f"{source}: not a voxfab program (line 1 is {first[:60]!r}, expected '; {MAGIC}')")
     if len(lines) < HEADER_LINES:
