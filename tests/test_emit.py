@@ -244,6 +244,19 @@ def test_write_program_atomic(tmp_path):
     assert [p.name for p in out.parent.iterdir()] == ["beam.gcode"]  # no temp file left behind
 
 
+def test_write_program_to_a_bad_path_writes_nothing(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(BadInput, match="cannot write the program"):
+        write_program(blocker / "beam.gcode", ["; a"])
+    assert blocker.read_text() == "x" and sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+    existing = tmp_path / "old.gcode"
+    existing.write_text("old\n")
+    with pytest.raises(BadInput):
+        write_program(tmp_path, ["; a"])  # a folder: refused, the folder left as it was
+    assert existing.read_text() == "old\n"
+
+
 def test_one_op_per_line():
     """Every op gives exactly one command or comment line; extra lines are only @/tool/ink annotations."""
     profile, tp = golden_case("handbuilt.gcode")

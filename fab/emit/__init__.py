@@ -37,5 +37,11 @@ def check_profile(profile: Profile) -> None:
 
 
 def write_program(path: str | os.PathLike, lines: list[str]) -> None:
-    """Write program lines to ``path`` atomically (temp file + rename), one '\\n' after each line."""
-    write_atomic(path, "".join(f"{ln}\n" for ln in lines))
+    """Write program lines to ``path`` atomically (temp file + rename), one '\\n' after each line.
+
+    BadInput (nothing written) when the path cannot be written, e.g. its folder is a file.
+    """
+    try:
+        write_atomic(path, "".join(f"{ln}\n" for ln in lines))
+    except OSError as exc:
+        raise BadInput(f"{path}: cannot write the program: {exc.strerror or exc}") from None
