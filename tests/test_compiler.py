@@ -324,6 +324,35 @@ def test_independent_checks_find_no_errors(profile_name):
         assert not errors, errors[0].message
 
 
+@pytest.mark.parametrize("profile_name", list(PROFILES))
+def test_auto_is_never_slower_than_the_fixed_policies(profile_name):
+    """Timed by fab.timing (an independent estimator with acceleration and junctions): the auto
+    stacks print no slower than the inactive or cancel stacks, within 1 % (auto's cost model counts
+    runs, switches and travel back, not the exact travel between runs)."""
+    from fab.timing import estimate
+
+    profile = PROFILES[profile_name]
+    rng = random.Random(5)
+    for _ in range(3):
+        n = rng.randint(2, 4)
+        d = design([rng.randint(-n, n) for _ in range(20)], n, voxel_mm=2.0, width_mm=2.4)
+        t = {
+            p: estimate(compile_job([d], profile, policy=p), profile).total_s
+            for p in ("inactive", "cancel", "auto")
+        }
+        assert t["auto"] <= min(t["inactive"], t["cancel"]) * 1.01, t
+
+
+@pytest.mark.parametrize("n", [6, 7, 8])
+def test_many_layers_up_to_max_layers(n):
+    rng = random.Random(n)
+    d = design([rng.randint(-n, n) for _ in range(15)], n, voxel_mm=2.0)
+    for policy in ("inactive", "cancel", "auto"):
+        tp = compile_job([d], SIM, policy=policy)
+        walk(tp, SIM)
+        assert decode(tp, SIM) == [d.levels]
+
+
 # --- bad input -------------------------------------------------------------------------------------
 
 
