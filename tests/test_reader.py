@@ -536,3 +536,28 @@ def test_header_numbers_are_strict(key, value):
     bad = [f"; {key}: {value}" if ln.startswith(f"; {key}: ") else ln for ln in lines]
     with pytest.raises(BadInput, match=f"header: {key} is not"):
         verify_program(bad, profile)
+
+
+@pytest.mark.parametrize("which", ["simulated", "aerotech-a3200-dual", "marlin-pneumatic"])
+@pytest.mark.parametrize("naive", [False, True])
+def test_round_trip_a_plate_of_beams(which, naive):
+    """Three beams on one plate (as the dog legs), optimised and naive layouts: every op read back."""
+    from design.designfile import Beam, Design, Field
+
+    profile = load_profile(which)
+    designs = [
+        Design(
+            beam=Beam(length_mm=10.0, voxel_length_mm=2.0, layers=2),
+            levels=lv,
+            field=Field(40.0),
+            name=f"leg{i}",
+        )
+        for i, lv in enumerate([(2, 1, 0, -1, -2), (0, 0, 1, 1, 2), (-2, -2, 2, 2, 0)])
+    ]
+    tp = compiler.compile_job(designs, profile, naive=naive)
+    read = read_program(emit_program(tp, profile, design_name="legs"), profile)
+    quantum = 1e-3 if profile.dialect.name == "gcode" else 10.0**-profile.dialect.decimals
+    assert_same_ops(tp, read, profile.dialect.decimals, quantum)
+    assert {op.prov.beam for op in read.ops if isinstance(op, Print)} >= {0, 1, 2}
+    assert read.counts()["filaments"] == tp.counts()["filaments"]
+    assert read.counts()["tool_changes"] == tp.counts()["tool_changes"]
