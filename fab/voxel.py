@@ -7,6 +7,9 @@ calibration in the printer profile. Hence (design level > 0 = magnetization alon
 
     level = direction_sign * (#R - #L)
 
+(The paper, and DESIGN.md section 2, count "left" as positive; voxfab's design file counts +X as
+positive, and the profile's ``direction_sign`` ties either ink magnetisation to the print direction.)
+
 Policies for the layers a level leaves over (n - |level|):
 - ``inactive``: all of them inactive ink;
 - ``cancel``: as L/R pairs (net zero), one I left when n - |level| is odd; magnetised ink only;
@@ -146,7 +149,9 @@ def _candidates(
             if p not in seen:
                 seen.add(p)
                 out.append(p)
-    return np.asarray(out, dtype=np.int8).reshape(-1, layers)
+    arr = np.asarray(out, dtype=np.int8).reshape(-1, layers)
+    arr.setflags(write=False)  # cached: shared between calls
+    return arr
 
 
 def _masks(layers: int) -> list[int]:
@@ -240,7 +245,9 @@ def _transition(prev_key: tuple, cur_key: tuple, costs: StackCosts) -> np.ndarra
     prev, cur = _candidates(*prev_key), _candidates(*cur_key)
     run_cost, vox_cost = _cost_vectors(costs)
     differ = prev[:, None, :] != cur[None, :, :]  # (Sp, Sc, n)
-    return (differ * run_cost[cur][None, :, :]).sum(axis=2) + vox_cost[cur].sum(axis=1)[None, :]
+    out = (differ * run_cost[cur][None, :, :]).sum(axis=2) + vox_cost[cur].sum(axis=1)[None, :]
+    out.setflags(write=False)  # cached: shared between calls
+    return out
 
 
 def _dp(keys: list[tuple], costs: StackCosts) -> tuple[float, np.ndarray]:
@@ -285,8 +292,6 @@ def levels_to_codes(
     for i, lv in enumerate(levels):
         if abs(lv) > layers:
             raise BadInput(f"levels[{i}] = {lv} is beyond the {layers} layers of the voxel")
-    if policy == "cancel" and not allow_inactive:
-        pass  # handled by candidates: odd remainders then have no stack
     costs = costs or StackCosts()
     best: tuple[float, int, np.ndarray] | None = None
     for mask in _masks(layers):
