@@ -234,3 +234,34 @@ def test_silent_controller_over_a_pty_times_out():
             assert ser.read_until(b"\n") == b""
     finally:
         server.close()
+
+
+def test_time_scale_holds_the_reply_for_the_machine_time():
+    import time
+
+    c = VirtualA3200(PROFILE, time_scale=0.1)
+    c.feed(b"ENABLE X Y Z\n")
+    t0 = time.monotonic()
+    assert c.feed(b"DWELL 2\n") == b"%\n"
+    assert 0.18 <= time.monotonic() - t0 < 1.5  # 2 s of machine time x 0.1
+    from fab.errors import BadInput
+
+    with pytest.raises(BadInput, match="time_scale"):
+        VirtualA3200(PROFILE, time_scale=-1)
+
+
+def test_each_tcp_client_has_its_own_line_buffer():
+    server, address, c = serve(PROFILE, transport="tcp")
+    try:
+        with (
+            serial.serial_for_url(address, timeout=1.0) as a,
+            serial.serial_for_url(address, timeout=1.0) as b,
+        ):
+            a.write(b"ENABLE X")  # half a line on one link
+            b.write(b"~VERSION\n")  # a whole command on the other is not glued to it
+            assert b.read_until(b"\n").startswith(b"%4.")
+            a.write(b" Y Z\n")
+            assert a.read_until(b"\n") == b"%\n"
+        assert "ENABLE X Y Z" in c.state.received
+    finally:
+        server.close()

@@ -456,3 +456,37 @@ def test_any_fault_at_any_line_ends_safe_with_the_documented_exit_code(k, kind):
         assert "\n" not in str(ei.value)  # one line for the CLI
     finally:
         r.close()
+
+
+def test_abort_during_a_long_move_uses_a_second_tcp_link():
+    # the controller answers a move when it is done: G1 X300 F5 takes 56 s, here x0.25 = 14 s
+    server, address, ctl = a3200.serve(PROFILE, transport="tcp", time_scale=0.25)
+    body = BODY[:7] + ["$DO[0].X = 1", "G1 X300 F5", "$DO[0].X = 0", "G1 Z10 F10"]
+    pr = AerotechPrinter(PROFILE, address, "none", timeout_s=T)
+    errors = []
+    try:
+        t = threading.Thread(target=lambda: _run_catching(pr, program(body), errors))
+        t.start()
+        deadline = time.monotonic() + 10
+        while (
+            not ctl.state.received or ctl.state.received[-1] != "G1 X300 F5"
+        ) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.2)  # the move is under way
+        t0 = time.monotonic()
+        pr.abort()
+        t.join(10)
+        assert time.monotonic() - t0 < 3.0  # not the 14 s the move would take
+        assert errors and errors[0].exit_code == EXIT_INTERRUPTED
+        assert server.connections == 2 and ctl.state.aborts >= 1
+        assert ctl.is_safe() and "ACKNOWLEDGEALL" not in ctl.state.received
+    finally:
+        pr.close()
+        server.close()
+
+
+def _run_catching(pr, lines, errors):
+    try:
+        pr.run(lines)
+    except VoxfabError as exc:
+        errors.append(exc)

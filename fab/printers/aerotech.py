@@ -428,6 +428,8 @@ class AerotechPrinter(Printer):
         if code == "%":
             self._track(text)
             return
+        if self._abort.is_set():  # the operator's abort stopped this command: report the abort
+            raise self._aborted()
         if code == "#":
             err = self._lasterror() or "(~LASTERROR gave no text)"
             summary = self._stop_summary(self._safe_stop())
@@ -557,16 +559,48 @@ class AerotechPrinter(Printer):
             self._state = "running"
 
     def abort(self) -> None:
-        """Stop now: valves off, ABORT, lift. A running job raises at its next line boundary."""
+        """Stop now: valves off, ABORT, lift. A running job raises at its next line boundary.
+
+        If a command is in flight (a long move holds the link until it is done) and the link is TCP,
+        valves-off and ABORT go at once over a second connection (the ASCII interface serves several
+        clients); a serial link has to wait for the move's reply first.
+        """
         self._abort.set()
         self._resume.set()
         if self._ser is None:
             return
-        with self._io:
+        if not self._io.acquire(timeout=0.05):
+            if self.port.startswith("socket://"):
+                self._side_stop()
+            self._io.acquire()
+        try:
             problems = self._safe_stop()
+        finally:
+            self._io.release()
         self._state = "aborted"
         if problems:
             self._last_error = self._stop_summary(problems)
+
+    def _side_stop(self) -> None:
+        """Valves off and ABORT over a second TCP connection, while the first waits on a move."""
+        try:
+            side = serial.serial_for_url(self.port, timeout=self.timeout_s, write_timeout=self.timeout_s)
+        except (serial.SerialException, ValueError, OSError):
+            return
+        try:
+            no_delay(side)
+            for cmd in [f"$DO[{bit}].X = 0" for bit in sorted(self._valve_bits)] + ["ABORT X Y Z"]:
+                side.write(cmd.encode("ascii") + b"\n")
+                side.read_until(b"\n")
+                if self.log:
+                    self.log(f"> {cmd} (second link)")
+        except (serial.SerialException, OSError):
+            pass
+        finally:
+            try:
+                side.close()
+            except (serial.SerialException, OSError):
+                pass
 
     def acknowledge_faults(self) -> None:
         """ACKNOWLEDGEALL: the CLI calls this only after the operator has confirmed."""

@@ -106,14 +106,21 @@ class A3200State:
 class VirtualA3200:
     """The controller: feed(bytes) -> bytes (PtyServer handler) or handle_line(str) -> reply."""
 
-    def __init__(self, profile: Profile, faults: A3200Faults | None = None):
+    def __init__(self, profile: Profile, faults: A3200Faults | None = None, *, time_scale: float = 0.0):
+        if not time_scale >= 0:
+            from fab.errors import BadInput
+
+            raise BadInput(f"time_scale must be >= 0, got {time_scale!r}")
         self.profile = profile
         self.faults = faults or A3200Faults()
+        self.time_scale = float(time_scale)  # wall seconds per machine second before a reply (0: at once)
         self.machine = Machine(profile)
         self.state = A3200State()
         self._rng = random.Random(self.faults.seed)
-        self._buf = bytearray()
         self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)
+        self._abort_gen = 0  # bumped by ABORT: a reply being held for a running motion gives up
+        self._default = _Session(self)
 
     # ---- byte / line interface ------------------------------------------------------------------
     def __call__(self, data: bytes) -> bytes:
@@ -121,18 +128,26 @@ class VirtualA3200:
 
     def feed(self, data: bytes) -> bytes:
         """Bytes in, reply bytes out; raises DropConnection for an injected disconnect."""
-        out = bytearray()
+        return self._default(data)
+
+    def session(self) -> _Session:
+        """A byte handler with its own line buffer, for one more client (TCP allows several)."""
+        return _Session(self)
+
+    def _feed_line(self, line: str) -> str | None:
         with self._lock:
-            self._buf += data
-            while True:
-                nl = self._buf.find(b"\n")
-                if nl < 0:
-                    break
-                raw, self._buf = bytes(self._buf[:nl]), self._buf[nl + 1 :]
-                reply = self._handle(raw.decode("ascii", "replace").rstrip("\r"))
-                if reply is not None:
-                    out += reply.encode("ascii", "replace") + b"\n"
-        return bytes(out)
+            timed = self.time_scale > 0
+            before = self.machine.clock_s if timed else 0.0
+            gen = self._abort_gen
+            reply = self._handle(line)
+            hold_s = (self.machine.clock_s - before) * self.time_scale if timed and reply == SUCCESS else 0.0
+            if hold_s > 0:
+                # the controller answers when the motion is done, unless an ABORT (from any client) stops it
+                if self._cond.wait_for(lambda: self._abort_gen != gen, timeout=hold_s):
+                    self.state.last_error = f"Task {self.state.task}: motion aborted by ABORT"
+                    reply = FAULT
+                    self.state.replies[-1] = reply
+        return reply
 
     def handle_line(self, line: str) -> str | None:
         """One command line (no terminator) -> the reply line (None when nothing is answered)."""
@@ -285,7 +300,9 @@ class VirtualA3200:
             if not _ABORT.match(text):
                 return INVALID
             st.aborts += 1
-            return SUCCESS  # moves run instantly here: nothing is left in motion
+            self._abort_gen += 1
+            self._cond.notify_all()  # a motion whose reply is being held (time_scale > 0) stops
+            return SUCCESS
         if st.faulted and not self._allowed_while_faulted(text):
             st.last_error = (
                 f"Task {st.task}: command refused while a fault is active ({st.fault_text}); "
@@ -332,6 +349,27 @@ class VirtualA3200:
 # Transports
 
 
+class _Session:
+    """One client's line buffer in front of the shared controller."""
+
+    def __init__(self, controller: VirtualA3200):
+        self.controller = controller
+        self.buf = bytearray()
+
+    def __call__(self, data: bytes) -> bytes:
+        out = bytearray()
+        self.buf += data
+        while True:
+            nl = self.buf.find(b"\n")
+            if nl < 0:
+                break
+            raw, self.buf = bytes(self.buf[:nl]), self.buf[nl + 1 :]
+            reply = self.controller._feed_line(raw.decode("ascii", "replace").rstrip("\r"))
+            if reply is not None:
+                out += reply.encode("ascii", "replace") + b"\n"
+        return bytes(out)
+
+
 class TcpServer:
     """Serve a byte handler (feed(bytes) -> bytes) on TCP 127.0.0.1:port (0 = ephemeral).
 
@@ -348,6 +386,8 @@ class TcpServer:
                 sock: socket.socket = self.request
                 sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                 owner.connections += 1
+                session = getattr(owner.handler, "session", None)
+                feed = session() if session is not None else owner.handler
                 while not owner._closing.is_set():
                     try:
                         data = sock.recv(65536)
@@ -356,7 +396,7 @@ class TcpServer:
                     if not data:
                         return
                     try:
-                        out = owner.handler(data)
+                        out = feed(data)
                     except DropConnection:
                         owner.drops += 1
                         try:
@@ -461,13 +501,22 @@ def serve_tcp(controller: VirtualA3200, port: int = 0, host: str = "127.0.0.1"):
     return server, server.start()
 
 
-def serve(profile: Profile, *, transport: str = "pty", port: int = 0, faults: A3200Faults | None = None):
+def serve(
+    profile: Profile,
+    *,
+    transport: str = "pty",
+    port: int = 0,
+    faults: A3200Faults | None = None,
+    time_scale: float = 0.0,
+):
     """Make a virtual A3200 for ``profile`` and serve it; returns (server, address, controller).
 
     ``transport`` is ``pty`` (address = device path) or ``tcp`` (address = ``socket://127.0.0.1:port``).
-    The caller runs ``server.close()`` when done (or ``server.serve_forever()`` in the foreground).
+    ``time_scale`` > 0 holds each reply for the motion's machine time x time_scale (1 = real time,
+    for rehearsals; an ABORT from another TCP client cuts it short). The caller runs
+    ``server.close()`` when done (or ``server.serve_forever()`` in the foreground).
     """
-    controller = VirtualA3200(profile, faults)
+    controller = VirtualA3200(profile, faults, time_scale=time_scale)
     if transport == "pty":
         server, address = serve_pty(controller)
     elif transport == "tcp":
