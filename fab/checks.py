@@ -562,6 +562,28 @@ def _collision_finding(kind, w, ops, beams, deposit, mv, f, gap, t, required, sh
     return Finding(kind, "error", i, layer, v, float(at[0]), float(at[1]), float(at[2]), msg, bi)
 
 
+def _area_per_voxel(feet: np.ndarray, vx: np.ndarray, y_lo: float, y_hi: float) -> np.ndarray:
+    """Sum over footprints of their area inside each voxel strip [vx[v], vx[v+1]] x [y_lo, y_hi].
+
+    Axis-aligned rectangles (every row along X) are done in closed form from their bounds; any other
+    footprint is clipped by shapely.
+    """
+    m = len(vx) - 1
+    bx = shapely.bounds(feet)
+    rect = np.abs(shapely.area(feet) - (bx[:, 2] - bx[:, 0]) * (bx[:, 3] - bx[:, 1])) < 1e-9
+    out = np.zeros(m)
+    r = bx[rect]
+    if r.size:
+        dy = np.clip(np.minimum(r[:, 3], y_hi) - np.maximum(r[:, 1], y_lo), 0.0, None)
+        dx = np.clip(
+            np.minimum(r[:, 2, None], vx[None, 1:]) - np.maximum(r[:, 0, None], vx[None, :-1]), 0.0, None
+        )
+        out += (dx * dy[:, None]).sum(axis=0)
+    for f in feet[~rect]:
+        out += [shapely.area(shapely.clip_by_rect(f, vx[v], y_lo, vx[v + 1], y_hi)) for v in range(m)]
+    return out
+
+
 def _coverage(w: _Walk, beams: Sequence[BeamPlacement], width: float) -> list[Finding]:
     """Per beam and layer: uncovered and double-deposited area against the voxel rectangles.
 
@@ -584,7 +606,6 @@ def _coverage(w: _Walk, beams: Sequence[BeamPlacement], width: float) -> list[Fi
         lv = b.voxel_length_mm
         m = len(b.levels)
         vox = shapely.box(x0 + np.arange(m) * lv, y0, x0 + (np.arange(m) + 1) * lv, y0 + b.width_mm)
-        vox_tree = shapely.STRtree(vox)
         vox_area = lv * b.width_mm
         area = b.length_mm * b.width_mm
         h = b.layer_height_mm
@@ -593,29 +614,57 @@ def _coverage(w: _Walk, beams: Sequence[BeamPlacement], width: float) -> list[Fi
         for k in range(b.layers):
             sel = near & (np.abs(zc - (k + 1) * h) <= 0.25 * h)
             fk = feet[sel]
+            fx = along_x[sel]
+            # one union per layer, clipped to each voxel rectangle (clip_by_rect is the fast path)
             union = shapely.union_all(fk) if fk.size else shapely.Polygon()
-            covered = shapely.intersection(union, rect)
-            gap = shapely.difference(rect, union)
-            gap_area = float(shapely.area(gap))
-            spill = float(shapely.area(union) - shapely.area(covered))
-            turn_area = float(
-                shapely.area(shapely.intersection(shapely.union_all(feet[sel & ~along_x]), rect))
+            vx = x0 + np.arange(m + 1) * lv
+            covered_v = np.array(
+                [
+                    shapely.area(shapely.clip_by_rect(union, vx[v], y0, vx[v + 1], y0 + b.width_mm))
+                    for v in range(m)
+                ]
             )
-            per_vox = shapely.area(shapely.intersection(gap, vox)) / vox_area
-            rows = feet[sel & along_x]
-            if rows.size:
-                ri, vi = vox_tree.query(rows, predicate="intersects")
-                summed = np.bincount(vi, shapely.area(shapely.intersection(rows[ri], vox[vi])), minlength=m)
-                once = shapely.area(shapely.intersection(shapely.union_all(rows), vox))
-                over_vox = np.clip(summed - once, 0.0, None)
-            else:
-                over_vox = np.zeros(m)
+            rows = fk[fx]
+            over_vox = np.zeros(m)
+            if rows.size > 1:
+                union_rows = union if fx.all() else shapely.union_all(rows)
+                once = np.array(
+                    [
+                        shapely.area(shapely.clip_by_rect(union_rows, vx[v], y0, vx[v + 1], y0 + b.width_mm))
+                        for v in range(m)
+                    ]
+                )
+                over_vox = np.clip(_area_per_voxel(rows, vx, y0, y0 + b.width_mm) - once, 0.0, None)
+            per_vox = np.clip(vox_area - covered_v, 0.0, None) / vox_area
+            gap_area = float((per_vox * vox_area).sum())
+            outside = (
+                fk[
+                    (shapely.bounds(fk)[:, 0] < x0 - TOL_MM)
+                    | (shapely.bounds(fk)[:, 2] > x0 + b.length_mm + TOL_MM)
+                    | (shapely.bounds(fk)[:, 1] < y0 - TOL_MM)
+                    | (shapely.bounds(fk)[:, 3] > y0 + b.width_mm + TOL_MM)
+                ]
+                if fk.size
+                else fk
+            )
+            spill = (
+                float(shapely.area(shapely.union_all(shapely.difference(outside, rect))))
+                if outside.size
+                else 0.0
+            )
+            turns = fk[~fx]
+            turn_area = (
+                float(shapely.area(shapely.intersection(shapely.union_all(turns), rect)))
+                if turns.size
+                else 0.0
+            )
             overlap = float(over_vox.sum())
             worst = int(np.argmax(per_vox))
             wf = float(per_vox[worst])
             spot = (None, None, None)
-            if gap_area > 1e-9:
-                rp = shapely.point_on_surface(shapely.intersection(gap, vox[worst]))
+            if wf > 1e-9:
+                hole = shapely.difference(vox[worst], union)
+                rp = shapely.point_on_surface(hole)
                 spot = (float(shapely.get_x(rp)), float(shapely.get_y(rp)), (k + 1) * h)
             msg = (
                 f"beam {b.index} layer {k}: gap {gap_area:.3f} mm2 ({100 * gap_area / area:.2f} %), row overlap "
