@@ -265,3 +265,21 @@ def test_each_tcp_client_has_its_own_line_buffer():
         assert "ENABLE X Y Z" in c.state.received
     finally:
         server.close()
+
+
+def test_a_real_host_poll_parses():
+    # The EPICS motor driver (drvA3200Asyn.cc) polls each axis with this ~STATUS and parses the
+    # reply after the code character with sscanf("%d %d %d %lf %lf %lf").
+    c = ctl()
+    run(c, START + ["G1 X1.5 Y2 Z3 F40"])
+    reply = c.handle_line(
+        "~STATUS (X, AxisStatus) (X, DriveStatus) (X, AxisFault) (X, ProgramPositionFeedback) "
+        "(X, ProgramPositionCommand) (X, ProgramVelocityFeedback)"
+    )
+    assert reply[0] == "%"
+    m = re.fullmatch(r"(-?\d+) (-?\d+) (-?\d+) (\S+) (\S+) (\S+)", reply[1:])
+    assert m
+    axis_status, drive_status, axis_fault = (int(m.group(i)) for i in (1, 2, 3))
+    pfbk, pcmd, vfbk = (float(m.group(i)) for i in (4, 5, 6))
+    assert drive_status & DRIVESTATUS_ENABLED and axis_fault == 0 and axis_status & 1
+    assert (pfbk, pcmd, vfbk) == (1.5, 1.5, 0.0)

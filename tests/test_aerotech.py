@@ -490,3 +490,16 @@ def _run_catching(pr, lines, errors):
         pr.run(lines)
     except VoxfabError as exc:
         errors.append(exc)
+
+
+def test_one_dispenser_cannot_hold_two_pressures(rig):
+    import dataclasses
+
+    tools = tuple(dataclasses.replace(t, dispenser="ultimus0") for t in PROFILE.tools)
+    shared = dataclasses.replace(PROFILE, tools=tools)
+    pr = AerotechPrinter(shared, rig.address, rig.units["ultimus0"][0], timeout_s=T)
+    with pytest.raises(BadInput, match="dispenser ultimus0: tools need 30 and 25 psi"):
+        pr.run(make_header(BODY, shared, design_name="x") + BODY)
+    assert rig.ctl.state.commands == 0
+    assert pr.status().state == "aborted"
+    pr.close()

@@ -382,7 +382,9 @@ class AerotechPrinter(Printer):
             self._state = "aborted"
             summary = self._stop_summary(self._safe_stop())
             raise VoxfabError(f"interrupted by the operator; {summary}", exit_code=EXIT_INTERRUPTED) from None
-        except VoxfabError:
+        except VoxfabError as exc:
+            if self._state == "running":  # e.g. a dispenser failed before any motion
+                self._state, self._last_error = "aborted", str(exc)
             raise  # every path that raises one has already stopped safely
         except Exception:  # a failing progress/pause callback: stop safely, then let it propagate
             self._state = "aborted"
