@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 from pathlib import Path
 
 import typer
@@ -35,9 +36,21 @@ def _have(module: str) -> bool:
     return importlib.util.find_spec(module) is not None
 
 
+def _writable_dir(path: Path, opt: str) -> None:
+    """BadInput unless ``path``'s folder exists (or can be made) and is writable."""
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise BadInput(f"{opt} {path}: {parent} is not a folder")
+    if not os.access(parent, os.W_OK):
+        raise BadInput(f"{opt} {path}: folder {parent} is not writable")
+
+
 def _check_paths(out: Path, plot: Path | None, dialect: str) -> None:
     if out.is_dir():
         raise BadInput(f"-o {out}: is a directory")
+    _writable_dir(out, "-o")
     want = DIALECT_SUFFIX[dialect]
     other = {s for d, s in DIALECT_SUFFIX.items() if d != dialect}
     if out.suffix.lower() in other:
@@ -47,6 +60,25 @@ def _check_paths(out: Path, plot: Path | None, dialect: str) -> None:
             raise BadInput(f"--plot {plot}: must be a .png path")
         if plot.is_dir():
             raise BadInput(f"--plot {plot}: is a directory")
+        _writable_dir(plot, "--plot")
+
+
+def _write_outputs(out: Path, lines: list[str], plot: Path | None, png: bytes | None) -> None:
+    """Write the plot, then the program, each atomically; on failure remove what this call wrote."""
+    from design.schema import write_atomic
+    from fab.emit import write_program
+
+    wrote_plot = False
+    try:
+        if png is not None:
+            write_atomic(plot, png)
+            wrote_plot = True
+        write_program(out, lines)
+    except OSError as exc:
+        if wrote_plot:
+            plot.unlink(missing_ok=True)
+        where = out if wrote_plot or png is None else plot
+        raise BadInput(f"{where}: cannot write: {exc.strerror or exc}") from None
 
 
 def compile_cmd(
@@ -65,7 +97,7 @@ def compile_cmd(
     if policy not in POLICIES:
         raise BadInput(f"--policy: must be one of {', '.join(POLICIES)}, got {policy!r}")
     prof = load_profile(profile)
-    from fab.emit import check_profile, emit_program, write_program
+    from fab.emit import check_profile, emit_program
 
     check_profile(prof)
     _check_paths(out, plot, prof.dialect.name)
@@ -125,11 +157,7 @@ def compile_cmd(
             f"voxfab: warning: --force: wrote {out} despite {len(errors)} check error(s) ({', '.join(kinds)})",
             err=True,
         )
-    write_program(out, lines)
-    if png is not None:
-        from design.schema import write_atomic
-
-        write_atomic(plot, png)
+    _write_outputs(out, lines, plot, png)
     s, sn = summary(tp, prof), summary(naive, prof)
     s["estimated_time_s"] = round(est, 3) if est is not None else None
     sn["estimated_time_s"] = round(est_naive, 3) if est_naive is not None else None

@@ -139,6 +139,7 @@ def _bad_cases(tmp_path):
         ((good, "--profile", "simulated", "--policy", "fastest"), "--policy: must be one of"),
         ((good, "--profile", "aerotech-a3200-dual"), "writes aerobasic programs (.pgm)"),
         ((good, "--profile", "simulated", "--plot", tmp_path / "p.jpg"), "must be a .png"),
+        ((good, "--profile", "simulated", "--plot", good / "p.png"), "is not a folder"),
     ]
 
 
@@ -154,6 +155,12 @@ def test_bad_input_exit_2_one_line_nothing_written(tmp_path, capsys):
         assert not out.exists()
         assert not list(tmp_path.glob(".out.gcode.*"))  # no temp file left behind
         assert not (tmp_path / "p.jpg").exists()
+
+
+def test_output_under_a_file_is_bad_input(tmp_path, capsys):
+    good = write_design(tmp_path / "good.yaml", [1, 0], 1, voxel_mm=5.0)
+    code, _, err = run(capsys, "compile", good, "-p", "simulated", "-o", good / "beam.gcode")
+    assert code == 2 and "is not a folder" in err and err.count("\n") == 1
 
 
 def test_help_has_an_example(capsys):
