@@ -503,3 +503,11 @@ def test_one_dispenser_cannot_hold_two_pressures(rig):
     assert rig.ctl.state.commands == 0
     assert pr.status().state == "aborted"
     pr.close()
+
+
+def test_a_task_error_without_axis_fault_is_seen_at_connect(rig):
+    rig.ctl.handle_line("G1 X10 F5")  # axes not enabled: a task error, no axis fault bit
+    assert rig.ctl.state.faulted and not any(rig.ctl.state.axis_fault.values())
+    pr = rig.printer()
+    pr.connect()
+    assert pr.status().state == "fault" and "ENABLE X first" in pr.status().last_error

@@ -13,6 +13,13 @@ belongs to exactly one program line:
 Safe stop = every tool's valve output off (``$DO[bit].X = 0``), ``ABORT X Y Z``, a straight lift to
 the safe Z. At job start each dispenser gets its ink's pressure (psi, steady mode) through the
 Ultimus driver. Reply format and commands: see fab/virtual/a3200.py (sources cited there).
+
+Why immediate mode and not ``~INITQUEUE``: in queue mode the controller answers ``%`` when a line is
+queued, and a fault surfaces lines later as a task error, so it could not be pinned to its line;
+DIW moves are long next to a round trip (a few ms), so stop-and-wait costs little. The reply
+timeout of each line is the link timeout plus the time the machine needs for it (move length /
+feed, dwell, homing), so long moves are not mistaken for a dead link. While a move holds the link,
+``abort()`` sends valves-off and ``ABORT`` over a second TCP connection at once.
 """
 
 from __future__ import annotations
@@ -30,11 +37,12 @@ from fab.printers.dispensers import UltimusDispenser, no_delay
 from fab.profiles import Profile
 
 CODES = "%!#$"
+TASKSTATE_ERROR = 8  # ~STATUS (task, TaskState): TASKSTATE_Error
 PROBE = "~VERSION"
 _WORD = re.compile(r"([XYZF])(-?\d+(?:\.\d*)?|-?\.\d+)", re.IGNORECASE)
 _DO = re.compile(r"\$DO\[(\d+)\]\.X\s*=\s*([01])\Z")
 _TOOL = re.compile(r"//\s*tool T(\d+) -> T(\d+)\s*\Z")
-_LONG_WAIT_S = 3600.0  # a pause the operator confirms on the controller, a homing cycle
+_LONG_WAIT_S = 3600.0  # a pause the operator confirms on the controller's own display
 
 
 class AerotechPrinter(Printer):
@@ -180,15 +188,25 @@ class AerotechPrinter(Printer):
         no_delay(self._ser)
 
     def _check_faults(self) -> None:
-        """A controller that is already faulted is reported (state fault) and refuses to run."""
-        code, data = self._transact("~STATUS (X, AxisFault) (Y, AxisFault) (Z, AxisFault)", self.timeout_s)
-        faults = data.split() if code == "%" else []
-        if code == "%" and len(faults) == 3 and all(f.lstrip("-").isdigit() for f in faults):
-            if any(int(f) for f in faults):
-                self._state = "fault"
-                self._last_error = self._lasterror() or f"axis faults {' '.join(faults)}"
-        elif code != "%":
-            raise PrinterIOError(f"{self.port}: unexpected reply {code + data!r} to ~STATUS")
+        """A controller that is already faulted is reported (state fault) and refuses to run.
+
+        Faulted = an axis fault bit set, or task 1 in TASKSTATE_Error (8).
+        """
+        query = "~STATUS (X, AxisFault) (Y, AxisFault) (Z, AxisFault) (1, TaskState)"
+        try:
+            code, data = self._transact(query, self.timeout_s)
+        except PrinterIOError as exc:
+            self.close()
+            raise PrinterIOError(f"{self.port}: no answer to the fault check: {exc}") from None
+        values = data.split()
+        if code != "%" or len(values) != 4 or not all(v.lstrip("-").isdigit() for v in values):
+            self.close()
+            raise PrinterIOError(f"{self.port}: unexpected reply {code + data!r} to {query}")
+        if any(int(v) for v in values[:3]) or int(values[3]) == TASKSTATE_ERROR:
+            self._state = "fault"
+            self._last_error = (
+                self._lasterror() or f"axis faults {' '.join(values[:3])}, task state {values[3]}"
+            )
 
     def close(self) -> None:
         with self._io:
