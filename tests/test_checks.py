@@ -413,3 +413,45 @@ def test_checking_the_1mm_beam_is_fast():
     dt = time.perf_counter() - t0
     assert dt < 1.0, dt
     assert counts(f)["error"] == 0
+
+
+@pytest.mark.parametrize("name", ["aerotech-a3200-dual", "simulated"])
+def test_compiled_swapped_tool_offset_is_caught(name):
+    prof = load_profile(name)
+    d = design(RANDOM_50)
+    tp = compile_job([d], prof, policy="inactive")
+    assert not has_errors(run_checks(tp, prof, [d]))
+    # (a) one tool change carries the other tool's offset
+    i = first(tp, lambda op: isinstance(op, ToolChange))
+    op = tp.ops[i]
+    other = prof.tools[op.from_tool].offset_mm
+    f = run_checks(replace_op(tp, i, dataclasses.replace(op, offset_mm=tuple(other))), prof, [d])
+    assert [x.op_index for x in f if x.kind == "tool_offset"] == [i]
+    # (b) the profile's two offsets swapped: every tool change disagrees with it
+    t0, t1 = prof.tools
+    swapped = dataclasses.replace(
+        prof,
+        tools=(
+            dataclasses.replace(t0, offset_mm=t1.offset_mm),
+            dataclasses.replace(t1, offset_mm=t0.offset_mm),
+        ),
+    )
+    f = run_checks(tp, swapped, [d])
+    n_changes = sum(isinstance(o, ToolChange) for o in tp.ops)
+    assert len([x for x in f if x.kind == "tool_offset"]) == min(n_changes, 25)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.0, 2.0), st.floats(0.31, 1.5), st.sampled_from([0.3, 0.6, 0.9]))
+def test_drag_iff_closed_form(y, z, top):
+    """A travel parallel to a filament: drag exactly when the cone comes within clearance of its top."""
+    y_edge = 0.24
+    tan30 = math.tan(math.radians(30))
+    rho = max(y - y_edge, 0.0)
+    gap = z + max(rho - 0.36, 0.0) / tan30 - top
+    if rho - 0.36 > 5.0 * tan30:  # beyond the cone's top radius nothing can touch
+        gap = math.inf
+    if abs(gap - 0.2) < 2e-3:
+        return  # too close to the boundary to call
+    f = run_checks(horizontal_travel(y, z, top), SIM)
+    assert ("drag" in kinds(f)) == (gap < 0.2)

@@ -268,3 +268,45 @@ def test_help_has_examples(capsys):
     for cmd in ("check", "estimate"):
         code, out, _ = run(capsys, cmd, "--help")
         assert code == 0 and "Example: voxfab " + cmd in out
+
+
+# ---------------------------------------------------------------- report writer
+
+
+def test_report_writer_html_escapes_and_embeds(tmp_path):
+    from fab import report as rp
+
+    png = rp.bar_chart(["a", "b"], [1.0, 2.0], title="t", xlabel="x", ylabel="y")
+    rep = rp.Report("<b>title</b> & co").add(
+        rp.Text("first para\n\nsecond <para>"),
+        rp.Table("tab", ["k", "v"], [["<x>", 1.23456], ["y", 12345.6]]),
+        rp.Chart("chart", png, "c1", "cap"),
+    )
+    (path,) = rp.write_report(rep, tmp_path / "r.html")
+    text = path.read_text()
+    assert "&lt;b&gt;title&lt;/b&gt; &amp; co" in text and "<b>" not in text
+    assert text.count("<p>") == 2 and "second &lt;para&gt;" in text
+    assert "<td>1.235</td>" in text and "<td>12346</td>" in text
+    assert _pngs_in_html(text) == [png]
+
+
+def test_report_writer_rejects_bad_suffix_and_non_png(tmp_path):
+    from fab import report as rp
+    from fab.errors import BadInput
+
+    rep = rp.Report("r").add(rp.Text("x"))
+    with pytest.raises(BadInput, match=r"\.html or \.md"):
+        rp.write_report(rep, tmp_path / "r.pdf")
+    with pytest.raises(ValueError, match="not a PNG"):
+        rp.write_report(rp.Report("r").add(rp.Chart("c", b"GIF89a", "c")), tmp_path / "r.md")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_line_chart_is_a_readable_png(tmp_path):
+    from fab import report as rp
+
+    png = rp.line_chart([1, 2, 5, 10], {"a": [4, 3, 2, 1]}, title="t", xlabel="x", ylabel="y", logy=True)
+    p = tmp_path / "c.png"
+    p.write_bytes(png)
+    img = plt.imread(p)
+    assert png.startswith(PNG_MAGIC) and img.ndim == 3 and img.shape[1] > 300
