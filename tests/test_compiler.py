@@ -173,6 +173,45 @@ def test_lifts_travel_heights_and_end_state(profile_name):
     assert last.to[2] >= p.safe_z_mm
 
 
+def test_after_a_tool_change_the_first_move_is_at_safe_z():
+    d = design([3, 0, -1, 2], 3, voxel_mm=2.0)
+    tp = compile_job([d], SIM, policy="inactive")
+    changes = [i for i, op in enumerate(tp.ops) if isinstance(op, ToolChange)]
+    assert changes
+    for i in changes:
+        nxt = tp.ops[i + 1]
+        assert isinstance(nxt, Travel) and nxt.to[2] >= SIM.process.safe_z_mm - 1e-9
+
+
+def test_lead_in_and_out_only_beyond_the_beam_ends():
+    from fab.checks import run_checks
+
+    proc = dataclasses.replace(SIM.process, lead_in_mm=0.4, lead_out_mm=0.5)
+    prof = dataclasses.replace(SIM, process=proc)
+    d = design([2, 2, -1, 0, -2, 1], 2, voxel_mm=2.0, width_mm=1.5)
+    tp = compile_job([d], prof, policy="auto")
+    walk(tp, prof)
+    (b,) = tp.beams
+    x0, x1 = b.origin_mm[0], b.origin_mm[0] + b.length_mm
+    leads = [op for op in tp.ops if isinstance(op, Travel) and op.kind in ("lead_in", "lead_out")]
+    assert {op.kind for op in leads} == {"lead_in", "lead_out"}
+    pos = tp.start
+    for op in tp.ops:
+        if isinstance(op, Travel) and op.kind in ("lead_in", "lead_out"):
+            seg = sorted((pos[0], op.to[0]))
+            # the whole lead move lies outside the footprint (touching a beam end at most)
+            assert seg[1] <= x0 + 1e-9 or seg[0] >= x1 - 1e-9, (op.kind, seg)
+            assert op.to[2] == pytest.approx(pos[2])  # at print height
+            length = seg[1] - seg[0]
+            assert length == pytest.approx(0.4 if op.kind == "lead_in" else 0.5)
+        if isinstance(op, Travel):
+            pos = op.to
+        elif isinstance(op, Print):
+            pos = op.end
+    assert decode(tp, prof) == [d.levels]
+    assert not [f for f in run_checks(tp, prof, [d]) if f.severity == "error"]
+
+
 def test_tool_order_alternates_layer_to_layer():
     # RRR next to III: every layer holds both inks: T0 T1 | T1 T0 | T0 T1 -> 3 changes (naive: 5)
     d = design([3, 0], 3, voxel_mm=2.0)
