@@ -331,3 +331,49 @@ def test_estimate_rejects_unknown_tool_and_negative_dwell():
     tp = Toolpath(ops=(Dwell(-1.0),), profile="simulated", beams=())
     with pytest.raises(BadInput, match="op 0: dwell"):
         estimate(tp, prof)
+
+
+@pytest.mark.parametrize("name", ["simulated", "aerotech-a3200-dual", "marlin-pneumatic"])
+def test_compiled_toolpath_equals_machine_frame_reconstruction(name):
+    """estimate() on a compiled beam (tool changes, pauses, primes) against the path rebuilt here in
+    machine coordinates op by op, timed with estimate_moves, plus the profile's fixed costs."""
+    from design.designfile import Beam, Design, Field
+    from fab.compiler import compile_job
+
+    prof = load_profile(name)
+    levels = tuple(int(v) for v in np.random.default_rng(3).integers(-3, 4, 10))
+    d = Design(beam=Beam(length_mm=50, voxel_length_mm=5, layers=3), levels=levels, field=Field(40))
+    tp = compile_job([d], prof, policy="inactive")
+    off = prof.tools[tp.start_tool].offset_mm
+    pos = tuple(a + b for a, b in zip(tp.start, off))
+    s, e, f, stop = [], [], [], []
+    fixed = 0.0
+    halt = False
+    for op in tp.ops:
+        if isinstance(op, (Travel, Print)):
+            end = op.to if isinstance(op, Travel) else op.end
+            end = tuple(a + b for a, b in zip(end, off))
+            s.append(pos), e.append(end), f.append(op.feed_mm_s), stop.append(halt)
+            pos, halt = end, False
+        elif isinstance(op, ToolChange):
+            off = prof.tools[op.to_tool].offset_mm
+            fixed += prof.process.tool_change_s
+            halt = True
+        elif isinstance(op, (DispenseOn, DispenseOff)):
+            fixed += prof.tools[op.tool].valve.switch_s
+            halt = True
+        elif isinstance(op, Dwell):
+            fixed += op.seconds
+            halt = True
+        elif isinstance(op, OperatorPause):
+            fixed += prof.process.ink_swap_s
+            halt = True
+        if not isinstance(op, Comment):
+            fixed += prof.motion.command_overhead_s
+    ref = estimate_moves(np.array(s), np.array(e), np.array(f), prof.motion, np.array(stop)).total_s + fixed
+    est = estimate(tp, prof)
+    assert est.total_s == pytest.approx(ref, rel=1e-12)
+    if prof.manual_swap:
+        assert est.operator_s >= prof.process.ink_swap_s
+    else:
+        assert est.tool_changes_s >= prof.process.tool_change_s
