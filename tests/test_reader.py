@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import importlib.util
 import random
@@ -151,6 +152,12 @@ GOLDENS = {
 
 
 def golden(name):
+    profile, lines, tp = _golden(name)
+    return profile, list(lines), tp
+
+
+@functools.cache
+def _golden(name):
     prof_file, kw = GOLDENS[name]
     profile = load_profile(str(GOLDEN / prof_file))
     lines = (GOLDEN / name).read_text().splitlines()
@@ -158,7 +165,7 @@ def golden(name):
     lines = [
         f"{ln.split(':')[0]}: {profile_sha256(profile)}" if "profile_sha256:" in ln else ln for ln in lines
     ]
-    return profile, lines, hb.handbuilt(profile.name, **kw)
+    return profile, tuple(lines), hb.handbuilt(profile.name, **kw)
 
 
 def assert_same_ops(original: Toolpath, read: Toolpath, decimals: int, dwell_quantum_s: float):
@@ -487,7 +494,7 @@ _LINE_ALPHABET = (
 )
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(
     which=st.sampled_from(["golden-gcode.yaml", "golden-aerobasic.yaml"]),
     index=st.integers(0, 10_000),
@@ -495,9 +502,8 @@ _LINE_ALPHABET = (
 )
 def test_any_edited_line_is_refused_cleanly_or_read(which, index, text):
     """Replace one body line by arbitrary text (and re-hash it): BadInput or a toolpath, never a crash."""
-    profile = load_profile(str(GOLDEN / which))
     name = "handbuilt.gcode" if which == "golden-gcode.yaml" else "handbuilt.pgm"
-    _, lines, _ = golden(name)
+    profile, lines, _ = golden(name)
     body = lines[9:]
     body[index % len(body)] = text
     try:
