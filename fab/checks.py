@@ -21,9 +21,10 @@ Rules:
 - ``state`` / ``tool_offset`` (error): a print with the valve closed or from a tool that is not active,
   a travel with a valve open, a valve left open at the end, a tool change whose offset or source tool
   disagrees with the profile / the active tool;
-- ``coverage`` (info per layer; ``coverage_gap`` error above 5 % of a voxel's area uncovered, warning
-  above 0.5 %; ``coverage_overlap`` warning above 5 % double-deposited area): footprints against the
-  designed voxel rectangles;
+- ``coverage`` (info per layer: gap, row overlap, serpentine-turn and outside areas, worst voxel);
+  ``coverage_gap`` error when more than 5 % of one voxel's area in a layer is uncovered (warning above
+  0.5 %); ``coverage_overlap`` warning when more than 5 % of a voxel's area is deposited twice by rows
+  along X (serpentine turns lie over the row ends they join by construction and are not counted);
 - ``magnetization`` (error): fab.decode.decode of the toolpath against the design levels; each wrong
   voxel is named.
 """
