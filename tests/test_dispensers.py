@@ -228,3 +228,24 @@ def test_raw_pyserial_sees_exact_bytes(unit_pty):
         assert ser.read(1) == bytes([d.ACK])
         ser.write(b"\x0208PS  030000\x03")  # wrong checksum
         assert ser.read(len(A2)) == A2
+
+
+def test_set_points_are_retried_after_a_garbled_answer_but_a_toggle_is_not():
+    # seed 1, garble 0.3: answers 1, 4, 9, 10 ... are corrupted; set-points get through on a retry
+    server, path, unit = serve(transport="pty", faults=UltimusFaults(seed=1, garble=0.3))
+    try:
+        with d.UltimusDispenser(path, timeout_s=0.5, retries=5) as u:
+            u.set_units_psi()
+            u.set_steady_mode()
+            for psi in (10.0, 20.0, 30.0):
+                u.set_pressure_psi(psi)
+            assert unit.state.pressure_psi == 30.0 and unit.state.mode == "steady"
+            assert unit.packets > 5  # some were sent twice
+            toggles_before = unit.packets
+            unit.faults.garble = 1.0
+            with pytest.raises(PrinterIOError, match=r"garbled answer .* to 'DI'"):
+                u.dispense_toggle()
+            assert unit.packets == toggles_before + 1  # sent once: a second DI would toggle back
+            assert unit.state.dispensing is True
+    finally:
+        server.close()

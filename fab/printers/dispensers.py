@@ -40,6 +40,7 @@ FAIL = "A2"
 # Ultimus V pressure range (0-100 psi); the wire value is psi x 10 in four digits.
 MAX_PRESSURE_PSI = 100.0
 PRESSURE_UNITS = {"psi": "00", "bar": "01", "kpa": "02"}  # E6 command data
+IDEMPOTENT = {"PS", "E6", "MT", "TT"}  # set-points: safe to send again after a lost answer
 
 
 class FrameError(ValueError):
@@ -121,8 +122,17 @@ class Exchange:
 class UltimusDispenser:
     """One Ultimus V on a serial port (device path or pyserial URL); errors raise PrinterIOError."""
 
-    def __init__(self, port: str, *, baudrate: int = 115200, timeout_s: float = 1.0, name: str = "dispenser"):
+    def __init__(
+        self,
+        port: str,
+        *,
+        baudrate: int = 115200,
+        timeout_s: float = 1.0,
+        name: str = "dispenser",
+        retries: int = 2,
+    ):
         self.port = port
+        self.retries = retries
         self.baudrate = baudrate
         self.timeout_s = timeout_s
         self.name = name
@@ -172,7 +182,30 @@ class UltimusDispenser:
         self.command("DI")
 
     def command(self, cmd: str, data: str = "") -> None:
-        """One ENQ/ACK, packet, A0/A2, EOT exchange; raises PrinterIOError unless the answer is A0."""
+        """One ENQ/ACK, packet, A0/A2, EOT exchange; raises PrinterIOError unless the answer is A0.
+
+        A set-point (``PS``, ``E6``, ``MT``, ``TT``) is repeated up to ``retries`` times after a lost
+        or garbled answer (sending it twice does no harm); ``DI`` toggles, so it is never repeated. An
+        A2 (refused) is final.
+        """
+        tries = 1 + (self.retries if cmd in IDEMPOTENT else 0)
+        for attempt in range(tries):
+            try:
+                answer = self._exchange(cmd, data)
+                break
+            except _LostAnswer:
+                if attempt + 1 == tries:
+                    raise
+        text = (cmd.ljust(4) + data).rstrip()
+        if answer == FAIL:
+            raise PrinterIOError(f"{self.name}: Ultimus at {self.port} refused {text!r} (A2)")
+        if answer != OK:
+            raise PrinterIOError(
+                f"{self.name}: Ultimus at {self.port}: unexpected answer {answer!r} to {text!r}"
+            )
+
+    def _exchange(self, cmd: str, data: str) -> str:
+        """ENQ -> ACK, the packet -> its answer's payload, then EOT."""
         self.connect()
         ser = self._ser
         assert ser is not None
@@ -194,7 +227,7 @@ class UltimusDispenser:
                 answer = decode_frame(raw[raw.find(bytes([STX])) :] if STX in raw else raw)
             except FrameError as exc:
                 what = "no answer" if not raw else f"garbled answer ({exc})"
-                raise PrinterIOError(f"{self.name}: Ultimus at {self.port}: {what} to {text!r}") from None
+                raise _LostAnswer(f"{self.name}: Ultimus at {self.port}: {what} to {text!r}") from None
             finally:
                 ser.write(bytes([EOT]))
         except (serial.SerialException, OSError) as exc:
@@ -202,9 +235,8 @@ class UltimusDispenser:
                 f"{self.name}: Ultimus at {self.port}: I/O error on {text!r}: {exc}"
             ) from None
         self.history.append(Exchange(packet.decode("ascii"), answer))
-        if answer == FAIL:
-            raise PrinterIOError(f"{self.name}: Ultimus at {self.port} refused {text!r} (A2)")
-        if answer != OK:
-            raise PrinterIOError(
-                f"{self.name}: Ultimus at {self.port}: unexpected answer {answer!r} to {text!r}"
-            )
+        return answer
+
+
+class _LostAnswer(PrinterIOError):
+    """The packet went out but no valid answer came back (the command may or may not have run)."""
