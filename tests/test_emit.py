@@ -184,6 +184,8 @@ def test_bad_toolpaths_are_refused_naming_the_op():
     _raises([DispenseOn(0)], "ends with the valve of T0 open")
     _raises([OperatorPause("swap; now")], "contains ';'")
     _raises([OperatorPause('say "hi"')], "contains '\"'")
+    _raises([OperatorPause("")], "must be non-empty")
+    _raises([OperatorPause("swap ")], "without surrounding spaces")
     _raises([Comment("@ beam=1")], "cannot be written")
     _raises([Comment("two\nlines")], "cannot be written")
     _raises([Travel(a, 0.0)], "feed_mm_s must be positive")

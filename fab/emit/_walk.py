@@ -211,6 +211,10 @@ def walk(
                 raise BadInput(
                     f"{where}: message {op.message!r} contains {bad[0]!r}, which the program cannot carry"
                 )
+            if not op.message or op.message != op.message.strip():
+                raise BadInput(
+                    f"{where}: message {op.message!r} must be non-empty text without surrounding spaces"
+                )
             if open_valves:
                 raise BadInput(f"{where}: operator pause with a valve open")
             if op.ink is not None:
