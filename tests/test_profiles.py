@@ -329,3 +329,17 @@ def test_cli_exit_codes_in_a_real_process(tmp_path):
         and "missing key" in r.stderr
         and "Traceback" not in r.stderr
     )
+
+
+def test_cli_list_marks_a_broken_shipped_profile_and_exits_1(tmp_path, monkeypatch, capsys):
+    import fab.profiles as profiles_mod
+
+    (tmp_path / "good.yaml").write_text(
+        (PROFILE_DIR / "simulated.yaml").read_text().replace("name: simulated", "name: good")
+    )
+    (tmp_path / "broken.yaml").write_text("name: broken\n")
+    monkeypatch.setattr(profiles_mod, "PROFILE_DIR", tmp_path)
+    assert main(["profiles", "list", "--json"]) == 1
+    rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
+    assert rows["good"]["ok"] is True
+    assert rows["broken"]["ok"] is False and "missing key" in rows["broken"]["error"]
