@@ -439,10 +439,12 @@ def _rotate(
 
 
 def default_steps(q_eff: float) -> int:
-    """Continuation steps for an effective load q_eff = q_full * max|m| (a few for small loads)."""
-    if q_eff <= 1.0:
+    """Load-continuation steps for an effective load q_eff = q_full * max|m|: one per 60 of q (the
+    paper's quarter circle, q ~ 117: 2 steps). Measured: with relaxation steps this coarse, random
+    10-voxel designs land on the same equilibrium as a 100-step ramp (tests/test_rod.py checks it)."""
+    if not q_eff > 0:
         return 1
-    return int(min(40, math.ceil(1.5 * math.sqrt(q_eff))))
+    return int(min(40, max(1, math.ceil(q_eff / 60.0))))
 
 
 def solve(
