@@ -221,6 +221,8 @@ def ratio_note(points: Sequence[SweepPoint], design: Design, profile: Profile) -
         math.isclose(design.beam.length_mm, 50)
         and math.isclose(design.beam.width_mm, 4.8)
         and design.beam.layers == 3
+        and math.isclose(lo, 1.0)
+        and math.isclose(hi, 10.0)
     )
     pr = profile.process
     # cost of one extra non-serpentine filament segment in this profile (valve, dwells, lift/lower)
@@ -324,7 +326,6 @@ def build_report(job: Job, profile: Profile, est: TimeEstimate, points: list[Swe
         rp.Table("Per layer", ["layer", "seconds"], [[k, round(v, 2)] for k, v in est.by_layer_s.items()]),
     )
     if points:
-        data, note = ratio_note(points, job.designs[0], profile)
         xs = [p.voxel_length_mm for p in points]
         rep.add(
             rp.Chart(
@@ -367,8 +368,9 @@ def build_report(job: Job, profile: Profile, est: TimeEstimate, points: list[Swe
                     for p in points
                 ],
             ),
-            rp.Text(note),
         )
+        if len(points) > 1:
+            rep.add(rp.Text(ratio_note(points, job.designs[0], profile)[1]))
     return rep
 
 
