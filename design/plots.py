@@ -1,0 +1,199 @@
+"""Design plots (PNG, matplotlib Agg): predicted vs target shape with voxels coloured by level, and a
+run's fitness history.
+
+Voxel colours follow the paper's Fig. 4a-c: one hue per magnetization direction (blue: level > 0,
+magnetization along +X root -> tip; orange: level < 0), darker for larger |level| (|k|/n of M);
+level 0 is light grey. The beam's drawn thickness is exaggerated (at least 3 % of L) so voxels read.
+Files are written atomically (temp file + rename): a failed plot never leaves a half-written PNG.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+from matplotlib import colormaps  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.patches import FancyArrowPatch, Polygon, Rectangle  # noqa: E402
+
+from design.schema import write_atomic  # noqa: E402
+
+ZERO_COLOUR = "#e4e4e4"
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def level_colour(level: int, layers: int) -> tuple[float, float, float, float] | str:
+    """Blue for level > 0, orange for < 0, shaded by |level|/layers; grey for 0."""
+    if level == 0:
+        return ZERO_COLOUR
+    frac = min(1.0, abs(level) / layers)
+    cmap = colormaps["Blues" if level > 0 else "Oranges"]
+    return cmap(0.3 + 0.65 * frac)
+
+
+def _interp_centreline(x: np.ndarray, y: np.ndarray, s_query: np.ndarray) -> np.ndarray:
+    seg = np.hypot(np.diff(x), np.diff(y))
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    s = s / s[-1] if s[-1] > 0 else np.linspace(0.0, 1.0, len(x))
+    return np.column_stack([np.interp(s_query, s, x), np.interp(s_query, s, y)])
+
+
+def _voxel_polygons(x_mm: np.ndarray, y_mm: np.ndarray, voxels: int, thickness_mm: float) -> list[np.ndarray]:
+    """One quadrilateral strip per voxel along the centreline, offset +-t/2 along the normal."""
+    polys = []
+    for k in range(voxels):
+        u = np.linspace(k / voxels, (k + 1) / voxels, 12)
+        c = _interp_centreline(x_mm, y_mm, u)
+        t = np.gradient(c, axis=0)
+        t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+        nrm = np.column_stack([-t[:, 1], t[:, 0]]) * (thickness_mm / 2)
+        polys.append(np.vstack([c + nrm, (c - nrm)[::-1]]))
+    return polys
+
+
+def shape_figure(
+    x_mm: np.ndarray,
+    y_mm: np.ndarray,
+    levels: Sequence[int],
+    layers: int,
+    target_xy_mm: np.ndarray | None = None,
+    title: str = "",
+    field_mT: float | None = None,
+    field_angle_deg: float = 90.0,
+    thickness_mm: float | None = None,
+    subtitle: str = "",
+) -> Figure:
+    """The deformed beam as coloured voxels, the target curve, and a strip of levels per voxel."""
+    x = np.asarray(x_mm, float)
+    y = np.asarray(y_mm, float)
+    m = len(levels)
+    length = float(np.sum(np.hypot(np.diff(x), np.diff(y)))) or 1.0
+    drawn_t = max(thickness_mm or 0.0, 0.03 * length)
+    fig = Figure(figsize=(7.2, 6.4), dpi=120, layout="constrained")
+    gs = fig.add_gridspec(2, 1, height_ratios=[5.0, 0.9])
+    ax = fig.add_subplot(gs[0])
+    strip = fig.add_subplot(gs[1])
+    ax.plot([0, length], [0, 0], color="#b0b0b0", lw=1.0, ls=":", label="undeformed")
+    for lv, poly in zip(levels, _voxel_polygons(x, y, m, drawn_t)):
+        ax.add_patch(Polygon(poly, closed=True, fc=level_colour(int(lv), layers), ec="#505050", lw=0.6))
+    ax.plot(x, y, color="#1f1f1f", lw=0.8, ls="--", label="predicted centreline")
+    if target_xy_mm is not None:
+        t = np.asarray(target_xy_mm, float)
+        ax.plot(t[:, 0], t[:, 1], color="black", lw=2.0, label="target", zorder=5, alpha=0.85)
+    ax.plot([0], [0], marker="s", color="black", ms=7, zorder=6)
+    ax.annotate("root (clamped)", (0, 0), xytext=(6, -14), textcoords="offset points", fontsize=8)
+    pts = (
+        np.column_stack([x, y])
+        if target_xy_mm is None
+        else np.vstack([np.column_stack([x, y]), target_xy_mm])
+    )
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    pad = 0.08 * length + drawn_t
+    ax.set_xlim(min(lo[0], 0) - pad, max(hi[0], length if target_xy_mm is None else hi[0]) + pad)
+    ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.legend(loc="best", fontsize=8, framealpha=0.85)
+    if field_mT is not None:
+        a = math.radians(field_angle_deg)
+        ax.add_patch(
+            FancyArrowPatch(
+                (0.9, 0.12),
+                (0.9 + 0.07 * math.cos(a), 0.12 + 0.07 * math.sin(a)),
+                transform=ax.transAxes,
+                arrowstyle="-|>",
+                mutation_scale=14,
+                color="#c0392b",
+                lw=1.6,
+            )
+        )
+        ax.text(
+            0.9,
+            0.07,
+            f"B = {field_mT:g} mT",
+            transform=ax.transAxes,
+            ha="center",
+            fontsize=8,
+            color="#c0392b",
+        )
+    ax.set_title(title + (f"\n{subtitle}" if subtitle else ""), fontsize=10)
+    for k, lv in enumerate(levels):
+        strip.add_patch(Rectangle((k, 0), 1, 1, fc=level_colour(int(lv), layers), ec="#505050", lw=0.8))
+        arrow = "" if lv == 0 else ("\u2192" if lv > 0 else "\u2190")
+        dark = abs(lv) / layers > 0.6
+        strip.text(k + 0.5, 0.5, f"{int(lv):+d}{arrow}" if lv else "0", ha="center", va="center",
+                   fontsize=8 if m <= 20 else 6, color="white" if dark else "black")  # fmt: skip
+    strip.set_xlim(0, m)
+    strip.set_ylim(0, 1)
+    strip.set_yticks([])
+    step = max(1, m // 20)
+    strip.set_xticks(np.arange(m)[::step] + 0.5, [str(i + 1) for i in range(m)][::step], fontsize=7)
+    strip.set_xlabel(
+        f"voxel (root \u2192 tip); level k: |k|/{layers} M, blue = along +X, orange = along \u2212X"
+    )
+    return fig
+
+
+def history_figure(
+    gen: Sequence[int],
+    best: Sequence[float],
+    mean: Sequence[float] | None = None,
+    evals: Sequence[int] | None = None,
+    title: str = "",
+    xlabel: str = "generation",
+) -> Figure:
+    """Best (and mean of converged) fitness per generation, log scale; evaluations on a twin axis."""
+    fig = Figure(figsize=(6.4, 4.0), dpi=120, layout="constrained")
+    ax = fig.add_subplot()
+    g = np.asarray(gen, float)
+    ax.plot(g, best, color="#1f77b4", lw=2.0, marker="o", ms=3, label="best")
+    if mean is not None:
+        mv = np.asarray(mean, float)
+        ax.plot(g, mv, color="#ff7f0e", lw=1.2, label="mean (converged)")
+    vals = np.asarray(list(best) + ([] if mean is None else [v for v in mean if np.isfinite(v)]), float)
+    if vals.size and np.all(vals > 0):
+        ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("fitness (RMS distance / L)")
+    ax.grid(True, which="both", lw=0.3, alpha=0.5)
+    if evals is not None:
+        ax2 = ax.twinx()
+        ax2.plot(g, evals, color="#7f7f7f", lw=1.0, ls=":", label="rod evaluations")
+        ax2.set_ylabel("rod evaluations (cumulative)", color="#7f7f7f")
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper right")
+    else:
+        ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=10)
+    return fig
+
+
+def figure_png_bytes(fig: Figure) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
+
+
+def save_png(fig: Figure, path: str | Path) -> None:
+    """Render to memory first, then write atomically: never a half-written file."""
+    write_atomic(path, figure_png_bytes(fig))
+
+
+__all__ = [
+    "PNG_SIGNATURE",
+    "figure_png_bytes",
+    "history_figure",
+    "level_colour",
+    "save_png",
+    "shape_figure",
+]
