@@ -52,7 +52,8 @@ tools:
     dispenser: ultimus0
   - name: T1
     ink: inactive
-    # The second head sits 50 mm to +X of the first; both tips at the same height after touch-off.
+    # Machine = plate + offset_mm: with T1 active the gantry stands 50 mm further +X to put T1's tip
+    # where T0's would be (T1 is mounted 50 mm to -X of T0); both tips touched off at the same height.
     offset_mm: [50.0, 0.0, 0.0]
     valve: {kind: digital_output, output: 1, switch_s: 0.01}
     nozzle: {inner_diameter_mm: 0.41, outer_diameter_mm: 0.72, cone_half_angle_deg: 12.0, cone_height_mm: 8.0}
