@@ -398,6 +398,19 @@ def test_compiled_seeded_faults_are_caught():
     tp_w = compile_job([design(wrong)], prof, policy="cancel")
     mag = [x for x in run_checks(tp_w, prof, [d]) if x.kind == "magnetization" and x.severity == "error"]
     assert [x.voxel for x in mag] == [10] and "wrong direction" in mag[0].message
+    # a wrong layer height: one layer-1 filament (and the lower onto it) 0.1 mm too high
+    k = next(
+        j
+        for j, op in enumerate(tp.ops)
+        if isinstance(op, Print) and op.ink == "magnetic" and op.prov.layer == 1 and op.prov.filament == 4
+    )
+    op = tp.ops[k]
+    up = (op.start[0], op.start[1], op.start[2] + 0.1)
+    bad = replace_op(tp, k, dataclasses.replace(op, start=up, end=(op.end[0], op.end[1], op.end[2] + 0.1)))
+    low = max(j for j in range(k) if isinstance(tp.ops[j], Travel))
+    bad = replace_op(bad, low, dataclasses.replace(tp.ops[low], to=up))
+    lh = [x for x in run_checks(bad, prof, [d]) if x.kind == "layer_height"]
+    assert [x.op_index for x in lh] == [k] and lh[0].layer == 1
     # a move past the travel limit
     j = next(j for j, op in enumerate(tp.ops) if isinstance(op, Travel) and op.kind == "park")
     far = replace_op(tp, j, dataclasses.replace(tp.ops[j], to=(250.0, 0.0, 30.0)))
