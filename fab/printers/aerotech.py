@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import re
 import threading
+from collections import deque
 from collections.abc import Callable, Mapping
 
 import serial
@@ -90,7 +91,7 @@ class AerotechPrinter(Printer):
         self._last_error: str | None = None
         self.version: str | None = None
         self.pressures_set: dict[str, float] = {}
-        self.sent: list[str] = []  # every command written to the controller, in order
+        self.sent: deque[str] = deque(maxlen=1000)  # the last commands written, for diagnostics
         # host-side view of the machine (from the lines confirmed), for status()
         self._pos: list[float | None] = [None, None, None]
         self._absolute = True

@@ -61,6 +61,7 @@ TASKSTATE_ERROR = 8
 TASKSTATE_QUEUE = 9
 
 _AXES = "XYZ"
+LOG_LIMIT = 200_000  # lines of received/replies kept for tests and diagnostics
 _STATUS_PAIR = re.compile(r"\(\s*([A-Za-z0-9_]+)\s*,\s*([A-Za-z_]+)\s*\)")
 _LIFT = re.compile(r"(?:G0?[01]|LINEAR)\s+Z(-?\d+(?:\.\d*)?|-?\.\d+)(?:\s+F\d+(?:\.\d*)?)?\Z", re.IGNORECASE)
 _DO_OFF = re.compile(r"\$DO\[\d+\]\.X\s*=\s*0\Z")
@@ -158,6 +159,9 @@ class VirtualA3200:
     def _handle(self, line: str) -> str | None:
         st = self.state
         st.received.append(line)
+        if len(st.received) > LOG_LIMIT:  # a long rehearsal: keep the recent half of the log
+            del st.received[: LOG_LIMIT // 2]
+            del st.replies[: max(0, len(st.replies) - LOG_LIMIT // 2)]
         text = line.strip()
         f = self.faults
         k = None
