@@ -517,7 +517,8 @@ def serve(
 
     ``transport`` is ``pty`` (address = device path) or ``tcp`` (address = ``socket://127.0.0.1:port``).
     ``time_scale`` > 0 holds each reply for the motion's machine time x time_scale (1 = real time,
-    for rehearsals; an ABORT from another TCP client cuts it short). The caller runs
+    for rehearsals; an ABORT from another TCP client cuts it short and the command answers ``#``,
+    though the modelled machine has already reached the move's end: motion is instant here). The caller runs
     ``server.close()`` when done (or ``server.serve_forever()`` in the foreground).
     """
     controller = VirtualA3200(profile, faults, time_scale=time_scale)
