@@ -377,3 +377,52 @@ def test_compiled_toolpath_equals_machine_frame_reconstruction(name):
         assert est.operator_s >= prof.process.ink_swap_s
     else:
         assert est.tool_changes_s >= prof.process.tool_change_s
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.floats(0, 500), st.floats(0, 2000)),
+        min_size=1,
+        max_size=30,
+    )
+)
+def test_plan_scans_equal_the_plain_recurrences(pairs):
+    """The cumulative-minimum passes against Klipper-style loops written out one move at a time."""
+    from fab.timing import plan_v2
+
+    cap = np.array([0.0] + [p[0] for p in pairs[1:]])
+    delta = np.array([p[1] for p in pairs])
+    start, end = plan_v2(cap, delta)
+    k = len(delta)
+    back = [0.0] * (k + 1)
+    for i in range(k - 1, -1, -1):
+        back[i] = min(cap[i], back[i + 1] + delta[i])
+    fwd = [back[0]]
+    for i in range(k):
+        fwd.append(min(back[i + 1], fwd[i] + delta[i]))
+    assert np.allclose(start, fwd[:k], rtol=1e-9, atol=1e-6)
+    assert np.allclose(end, fwd[1:], rtol=1e-9, atol=1e-6)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.floats(-20, 20), st.floats(-20, 20), st.floats(-2, 2), st.floats(1, 80)),
+        min_size=1,
+        max_size=10,
+    )
+)
+def test_time_is_invariant_under_reversal_and_xy_rotation(steps):
+    """Symmetric accel/brake limits: the path run backwards, or turned 90 degrees in XY (X and Y have
+    the same limits), takes the same time."""
+    m = load_profile("simulated").motion
+    pts = np.vstack([[0, 0, 0], np.cumsum([s[:3] for s in steps], axis=0)])
+    feeds = np.array([s[3] for s in steps])
+    t = estimate_moves(pts[:-1], pts[1:], feeds, m).total_s
+    rev = pts[::-1]
+    t_rev = estimate_moves(rev[:-1], rev[1:], feeds[::-1], m).total_s
+    rot = pts[:, [1, 0, 2]] * np.array([-1.0, 1.0, 1.0])
+    t_rot = estimate_moves(rot[:-1], rot[1:], feeds, m).total_s
+    assert t_rev == pytest.approx(t, rel=1e-9, abs=1e-12)
+    assert t_rot == pytest.approx(t, rel=1e-9, abs=1e-12)
