@@ -95,8 +95,8 @@ class SearchResult:
             **self.settings,
             "history": {
                 "gen": [h.gen for h in self.history],
-                "best": [float(h.best) for h in self.history],
-                "mean": [float(h.mean) for h in self.history],
+                "best": [float(f"{h.best:.6g}") for h in self.history],
+                "mean": [float(f"{h.mean:.6g}") for h in self.history],
                 "evals": [h.evals for h in self.history],
             },
         }
