@@ -1,0 +1,285 @@
+"""Rod-model throughput and accuracy, beside scipy solve_bvp, and the paper's quarter-circle design.
+
+    python tools/bench_design.py            # table
+    python tools/bench_design.py --json     # JSON for machines
+
+Cases: random 10-voxel, 3-layer designs (levels -3..3) at the paper's quarter-circle conditions
+(50 x 4.8 mm beam, 3 layers x 0.3 mm, G = 300.5 kPa, nu = 0.495, M = 70.7 kA/m, 40 mT at 90 deg).
+The batched rod model (design.rod.solve_levels) is timed at P = 100 and 500 (best of --repeats runs
+after a warm-up), the scipy reference (design.rod_reference.solve_bvp_design, one design at a time,
+with its own load continuation) on the first --bvp-designs of the same designs; the ratio of the
+per-design times is measured in the same run, so it holds on a loaded machine, where the absolute
+evaluations/s do not. Then the quarter-circle search through design.search.run_search (B's API).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from design.designfile import Beam, Field, Material  # noqa: E402
+from design.rod import RodProblem, solve_levels  # noqa: E402
+from design.rod_reference import solve_bvp_design  # noqa: E402
+
+TARGET_EVALS_S = 10_000
+TARGET_RATIO = 20.0
+TARGET_SEARCH_S = 10.0
+TARGET_RMS = 0.01
+
+
+def paper_problem(nodes: int) -> tuple[RodProblem, Beam, Material, Field]:
+    beam = Beam(length_mm=50.0, voxel_length_mm=5.0, layers=3, width_mm=4.8, layer_height_mm=0.3)
+    mat = Material(shear_modulus_kPa=300.5, poisson=0.495, magnetization_kA_m=70.7)
+    fld = Field(magnitude_mT=40.0, angle_deg=90.0)
+    pb = RodProblem(
+        length_m=beam.length_mm * 1e-3,
+        width_m=beam.width_mm * 1e-3,
+        thickness_m=beam.thickness_mm * 1e-3,
+        youngs_modulus_Pa=mat.youngs_modulus_Pa(),
+        magnetization_A_m=mat.magnetization_A_m(beam.voxel_length_mm),
+        field_T=fld.magnitude_mT * 1e-3,
+        field_angle_rad=math.radians(fld.angle_deg),
+        nodes=nodes,
+    )
+    return pb, beam, mat, fld
+
+
+def time_rod(pb: RodProblem, levels: np.ndarray, repeats: int) -> dict:
+    solve_levels(pb, levels, 3)  # warm-up
+    times = []
+    sol = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sol = solve_levels(pb, levels, 3)
+        times.append(time.perf_counter() - t0)
+    best, med = min(times), statistics.median(times)
+    p = levels.shape[0]
+    return {
+        "P": p,
+        "best_s": best,
+        "median_s": med,
+        "evals_per_s": p / best,
+        "evals_per_s_median": p / med,
+        "converged": float(np.mean(sol.converged)),
+        "iterations_mean": float(np.mean(sol.iterations)),
+        "sol": sol,
+    }
+
+
+def time_bvp(pb: RodProblem, levels: np.ndarray, rod_sol, progress=None) -> dict:
+    q, phi, L = pb.q_full, pb.field_angle_rad, pb.length_m
+    s_nodes = np.linspace(0.0, 1.0, pb.nodes)
+    times, tip_err, shape_err, conv = [], [], [], []
+    for i, lv in enumerate(levels):
+        t0 = time.perf_counter()
+        ref = solve_bvp_design(q, phi, lv / 3.0)
+        times.append(time.perf_counter() - t0)
+        conv.append(ref.converged)
+        th, x, y = ref.at(s_nodes)
+        tip_err.append(math.hypot(rod_sol.x_m[i, -1] / L - x[-1], rod_sol.y_m[i, -1] / L - y[-1]))
+        shape_err.append(float(np.max(np.hypot(rod_sol.x_m[i] / L - x, rod_sol.y_m[i] / L - y))))
+        if progress:
+            progress()
+    return {
+        "designs": len(times),
+        "per_design_s": statistics.mean(times),
+        "per_design_s_median": statistics.median(times),
+        "converged": float(np.mean(conv)),
+        "max_tip_error_L": max(tip_err),
+        "max_shape_error_L": max(shape_err),
+    }
+
+
+def run_quarter_circle(beam: Beam, mat: Material, fld: Field, seeds: list[int], nodes: int) -> dict | None:
+    try:
+        from design.search import run_search
+    except ImportError:  # B's search not in this tree yet
+        return None
+    runs = []
+    for seed in seeds:
+        t0 = time.perf_counter()
+        res = run_search("quarter_circle", beam, mat, fld, seed=seed, nodes=nodes)
+        wall = time.perf_counter() - t0
+        runs.append(
+            {
+                "seed": seed,
+                "wall_s": wall,
+                "fitness_rms_L": float(res.fitness),
+                "converged": bool(res.converged),
+                "evaluations": int(res.evaluations),
+                "method": res.method,
+                "levels": list(res.levels),
+            }
+        )
+    return {
+        "runs": runs,
+        "wall_s_max": max(r["wall_s"] for r in runs),
+        "fitness_rms_L_max": max(r["fitness_rms_L"] for r in runs),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0],
+        epilog="example: python tools/bench_design.py --repeats 7 --bvp-designs 20 --json",
+    )
+    ap.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    ap.add_argument(
+        "--repeats", type=int, default=5, help="timed runs per population size (best is reported)"
+    )
+    ap.add_argument("--bvp-designs", type=int, default=10, help="designs solved with scipy solve_bvp")
+    ap.add_argument("--nodes", type=int, default=101, help="rod nodes N (>= 100 for the targets)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random designs")
+    ap.add_argument("--search-seeds", type=int, default=3, help="quarter-circle searches (seeds 0..k-1)")
+    ap.add_argument("--no-search", action="store_true", help="skip the quarter-circle search")
+    args = ap.parse_args(argv)
+    for name in ("repeats", "bvp_designs", "nodes", "search_seeds"):
+        if getattr(args, name) < 1 or (name == "nodes" and args.nodes < 3):
+            print(f"bench_design: error: --{name.replace('_', '-')} must be positive", file=sys.stderr)
+            return 2
+
+    pb, beam, mat, fld = paper_problem(args.nodes)
+    rng = np.random.default_rng(args.seed)
+    levels = rng.integers(-3, 4, size=(500, 10))
+
+    from rich.progress import Progress
+
+    with Progress(transient=True, disable=args.json) as prog:
+        task = prog.add_task("rod model", total=2)
+        rod = {}
+        for p in (100, 500):
+            rod[p] = time_rod(pb, levels[:p], args.repeats)
+            prog.advance(task)
+        btask = prog.add_task("scipy solve_bvp", total=args.bvp_designs)
+        bvp = time_bvp(pb, levels[: args.bvp_designs], rod[500]["sol"], lambda: prog.advance(btask))
+        search = None
+        if not args.no_search:
+            prog.add_task("quarter-circle search", total=None)
+            search = run_quarter_circle(beam, mat, fld, list(range(args.search_seeds)), args.nodes)
+
+    per_design_rod = rod[500]["best_s"] / 500
+    ratio = bvp["per_design_s"] / per_design_rod
+    out = {
+        "conditions": {
+            "nodes": pb.nodes,
+            "voxels": 10,
+            "layers": 3,
+            "q_full": pb.q_full,
+            "field_mT": 40.0,
+            "field_angle_deg": 90.0,
+        },
+        "rod": {str(p): {k: v for k, v in r.items() if k != "sol"} for p, r in rod.items()},
+        "scipy_bvp": bvp,
+        "speedup_vs_scipy_per_design": ratio,
+        "quarter_circle_search": search,
+        "targets": {
+            "evals_per_s_P500": {"target": TARGET_EVALS_S, "ok": rod[500]["evals_per_s"] >= TARGET_EVALS_S},
+            "speedup_vs_scipy": {"target": TARGET_RATIO, "ok": ratio >= TARGET_RATIO},
+            "search_wall_s": {
+                "target": TARGET_SEARCH_S,
+                "ok": None if search is None else search["wall_s_max"] <= TARGET_SEARCH_S,
+            },
+            "search_rms_L": {
+                "target": TARGET_RMS,
+                "ok": None if search is None else search["fitness_rms_L_max"] <= TARGET_RMS,
+            },
+        },
+    }
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console(width=max(Console().width, 110))
+
+    def mark(ok):
+        return "-" if ok is None else ("[green]yes[/]" if ok else "[red]NO[/]")
+
+    t = Table(title=f"rod model, N = {pb.nodes}, m = 10, q_full = {pb.q_full:.1f} (40 mT at 90 deg)")
+    for col in ("case", "P", "best s", "evals/s (best)", "evals/s (median)", "iter/design", "converged"):
+        t.add_column(col, justify="right")
+    for p, r in rod.items():
+        t.add_row(
+            "batched rod",
+            str(p),
+            f"{r['best_s']:.4f}",
+            f"{r['evals_per_s']:,.0f}",
+            f"{r['evals_per_s_median']:,.0f}",
+            f"{r['iterations_mean']:.1f}",
+            f"{r['converged']:.0%}",
+        )
+    t.add_row(
+        "scipy solve_bvp",
+        f"1 x {bvp['designs']}",
+        f"{bvp['per_design_s']:.4f}",
+        f"{1 / bvp['per_design_s']:,.1f}",
+        f"{1 / bvp['per_design_s_median']:,.1f}",
+        "-",
+        f"{bvp['converged']:.0%}",
+    )
+    con.print(t)
+    con.print(
+        f"per design: rod {per_design_rod * 1e6:.0f} us vs scipy {bvp['per_design_s'] * 1e3:.0f} ms "
+        f"-> {ratio:,.0f}x; rod vs scipy on the same designs: max tip error {bvp['max_tip_error_L']:.1e} L, "
+        f"max centreline error {bvp['max_shape_error_L']:.1e} L"
+    )
+    if search:
+        s = Table(title="quarter circle (m = 10, n = 3, 40 mT) via design.search.run_search")
+        for col in ("seed", "method", "wall s", "RMS error / L", "evaluations", "levels"):
+            s.add_column(col, justify="right")
+        for r in search["runs"]:
+            s.add_row(
+                str(r["seed"]),
+                r["method"],
+                f"{r['wall_s']:.2f}",
+                f"{r['fitness_rms_L']:.4f}",
+                f"{r['evaluations']:,}",
+                " ".join(map(str, r["levels"])),
+            )
+        con.print(s)
+    g = Table(title="targets")
+    for col in ("target", "measured", "goal", "met"):
+        g.add_column(col, justify="right")
+    tg = out["targets"]
+    g.add_row(
+        "evals/s at P = 500",
+        f"{rod[500]['evals_per_s']:,.0f}",
+        f">= {TARGET_EVALS_S:,}",
+        mark(tg["evals_per_s_P500"]["ok"]),
+    )
+    g.add_row(
+        "speed-up vs scipy per design",
+        f"{ratio:,.0f}x",
+        f">= {TARGET_RATIO:.0f}x",
+        mark(tg["speedup_vs_scipy"]["ok"]),
+    )
+    if search:
+        g.add_row(
+            "quarter-circle wall (max)",
+            f"{search['wall_s_max']:.2f} s",
+            f"<= {TARGET_SEARCH_S:.0f} s",
+            mark(tg["search_wall_s"]["ok"]),
+        )
+        g.add_row(
+            "quarter-circle RMS / L (max)",
+            f"{search['fitness_rms_L_max']:.4f}",
+            f"<= {TARGET_RMS}",
+            mark(tg["search_rms_L"]["ok"]),
+        )
+    con.print(g)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
