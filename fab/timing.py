@@ -283,10 +283,11 @@ def estimate(toolpath: Toolpath, profile: Profile) -> TimeEstimate:
     _offset(profile, toolpath.start_tool, -1)
     # a few list comprehensions over the ops, then numpy (a Python loop per op is the slow part)
     types = [type(op) for op in ops]
-    for i, t in enumerate(types):
-        if t not in _CODE:
-            raise BadInput(f"op {i}: unknown op type {t.__name__}")
-    cat = np.fromiter((_CODE[t] for t in types), dtype=np.int8, count=n)
+    if not set(types) <= _CODE.keys():
+        i = next(i for i, t in enumerate(types) if t not in _CODE)
+        raise BadInput(f"op {i}: unknown op type {types[i].__name__}")
+    code = _CODE.get
+    cat = np.array([code(t) for t in types], dtype=np.int8).reshape(n)
     layer_of = np.array([op.prov.layer for op in ops], dtype=float).reshape(n)
     layer_of = np.where(np.isnan(layer_of), -1, layer_of).astype(np.int64)
     own = np.zeros(n)

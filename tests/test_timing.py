@@ -426,3 +426,9 @@ def test_time_is_invariant_under_reversal_and_xy_rotation(steps):
     t_rot = estimate_moves(rot[:-1], rot[1:], feeds, m).total_s
     assert t_rev == pytest.approx(t, rel=1e-9, abs=1e-12)
     assert t_rot == pytest.approx(t, rel=1e-9, abs=1e-12)
+
+
+def test_unknown_op_is_bad_input():
+    tp = Toolpath(ops=(Comment("ok"), "G1 X1"), profile="simulated", beams=())
+    with pytest.raises(BadInput, match="op 1: unknown op type str"):
+        estimate(tp, load_profile("simulated"))

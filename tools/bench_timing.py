@@ -177,6 +177,40 @@ def main(argv: list[str] | None = None) -> int:
             "note": f"Python baseline run on {nb:,} moves and scaled; totals agree to {agree:.1e}",
         }
     ]
+    # the same moves as a toolpath IR (alternating travels and prints): the estimate() path of the CLI
+    from fab.toolpath import Provenance
+
+    pv = [Provenance(0, k, (0,), 0) for k in range(3)]
+    el = e.tolist()
+    ops = tuple(
+        Print(
+            tuple(el[i - 1]) if i else (100.0, 100.0, 5.0),
+            tuple(el[i]),
+            float(f[i]),
+            0,
+            "magnetic",
+            1,
+            pv[i % 3],
+        )
+        if i % 2
+        else Travel(tuple(el[i]), float(f[i]), "travel", pv[i % 3])
+        for i in range(len(el))
+    )
+    from fab.toolpath import Toolpath
+
+    big = Toolpath(ops=ops, profile=prof.name, beams=(), start=(100.0, 100.0, 5.0))
+    t_big = best_of(lambda: estimate(big, prof), 1)
+    rows.append(
+        {
+            "case": f"estimate(toolpath) of {len(ops):,} ops",
+            "seconds": t_big,
+            "baseline_s": t_naive,
+            "speedup": t_naive / t_big,
+            "target_s": TARGET_TIMING_S,
+            "ok": t_big <= TARGET_TIMING_S,
+            "note": "op extraction from the IR + planner; baseline as above (planner only)",
+        }
+    )
     # the 1 mm-voxel 50 x 4.8 mm three-layer beam: random levels (many short runs), merged and naive layouts
     levels = tuple(int(v) for v in np.random.default_rng(0).integers(-3, 4, 50))
     d = Design(beam=Beam(length_mm=50, voxel_length_mm=1, layers=3), levels=levels, field=Field(40))
