@@ -432,3 +432,18 @@ def test_unknown_op_is_bad_input():
     tp = Toolpath(ops=(Comment("ok"), "G1 X1"), profile="simulated", beams=())
     with pytest.raises(BadInput, match="op 1: unknown op type str"):
         estimate(tp, load_profile("simulated"))
+
+
+def test_benchmark_script_runs_small(capsys):
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "tools" / "bench_timing.py"
+    spec = importlib.util.spec_from_file_location("bench_timing", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    code = mod.main(["--moves", "3000", "--baseline-moves", "1000", "--check-sample", "5", "--json"])
+    doc = json.loads(capsys.readouterr().out)
+    assert code == 0 and doc["baseline_agreement"] < 1e-9
+    assert [r["ok"] for r in doc["rows"]] == [True] * len(doc["rows"])
