@@ -105,6 +105,22 @@ def test_streaming_under_faults_executes_every_line_once_in_order(marlin, ok_aft
     assert stats["resends"] > 0
 
 
+@pytest.mark.parametrize("seed", [1, 7, 11])
+@pytest.mark.parametrize("ok_after_resend", [True, False])
+@pytest.mark.parametrize("advanced_ok", [True, False])
+def test_a_very_noisy_link_still_executes_every_line_once(marlin, seed, ok_after_resend, advanced_ok):
+    """25 % of lines hit by a fault (5 % each kind, garbled replies included): never a line twice,
+    never one skipped. (These seeds once broke attribution of a bare ok after garbled replies.)"""
+    profile = profile_with()
+    faults = MarlinFaults(seed=seed, resend=0.05, checksum=0.05, lose=0.05, drop_ok=0.05, garble=0.05)
+    server, fw = marlin(profile, faults=faults, ok_after_resend=ok_after_resend, advanced_ok=advanced_ok)
+    lines = program(400)
+    with GcodeSerialPrinter(profile, server.path) as pr:
+        pr.run(lines)
+    assert executed_program(fw)[:-1] == [c for c, _ in program_commands(lines)]
+    assert fw.overflow_bytes == 0
+
+
 def test_advanced_ok_makes_lost_oks_free(marlin):
     """Marlin's ADVANCED_OK names the line in each ok: lost oks need no timeout probe."""
     profile = profile_with(timeout_s=0.3)

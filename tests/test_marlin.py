@@ -252,6 +252,10 @@ def test_any_single_byte_corruption_is_refused(profile, cmd, pos, repl):
     i = pos % len(line)
     if i == 0 or line[i] == repl:
         return
+    if line.endswith("*0") and i == len(line) - 1 and not repl.isdigit():
+        # Marlin's own blind spot: strtol("*x") is 0, so a checksum of 0 whose digit is hit by
+        # a non-digit still matches (queue.cpp parses the checksum with strtol)
+        return
     corrupted = line[:i] + repl + line[i + 1 :]
     out = f(corrupted.encode() + b"\n").decode()
     assert f.executed == []

@@ -112,7 +112,7 @@ class GcodeSerialPrinter(Printer):
         timeout_s: float | None = None,
         max_probes: int = 3,
         boot_wait_s: float = 0.2,
-        resend_grace_s: float = 0.05,
+        resend_grace_s: float = 0.5,
     ):
         conn = profile.connection
         self.profile = profile
@@ -139,6 +139,7 @@ class GcodeSerialPrinter(Printer):
         self.stats = {"sent": 0, "resends": 0, "ignored_resends": 0, "probes": 0, "garbled": 0}
         self.max_in_flight = 0
         self._ok_after_resend: bool | None = None
+        self._advanced_ok = False  # the firmware numbers its oks (Marlin's ADVANCED_OK)
         self._reset_line_state(0)
 
     # ---- connection ----------------------------------------------------------------------------
@@ -281,8 +282,10 @@ class GcodeSerialPrinter(Printer):
         self._last_comm_error: str | None = None
         self._swallow_ok = False
         self._await_mode_until: float | None = None
+        self._quiet_since_resend = False  # nothing written since the last Resend was read
         self._probe_wanted = False
         self._probes_unanswered = 0
+        self._probes: set[int] = set()  # line numbers that are M105 probes
 
     def _assign(self, command: str, index: int | None) -> None:
         n = self._last_assigned + 1
@@ -327,6 +330,7 @@ class GcodeSerialPrinter(Printer):
             if self._await_mode_until is not None and now >= self._await_mode_until:
                 self._await_mode_until = None
                 self._ok_after_resend = False
+                last_heard = now  # the wait was ours, not the firmware's silence
             # 1. fill the window
             if self._await_mode_until is None and (tolerant or not self._pause.is_set()):
                 batch: list[bytes] = []
@@ -335,7 +339,7 @@ class GcodeSerialPrinter(Printer):
                         if self._probe_wanted:
                             self._probe_wanted = False
                             self._assign("M105", None)
-                            probe = True
+                            self._probes.add(self._last_assigned)
                         elif exhausted:
                             break
                         else:
@@ -344,9 +348,7 @@ class GcodeSerialPrinter(Printer):
                                 exhausted = True
                                 break
                             self._assign(*item)
-                            probe = False
-                    else:
-                        probe = False
+                    probe = self._send_n in self._probes  # a resent probe is still a probe
                     wire = self._wire[self._send_n]
                     if self._in_flight and self._in_flight + len(wire) > self.rx_buffer_bytes:
                         break
@@ -356,6 +358,7 @@ class GcodeSerialPrinter(Printer):
                     batch.append(wire)
                     self._send_n += 1
                 if batch:
+                    self._quiet_since_resend = False
                     self._write(b"".join(batch))
                     self.stats["sent"] += len(batch)
             # 2. report what is confirmed
@@ -380,7 +383,8 @@ class GcodeSerialPrinter(Printer):
                         raise
                     refusals.append(str(exc))
             # 4. silence with lines in flight: probe, then give up
-            if (self._ledger or self._stale) and time.monotonic() - last_heard > self.timeout_s:
+            waiting = self._ledger or self._stale
+            if waiting and self._await_mode_until is None and time.monotonic() - last_heard > self.timeout_s:
                 if self._probes_unanswered >= self.max_probes:
                     raise PrinterIOError(
                         f"printer on {self.port!r} stopped answering: no reply for "
@@ -392,8 +396,10 @@ class GcodeSerialPrinter(Printer):
                 self._probe_wanted = True
                 # Silent, not busy (busy: would have been heard): the firmware has consumed every
                 # byte it got, so the lines still booked as in flight no longer fill its buffer.
-                for e in (*self._ledger, *self._stale):
+                # Lines sent before the last rewind have been drained or answered by now.
+                for e in self._ledger:
                     e.nbytes = 0
+                self._stale.clear()
                 self._in_flight = 0
                 last_heard = time.monotonic()
 
@@ -405,6 +411,10 @@ class GcodeSerialPrinter(Printer):
         if not _PRINTABLE.match(text):
             self.stats["garbled"] += 1
             self._note("!", "garbled reply ignored")
+            # it may have been an Error:/Resend: line whose ok comes next: do not count that ok
+            # as a confirmation (at worst a real ok is missed, which a probe later makes up)
+            if self._ok_after_resend is not False:
+                self._swallow_ok = True
             return
         lower = text.lower()
         if self._await_mode_until is not None:  # the line after the first Resend tells the habit
@@ -412,8 +422,24 @@ class GcodeSerialPrinter(Printer):
             self._ok_after_resend = lower == "ok"
             if self._ok_after_resend:
                 return  # that Resend's own ok
+        if lower == "ok" and self._quiet_since_resend and self._ok_after_resend is False:
+            # nothing was resent yet, so this ok can only be the Resend's own: the firmware does
+            # send one after all (the grace period was too short on a loaded host)
+            self._ok_after_resend = True
+            self._quiet_since_resend = False
+            return
+        self._quiet_since_resend = False
         if lower == "ok" or lower.startswith("ok "):
             self._probes_unanswered = 0
+            numbered = _ADVANCED_OK.match(lower)
+            if numbered:  # ADVANCED_OK names the line: every line up to it was executed
+                n = int(numbered.group(1))
+                self._advanced_ok = True
+                while self._ledger and self._ledger[0].n <= n:
+                    self._settle(self._ledger.popleft())
+                self._acked = max(self._acked, min(n, self._send_n - 1))
+                self._drop_stale()
+                return
             if self._swallow_ok:
                 self._swallow_ok = False
                 return
@@ -425,15 +451,7 @@ class GcodeSerialPrinter(Printer):
                         break
                 self._drop_stale()
                 return
-            numbered = _ADVANCED_OK.match(lower)
-            if numbered:  # ADVANCED_OK names the line: every line up to it was executed
-                n = int(numbered.group(1))
-                while self._ledger and self._ledger[0].n <= n:
-                    self._settle(self._ledger.popleft())
-                self._acked = max(self._acked, min(n, self._send_n - 1))
-                self._drop_stale()
-                return
-            if self._ledger:
+            if self._ledger and not self._advanced_ok:  # with ADVANCED_OK a bare ok is an error's
                 self._settle(self._ledger.popleft())
                 self._drop_stale()  # the firmware answered a line sent after the stale ones
             return
@@ -452,9 +470,10 @@ class GcodeSerialPrinter(Printer):
             for key, kind in _PROTOCOL_ERRORS.items():
                 if low.startswith(key):
                     self._last_comm_error = kind
-                    # where Resend: is followed by ok, that ok answers this error even if the
-                    # Resend line itself arrives garbled
-                    self._swallow_ok = bool(self._ok_after_resend)
+                    # A bare ok right after a protocol error can only be that error's own ok
+                    # (Marlin <= 2.0.x), even if the Resend line between them arrives garbled:
+                    # nothing is resent before a Resend is understood.
+                    self._swallow_ok = self._ok_after_resend is not False
                     return
             raise _Fault(body)
         if lower.startswith("echo:unknown command"):
@@ -468,6 +487,7 @@ class GcodeSerialPrinter(Printer):
     def _on_resend(self, n: int) -> None:
         """A resend request (OctoPrint's rules, plus bytes-in-flight bookkeeping)."""
         last_error, self._last_comm_error = self._last_comm_error, None
+        self._quiet_since_resend = True
         if self._ok_after_resend is None:
             self._await_mode_until = time.monotonic() + self.resend_grace_s
         self._swallow_ok = bool(self._ok_after_resend)
@@ -475,8 +495,9 @@ class GcodeSerialPrinter(Printer):
             return  # it got N-1 twice (a probe raced an answer): nothing to resend
         if (
             n == self._resend_n
+            and self._stale
             and self._resend_count < self._resend_delta
-            and (last_error == "linenumber" or (last_error is None and self._stale))
+            and last_error in ("linenumber", None)
         ):
             # an echo of a line that was on the wire before the first request: ignore it
             self._resend_count += 1
