@@ -60,7 +60,8 @@ BOUNDARIES = ("cantilever", "inchworm_half")
 _TRUST_RAD = 0.6  # largest |delta theta| of one Newton step (rad): a trust limit on the quadratic model
 _ARMIJO = 1e-4
 _MAX_BACKTRACK = 6  # step halvings (x 1/4 each) before the damping mu is raised instead
-_TOL_RAMP = 1e-4  # scaled-gradient tolerance on the intermediate load steps
+_TOL_RAMP = 1e-3  # scaled-gradient tolerance on the intermediate load steps
+_TOL_F32 = 3e-4  # float32 phase of the last load step stops here; float64 Newton polishes
 _KICK_RAD = 0.1  # size of the step off a saddle along its negative-curvature mode (rad)
 
 
@@ -223,13 +224,22 @@ def _pd_blocks(diag: np.ndarray, eblk: np.ndarray, info: int | None = None) -> n
     at the first failing one, so the blocks before it are positive definite; the rest go to the
     vectorised pivot recursion. ``info``: a dptsv/dpttrf result already known for these blocks."""
     p, n = diag.shape
+    pttrf = lapack.spttrf if diag.dtype == np.float32 else lapack.dpttrf
     if info is None:
-        _d, _e, info = lapack.dpttrf(diag.ravel(), _stack_off(eblk, n))
+        _d, _e, info = pttrf(diag.ravel(), _stack_off(eblk, n))
     ok = np.ones(p, dtype=bool)
-    if info > 0:
-        bad = (info - 1) // n
+    start = 0
+    for _ in range(3):  # a few failing blocks: LAPACK again on the blocks after each
+        if info == 0:
+            return ok
+        bad = start + (info - 1) // n
         ok[bad] = False
-        ok[bad + 1 :] = _pd_pivots(diag[bad + 1 :], eblk[bad + 1 :])
+        start = bad + 1
+        if start >= p:
+            return ok
+        _d, _e, info = pttrf(diag[start:].ravel(), _stack_off(eblk[start:], n))
+    if info != 0:  # many: the vectorised pivot recursion for the rest
+        ok[start:] = _pd_pivots(diag[start:], eblk[start:])
     return ok
 
 
@@ -239,14 +249,15 @@ def _solve_pd(diag: np.ndarray, eblk: np.ndarray, rhs: np.ndarray) -> tuple[np.n
     One LAPACK dptsv call (L D L^T) for the whole batch when every block is positive definite (the
     common case); otherwise the indefinite blocks are found and only the others are solved."""
     p, n = diag.shape
-    _d, _e, x, info = lapack.dptsv(diag.ravel(), _stack_off(eblk, n), rhs.reshape(-1, 1))
+    ptsv = lapack.sptsv if diag.dtype == np.float32 else lapack.dptsv
+    _d, _e, x, info = ptsv(diag.ravel(), _stack_off(eblk, n), rhs.reshape(-1, 1))
     if info == 0:
         return x.reshape(p, n), np.ones(p, dtype=bool)
     ok = _pd_blocks(diag, eblk, info)
-    out = np.zeros((p, n))
+    out = np.zeros((p, n), dtype=diag.dtype)
     if ok.any():
         k = int(ok.sum())
-        _d, _e, xs, info = lapack.dptsv(diag[ok].ravel(), _stack_off(eblk[ok], n), rhs[ok].reshape(-1, 1))
+        _d, _e, xs, info = ptsv(diag[ok].ravel(), _stack_off(eblk[ok], n), rhs[ok].reshape(-1, 1))
         if info == 0:
             out[ok] = xs.reshape(k, n)
         else:  # pragma: no cover - round-off disagreement between the two tests: report as indefinite
@@ -257,23 +268,33 @@ def _solve_pd(diag: np.ndarray, eblk: np.ndarray, rhs: np.ndarray) -> tuple[np.n
 class _Mesh:
     """The fixed parts of the discrete problem on n = N - 1 free nodes (theta_0 = 0 is clamped)."""
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, dtype: type = np.float64) -> None:
         self.n = n
         self.h = 1.0 / n
-        self.kdiag = np.full(n, 2.0 / self.h)  # elastic stiffness K = (1/h) tridiag(-1, 2, -1), tip 1
+        self.dtype = np.dtype(dtype)
+        self.eps = float(np.finfo(dtype).eps)
+        self.kdiag = np.full(n, 2.0 / self.h, dtype=dtype)  # K = (1/h) tridiag(-1, 2, -1), tip 1
         self.kdiag[-1] = 1.0 / self.h
-        self.lump = np.full(n, self.h)  # lumped length: g_i / lump_i is the discrete ODE residual
+        self.lump = np.full(n, self.h, dtype=dtype)  # lumped length: g_i / lump_i is the ODE residual
         self.lump[-1] = 0.5 * self.h
+
+    @staticmethod
+    def _diff(th: np.ndarray) -> np.ndarray:
+        """theta_i - theta_{i-1} with theta_0 = 0 (the clamp)."""
+        d = np.empty_like(th)
+        d[:, 0] = th[:, 0]
+        np.subtract(th[:, 1:], th[:, :-1], out=d[:, 1:])
+        return d
 
     def kmul(self, th: np.ndarray) -> np.ndarray:
         """K @ theta for each row (the elastic gradient)."""
-        d = np.diff(th, axis=1, prepend=0.0)  # theta_i - theta_{i-1}
-        g = d
-        g[:, :-1] -= d[:, 1:]
-        return g * (1.0 / self.h)
+        g = self._diff(th)
+        g[:, :-1] -= g[:, 1:].copy()
+        g *= 1.0 / self.h
+        return g
 
     def energy(self, th: np.ndarray, w: np.ndarray, qt: float, cos_: np.ndarray) -> np.ndarray:
-        d = np.diff(th, axis=1, prepend=0.0)
+        d = self._diff(th)
         return np.einsum("ij,ij->i", d, d) * (0.5 / self.h) - qt * np.einsum("ij,ij->i", w, cos_)
 
 
@@ -281,7 +302,7 @@ def _negative_curvature(mesh: _Mesh, diag0: np.ndarray) -> np.ndarray:
     """Lowest mode of the pencil (H, K) by inverse iteration with H + mu K made positive definite;
     normalised to max |v| = 1 and oriented so the tip turns counter-clockwise (theta > 0)."""
     p, n = diag0.shape
-    mu = np.full(p, 0.5)
+    mu = np.full(p, 0.5, dtype=diag0.dtype)
     ok = np.zeros(p, dtype=bool)
     for _ in range(40):
         need = ~ok
@@ -291,7 +312,7 @@ def _negative_curvature(mesh: _Mesh, diag0: np.ndarray) -> np.ndarray:
         ok[need] = _pd_blocks(diag0[need] + mu[need, None] * mesh.kdiag, -(1.0 + mu[need]) / mesh.h)
     diag = diag0 + mu[:, None] * mesh.kdiag
     eblk = -(1.0 + mu) / mesh.h
-    v = np.tile(np.linspace(1.0 / n, 1.0, n), (p, 1))
+    v = np.tile(np.linspace(1.0 / n, 1.0, n, dtype=diag0.dtype), (p, 1))
     for _ in range(6):
         v, _ok = _solve_pd(diag, eblk, mesh.kmul(v.copy()))
         v /= np.maximum(np.max(np.abs(v), axis=1, keepdims=True), 1e-300)
@@ -326,7 +347,7 @@ def _newton(
     W = w
     S, C = (np.sin(TH - phi), np.cos(TH - phi)) if sc is None else (sc[0].copy(), sc[1].copy())
     s_out, c_out = S.copy(), C.copy()
-    MU = np.zeros(p)
+    MU = np.zeros(p, dtype=TH.dtype)
     E = mesh.energy(TH, W, qt, C)
     inv_lump = (1.0 / mesh.lump) / (1.0 + abs(qscale))
     for it in range(max_iter + 1):
@@ -339,7 +360,7 @@ def _newton(
         small = r <= tol
         if small.any():
             sel = np.flatnonzero(small)
-            pd = _pd_blocks(mesh.kdiag + MAG[sel], np.full(sel.size, -1.0 / h))
+            pd = _pd_blocks(mesh.kdiag + MAG[sel], np.full(sel.size, -1.0 / h, dtype=TH.dtype))
             done = sel[pd]
             conv[idx[done]] = True
             th_out[idx[done]] = TH[done]
@@ -372,7 +393,7 @@ def _newton(
             step[bad], ok[bad] = _solve_pd(d2, -(1.0 + MU[bad]) / h, -G[bad])
         smax = np.max(np.abs(step), axis=1)
         if smax.max() > _TRUST_RAD:  # trust limit on the quadratic model
-            fac = np.minimum(1.0, _TRUST_RAD / smax)
+            fac = np.minimum(1.0, _TRUST_RAD / np.maximum(smax, 1e-300))
             step *= fac[:, None]
             smax *= fac
         slope = np.einsum("ij,ij->i", G, step)
@@ -380,8 +401,9 @@ def _newton(
         TT = TH + step
         ST, CT = _rotate(S, C, step, TT - phi)
         ET = mesh.energy(TT, W, qt, CT)
-        slack = 1e-13 * (1.0 + np.abs(E))
-        good = (ET <= E + _ARMIJO * slope + slack) | (smax < 1e-9)
+        slack = (500.0 * mesh.eps) * (1.0 + np.abs(E))  # round-off in the energy
+        tiny = 1e7 * mesh.eps  # steps this small are taken without a test (round-off floor)
+        good = (ET <= E + _ARMIJO * slope + slack) | (smax < tiny)
         full = good.copy()
         pend = np.flatnonzero(~good)
         a = 1.0
@@ -393,7 +415,7 @@ def _newton(
             tt = TH[pend] + d
             st, ct = _rotate(S[pend], C[pend], d, tt - phi)
             et = mesh.energy(tt, W[pend], qt, ct)
-            ok2 = (et <= E[pend] + _ARMIJO * a * slope[pend] + slack[pend]) | (a * smax[pend] < 1e-9)
+            ok2 = (et <= E[pend] + _ARMIJO * a * slope[pend] + slack[pend]) | (a * smax[pend] < tiny)
             acc = pend[ok2]
             TT[acc], ST[acc], CT[acc], ET[acc] = tt[ok2], st[ok2], ct[ok2], et[ok2]
             good[acc] = True
@@ -417,11 +439,12 @@ def _rotate(
     cheaper than np.sin + np.cos for the small steps of Newton's endgame. ``x`` (the new angle) lets
     large steps use the library functions instead."""
     dmax = float(np.max(np.abs(d))) if d.size else 0.0
+    cut = 0.1 * float(np.finfo(d.dtype).eps)
     k = 1  # number of series terms beyond the first
     term = dmax
     while k < 12:
         term = term * dmax * dmax / ((2 * k) * (2 * k + 1))
-        if term < 1e-17:
+        if term < cut:
             break
         k += 1
     if k > 3 and x is not None:  # large steps: the library functions are cheaper than a long series
@@ -474,18 +497,22 @@ def solve(
     q = problem.q_full
     phi = problem.field_angle_rad
     w = np.ascontiguousarray((m @ voxel_load_weights(nvox, nn))[:, 1:])
-    mesh = _Mesh(nn - 1)
     q_eff = q * (float(np.max(np.abs(m))) if m.size else 0.0)
     nsteps = default_steps(q_eff) if steps is None else int(steps)
     iters = np.zeros(p, dtype=int)
-    th = np.zeros((p, nn - 1))
+    # Mixed precision: the continuation and the approach run in float32 (twice the throughput: SIMD
+    # trigonometry, half the memory traffic) down to a scaled gradient of _TOL_F32; Newton then
+    # polishes every design in float64 to ``tol``, and only float64 decides ``converged``.
+    mesh32 = _Mesh(nn - 1, np.float32)
+    w32 = w.astype(np.float32)
+    th = np.zeros((p, nn - 1), dtype=np.float32)
     sc = (np.full_like(th, math.sin(-phi)), np.full_like(th, math.cos(-phi)))
     for k in range(1, nsteps + 1):
         # relaxation continuation: each load step starts from the previous equilibrium, as the beam
         # does when the field is ramped (no extrapolating predictor: it can jump across a barrier)
-        last = k == nsteps
-        tol_k = tol if last else max(tol, _TOL_RAMP)
-        th, conv, res, sc = _newton(mesh, w, q * k / nsteps, q, phi, th, tol_k, max_iter, iters, sc)
+        tol_k = _TOL_F32 if k == nsteps else _TOL_RAMP
+        th, conv, res, sc = _newton(mesh32, w32, q * k / nsteps, q, phi, th, tol_k, max_iter, iters, sc)
+    th, conv, res, _sc = _newton(_Mesh(nn - 1), w, q, q, phi, th.astype(np.float64), tol, max_iter, iters)
     theta = np.concatenate([np.zeros((p, 1)), th], axis=1)
     x, y = _centreline(theta, problem.length_m)
     if problem.boundary == "inchworm_half":
