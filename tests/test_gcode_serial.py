@@ -349,3 +349,54 @@ def test_line_longer_than_the_buffer_is_refused_before_sending(marlin):
         with pytest.raises(PrinterIOError, match="rx_buffer_bytes"):
             pr.run(["G28", "G0 X10.1234 Y10.1234 Z10.1234 F1200.5"])
     assert "G0 X10.1234 Y10.1234 Z10.1234 F1200.5" not in fw.executed
+
+
+def test_resume_from_a_line_sends_only_the_rest(marlin):
+    profile = profile_with()
+    server, fw = marlin(profile)
+    lines = program(200)
+    with GcodeSerialPrinter(profile, server.path) as pr:
+        pr.run(lines[:5])  # start lines and G28
+        progress = []
+        pr.run(lines, on_progress=progress.append, start_at=120)
+    rest = program_commands(lines, 120)
+    assert executed_program(fw) == [c for c, _ in program_commands(lines[:5])] + ["M400"] + [
+        c for c, _ in rest
+    ] + ["M400"]
+    assert progress[0].line_index == rest[0][1]
+    assert progress[0].comment is not None  # the provenance seen before line 120 still labels it
+
+
+def test_firmware_that_forgets_its_line_number_is_a_reset(marlin):
+    """No 'start' was heard (say it was garbled), but the firmware asks for a confirmed line."""
+    profile = profile_with()
+    server, fw = marlin(profile)
+    lines = program(2000)
+
+    def on_progress(p):
+        if p.confirmed == 400:
+            fw.last_n = 0  # a silent reset of the line counter
+
+    with GcodeSerialPrinter(profile, server.path) as pr:
+        with pytest.raises(MachineFault, match="lost its state"):
+            pr.run(lines, on_progress=on_progress)
+    assert not fw.machine.open_valves
+    assert len(executed_program(fw)) < 420
+
+
+def test_port_vanishing_mid_print_is_a_printer_io_error(marlin):
+    profile = profile_with()
+    server, fw = marlin(profile)
+
+    def on_progress(p):
+        if p.confirmed == 300:
+            server.close()
+
+    pr = GcodeSerialPrinter(profile, server.path, max_probes=1)
+    pr.connect()
+    t0 = time.monotonic()
+    with pytest.raises(PrinterIOError) as err:
+        pr.run(program(3000), on_progress=on_progress)
+    assert "\n" not in str(err.value) and time.monotonic() - t0 < 5
+    assert pr.status().state == "fault" and pr.status().last_error
+    pr.close()
