@@ -511,3 +511,29 @@ def test_a_task_error_without_axis_fault_is_seen_at_connect(rig):
     pr = rig.printer()
     pr.connect()
     assert pr.status().state == "fault" and "ENABLE X first" in pr.status().last_error
+
+
+def test_log_hook_sees_every_line_both_ways(rig):
+    log = []
+    pr = rig.printer(dispenser_port="none", log=log.append)
+    pr.run(program())
+    sent = [t[2:] for t in log if t.startswith("> ")]
+    got = [t[2:] for t in log if t.startswith("< ")]
+    assert sent == rig.ctl.state.received  # every command, queries and safe-stop lines included
+    assert got == rig.ctl.state.replies
+    assert [s for s in sent if not s.startswith("~")] == COMMANDS
+
+
+def test_a_pty_that_vanishes_after_connect_is_a_printer_io_error():
+    # the device goes away (USB cable pulled): writes fail with EIO or tcdrain with termios.error
+    server, address, ctl = a3200.serve(PROFILE, transport="pty")
+    pr = AerotechPrinter(PROFILE, address, "none", timeout_s=T)
+    try:
+        pr.connect()
+        server.close()
+        with pytest.raises(PrinterIOError, match="lost") as ei:
+            pr.run(program())
+        assert ei.value.exit_code == EXIT_PRINTER and "valve state unknown" in str(ei.value)
+    finally:
+        pr.close()
+        server.close()

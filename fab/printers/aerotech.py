@@ -34,7 +34,7 @@ import serial
 
 from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
 from fab.printers.base import Printer, Progress, ProgressCallback, Status
-from fab.printers.dispensers import UltimusDispenser, no_delay
+from fab.printers.dispensers import LINK_ERRORS, UltimusDispenser, no_delay
 from fab.profiles import Profile
 
 CODES = "%!#$"
@@ -183,7 +183,7 @@ class AerotechPrinter(Printer):
                 timeout=self.timeout_s,
                 write_timeout=self.timeout_s,
             )
-        except (serial.SerialException, ValueError, OSError) as exc:
+        except (*LINK_ERRORS, ValueError) as exc:
             self._ser = None
             raise PrinterIOError(f"cannot open A3200 port {self.port}: {exc}") from None
         no_delay(self._ser)
@@ -215,7 +215,7 @@ class AerotechPrinter(Printer):
             if ser is not None:
                 try:
                     ser.close()
-                except (serial.SerialException, OSError):
+                except LINK_ERRORS:
                     pass
 
     # ---- wire -----------------------------------------------------------------------------------------
@@ -233,7 +233,7 @@ class AerotechPrinter(Printer):
                 if self.log:
                     self.log(f"> {text}")
                 raw = ser.read_until(b"\n")
-            except (serial.SerialException, OSError) as exc:
+            except LINK_ERRORS as exc:
                 raise _LinkLost(f"link to A3200 at {self.port} lost: {exc}") from None
             except UnicodeEncodeError:
                 raise BadInput(f"line {text!r} is not ASCII") from None
@@ -266,7 +266,7 @@ class AerotechPrinter(Printer):
                 self._ser.reset_input_buffer()
                 self._transact(PROBE, self.timeout_s)
                 return True
-        except (PrinterIOError, AssertionError, serial.SerialException, OSError):
+        except (PrinterIOError, AssertionError, *LINK_ERRORS):
             return False
 
     # ---- safe stop --------------------------------------------------------------------------------
@@ -280,7 +280,7 @@ class AerotechPrinter(Printer):
                     if self._ser is not None:
                         self._ser.reset_input_buffer()
                 code, data = self._transact(cmd, timeout_s)
-            except (PrinterIOError, serial.SerialException, OSError) as exc:
+            except (PrinterIOError, *LINK_ERRORS) as exc:
                 problems.append(f"{cmd}: {exc}")
                 return None
             if code != "%":
@@ -606,7 +606,7 @@ class AerotechPrinter(Printer):
         """Valves off and ABORT over a second TCP connection, while the first waits on a move."""
         try:
             side = serial.serial_for_url(self.port, timeout=self.timeout_s, write_timeout=self.timeout_s)
-        except (serial.SerialException, ValueError, OSError):
+        except (*LINK_ERRORS, ValueError):
             return
         try:
             no_delay(side)
@@ -615,12 +615,12 @@ class AerotechPrinter(Printer):
                 side.read_until(b"\n")
                 if self.log:
                     self.log(f"> {cmd} (second link)")
-        except (serial.SerialException, OSError):
+        except LINK_ERRORS:
             pass
         finally:
             try:
                 side.close()
-            except (serial.SerialException, OSError):
+            except LINK_ERRORS:
                 pass
 
     def acknowledge_faults(self) -> None:

@@ -42,6 +42,13 @@ MAX_PRESSURE_PSI = 100.0
 PRESSURE_UNITS = {"psi": "00", "bar": "01", "kpa": "02"}  # E6 command data
 IDEMPOTENT = {"PS", "E6", "MT", "TT"}  # set-points: safe to send again after a lost answer
 
+try:  # a pty whose other end is gone fails tcdrain with termios.error, which is not an OSError
+    import termios
+
+    LINK_ERRORS: tuple[type[BaseException], ...] = (serial.SerialException, OSError, termios.error)
+except ImportError:  # pragma: no cover - not POSIX
+    LINK_ERRORS = (serial.SerialException, OSError)
+
 
 class FrameError(ValueError):
     """A packet that is not a valid Ultimus frame (framing, length or checksum)."""
@@ -145,7 +152,7 @@ class UltimusDispenser:
             return
         try:
             self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.timeout_s)
-        except (serial.SerialException, ValueError, OSError) as exc:
+        except (*LINK_ERRORS, ValueError) as exc:
             raise PrinterIOError(f"{self.name}: cannot open Ultimus port {self.port}: {exc}") from None
         no_delay(self._ser)
 
@@ -154,7 +161,7 @@ class UltimusDispenser:
         if ser is not None:
             try:
                 ser.close()
-            except (serial.SerialException, OSError):
+            except LINK_ERRORS:
                 pass
 
     def __enter__(self) -> UltimusDispenser:
@@ -216,7 +223,7 @@ class UltimusDispenser:
             ser.write(bytes([ENQ]))
             ack = ser.read(1)
             if ack != bytes([ACK]):
-                what = "no answer" if not ack else f"{ack!r} instead of ACK"
+                what = "no answer" if not ack else "NAK" if ack == bytes([NAK]) else f"{ack!r} instead of ACK"
                 raise PrinterIOError(
                     f"{self.name}: Ultimus at {self.port} gave {what} to ENQ within {self.timeout_s:g} s "
                     "(wrong port, not an Ultimus, or switched off?)"
@@ -230,7 +237,7 @@ class UltimusDispenser:
                 raise _LostAnswer(f"{self.name}: Ultimus at {self.port}: {what} to {text!r}") from None
             finally:
                 ser.write(bytes([EOT]))
-        except (serial.SerialException, OSError) as exc:
+        except LINK_ERRORS as exc:
             raise PrinterIOError(
                 f"{self.name}: Ultimus at {self.port}: I/O error on {text!r}: {exc}"
             ) from None
