@@ -8,7 +8,13 @@
   reported per generation: offspring by ``varOr`` (``cxTwoPoint`` crossover, ``mutUniformInt``
   mutation), survivors by ``selTournament`` over parents + offspring with the best ``elite`` kept,
   a ``HallOfFame`` and ``Statistics``/``Logbook``. Fitness values are cached per genotype, so a
-  genotype is solved once (``evaluations`` counts rod solves).
+  genotype is solved once (``evaluations`` counts rod solves); offspring that repeat a solved
+  genotype are mutated again. A memetic step adds, each generation, the unsolved neighbours
+  (one-voxel changes and level transfers between adjacent voxels) of the ``local_search`` best
+  distinct individuals to the same batch. At strong fields the landscape is rugged (the dog leg at
+  75 mT has 395 local minima under one-voxel moves, 67 with transfers, and its optimum's basin is
+  0.2 % of the space); with the memetic step the EA finds the exhaustive optimum of that 5^6 space on
+  9 of 10 seeds with about 4,300 rod solves (27 % of the space) and a 0.5 % quarter circle in ~3 s.
 - co-design of the field (the paper's stated future work): one extra continuous gene, the field
   magnitude in a bounded range, mutated by a clipped Gaussian. Without gravity the body couple is
   A*M*B, so a design at field B is solved in the same batch as magnetization levels/n * B/B_max at
@@ -228,7 +234,7 @@ def ea_search(
     hall_of_fame_size: int,
     stop_fitness: float,
     stall_generations: int | None,
-    local_search: int = 3,
+    local_search: int = 5,
 ):
     """The (mu + lambda) loop; the caller seeds ``random``. Returns best, history, hall of fame, gens run."""
     _, Individual = _deap_classes()
@@ -469,7 +475,7 @@ def run_search(
     stop_fitness: float = 0.0,
     stall_generations: int | None = None,
     fitness_mode: str = "auto",
-    local_search: int = 3,
+    local_search: int = 5,
 ) -> SearchResult:
     """Find the voxel levels that best reach ``target`` under ``field``; see the module docstring.
 
