@@ -18,22 +18,30 @@ hat function N_i integrated *exactly* against the piecewise-constant m. Voxel in
 need not fall on nodes and the scheme stays second order in h for piecewise designs.
 
 The Hessian is tridiagonal; the P systems of a population are stacked into one block-diagonal
-tridiagonal system and solved by a single LAPACK call (``dptsv``: L D L^T, positive definite), so
+tridiagonal system and solved by a single LAPACK call (``ptsv``: L D L^T, positive definite), so
 a Newton iteration costs a few numpy passes over a (P, N) array and no Python loop over designs.
 
 Robustness and honesty:
-- load continuation: the field is ramped, B_k = B * k/steps, as in an experiment; each step starts
-  from a secant (second-order) predictor and is corrected by Newton;
-- each Newton step is a descent step with a backtracking (Armijo) line search on U and a trust
-  limit on max |delta theta|; where the Hessian is not positive definite (past a buckling or
-  snap-through point) it is shifted to H + mu I with mu = -min(magnetic diagonal), which makes it
-  positive definite (the elastic part alone is), and a saddle (gradient zero, Hessian indefinite,
-  e.g. a straight beam in an antiparallel field above the Euler load) is left along the direction
-  of negative curvature, oriented so the tip turns counter-clockwise (a documented, deterministic
-  choice of the imperfection);
+- load continuation: the field is ramped, B_k = B k/steps, as in an experiment; each step starts
+  from the previous equilibrium and relaxes to the new one (no extrapolating predictor: it can
+  jump across an energy barrier onto another branch). Default steps: ``default_steps``;
+- each Newton step is a descent step: Levenberg-Marquardt damping in the elastic metric, H + mu K
+  (positive definite for mu large enough, since K is), raised where H + mu K is indefinite (past a
+  buckling or snap-through point) or the Armijo backtracking on U fails, lowered after full steps;
+  plus a trust limit on max |delta theta|;
+- a saddle (gradient zero, Hessian indefinite, e.g. a straight beam in an antiparallel field above
+  the Euler load) is left along its lowest (negative-curvature) mode, oriented so the tip turns
+  counter-clockwise: a documented, deterministic choice of the imperfection;
+- mixed precision: the ramp and the approach run in float32 (about twice the throughput), then
+  Newton polishes every design in float64 to ``tol``; only the float64 state decides convergence;
 - a design is ``converged`` only if its final scaled gradient is below ``tol`` *and* its Hessian is
   positive definite there (a stable equilibrium, i.e. a shape an experiment can show). Anything
   else is flagged ``converged = False``; its arrays hold the last iterate for diagnosis only.
+
+Accuracy (tests/test_rod_reference.py): second order in h = L/(N-1); at N = 101 the tip of a
+uniform cantilever is within 1e-4 L of the closed-form elastica for q <= 100, and random 10-voxel
+3-layer designs at the paper's q ~ 117 are within 1.5e-3 L of scipy solve_bvp (error / 4 per
+doubling of N).
 
 Inchworm half model: the body is symmetric about its mid-plane (s = 0: theta = 0, clamp-like) and
 stands on a roller at the foot (s = L). In a uniform field with no gravity a uniform field exerts
@@ -315,7 +323,7 @@ def _negative_curvature(mesh: _Mesh, diag0: np.ndarray) -> np.ndarray:
     v = np.tile(np.linspace(1.0 / n, 1.0, n, dtype=diag0.dtype), (p, 1))
     for _ in range(6):
         v, _ok = _solve_pd(diag, eblk, mesh.kmul(v.copy()))
-        v /= np.maximum(np.max(np.abs(v), axis=1, keepdims=True), 1e-300)
+        v /= np.maximum(np.max(np.abs(v), axis=1, keepdims=True), np.finfo(v.dtype).tiny)
     return v * np.where(v[:, -1] < 0, -1.0, 1.0)[:, None]
 
 
@@ -393,7 +401,7 @@ def _newton(
             step[bad], ok[bad] = _solve_pd(d2, -(1.0 + MU[bad]) / h, -G[bad])
         smax = np.max(np.abs(step), axis=1)
         if smax.max() > _TRUST_RAD:  # trust limit on the quadratic model
-            fac = np.minimum(1.0, _TRUST_RAD / np.maximum(smax, 1e-300))
+            fac = np.minimum(1.0, _TRUST_RAD / np.maximum(smax, np.finfo(smax.dtype).tiny))
             step *= fac[:, None]
             smax *= fac
         slope = np.einsum("ij,ij->i", G, step)
@@ -461,6 +469,12 @@ def _rotate(
     return s * cd + c * sd, c * cd - s * sd
 
 
+def _roundoff_floor(dtype: type, nodes: int, q: float) -> float:
+    """Smallest scaled gradient that round-off lets us resolve: the elastic term K theta / lump is
+    a second difference, so its error grows like eps (N - 1)^2 (about 1e-12 at N = 101 in float64)."""
+    return 50.0 * float(np.finfo(dtype).eps) * (nodes - 1) ** 2 / (1.0 + abs(q))
+
+
 def default_steps(q_eff: float) -> int:
     """Load-continuation steps for an effective load q_eff = q_full * max|m|: one per 60 of q (the
     paper's quarter circle, q ~ 117: 2 steps). Measured: with relaxation steps this coarse, random
@@ -481,18 +495,27 @@ def solve(
     """Equilibrium shapes for P designs at once.
 
     magnetization: (P, m) or (m,) signed fraction of M per voxel in [-1, 1] (level/n), root first;
-    voxels are equal length L/m. ``steps``: load-continuation steps (default from q); ``max_iter``:
-    Newton iterations allowed per continuation step; ``tol``: on the scaled gradient (RodSolution)."""
+    voxels are equal length L/m. ``steps``: load-continuation steps (default ``default_steps``);
+    ``max_iter``: Newton iterations allowed per continuation step (and again for the final float64
+    polish); ``tol``: on the scaled gradient (see RodSolution.residual), raised to the round-off
+    floor 50 eps (N-1)^2 / (1 + q) when smaller (matters only for N in the thousands). Raises
+    ValueError on bad input, NotImplementedError if gravity is on."""
     if problem.gravity_m_s2 != 0.0:
         raise NotImplementedError("rod model: gravity is not implemented yet (set gravity off)")
     m = _as_batch(magnetization)
-    if steps is not None and (isinstance(steps, bool) or int(steps) != steps or steps < 1):
+    if steps is not None and (
+        isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1
+    ):
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
-    if not (isinstance(max_iter, int) and max_iter >= 1):
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
         raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
-    if not (tol > 0 and math.isfinite(tol)):
-        raise ValueError(f"tol must be positive, got {tol!r}")
+    if not (isinstance(tol, (int, float)) and tol > 0 and math.isfinite(tol)):
+        raise ValueError(f"tol must be a positive number, got {tol!r}")
     p, nvox = m.shape
+    if p == 0:  # an empty population: empty arrays of the right shapes
+        z = np.zeros((0, problem.nodes))
+        e = np.zeros(0)
+        return RodSolution(z, z.copy(), z.copy(), e, e.astype(bool), e.astype(int), e.copy())
     nn = problem.nodes
     q = problem.q_full
     phi = problem.field_angle_rad
@@ -510,9 +533,10 @@ def solve(
     for k in range(1, nsteps + 1):
         # relaxation continuation: each load step starts from the previous equilibrium, as the beam
         # does when the field is ramped (no extrapolating predictor: it can jump across a barrier)
-        tol_k = _TOL_F32 if k == nsteps else _TOL_RAMP
+        tol_k = max(_TOL_F32 if k == nsteps else _TOL_RAMP, _roundoff_floor(np.float32, nn, q))
         th, conv, res, sc = _newton(mesh32, w32, q * k / nsteps, q, phi, th, tol_k, max_iter, iters, sc)
-    th, conv, res, _sc = _newton(_Mesh(nn - 1), w, q, q, phi, th.astype(np.float64), tol, max_iter, iters)
+    tol64 = max(tol, _roundoff_floor(np.float64, nn, q))
+    th, conv, res, _sc = _newton(_Mesh(nn - 1), w, q, q, phi, th.astype(np.float64), tol64, max_iter, iters)
     theta = np.concatenate([np.zeros((p, 1)), th], axis=1)
     x, y = _centreline(theta, problem.length_m)
     if problem.boundary == "inchworm_half":
