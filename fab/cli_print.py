@@ -71,6 +71,32 @@ def _operator(yes: bool, log: _Log, progress: Progress | None):
     return ask
 
 
+def _offer_acknowledge(printer, exc: Exception, yes: bool, log: _Log, journal: Journal, progress) -> None:
+    """After a controller fault: the operator may clear it (ACKNOWLEDGEALL) once the machine is checked."""
+    from fab.errors import MachineFault
+
+    if not isinstance(exc, MachineFault) or not hasattr(printer, "acknowledge_faults"):
+        return
+    if yes or not sys.stdin.isatty():
+        log.note("controller fault left latched (no operator at a terminal)")
+        return
+    if progress is not None:
+        progress.stop()
+    err.print(
+        f"\n[bold red]Controller fault[/]: {exc}\nThe job stopped safely: valves closed, nozzle lifted."
+    )
+    try:
+        ok = typer.confirm(
+            "Have you checked the machine? Acknowledge the fault on the controller", default=False
+        )
+    except (KeyboardInterrupt, EOFError, typer.Abort):
+        ok = False
+    if ok:
+        printer.acknowledge_faults()
+        journal.event("acknowledged")
+        log.note("operator acknowledged the controller fault (ACKNOWLEDGEALL)")
+
+
 def print_job(
     inputs: list[Path],
     profile_name: str | None,
@@ -263,6 +289,7 @@ def print_job(
                     )
                     log.note(f"safe stop after line {state['last'] + 1}: {exc or 'Ctrl-C'}")
                     if not interrupted:
+                        _offer_acknowledge(printer, exc, yes, log, journal, progress)
                         raise
                     if progress is not None:
                         progress.stop()

@@ -215,3 +215,17 @@ def test_ctrl_c_in_a_real_terminal_stops_safely_and_journals_where(tmp_path):
     stop = next(e for e in st.events if e["type"] == "safe_stop")
     assert stop["valves_open"] == [] and stop["line"] == st.last_confirmed
     assert stop["position_mm"][2] >= 10.0 - 1e-6  # lifted to the profile's safe Z
+
+
+def test_controller_fault_stops_safely_with_its_text_exit_4(tmp_path, capsys):
+    d = _design(tmp_path)
+    code = main(
+        ["print", str(d), "--yes", "--faults", "fault_at=120,fault_text=Position error fault on axis Y"]
+    )
+    assert code == 4
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("voxfab:")]
+    assert len(err) == 1 and "Position error fault on axis Y" in err[0]  # one line, the controller's text
+    st = read_journal(tmp_path / "d.gcode.journal.jsonl")
+    fault = st.events[-1]
+    assert fault["type"] == "fault" and fault["valves_open"] == [] and fault["position_mm"][2] >= 10.0 - 1e-6
+    assert st.last_confirmed < 120
