@@ -26,24 +26,21 @@ from design.schema import write_atomic
 from design.targets import PAPER_CASES, PAPER_TARGETS, Target, TargetError, TargetWarning, resolve_target
 from fab.errors import BadInput, VoxfabError
 
-DESIGN_HELP = """Design the voxel levels of a beam so it bends into TARGET under a field.
+DESIGN_HELP = (
+    "Design the voxel levels of a beam so it bends into TARGET under a field.\n\n"
+    "TARGET is a paper target (quarter_circle, parabola, cosine, half_circle, inchworm_half, dog_front, "
+    "dog_rear) or a curve file (.csv with x_mm,y_mm columns, or .yaml). Paper targets default to the "
+    "paper's beam, layers and field; every option overrides.\n\n"
+    "Example: voxfab design quarter_circle -o d.yaml --plot shape.png\n\n"
+    "Example: voxfab design curve.csv --voxels 8 --layers 2 --field-mT 30 -o d.yaml --json"
+)
 
-TARGET is a paper target (quarter_circle, parabola, cosine, half_circle, inchworm_half, dog_front,
-dog_rear) or a curve file (.csv with x_mm,y_mm columns, or .yaml). Paper targets default to the
-paper's beam, layers and field; every option overrides.
-
-Example: voxfab design quarter_circle -o d.yaml --plot shape.png
-
-Example: voxfab design curve.csv --voxels 8 --layers 2 --field-mT 30 -o d.yaml --json
-"""
-
-EVALUATE_HELP = """Predict the shape of a design file under its field (or another one) with the rod model.
-
-Prints the tip position and angle, the dimensionless load q = A*M*B*L^2/(EI) of a fully magnetised
-voxel, and the fitness when the design has a target; --json adds every node.
-
-Example: voxfab evaluate d.yaml --field-mT 30 --json --plot shape.png
-"""
+EVALUATE_HELP = (
+    "Predict the shape of a design file under its field (or another one) with the rod model.\n\n"
+    "Prints the tip position and angle, the dimensionless load q = A*M*B*L^2/(EI) of a fully magnetised "
+    "voxel, and the fitness when the design has a target; --json adds every node.\n\n"
+    "Example: voxfab evaluate d.yaml --field-mT 30 --json --plot shape.png"
+)
 
 
 # ------------------------------------------------------------------------------------------------
