@@ -360,3 +360,60 @@ def test_bad_levels_and_options_are_rejected():
         solve(PAPER, np.ones(3), tol=-1.0)
     with pytest.raises(ValueError, match="field_angle_deg"):
         RodProblem.from_design(_design(), field_angle_deg=float("nan"))
+
+
+# --- the continuous equations hold on the discrete solution -------------------------------------
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_moment_balance_of_the_continuous_rod(seed):
+    # EI theta'(s) = int_s^L A M B sin(phi - theta): the bending moment equals the magnetic couple
+    # carried from the free end, checked at segment midpoints with Gauss quadrature of the exact
+    # piecewise-constant M (independent of the solver's lumped load weights)
+    mag = np.random.default_rng(seed).integers(-3, 4, size=8) / 3
+    q, phi, nn = 60.0, math.radians(80), 201
+    sol = solve(problem_for(q, phi, nodes=nn), mag)
+    assert sol.converged[0]
+    th = sol.theta_rad[0]
+    s = np.linspace(0, 1, nn)
+    mid = 0.5 * (s[1:] + s[:-1])
+    slope = np.diff(th) / np.diff(s)  # theta' at the midpoints, O(h^2)
+    brk = np.unique(np.concatenate([s, np.linspace(0, 1, mag.size + 1), mid]))
+    gx, gw = np.polynomial.legendre.leggauss(6)
+    a, b = brk[:-1, None], brk[1:, None]
+    x = 0.5 * (a + b) + 0.5 * (b - a) * gx
+    mx = mag[np.minimum((0.5 * (a + b) * mag.size).astype(int), mag.size - 1)]
+    piece = np.sum(0.5 * (b - a) * gw * q * mx * np.sin(phi - np.interp(x, s, th)), axis=1)
+    tail = np.concatenate([np.cumsum(piece[::-1])[::-1], [0.0]])  # int_{brk_k}^1
+    couple = np.interp(mid, brk, tail)
+    err = np.max(np.abs(slope - couple))
+    assert err < 1e-3 * max(1.0, np.max(np.abs(slope)))  # O(h^2): about 1e-4 of the peak at N = 201
+
+
+def test_empty_population_and_large_mesh():
+    empty = solve(PAPER, np.zeros((0, 10)))
+    assert empty.x_m.shape == (0, 101) and empty.converged.shape == (0,)
+    fine = solve(dataclasses.replace(PAPER, nodes=1001), np.ones(10))
+    assert fine.converged[0]
+    e = elastica_tip_load(PAPER.q_full, math.pi / 2)
+    assert abs(fine.tip_angle_rad[0] - e.tip_angle_rad) < 1e-5
+
+
+# --- the benchmark tool runs and reports ------------------------------------------------------------
+
+
+def test_bench_design_json(capsys):
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import bench_design
+
+    assert bench_design.main(["--json", "--repeats", "1", "--bvp-designs", "1", "--no-search"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["rod"]["500"]["converged"] == 1.0 and out["rod"]["100"]["P"] == 100
+    assert out["scipy_bvp"]["designs"] == 1 and out["scipy_bvp"]["max_tip_error_L"] < 2e-3
+    assert out["speedup_vs_scipy_per_design"] > 1.0
+    assert out["quarter_circle_search"] is None
+    assert bench_design.main(["--repeats", "0"]) == 2
