@@ -415,6 +415,8 @@ class GcodeSerialPrinter(Printer):
             # as a confirmation (at worst a real ok is missed, which a probe later makes up)
             if self._ok_after_resend is not False:
                 self._swallow_ok = True
+            if self._await_mode_until is not None:  # it may have been the ok we wait for: learn later
+                self._await_mode_until = None
             return
         lower = text.lower()
         if self._await_mode_until is not None:  # the line after the first Resend tells the habit
@@ -487,7 +489,6 @@ class GcodeSerialPrinter(Printer):
     def _on_resend(self, n: int) -> None:
         """A resend request (OctoPrint's rules, plus bytes-in-flight bookkeeping)."""
         last_error, self._last_comm_error = self._last_comm_error, None
-        self._quiet_since_resend = True
         if self._ok_after_resend is None:
             self._await_mode_until = time.monotonic() + self.resend_grace_s
         self._swallow_ok = bool(self._ok_after_resend)
@@ -532,6 +533,8 @@ class GcodeSerialPrinter(Printer):
         self._resend_count = 0
         self._resend_n = n
         self._send_n = n
+        # until we resend, the firmware waits for line n: an ok now can only be this Resend's own
+        self._quiet_since_resend = True
 
     # ---- the Printer interface -----------------------------------------------------------------
     def run(self, lines: list[str], on_progress: ProgressCallback | None = None, start_at: int = 0) -> None:
