@@ -119,6 +119,12 @@ def serve(
         kind = "marlin" if prof.dialect.name == "gcode" else "a3200"
     if kind not in KINDS:
         raise BadInput(f"--kind: {kind!r} is not one of {', '.join(KINDS)}")
+    wants = {"marlin": "gcode", "a3200": "aerobasic"}.get(kind)
+    if wants is not None and prof.dialect.name != wants:
+        raise BadInput(
+            f"--kind {kind}: profile {prof.name!r} is written in the {prof.dialect.name} dialect; "
+            f"the virtual {kind} runs {wants} programs"
+        )
     if transport not in ("pty", "tcp"):
         raise BadInput(f"--transport: {transport!r} is not pty or tcp")
     if kind == "marlin" and transport != "pty":

@@ -108,6 +108,8 @@ def test_serve_json_and_resend_without_ok():
         (["--profile", "simulated", "--kind", "grbl"], "--kind: 'grbl' is not one of"),
         (["--profile", "simulated", "--time-scale", "-1"], "--time-scale: must be >= 0"),
         (["--profile", "no-such-profile"], "unknown profile 'no-such-profile'"),
+        (["--profile", "aerotech-a3200-dual", "--kind", "marlin"], "--kind marlin: profile"),
+        (["--profile", "simulated", "--transport", "tcp"], "served on a pty only"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(capsys, args, needle):
