@@ -44,6 +44,7 @@ DEFAULT_SAMPLES = 401  # target samples along the arc (fitness interpolates betw
 LENGTH_TOLERANCE = (
     0.01  # relative length mismatch above which a target is flagged (and matched by closest point)
 )
+MIN_LENGTH_MM = 1e-6  # a curve shorter than this has no usable shape
 _DENSE = 20001  # dense evaluation of y = f(x) shapes before arc-length resampling
 
 
@@ -127,6 +128,8 @@ def resample_by_arc_length(points: np.ndarray, samples: int = DEFAULT_SAMPLES) -
         raise TargetError("the curve has no length (fewer than two distinct points)")
     cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
     length = float(cum[-1])
+    if length < MIN_LENGTH_MM:
+        raise TargetError(f"the curve has no length ({length:.3g} mm)")
     s = np.linspace(0.0, length, samples)
     out = np.column_stack([np.interp(s, cum, pts[:, 0]), np.interp(s, cum, pts[:, 1])])
     return out, length

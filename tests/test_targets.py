@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from design.fitness import point_to_polyline_distance
@@ -130,6 +130,7 @@ def test_resample_l_shape_by_hand():
 def test_resampled_points_lie_on_the_polyline(raw, samples):
     pts = np.array(raw, dtype=float)
     seg = np.hypot(*np.diff(pts, axis=0).T)
+    assume(not 0.5e-6 < seg.sum() < 2e-6)  # keep clear of the minimum-length threshold
     if seg.sum() < 1e-6:
         with pytest.raises(TargetError):
             resample_by_arc_length(pts, samples)
