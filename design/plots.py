@@ -89,16 +89,9 @@ def shape_figure(
         ax.plot(t[:, 0], t[:, 1], color="black", lw=2.0, label="target", zorder=5, alpha=0.85)
     ax.plot([0], [0], marker="s", color="black", ms=7, zorder=6)
     ax.annotate("root (clamped)", (0, 0), xytext=(6, -14), textcoords="offset points", fontsize=8)
-    pts = (
-        np.column_stack([x, y])
-        if target_xy_mm is None
-        else np.vstack([np.column_stack([x, y]), target_xy_mm])
-    )
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    pad = 0.08 * length + drawn_t
-    ax.set_xlim(min(lo[0], 0) - pad, max(hi[0], length if target_xy_mm is None else hi[0]) + pad)
-    ax.set_ylim(lo[1] - pad, hi[1] + pad)
+    ax.margins(0.06)
     ax.set_aspect("equal", adjustable="datalim")
+    ax.autoscale_view()
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.grid(True, lw=0.3, alpha=0.5)
