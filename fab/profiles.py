@@ -20,6 +20,30 @@ from fab.errors import BadInput
 PROFILE_DIR = Path(__file__).resolve().parent.parent / "printer_profiles"
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when present: same result, 10x faster
 
+# Plausibility limits for profile numbers: far beyond any DIW machine, but small enough that the
+# compiler, estimator and geometry never overflow (a 1e300 mm/s speed or a 1e-300 mm filament is a typo).
+MAX_LENGTH_MM = 1e4  # 10 m
+MAX_SPEED_MM_S = 1e4
+MAX_ACCEL_MM_S2 = 1e7
+MAX_TIME_S = 1e5  # ~28 h
+MIN_FILAMENT_WIDTH_MM = 0.01  # 10 um: a beam is at most a few thousand rows wide
+
+
+def _require(
+    obj: object, positive: tuple[str, ...] = (), non_negative: tuple[str, ...] = (), limit: float = 0.0
+) -> None:
+    """ValueError naming the first field of ``obj`` that is not > 0 (``positive``) or >= 0, or above ``limit``."""
+    for name in positive + non_negative:
+        v = getattr(obj, name)
+        if v is None:
+            continue
+        if name in positive and not v > 0:
+            raise ValueError(f"{name} must be positive, got {v!r}")
+        if name in non_negative and not v >= 0:
+            raise ValueError(f"{name} must be >= 0, got {v!r}")
+        if limit and abs(v) > limit:
+            raise ValueError(f"{name} = {v!r} is implausibly large (limit {limit:g})")
+
 
 @dataclass(frozen=True)
 class Axis:
@@ -35,6 +59,13 @@ class Axis:
             raise ValueError(f"max_mm {self.max_mm} must exceed min_mm {self.min_mm}")
         if not (self.max_speed_mm_s > 0 and self.max_accel_mm_s2 > 0):
             raise ValueError("max_speed_mm_s and max_accel_mm_s2 must be positive")
+        for name in ("min_mm", "max_mm"):
+            if abs(getattr(self, name)) > MAX_LENGTH_MM:
+                raise ValueError(
+                    f"{name} = {getattr(self, name)!r} is implausibly large (limit {MAX_LENGTH_MM:g})"
+                )
+        _require(self, positive=("max_speed_mm_s",), limit=MAX_SPEED_MM_S)
+        _require(self, positive=("max_accel_mm_s2",), limit=MAX_ACCEL_MM_S2)
 
 
 @dataclass(frozen=True)
@@ -50,6 +81,12 @@ class Motion:
     square_corner_velocity_mm_s: float = 5.0
     command_overhead_s: float = 0.0  # fixed per-command cost where the controller has one
 
+    def __post_init__(self) -> None:
+        _require(self, positive=("max_accel_mm_s2",), limit=MAX_ACCEL_MM_S2)
+        _require(self, non_negative=("junction_deviation_mm",), limit=MAX_LENGTH_MM)
+        _require(self, non_negative=("square_corner_velocity_mm_s",), limit=MAX_SPEED_MM_S)
+        _require(self, non_negative=("command_overhead_s",), limit=MAX_TIME_S)
+
 
 @dataclass(frozen=True)
 class Nozzle:
@@ -63,6 +100,9 @@ class Nozzle:
     def __post_init__(self) -> None:
         if not 0 < self.inner_diameter_mm < self.outer_diameter_mm:
             raise ValueError("need 0 < inner_diameter_mm < outer_diameter_mm")
+        _require(self, positive=("outer_diameter_mm",), non_negative=("cone_height_mm",), limit=MAX_LENGTH_MM)
+        if not 0 <= self.cone_half_angle_deg < 90:
+            raise ValueError(f"cone_half_angle_deg must be in [0, 90), got {self.cone_half_angle_deg!r}")
 
 
 @dataclass(frozen=True)
@@ -82,6 +122,7 @@ class Valve:
             raise ValueError("valve kind mcode needs on_command and off_command")
         if self.switch_s < 0:
             raise ValueError(f"switch_s must be >= 0, got {self.switch_s}")
+        _require(self, non_negative=("switch_s",), limit=MAX_TIME_S)
 
 
 @dataclass(frozen=True)
@@ -94,6 +135,14 @@ class Tool:
     valve: Valve
     nozzle: Nozzle
     dispenser: str | None = None  # key into Profile.dispensers
+
+    def __post_init__(self) -> None:
+        if not self.name.strip():
+            raise ValueError("name must not be empty")
+        if any(abs(v) > MAX_LENGTH_MM for v in self.offset_mm):
+            raise ValueError(
+                f"offset_mm {list(self.offset_mm)} is implausibly large (limit {MAX_LENGTH_MM:g})"
+            )
 
 
 @dataclass(frozen=True)
@@ -111,6 +160,7 @@ class Ink:
             raise ValueError(f"direction_sign must be 1 or -1, got {self.direction_sign}")
         if not self.pressure_psi > 0:
             raise ValueError(f"pressure_psi must be positive, got {self.pressure_psi}")
+        _require(self, positive=("pressure_psi", "m_density_kA_m"), limit=1e4)
 
 
 @dataclass(frozen=True)
@@ -121,6 +171,10 @@ class Dispenser:
     port: str | None = None
     baudrate: int = 115200
     timeout_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        _require(self, positive=("baudrate",))
+        _require(self, positive=("timeout_s",), limit=MAX_TIME_S)
 
 
 @dataclass(frozen=True)
@@ -147,6 +201,37 @@ class Process:
     park_mm: tuple[float, float, float] = (0.0, 0.0, 20.0)
     max_layers: int = 8
 
+    def __post_init__(self) -> None:
+        lengths_pos = ("filament_width_mm", "layer_height_mm", "safe_z_mm")
+        lengths_nn = (
+            "lift_height_mm",
+            "lead_in_mm",
+            "lead_out_mm",
+            "clearance_mm",
+            "prime_length_mm",
+            "beam_spacing_mm",
+        )
+        _require(self, positive=lengths_pos, non_negative=lengths_nn, limit=MAX_LENGTH_MM)
+        _require(
+            self, positive=("print_speed_mm_s", "travel_speed_mm_s", "z_speed_mm_s"), limit=MAX_SPEED_MM_S
+        )
+        _require(
+            self,
+            non_negative=("start_dwell_s", "stop_dwell_s", "tool_change_s", "ink_swap_s"),
+            limit=MAX_TIME_S,
+        )
+        if self.filament_width_mm < MIN_FILAMENT_WIDTH_MM:
+            raise ValueError(
+                f"filament_width_mm must be >= {MIN_FILAMENT_WIDTH_MM} mm, got {self.filament_width_mm!r}"
+            )
+        for name in ("plate_origin_mm", "park_mm"):
+            if any(abs(v) > MAX_LENGTH_MM for v in getattr(self, name)):
+                raise ValueError(
+                    f"{name} {list(getattr(self, name))} is implausibly large (limit {MAX_LENGTH_MM:g})"
+                )
+        if not 1 <= self.max_layers <= 1000:
+            raise ValueError(f"max_layers must be in 1..1000, got {self.max_layers!r}")
+
 
 @dataclass(frozen=True)
 class Connection:
@@ -158,6 +243,15 @@ class Connection:
     timeout_s: float = 5.0
     rx_buffer_bytes: int = 127  # firmware receive buffer: bytes in flight never exceed it
     resend_limit: int = 10
+
+    def __post_init__(self) -> None:
+        _require(self, positive=("baudrate",))
+        _require(self, positive=("timeout_s",), limit=MAX_TIME_S)
+        _require(self, non_negative=("resend_limit",))
+        if self.rx_buffer_bytes < 16:
+            raise ValueError(
+                f"rx_buffer_bytes must be >= 16 (a command line must fit), got {self.rx_buffer_bytes!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -192,6 +286,14 @@ class Profile:
     dispensers: dict[str, Dispenser] | None = None
 
     def __post_init__(self) -> None:
+        for key in ("name", "description"):
+            text = getattr(self, key)
+            if any(c in text for c in "\r\n\0"):
+                raise ValueError(
+                    f"{key}: must be one line (it goes into program header comments), got {text!r}"
+                )
+        if not self.name.strip():
+            raise ValueError("name: must not be empty")
         if not self.tools:
             raise ValueError("tools: at least one tool is required")
         for i, t in enumerate(self.tools):
