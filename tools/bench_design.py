@@ -9,7 +9,9 @@ The batched rod model (design.rod.solve_levels) is timed at P = 100 and 500 (bes
 after a warm-up), the scipy reference (design.rod_reference.solve_bvp_design, one design at a time,
 with its own load continuation) on the first --bvp-designs of the same designs; the ratio of the
 per-design times is measured in the same run, so it holds on a loaded machine, where the absolute
-evaluations/s do not. Then the quarter-circle search through design.search.run_search (B's API).
+evaluations/s do not. The scipy baseline keeps its default ramp (4 + 2 sqrt(q) steps, ~26 here):
+measured, coarser ramps (1, 2 or 4 steps) put solve_bvp on other branches (tips up to 1.2 L away)
+and were not faster. Then the quarter-circle search through design.search.run_search (B's API).
 """
 
 from __future__ import annotations
