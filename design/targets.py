@@ -11,7 +11,9 @@ horizontal extent that gives arc length L:
 
 - ``quarter_circle``: arc of radius R = 2L/pi bending up (counter-clockwise):
   x = R sin(s/R), y = R (1 - cos(s/R)); the tip points straight up. Paper: 40 mT upward.
-- ``half_circle``: arc of radius R = L/pi: same formula, the tip points back along -X. 35 mT.
+- ``half_circle``: arc of radius R = L/pi: same formula, the tip points back along -X. 35 mT, with
+  the field along -X (180 deg), where the tip must point: at 90 deg the best 10 x 3 design found
+  reaches only ~10 % RMS/L, at 180 deg under 1 %.
 - ``parabola``: y = x^2 / X for x in [0, X]: the tip sits at (X, X), tip slope 2 (63.4 deg). 20 mT.
 - ``cosine``: one full period of a raised cosine, y = X/(4 pi) (1 - cos(2 pi x/X)): rises to a crest
   of height X/(2 pi) at x = X/2 and comes back down to y = 0 tangent to +X; peak slope 1/2. 30 mT.
@@ -24,7 +26,8 @@ horizontal extent that gives arc length L:
 - ``dog_rear``: the trot rear leg, sigmoidal (a smooth step, tangent to +X at both ends):
   y = (X/4)(x/X - sin(2 pi x/X)/(2 pi)): a step of height X/4, peak slope 1/2. 20 mm beam, 75 mT.
 
-All fields are at 90 deg (perpendicular to the undeformed beam, "upward") in the beam frame.
+All other fields are at 90 deg (perpendicular to the undeformed beam, "upward") in the beam frame;
+for the dog legs, which hang down from the body in a horizontal field, that is the same geometry.
 """
 
 from __future__ import annotations
@@ -77,7 +80,7 @@ PAPER_CASES: dict[str, PaperCase] = {
     "quarter_circle": PaperCase(50.0, 5.0, 3, 40.0, 90.0, figure="Fig. 4"),
     "parabola": PaperCase(50.0, 5.0, 3, 20.0, 90.0, figure="Fig. 5a,d,g"),
     "cosine": PaperCase(50.0, 5.0, 3, 30.0, 90.0, figure="Fig. 5b,e,h"),
-    "half_circle": PaperCase(50.0, 5.0, 3, 35.0, 90.0, figure="Fig. 5c,f,i"),
+    "half_circle": PaperCase(50.0, 5.0, 3, 35.0, 180.0, figure="Fig. 5c,f,i"),
     "inchworm_half": PaperCase(25.0, 5.0, 3, 70.0, 90.0, boundary="inchworm_half", figure="Fig. 6"),
     "dog_front": PaperCase(20.0, 20.0 / 6.0, 2, 75.0, 90.0, figure="Fig. 7"),
     "dog_rear": PaperCase(20.0, 20.0 / 6.0, 2, 75.0, 90.0, figure="Fig. 7"),

@@ -44,6 +44,8 @@ def test_every_paper_target_has_a_case_and_vice_versa():
     assert PAPER_CASES["dog_front"].voxels == 6 and PAPER_CASES["dog_front"].layers == 2
     assert PAPER_CASES["inchworm_half"].boundary == "inchworm_half"
     assert PAPER_CASES["quarter_circle"].field_mT == 40.0
+    assert PAPER_CASES["quarter_circle"].field_angle_deg == 90.0
+    assert PAPER_CASES["half_circle"].field_angle_deg == 180.0
 
 
 @pytest.mark.parametrize("name", PAPER_TARGETS)
