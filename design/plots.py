@@ -69,6 +69,7 @@ def shape_figure(
     field_angle_deg: float = 90.0,
     thickness_mm: float | None = None,
     subtitle: str = "",
+    root_label: str = "root (clamped)",
 ) -> Figure:
     """The deformed beam as coloured voxels, the target curve, and a strip of levels per voxel."""
     x = np.asarray(x_mm, float)
@@ -85,10 +86,11 @@ def shape_figure(
         ax.add_patch(Polygon(poly, closed=True, fc=level_colour(int(lv), layers), ec="#505050", lw=0.6))
     ax.plot(x, y, color="#1f1f1f", lw=0.8, ls="--", label="predicted centreline")
     if target_xy_mm is not None:
-        t = np.asarray(target_xy_mm, float)
+        # targets start at (0, 0); draw them from the prediction's root (the inchworm's is raised)
+        t = np.asarray(target_xy_mm, float) + np.array([x[0], y[0]])
         ax.plot(t[:, 0], t[:, 1], color="black", lw=2.0, label="target", zorder=5, alpha=0.85)
-    ax.plot([0], [0], marker="s", color="black", ms=7, zorder=6)
-    ax.annotate("root (clamped)", (0, 0), xytext=(6, -14), textcoords="offset points", fontsize=8)
+    ax.plot([x[0]], [y[0]], marker="s", color="black", ms=7, zorder=6)
+    ax.annotate(root_label, (x[0], y[0]), xytext=(6, -14), textcoords="offset points", fontsize=8)
     ax.margins(0.06)
     ax.set_aspect("equal", adjustable="datalim")
     ax.autoscale_view()

@@ -113,6 +113,10 @@ def _solve_one(
     return problem, sol
 
 
+def _root_label(boundary: str) -> str:
+    return "mid-plane (symmetry)" if boundary == "inchworm_half" else "root (clamped)"
+
+
 def _safe_name(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "-", Path(text).stem if ("/" in text or "." in text) else text).strip(
         "-"
@@ -289,6 +293,7 @@ def design_cmd(
             title=f"{design.name}: {result.method}, {m or beam.voxels} voxels x {n} layers",
             field_mT=design.field.magnitude_mT, field_angle_deg=ang, thickness_mm=beam.thickness_mm,
             subtitle=f"fitness {result.fitness:.4f} (RMS/L), B = {design.field.magnitude_mT:.4g} mT",
+            root_label=_root_label(bnd),
         )  # fmt: skip
         images.append((plot, figure_png_bytes(fig)))
     if history_plot is not None:
@@ -407,6 +412,7 @@ def evaluate_cmd(
             title=f"{design.name}: prediction", field_mT=B, field_angle_deg=A,
             thickness_mm=design.beam.thickness_mm,
             subtitle=(f"fitness {out['fitness']:.4f} (RMS/L), " if tgt is not None else "") + f"q = {problem.q_full:.3g}",
+            root_label=_root_label(design.boundary),
         )  # fmt: skip
         image = figure_png_bytes(fig)
     if json_out:
