@@ -53,10 +53,33 @@ def fail(message: str, code: int) -> None:
     raise SystemExit(code)
 
 
+try:  # typer >= 0.20 vendors click as typer._click; older typer uses click itself
+    from typer._click import exceptions as _click_exc
+except ImportError:  # pragma: no cover - depends on the installed typer
+    from click import exceptions as _click_exc
+
+
+def _usage_line(exc: Exception) -> str:
+    """One line for a command-line usage error (unknown option, missing argument, bad value)."""
+    msg = " ".join(exc.format_message().split())
+    ctx = getattr(exc, "ctx", None)
+    return f"{msg} (see: {ctx.command_path} --help)" if ctx is not None else msg
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: runs the app, turning known errors into one line and an exit code."""
     try:
-        app(args=argv, standalone_mode=True)
+        rv = app(args=argv, standalone_mode=False, prog_name="voxfab")
+        return rv if isinstance(rv, int) else 0
+    except _click_exc.NoArgsIsHelpError as exc:  # `voxfab` or a group alone: its help, as click does
+        exc.show()
+        return exc.exit_code
+    except _click_exc.ClickException as exc:  # usage errors: one line, not click's box
+        typer.echo(f"voxfab: error: {_usage_line(exc)}", err=True)
+        return exc.exit_code
+    except typer.Abort:  # EOF at a prompt
+        typer.echo("voxfab: error: aborted (no answer at a prompt)", err=True)
+        return 1
     except SystemExit as exc:
         return int(exc.code or 0) if not isinstance(exc.code, str) else 1
     except VoxfabError as exc:
