@@ -43,6 +43,12 @@ uniform cantilever is within 1e-4 L of the closed-form elastica for q <= 100, an
 3-layer designs at the paper's q ~ 117 are within 1.5e-3 L of scipy solve_bvp (error / 4 per
 doubling of N).
 
+Gravity (optional, off by default): the own weight rho A g per length along -Y adds
+q_g int (1 - sigma) sin(theta) dsigma to U (rho A g int y ds, integrated by parts; q_g =
+rho A g L^3 / EI), which is local in theta, so the Hessian stays tridiagonal. The beam first sags
+under its weight, then the field ramps. Not available for the inchworm half model (the roller would
+carry the weight).
+
 Inchworm half model: the body is symmetric about its mid-plane (s = 0: theta = 0, clamp-like) and
 stands on a roller at the foot (s = L). In a uniform field with no gravity a uniform field exerts
 no net force, so the roller reaction vanishes and the shape is exactly the cantilever's; it is
@@ -91,8 +97,8 @@ class RodProblem:
     field_angle_rad: float
     boundary: Boundary = "cantilever"
     nodes: int = 101  # N nodes along the centreline (N - 1 equal segments)
-    gravity_m_s2: float = 0.0  # room for gravity; solve() raises NotImplementedError if != 0
-    density_kg_m3: float = 0.0
+    gravity_m_s2: float = 0.0  # g along -Y (the field's 90 deg is "up"); 0 = off. With density:
+    density_kg_m3: float = 0.0  # own weight rho A g per length (cantilever only)
 
     def __post_init__(self) -> None:
         for name in ("length_m", "width_m", "thickness_m", "youngs_modulus_Pa", "magnetization_A_m"):
@@ -122,6 +128,17 @@ class RodProblem:
         return self.youngs_modulus_Pa * self.width_m * self.thickness_m**3 / 12.0
 
     @property
+    def q_gravity(self) -> float:
+        """Dimensionless weight rho A g L^3 / (EI) (gravity along -Y); 0 when gravity is off."""
+        return (
+            self.density_kg_m3
+            * self.area_m2
+            * self.gravity_m_s2
+            * self.length_m**3
+            / self.bending_stiffness_N_m2
+        )
+
+    @property
     def q_full(self) -> float:
         """Dimensionless load A*M*B*L^2/(EI) of a fully magnetised voxel (= 12 M B L^2 / (E t^2))."""
         return (
@@ -149,6 +166,8 @@ class RodProblem:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"rod problem: {name} must be a finite number, got {v!r}")
         gravity = 9.80665 if mat.gravity else 0.0
+        if mat.gravity and not (mat.density_kg_m3 and mat.density_kg_m3 > 0):
+            raise ValueError("rod problem: material.gravity is on but material.density_kg_m3 is not set")
         return cls(
             length_m=beam.length_mm * 1e-3,
             width_m=beam.width_mm * 1e-3,
@@ -285,6 +304,24 @@ class _Mesh:
         self.kdiag[-1] = 1.0 / self.h
         self.lump = np.full(n, self.h, dtype=dtype)  # lumped length: g_i / lump_i is the ODE residual
         self.lump[-1] = 0.5 * self.h
+        self.wg: np.ndarray | None = None  # gravity weights q_g int (1 - s) N_i (None: gravity off)
+        self.cphi = self.sphi = 0.0
+
+    def set_gravity(self, q_g: float, phi: float) -> None:
+        """Gravity along -Y: U_g = q_g int (1 - s) sin(theta) ds (= rho A g int y ds, by parts), local
+        in theta, so the Hessian stays tridiagonal. Weights exact for the hat functions."""
+        if q_g == 0.0:
+            self.wg = None
+            return
+        s = np.arange(1, self.n + 1) * self.h
+        wg = (1.0 - s) * self.h
+        wg[-1] = self.h**2 / 6.0
+        self.wg = (q_g * wg).astype(self.dtype)
+        self.cphi, self.sphi = math.cos(phi), math.sin(phi)
+
+    def gravity_sc(self, s_: np.ndarray, c_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(sin theta, cos theta) from (sin, cos) of theta - phi."""
+        return s_ * self.cphi + c_ * self.sphi, c_ * self.cphi - s_ * self.sphi
 
     @staticmethod
     def _diff(th: np.ndarray) -> np.ndarray:
@@ -301,9 +338,14 @@ class _Mesh:
         g *= 1.0 / self.h
         return g
 
-    def energy(self, th: np.ndarray, w: np.ndarray, qt: float, cos_: np.ndarray) -> np.ndarray:
+    def energy(
+        self, th: np.ndarray, w: np.ndarray, qt: float, sin_: np.ndarray, cos_: np.ndarray
+    ) -> np.ndarray:
         d = self._diff(th)
-        return np.einsum("ij,ij->i", d, d) * (0.5 / self.h) - qt * np.einsum("ij,ij->i", w, cos_)
+        e = np.einsum("ij,ij->i", d, d) * (0.5 / self.h) - qt * np.einsum("ij,ij->i", w, cos_)
+        if self.wg is not None:
+            e += (sin_ * self.cphi + cos_ * self.sphi) @ self.wg
+        return e
 
 
 def _negative_curvature(mesh: _Mesh, diag0: np.ndarray) -> np.ndarray:
@@ -356,15 +398,19 @@ def _newton(
     S, C = (np.sin(TH - phi), np.cos(TH - phi)) if sc is None else (sc[0].copy(), sc[1].copy())
     s_out, c_out = S.copy(), C.copy()
     MU = np.zeros(p, dtype=TH.dtype)
-    E = mesh.energy(TH, W, qt, C)
+    E = mesh.energy(TH, W, qt, S, C)
     inv_lump = (1.0 / mesh.lump) / (1.0 + abs(qscale))
     for it in range(max_iter + 1):
         G = mesh.kmul(TH)
         G += qt * (W * S)
+        MAG = W * C  # the load's part of the Hessian diagonal
+        MAG *= qt
+        if mesh.wg is not None:  # gravity: gradient q_g w cos(theta), Hessian -q_g w sin(theta)
+            sg, cg = mesh.gravity_sc(S, C)
+            G += mesh.wg * cg
+            MAG -= mesh.wg * sg
         r = np.max(np.abs(G) * inv_lump, axis=1)
         res[idx] = r
-        MAG = W * C
-        MAG *= qt
         small = r <= tol
         if small.any():
             sel = np.flatnonzero(small)
@@ -378,7 +424,7 @@ def _newton(
                 kick = _KICK_RAD * _negative_curvature(mesh, mesh.kdiag + MAG[sad])
                 TH[sad] += kick
                 S[sad], C[sad] = _rotate(S[sad], C[sad], kick)
-                E[sad] = mesh.energy(TH[sad], W[sad], qt, C[sad])
+                E[sad] = mesh.energy(TH[sad], W[sad], qt, S[sad], C[sad])
                 G[sad] = 0.0  # no Newton step from the stale gradient this iteration
             if done.size:
                 keep = np.ones(idx.size, dtype=bool)
@@ -408,7 +454,7 @@ def _newton(
         # Armijo backtracking, vectorised: the full step for all, then only the rejected ones
         TT = TH + step
         ST, CT = _rotate(S, C, step, TT - phi)
-        ET = mesh.energy(TT, W, qt, CT)
+        ET = mesh.energy(TT, W, qt, ST, CT)
         slack = (500.0 * mesh.eps) * (1.0 + np.abs(E))  # round-off in the energy
         tiny = 1e7 * mesh.eps  # steps this small are taken without a test (round-off floor)
         good = (ET <= E + _ARMIJO * slope + slack) | (smax < tiny)
@@ -422,7 +468,7 @@ def _newton(
             d = a * step[pend]
             tt = TH[pend] + d
             st, ct = _rotate(S[pend], C[pend], d, tt - phi)
-            et = mesh.energy(tt, W[pend], qt, ct)
+            et = mesh.energy(tt, W[pend], qt, st, ct)
             ok2 = (et <= E[pend] + _ARMIJO * a * slope[pend] + slack[pend]) | (a * smax[pend] < tiny)
             acc = pend[ok2]
             TT[acc], ST[acc], CT[acc], ET[acc] = tt[ok2], st[ok2], ct[ok2], et[ok2]
@@ -499,9 +545,13 @@ def solve(
     ``max_iter``: Newton iterations allowed per continuation step (and again for the final float64
     polish); ``tol``: on the scaled gradient (see RodSolution.residual), raised to the round-off
     floor 50 eps (N-1)^2 / (1 + q) when smaller (matters only for N in the thousands). Raises
-    ValueError on bad input, NotImplementedError if gravity is on."""
-    if problem.gravity_m_s2 != 0.0:
-        raise NotImplementedError("rod model: gravity is not implemented yet (set gravity off)")
+    ValueError on bad input; NotImplementedError for the inchworm half model with gravity."""
+    q_g = problem.q_gravity
+    if q_g != 0.0 and problem.boundary == "inchworm_half":
+        raise NotImplementedError(
+            "rod model: the inchworm half model with gravity is not implemented (the roller then "
+            "carries the weight); set gravity off"
+        )
     m = _as_batch(magnetization)
     if steps is not None and (
         isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1
@@ -527,16 +577,21 @@ def solve(
     # trigonometry, half the memory traffic) down to a scaled gradient of _TOL_F32; Newton then
     # polishes every design in float64 to ``tol``, and only float64 decides ``converged``.
     mesh32 = _Mesh(nn - 1, np.float32)
+    mesh32.set_gravity(q_g, phi)
     w32 = w.astype(np.float32)
     th = np.zeros((p, nn - 1), dtype=np.float32)
     sc = (np.full_like(th, math.sin(-phi)), np.full_like(th, math.cos(-phi)))
-    for k in range(1, nsteps + 1):
+    qs = q + abs(q_g)  # load scale of the residual
+    # with gravity the beam first sags under its weight (step 0, no field), then the field ramps
+    for k in range(0 if q_g != 0.0 else 1, nsteps + 1):
         # relaxation continuation: each load step starts from the previous equilibrium, as the beam
         # does when the field is ramped (no extrapolating predictor: it can jump across a barrier)
-        tol_k = max(_TOL_F32 if k == nsteps else _TOL_RAMP, _roundoff_floor(np.float32, nn, q))
-        th, conv, res, sc = _newton(mesh32, w32, q * k / nsteps, q, phi, th, tol_k, max_iter, iters, sc)
-    tol64 = max(tol, _roundoff_floor(np.float64, nn, q))
-    th, conv, res, _sc = _newton(_Mesh(nn - 1), w, q, q, phi, th.astype(np.float64), tol64, max_iter, iters)
+        tol_k = max(_TOL_F32 if k == nsteps else _TOL_RAMP, _roundoff_floor(np.float32, nn, qs))
+        th, conv, res, sc = _newton(mesh32, w32, q * k / nsteps, qs, phi, th, tol_k, max_iter, iters, sc)
+    mesh64 = _Mesh(nn - 1)
+    mesh64.set_gravity(q_g, phi)
+    tol64 = max(tol, _roundoff_floor(np.float64, nn, qs))
+    th, conv, res, _sc = _newton(mesh64, w, q, qs, phi, th.astype(np.float64), tol64, max_iter, iters)
     theta = np.concatenate([np.zeros((p, 1)), th], axis=1)
     x, y = _centreline(theta, problem.length_m)
     if problem.boundary == "inchworm_half":

@@ -67,9 +67,11 @@ def solve_bvp_design(
     tol: float = 1e-7,
     mesh_per_voxel: int = 10,
     max_nodes: int = 20000,
+    q_gravity: float = 0.0,
 ) -> BvpSolution:
     """Cantilever theta(0) = 0, theta'(1) = 0 with theta'' + q m(s) sin(phi - theta) = 0, m piecewise
-    constant on equal voxels. Unknowns (theta_j, kappa_j) on each voxel mapped to tau in [0, 1], with
+    constant on equal voxels; with ``q_gravity`` = rho A g L^3 / EI the own weight along -Y adds
+    -q_g (1 - s) cos(theta) (the moment of the weight beyond s), ramped in with the field. Unknowns (theta_j, kappa_j) on each voxel mapped to tau in [0, 1], with
     continuity at the interfaces; analytic Jacobians. Continuation q_k = q k/steps from the straight
     beam, each step from the previous solution (default steps: 4 + 2 sqrt(q_eff)); a failed step is
     split in two (at most 8 times). Positions by Simpson quadrature of the dense solution."""
@@ -78,23 +80,31 @@ def solve_bvp_design(
     m = mag.size
     ell = 1.0 / m
     if steps is None:
-        steps = int(4 + math.ceil(2.0 * math.sqrt(abs(q) * float(np.max(np.abs(mag))))))
-    qbox = [0.0]
+        q_eff = abs(q) * float(np.max(np.abs(mag))) + abs(q_gravity)
+        steps = int(4 + math.ceil(2.0 * math.sqrt(q_eff)))
+    qbox = [0.0, 0.0]  # field load, gravity load of the current step
 
-    def fun(_tau, yv):
+    def arm(tau):  # 1 - s on every voxel, (m, k)
+        return 1.0 - (np.arange(m)[:, None] + np.asarray(tau)[None, :]) / m
+
+    def fun(tau, yv):
         th, ka = yv[0::2], yv[1::2]
         out = np.empty_like(yv)
         out[0::2] = ell * ka
         out[1::2] = (-ell * qbox[0]) * mag[:, None] * np.sin(phi - th)
+        if qbox[1]:
+            out[1::2] += ell * qbox[1] * arm(tau) * np.cos(th)
         return out
 
-    def fun_jac(_tau, yv):
+    def fun_jac(tau, yv):
         th = yv[0::2]
         k = yv.shape[1]
         jac = np.zeros((2 * m, 2 * m, k))
         j = np.arange(m)
         jac[2 * j, 2 * j + 1, :] = ell
         jac[2 * j + 1, 2 * j, :] = (ell * qbox[0]) * mag[:, None] * np.cos(phi - th)
+        if qbox[1]:
+            jac[2 * j + 1, 2 * j, :] -= ell * qbox[1] * arm(tau) * np.sin(th)
         return jac
 
     def bc(ya, yb):
@@ -118,13 +128,13 @@ def solve_bvp_design(
     y0 = np.zeros((2 * m, tau.size))
     ok = True
     q_done = 0.0
-    dq = q / steps
+    dq = 1.0 / steps  # load fraction
     nsteps = 0
     sol = None
     splits = 0
-    while q != 0.0 and q_done < q * (1 - 1e-12):
-        q_try = min(q, q_done + dq)
-        qbox[0] = q_try
+    while (q != 0.0 or q_gravity != 0.0) and q_done < 1.0 - 1e-12:
+        q_try = min(1.0, q_done + dq)
+        qbox[0], qbox[1] = q * q_try, q_gravity * q_try
         res = solve_bvp(fun, bc, tau, y0, tol=tol, max_nodes=max_nodes, fun_jac=fun_jac, bc_jac=bc_jac)
         nsteps += 1
         if res.status == 0:

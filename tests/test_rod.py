@@ -303,11 +303,46 @@ def test_from_design_options():
     assert sol.converged[0] and sol.x_m.shape == (1, 201)
 
 
-def test_gravity_is_not_silently_ignored():
+def test_gravity_from_design_and_its_limits():
     pb = RodProblem.from_design(_design(gravity=True, density_kg_m3=1500.0))
-    assert pb.gravity_m_s2 > 9 and pb.density_kg_m3 == 1500.0
+    assert pb.gravity_m_s2 == pytest.approx(9.80665) and pb.density_kg_m3 == 1500.0
+    # rho A g L^3 / EI by hand: 12 rho g L^3 / (E t^2)
+    assert pb.q_gravity == pytest.approx(12 * 1500 * 9.80665 * 0.05**3 / (E_PAPER * 0.9e-3**2), rel=1e-12)
+    with pytest.raises(ValueError, match="density_kg_m3"):
+        RodProblem.from_design(_design(gravity=True))
     with pytest.raises(NotImplementedError, match="gravity"):
-        solve(pb, np.ones(10))
+        solve(dataclasses.replace(pb, boundary="inchworm_half"), np.ones(10))
+
+
+def test_gravity_small_weight_is_linear_beam_theory():
+    # own weight w per length on a horizontal cantilever: tip slope -w L^3/(6EI), deflection -w L^4/(8EI)
+    pb = dataclasses.replace(PAPER, field_T=0.0, gravity_m_s2=9.80665, density_kg_m3=1.0)
+    pb = dataclasses.replace(pb, density_kg_m3=1e-4 / pb.q_gravity)
+    sol = solve(pb, np.ones(4))
+    assert sol.converged[0]
+    assert sol.tip_angle_rad[0] == pytest.approx(-1e-4 / 6, rel=1e-3)
+    assert sol.y_m[0, -1] == pytest.approx(-1e-4 / 8 * 0.05, rel=1e-3)
+
+
+@pytest.mark.parametrize("field_mT, angle_deg", [(0.0, 90.0), (40.0, 90.0), (20.0, 45.0)])
+def test_gravity_large_deflection_matches_solve_bvp(field_mT, angle_deg):
+    from design.rod_reference import solve_bvp_design
+
+    pb = dataclasses.replace(
+        PAPER,
+        field_T=field_mT * 1e-3,
+        field_angle_rad=math.radians(angle_deg),
+        gravity_m_s2=9.80665,
+        density_kg_m3=1500.0,
+    )
+    assert pb.q_gravity > 25  # a soft 50 mm beam droops under its own weight
+    mag = np.array([1, -1, 2, 3, 0]) / 3
+    sol = solve(pb, mag)
+    ref = solve_bvp_design(pb.q_full, pb.field_angle_rad, mag, q_gravity=pb.q_gravity)
+    assert sol.converged[0] and ref.converged
+    th, x, y = ref.at(np.linspace(0, 1, pb.nodes))
+    assert np.max(np.abs(sol.theta_rad[0] - th)) < 2e-3
+    assert abs(sol.x_m[0, -1] / 0.05 - x[-1]) < 1e-3 and abs(sol.y_m[0, -1] / 0.05 - y[-1]) < 1e-3
 
 
 # --- bad input ----------------------------------------------------------------------------------------
