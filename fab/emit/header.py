@@ -66,6 +66,8 @@ def make_header(
     """The header lines for ``body`` compiled for ``profile``."""
     if "\n" in design_name or "\r" in design_name:
         raise BadInput(f"design name {design_name!r}: must be one line")
+    if any(ord(ch) < 32 or ord(ch) == 127 for ch in design_name):  # NUL, tab, ESC ... in a program comment
+        raise BadInput(f"design name {design_name!r}: control characters cannot go into a program")
     if not (estimated_time_s >= 0 and estimated_time_s < float("inf")):
         raise BadInput(f"estimated_time_s: must be a finite number >= 0, got {estimated_time_s!r}")
     c = comment_marker(profile.dialect.name)
