@@ -133,6 +133,7 @@ def test_design_curve_file_with_length_warning(tmp_path, capsys):
     assert res["warnings"] and res["length_mm"] == 25.0
     d = load_design(out)
     assert d.target["file"] == str(csv) and len(d.target["points_mm"]) == 60
+    assert d.search["fitness_mode"] == "closest_point"  # lengths differ by 25 %
     csv.unlink()  # the design file is self-contained: evaluate still finds its target
     code, stdout, err = run(capsys, "evaluate", str(out), "--json", *FAST)
     assert code == 0, err
@@ -269,3 +270,15 @@ def test_real_console_script_quarter_circle_defaults(tmp_path):
         [*exe, "evaluate", str(tmp_path / "none.yaml")], capture_output=True, text=True, timeout=120
     )
     assert bad.returncode == 2 and bad.stderr.startswith("voxfab: error: ") and "Traceback" not in bad.stderr
+
+
+def test_design_co_design_field_writes_the_found_field(tmp_path, capsys):
+    out = tmp_path / "co.yaml"
+    code, stdout, err = run(capsys, "design", "dog_front", "--voxels", "2", "--co-design-field", "--field-min-mT",
+                            "10", "--field-max-mT", "40", "--generations", "5", "--population", "8", "-o", str(out),
+                            "--json", *FAST)  # fmt: skip
+    assert code == 0, err
+    res = json.loads(stdout)
+    d = load_design(out)
+    assert res["method"] == "ea" and 10.0 <= d.field.magnitude_mT <= 40.0
+    assert d.field.magnitude_mT == res["field_mT"] and d.search["field_range_mT"] == [10.0, 40.0]

@@ -158,3 +158,28 @@ def test_point_to_polyline_distance_by_hand():
 def test_bad_mode():
     with pytest.raises(ValueError, match="fitness mode"):
         choose_mode(paper_target("cosine", L), L, "banana")  # type: ignore[arg-type]
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.integers(0, 10_000), st.sampled_from(PAPER_TARGETS), st.sampled_from(["arc_length", "closest_point"])
+)
+def test_mirroring_both_curves_keeps_the_fitness(seed, name, mode):
+    # reflection y -> -y is an isometry: distances, arc lengths and so the fitness are unchanged
+    rng = np.random.default_rng(seed)
+    t = paper_target(name, L)
+    m = Target(t.name, t.x_mm, -t.y_mm, t.length_mm)
+    pred = _random_shape(rng, 61)
+    flip = pred * np.array([1.0, -1.0])
+    a = fitness_from_points(t, pred, L, mode=mode)[0]
+    b = fitness_from_points(m, flip, L, mode=mode)[0]
+    assert a == pytest.approx(b, rel=1e-12, abs=1e-15)
+
+
+def test_scaling_both_curves_keeps_the_normalised_fitness():
+    # f is RMS / L: scaling beam and target by k leaves it unchanged
+    rng = np.random.default_rng(11)
+    pred = _random_shape(rng, 101, length=L)
+    a = fitness_from_points(paper_target("cosine", L), pred, L)[0]
+    b = fitness_from_points(paper_target("cosine", 3 * L), 3 * pred, 3 * L)[0]
+    assert a == pytest.approx(b, rel=1e-9)

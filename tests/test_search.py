@@ -218,3 +218,16 @@ def test_bad_settings_raise_search_error(kw, needle):
 def test_exhaustive_refuses_huge_spaces():
     with pytest.raises(SearchError, match="282,475,249 designs"):
         run_search("quarter_circle", Beam(50.0, 5.0, 3), MAT, Field(40.0), method="exhaustive")
+
+
+def test_no_random_design_beats_the_exhaustive_optimum(n1m8):
+    beam, fld, ex = n1m8
+    tgt = paper_target("quarter_circle", beam.length_mm)
+    ev = search.Evaluator(tgt, beam, MAT, fld, "cantilever", NODES)
+    rng = np.random.default_rng(5)
+    lv = rng.integers(-1, 2, size=(300, beam.voxels))
+    f, c = ev.evaluate(lv)
+    assert np.all(f >= ex.fitness - 1e-9) and c.all()
+    # and the optimum itself scores what the exhaustive search reported
+    f0, _ = ev.evaluate(np.array([ex.levels]))
+    assert f0[0] == pytest.approx(ex.fitness, rel=1e-6)
