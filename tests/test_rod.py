@@ -490,3 +490,33 @@ def test_rotation_kernel_matches_library_trig(dtype, tol, dmax):
     s, c = _rotate(np.sin(x).astype(dtype), np.cos(x).astype(dtype), d.astype(dtype))
     assert s.dtype == dtype
     assert np.max(np.abs(s - np.sin(x + d))) < 4 * tol and np.max(np.abs(c - np.cos(x + d))) < 4 * tol
+
+
+# --- robustness over the whole input space ---------------------------------------------------------
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    levels=st.lists(st.lists(st.integers(-3, 3), min_size=4, max_size=4), min_size=1, max_size=5),
+    q=st.floats(0.0, 600.0),
+    phi=st.floats(-math.pi, math.pi),
+    nodes=st.integers(5, 150),
+)
+def test_any_design_converges_to_a_stable_shape_or_is_flagged(levels, q, phi, nodes):
+    import warnings
+
+    pb = problem_for(q, phi, nodes=nodes)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow / invalid-value warnings anywhere
+        sol = solve_levels(pb, np.array(levels), 3)
+    assert sol.converged.dtype == bool and sol.iterations.min() >= 0
+    for row in np.flatnonzero(sol.converged):
+        assert np.all(np.isfinite(sol.theta_rad[row])) and sol.residual[row] <= 1e-10
+        d, e = hessian_tridiagonal(pb, np.array(levels[row]) / 3, sol.theta_rad[row : row + 1])
+        lam = eigh_tridiagonal(d[0], e, eigvals_only=True, select="i", select_range=(0, 0))[0]
+        assert lam > -1e-9 * np.max(np.abs(d))  # a stable equilibrium, not a saddle
+        # inextensible: each segment is an arc of length h turning by d theta, chord h sin(d/2)/(d/2)
+        chord = np.hypot(np.diff(sol.x_m[row]), np.diff(sol.y_m[row]))
+        dth = np.diff(sol.theta_rad[row])
+        h = 0.05 / (nodes - 1)
+        assert np.allclose(chord, h * np.sinc(dth / (2 * np.pi)), rtol=1e-9, atol=1e-15)
