@@ -69,6 +69,10 @@ def _compile(designs: Sequence[Design], profile: Profile, policy: str, naive: bo
 
 def load_job(inputs: Sequence[Path], profile: Profile, policy: str, design_files: Sequence[Path] = ()) -> Job:
     """Compile design files, or read one program (with optional --design for its beams)."""
+    from fab.voxel import POLICIES
+
+    if policy not in POLICIES:  # refused for program input too, not silently ignored
+        raise BadInput(f"--policy: must be one of {', '.join(POLICIES)}, got {policy!r}")
     if not inputs:
         raise BadInput("give a design file (.yaml) or a program file")
     for p in inputs:
@@ -113,10 +117,18 @@ def resample_levels(levels: Sequence[int], length_mm: float, new_voxel_mm: float
     )
 
 
+MAX_SWEEP_VOXELS = 2000  # far beyond the paper's 50 one-millimetre voxels; keeps a typo from hanging
+
+
 def _voxel_count(length_mm: float, voxel_mm: float) -> int:
     if not (math.isfinite(voxel_mm) and voxel_mm > 0):
         raise BadInput(f"--sweep-voxel-length: {voxel_mm!r} must be a positive number of mm")
     m = length_mm / voxel_mm
+    if m > MAX_SWEEP_VOXELS:
+        raise BadInput(
+            f"--sweep-voxel-length: {voxel_mm:g} mm makes {m:.0f} voxels of the {length_mm:g} mm beam "
+            f"(at most {MAX_SWEEP_VOXELS})"
+        )
     if abs(m - round(m)) > 1e-6 or round(m) < 1:
         raise BadInput(
             f"--sweep-voxel-length: {voxel_mm:g} mm does not divide the beam length {length_mm:g} mm"
