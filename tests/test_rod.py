@@ -520,3 +520,16 @@ def test_any_design_converges_to_a_stable_shape_or_is_flagged(levels, q, phi, no
         dth = np.diff(sol.theta_rad[row])
         h = 0.05 / (nodes - 1)
         assert np.allclose(chord, h * np.sinc(dth / (2 * np.pi)), rtol=1e-9, atol=1e-15)
+
+
+def test_branch_sensitivity_is_reported():
+    from design.rod import branch_sensitive
+
+    # at 100 mT, 30 deg this design ends on another equilibrium when the field is ramped finely
+    pb = dataclasses.replace(PAPER, field_T=0.1, field_angle_rad=math.radians(30))
+    lv = np.array([[-2, 0, 2, 3, 2, 3, -2, 3, 1, -1], [3] * 10])
+    flags = branch_sensitive(pb, lv / 3)
+    assert flags.tolist() == [True, False]
+    a, b = solve_levels(pb, lv[:1], 3), solve_levels(pb, lv[:1], 3, steps=40)
+    assert a.converged[0] and b.converged[0]  # both are honest stable shapes, just different ones
+    assert abs(a.tip_angle_rad[0] - b.tip_angle_rad[0]) > 0.5
