@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
 import sys
 import time
@@ -171,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     per_design_rod = rod[500]["best_s"] / 500
     ratio = bvp["per_design_s"] / per_design_rod
     out = {
+        "machine": {"cpus": os.cpu_count(), "load_average_1min": os.getloadavg()[0]},
         "conditions": {
             "nodes": pb.nodes,
             "voxels": 10,
@@ -231,6 +233,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{bvp['converged']:.0%}",
     )
     con.print(t)
+    con.print(
+        f"machine: {os.cpu_count()} cpus, load average {os.getloadavg()[0]:.2f} (absolute rates vary with load)"
+    )
     con.print(
         f"per design: rod {per_design_rod * 1e6:.0f} us vs scipy {bvp['per_design_s'] * 1e3:.0f} ms "
         f"-> {ratio:,.0f}x; rod vs scipy on the same designs: max tip error {bvp['max_tip_error_L']:.1e} L, "
