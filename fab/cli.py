@@ -8,7 +8,7 @@ import typer
 
 from design.schema import SchemaError
 from fab import __version__
-from fab.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, VoxfabError
+from fab.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_PRINTER, VoxfabError
 
 app = typer.Typer(
     name="voxfab",
@@ -66,6 +66,17 @@ def _usage_line(exc: Exception) -> str:
     return f"{msg} (see: {ctx.command_path} --help)" if ctx is not None else msg
 
 
+def _os_error(exc: OSError) -> int:
+    """One line for an unwrapped OSError: a serial-port error is printer I/O (3), a file error bad input (2)."""
+    try:
+        from serial import SerialException
+    except ImportError:  # pragma: no cover - pyserial is a dependency
+        SerialException = ()  # noqa: N806
+    where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+    typer.echo(f"voxfab: error: {where}{exc.strerror or exc}", err=True)
+    return EXIT_PRINTER if isinstance(exc, SerialException) else EXIT_BAD_INPUT
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: runs the app, turning known errors into one line and an exit code."""
     try:
@@ -91,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         typer.echo("voxfab: interrupted", err=True)
         return EXIT_INTERRUPTED
+    except OSError as exc:  # last resort: a file or port error a command did not wrap, as one line
+        return _os_error(exc)
     return 0
 
 
