@@ -400,3 +400,57 @@ def test_port_vanishing_mid_print_is_a_printer_io_error(marlin):
     assert "\n" not in str(err.value) and time.monotonic() - t0 < 5
     assert pr.status().state == "fault" and pr.status().last_error
     pr.close()
+
+
+def _paused_program() -> tuple[list[str], int]:
+    lines = program(300)
+    at = 150
+    lines[at:at] = ["M0 Swap the syringe: load the inactive ink for layer 1, then resume"]
+    return lines, at
+
+
+def test_operator_pause_is_asked_then_released_with_m108(marlin):
+    profile = profile_with()
+    server, fw = marlin(profile)
+    lines, at = _paused_program()
+    asked = []
+
+    def operator(message):
+        before = executed_program(fw)
+        asked.append((message, before[-1] if before else None, len(before)))
+        return True
+
+    with GcodeSerialPrinter(profile, server.path, operator=operator) as pr:
+        pr.run(lines)
+    commands = [c for c, _ in program_commands(lines)]
+    done = executed_program(fw)
+    assert [c for c in done if c != "M108"][:-1] == commands  # every line once, in order
+    assert done[done.index(lines[at]) + 1] == "M108"
+    assert len(asked) == 1 and asked[0][0].startswith("Swap the syringe")
+    # asked only once the machine had reached the pause, and before anything after it ran
+    assert asked[0][1] == lines[at] and asked[0][2] == commands.index(lines[at]) + 1
+
+
+def test_operator_declining_the_pause_aborts_safely(marlin):
+    profile = profile_with()
+    server, fw = marlin(profile)
+    lines, at = _paused_program()
+    with GcodeSerialPrinter(profile, server.path, operator=lambda m: False) as pr:
+        with pytest.raises(VoxfabError) as err:
+            pr.run(lines)
+    assert err.value.exit_code == EXIT_INTERRUPTED
+    done = executed_program(fw)
+    after = done[done.index(lines[at]) + 1 :]
+    assert after[0] == "M108" and set(after[1:]) <= {"M42 P4 S0", "M42 P5 S0", "G0 Z10 F300", "M400"}
+    assert fw.machine.is_safe()
+
+
+def test_pause_message_too_long_for_marlin_is_shortened(marlin):
+    profile = profile_with()
+    server, fw = marlin(profile)
+    long_pause = "M0 " + "please swap the syringe and check the nozzle " * 3
+    with GcodeSerialPrinter(profile, server.path, operator=lambda m: True) as pr:
+        pr.run(["G28", long_pause.strip(), "G4 P0"])
+    shown = [c for c in fw.executed if c.startswith("M0 ")]
+    assert len(shown) == 1 and long_pause.strip().startswith(shown[0]) and len(shown[0]) < 90
+    assert executed_program(fw)[-2:] == ["G4 P0", "M400"]

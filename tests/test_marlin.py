@@ -270,3 +270,31 @@ def test_any_well_framed_line_passes_the_protocol_layer(profile, cmd):
     f(L(0, "M110 N0"))
     out = f(L(1, cmd))
     assert b"Resend" not in out and f.last_n == 1
+
+
+def test_m0_waits_for_m108_with_paused_for_user_keepalives(profile):
+    f = VirtualMarlin(profile, keepalive_s=0.2)
+    f.reset()
+    f(L(0, "M110 N0"))
+    f(L(1, "G28"))
+    assert f(L(2, "M0 swap the syringe")) == b""  # blocks: its ok comes after the operator
+    assert f(L(3, "G4 P0")) == b""  # queued behind the M0
+    t0 = time.monotonic()
+    assert f.tick(t0 + 0.25) == b"echo:busy: paused for user\n"
+    # EMERGENCY_PARSER: M108 acts on arrival, even numbered; then it is queued and answered too
+    assert f(L(4, "M108")) == b"ok\nok\nok\n"
+    assert f.executed == ["G28", "M0 swap the syringe", "G4 P0", "M108"]
+
+
+def test_emergency_parser_m112_overtakes_queued_lines(profile):
+    f = VirtualMarlin(profile, keepalive_s=0.2, require_homing=False)
+    f.reset()
+    f(L(0, "M110 N0"))
+    f(L(1, "M0 wait"))
+    assert f(L(2, "G4 P0") + b"M112\n") == b"Error:Printer halted. kill() called!\n"
+    assert f.halted and "G4 P0" not in f.executed
+
+
+def test_line_longer_than_max_cmd_size_loses_its_checksum(fw):
+    long_cmd = "M117 " + "x" * 100
+    assert fw(L(1, long_cmd)).startswith(b"Error:No Checksum with line number, Last Line: 0\n")

@@ -44,6 +44,9 @@ from fab.profiles import Profile
 LogHook = Callable[[str, str], None]  # (direction ">" sent | "<" received | "!" note, text)
 
 _RESEND = re.compile(r"(?:Resend|rs)[: ]\s*N?:?(\d+)\s*\Z", re.IGNORECASE)
+MAX_LINE_BYTES = 96  # Marlin's MAX_CMD_SIZE: a longer line loses its tail (and checksum)
+_PAUSE_WORDS = ("M0", "M1")  # operator pause: Marlin waits for the LCD button or M108
+_MESSAGE_WORDS = ("M0", "M1", "M117")  # commands whose text may be shortened to fit a line
 _ADVANCED_OK = re.compile(r"ok n(\d+)\b")
 _MOVE_WORD = re.compile(r"([XYZ])([-+]?\d*\.?\d+)")
 _PRINTABLE = re.compile(r"[\x20-\x7e]*\Z")
@@ -113,6 +116,7 @@ class GcodeSerialPrinter(Printer):
         max_probes: int = 3,
         boot_wait_s: float = 0.2,
         resend_grace_s: float = 0.5,
+        operator: Callable[[str], bool] | None = None,
     ):
         conn = profile.connection
         self.profile = profile
@@ -125,6 +129,9 @@ class GcodeSerialPrinter(Printer):
         self.boot_wait_s = boot_wait_s
         self.resend_grace_s = resend_grace_s
         self.log = log
+        # answers an operator pause (M0): gets the message, returns True to go on, False to abort;
+        # None: wait for the operator to continue on the printer itself
+        self.operator = operator
         self._ser: serial.SerialBase | None = None
         self._rxbuf = bytearray()
         self._state = "idle"
@@ -286,14 +293,26 @@ class GcodeSerialPrinter(Printer):
         self._probe_wanted = False
         self._probes_unanswered = 0
         self._probes: set[int] = set()  # line numbers that are M105 probes
+        self._op_pause: tuple[int, str] | None = None  # (line number, message) of a pending M0
+        self._op_asked = False
+        self._release_wanted = False  # send M108: the operator has answered
+        self._release_n = 0  # line number of the last M108 sent
+        self._rereleases = 0
 
     def _assign(self, command: str, index: int | None) -> None:
         n = self._last_assigned + 1
+        limit = min(self.rx_buffer_bytes, MAX_LINE_BYTES)
         wire = frame(n, command)
-        if len(wire) > self.rx_buffer_bytes:
+        word = command.split(" ", 1)[0].upper()
+        while len(wire) > limit and word in _MESSAGE_WORDS and " " in command:
+            command = command[:-1].rstrip()  # a shorter message on the printer's display
+            wire = frame(n, command)
+        if len(wire) > limit:
+            what = "the firmware's receive buffer (connection.rx_buffer_bytes)"
+            if limit == MAX_LINE_BYTES:
+                what = "Marlin's line buffer (MAX_CMD_SIZE)"
             raise PrinterIOError(
-                f"line {index}: {len(wire)} bytes on the wire, more than the firmware's receive "
-                f"buffer (connection.rx_buffer_bytes = {self.rx_buffer_bytes})"
+                f"program line {index}: {len(wire)} bytes on the wire, more than {limit}, {what}"
             )
         self._wire[n] = wire
         self._index[n] = index
@@ -340,14 +359,25 @@ class GcodeSerialPrinter(Printer):
                             self._probe_wanted = False
                             self._assign("M105", None)
                             self._probes.add(self._last_assigned)
-                        elif exhausted:
-                            break
+                        elif self._release_wanted:
+                            self._release_wanted = False
+                            self._assign("M108", None)
+                            self._release_n = self._last_assigned
+                        elif exhausted or self._op_pause is not None:
+                            break  # nothing more, or nothing until the operator pause is over
                         else:
                             item = next(source, None)
                             if item is None:
                                 exhausted = True
                                 break
                             self._assign(*item)
+                            if (
+                                self._wire_command(self._last_assigned).split(" ", 1)[0].upper()
+                                in _PAUSE_WORDS
+                            ):
+                                text = self._wire_command(self._last_assigned)
+                                self._op_pause = (self._last_assigned, text.partition(" ")[2])
+                                self._op_asked = False
                     probe = self._send_n in self._probes  # a resent probe is still a probe
                     wire = self._wire[self._send_n]
                     if self._in_flight and self._in_flight + len(wire) > self.rx_buffer_bytes:
@@ -382,9 +412,37 @@ class GcodeSerialPrinter(Printer):
                     if not tolerant:
                         raise
                     refusals.append(str(exc))
-            # 4. silence with lines in flight: probe, then give up
-            waiting = self._ledger or self._stale
-            if waiting and self._await_mode_until is None and time.monotonic() - last_heard > self.timeout_s:
+            # 4. an operator pause the firmware has reached: ask, then release it with M108
+            if self._op_pause is not None:
+                pause_n, message = self._op_pause
+                if self._acked >= pause_n:
+                    self._op_pause = None  # the M0 finished
+                    self._rereleases = 0
+                elif not self._op_asked and self._acked >= pause_n - 1 and self._send_n > pause_n:
+                    self._op_asked = True
+                    if self.operator is not None:
+                        self._note("!", f"operator pause: {message}")
+                        if not self.operator(message):
+                            raise _Aborted()
+                        self._release_wanted = True
+                    last_heard = time.monotonic()
+            # 5. silence with lines in flight: probe, then give up
+            on_operator = self._op_pause is not None and self._acked >= self._op_pause[0] - 1
+            waiting = (self._ledger or self._stale) and not (on_operator and self.operator is None)
+            silent = time.monotonic() - last_heard > self.timeout_s
+            if waiting and on_operator and self._release_n > self._op_pause[0] and silent:
+                # released, yet the M0 still holds: our M108 may have overtaken it (the
+                # emergency parser acts on arrival). Release again rather than probe.
+                self._rereleases += 1
+                if self._rereleases > self.max_probes:
+                    raise PrinterIOError(
+                        f"printer on {self.port!r} stays paused after {self._rereleases} x M108 "
+                        "(is Marlin's EMERGENCY_PARSER enabled?)"
+                    )
+                self._release_wanted = True
+                last_heard = time.monotonic()
+                continue
+            if waiting and self._await_mode_until is None and silent:
                 if self._probes_unanswered >= self.max_probes:
                     raise PrinterIOError(
                         f"printer on {self.port!r} stopped answering: no reply for "
@@ -482,6 +540,9 @@ class GcodeSerialPrinter(Printer):
             raise _Fault(text[5:])
         if lower.startswith("echo:busy") or lower.startswith("busy:"):
             self._probes_unanswered = 0
+            if "paused for user" in lower and self._op_pause is not None:
+                if self._release_n > self._op_pause[0]:
+                    self._release_wanted = True  # our M108 came before the M0 took effect: again
             return
         if not lower.startswith(_KNOWN_PREFIXES):
             self._note("!", "unrecognised reply ignored")
@@ -639,8 +700,11 @@ class GcodeSerialPrinter(Printer):
         problems: list[str] = []
         try:
             self._pause.clear()
+            commands = self._safe_commands()
+            if self._op_pause is not None:  # a pending M0 blocks the queue: release it first
+                self._write(b"M108\n")
             self._sync()
-            problems = self._stream(((c, None) for c in self._safe_commands()), None, tolerant=True)
+            problems = self._stream(((c, None) for c in commands), None, tolerant=True)
             self._valves_open.clear()
         except (VoxfabError, _Reset, _Fault) as exc:
             problems.append(str(exc) or type(exc).__name__)
@@ -690,16 +754,22 @@ class GcodeSerialPrinter(Printer):
             finally:
                 self._running.release()
 
-    def emergency_stop(self) -> None:
+    def emergency_stop(self, valve_grace_s: float = 0.2) -> None:
         """Every valve off, then M112 (unnumbered: Marlin takes them whatever its line number).
 
-        M112 halts the firmware until it is reset; it is not a safety-rated stop."""
+        Marlin's emergency parser acts on M112 the moment it arrives, before queued lines, so the
+        valve lines go first and get ``valve_grace_s`` to run. M112 halts the firmware until it
+        is reset; it is not a safety-rated stop."""
         if self._ser is None:
             return
         self._abort.set()
         offs = [c for c in self._safe_commands() if c in _valve_offs(self.profile) or c.startswith("M42")]
         try:
-            self._write("".join(f"{c}\n" for c in [*offs, "M112"]).encode("ascii"))
+            if self._op_pause is not None:
+                offs.insert(0, "M108")  # a pending M0 would hold the valve lines back
+            self._write("".join(f"{c}\n" for c in offs).encode("ascii"))
+            time.sleep(valve_grace_s)
+            self._write(b"M112\n")
         except PrinterIOError as exc:
             self._last_error = str(exc)
         self._valves_open.clear()

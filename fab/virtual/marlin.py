@@ -17,6 +17,10 @@ with any host. What it reproduces, checked against the Marlin source (MarlinFirm
   with line number, Last Line: ", STR_RESEND "Resend: ", STR_OK "ok", STR_ERR_KILLED "Printer
   halted. kill() called!", STR_BUSY_PROCESSING "busy: processing" (printed with SERIAL_ECHO_MSG,
   so ``echo:busy: processing``), STR_UNKNOWN_COMMAND ``Unknown command: "`` (``echo:`` prefix).
+- ``feature/e_parser.h`` (EMERGENCY_PARSER): ``M108`` (continue after ``M0``), ``M112`` and ``M410``
+  act the moment their bytes arrive, a leading ``N<n>`` allowed; ``M0`` blocks with
+  ``echo:busy: paused for user`` keepalives until ``M108``. ``MAX_CMD_SIZE`` 96: the rest of a
+  longer line is dropped (so its checksum is lost and the line refused).
 - ``MarlinCore.cpp`` ``setup()``: ``start`` is the first line after a reset (a board resets when a
   host opens the port, DTR); ``M112`` kills: the error line, then silence until the next reset.
 
@@ -31,7 +35,9 @@ overflows it.
 
 from __future__ import annotations
 
+import math
 import random
+import re
 import time
 from dataclasses import dataclass, fields
 
@@ -45,6 +51,9 @@ STR_ERR_CHECKSUM_MISMATCH = "checksum mismatch, Last Line: "
 STR_ERR_NO_CHECKSUM = "No Checksum with line number, Last Line: "
 STR_ERR_KILLED = "Printer halted. kill() called!"
 STR_BUSY_PROCESSING = "busy: processing"
+STR_BUSY_PAUSED_FOR_USER = "busy: paused for user"
+MAX_CMD_SIZE = 96  # Marlin's line buffer: characters past MAX_CMD_SIZE - 1 are dropped
+_EMERGENCY = re.compile(rb"\s*(?:N[-0-9 ]*)?M(108|112|410)(?![0-9])", re.IGNORECASE)
 STR_START = "start"
 BOOT_LINES = ("start", "echo:voxfab virtual Marlin (Marlin 2.x serial protocol)")
 
@@ -147,8 +156,10 @@ class VirtualMarlin:
         self._rx = bytearray()
         self._exec_bytes = 0  # bytes of the line executing (not yet acknowledged)
         self._busy_until: float | None = None
+        self._busy_text = STR_BUSY_PROCESSING
         self._pending_reply: list[str] = []
         self._next_keepalive = 0.0
+        self._ep_line = bytearray()  # the emergency parser's view of the line being received
 
     def reset(self) -> bytes:
         """A board reset (DTR on connect, or the watchdog): state lost, ``start`` printed."""
@@ -167,27 +178,49 @@ class VirtualMarlin:
         """Receive bytes from the host; return the bytes the firmware writes back."""
         if self.faults.silent or self.halted:
             return b""
+        out = self._emergency_parser(data)
+        if self.halted:
+            return out
         room = self.rx_buffer_bytes - len(self._rx) - self._exec_bytes
         if len(data) > room:
             self.overflow_bytes += len(data) - max(room, 0)
             data = data[: max(room, 0)]
         self._rx += data
         self.max_fill = max(self.max_fill, len(self._rx) + self._exec_bytes)
-        return self._process(time.monotonic())
+        return out + self._process(time.monotonic())
+
+    def _emergency_parser(self, data: bytes) -> bytes:
+        """EMERGENCY_PARSER (feature/e_parser.h): M108, M112, M410 act as their bytes arrive,
+        even while the queue is blocked; ``N<n>`` before them is allowed. They are also queued."""
+        out = b""
+        self._ep_line += data
+        *lines, rest = self._ep_line.replace(b"\r", b"\n").split(b"\n")
+        self._ep_line = bytearray(rest[-MAX_CMD_SIZE:])
+        for line in lines:
+            m = _EMERGENCY.match(line)
+            if not m:
+                continue
+            code = m.group(1)
+            if code == b"112":
+                self.machine.resume_operator()  # kill() does not wait for the user
+                self.machine.execute("M112")
+                self.halted = True
+                self.executed.append("M112")
+                return out + self._out([f"Error:{STR_ERR_KILLED}"])
+            if code == b"108" and self.machine.paused_for_operator is not None:
+                self.machine.resume_operator()  # wait_for_user = false: the M0 finishes now
+                self._busy_until = time.monotonic()
+        return out
 
     def tick(self, now: float) -> bytes:
         """Timed output: the ``ok`` of a finished long command, ``busy:`` keepalives meanwhile."""
         if self._busy_until is None or self.halted:
             return b""
         if now >= self._busy_until:
-            self._busy_until = None
-            out = self._out(self._pending_reply)
-            self._pending_reply = []
-            self._exec_bytes = 0
-            return out + self._process(now)
+            return self._process(now)
         if now >= self._next_keepalive:
             self._next_keepalive = now + self.keepalive_s
-            return self._out(["echo:" + STR_BUSY_PROCESSING])
+            return self._out(["echo:" + self._busy_text])
         return b""
 
     def _out(self, lines: list[str]) -> bytes:
@@ -208,20 +241,30 @@ class VirtualMarlin:
     # ---- protocol ----------------------------------------------------------------------------
     def _process(self, now: float) -> bytes:
         out: list[bytes] = []
+        if self._busy_until is not None and now >= self._busy_until:  # the long command is done
+            self._busy_until = None
+            out.append(self._out(self._pending_reply))
+            self._pending_reply = []
+            self._exec_bytes = 0
         while self._busy_until is None and not self.halted:
-            nl = -1
-            for i, b in enumerate(self._rx):
-                if b in (10, 13):
-                    nl = i
-                    break
+            nl = self._rx.find(b"\n")
+            cr = self._rx.find(b"\r", 0, nl if nl >= 0 else len(self._rx))
+            nl = cr if cr >= 0 else nl
             if nl < 0:
                 break
             raw = bytes(self._rx[:nl])
             del self._rx[: nl + 1]
             self._exec_bytes = len(raw) + 1
-            replies, duration_s = self._line(raw.decode("latin-1"))
+            replies, duration_s = self._line(raw[: MAX_CMD_SIZE - 1].decode("latin-1"))
+            if self.machine.paused_for_operator is not None:  # M0/M1: wait for the user (M108)
+                self._busy_until = math.inf
+                self._busy_text = STR_BUSY_PAUSED_FOR_USER
+                self._next_keepalive = now + self.keepalive_s
+                self._pending_reply = replies
+                break
             if duration_s > 0 and self.time_scale > 0:
                 self._busy_until = now + duration_s * self.time_scale
+                self._busy_text = STR_BUSY_PROCESSING
                 self._next_keepalive = now + self.keepalive_s
                 self._pending_reply = replies
                 break
@@ -304,6 +347,9 @@ class VirtualMarlin:
             self.executed.append(text)
             return [f"Error:{STR_ERR_KILLED}"], 0.0
         if word == "M110":  # the protocol layer already took the number
+            return [self._ok(n)], 0.0
+        if word in ("M108", "M410"):  # already acted on by the emergency parser
+            self.executed.append(text)
             return [self._ok(n)], 0.0
         before = self.machine.clock_s
         try:
