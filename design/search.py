@@ -13,8 +13,10 @@
   (one-voxel changes and level transfers between adjacent voxels) of the ``local_search`` best
   distinct individuals to the same batch. At strong fields the landscape is rugged (the dog leg at
   75 mT has 395 local minima under one-voxel moves, 67 with transfers, and its optimum's basin is
-  0.2 % of the space); with the memetic step the EA finds the exhaustive optimum of that 5^6 space on
-  9 of 10 seeds with about 4,300 rod solves (27 % of the space) and a 0.5 % quarter circle in ~3 s.
+  0.2 % of the space); with the memetic step the EA finds the exhaustive optimum of that 5^6 space
+  on 15 of 20 seeds with mu = 30 for 30 generations (~4,300 rod solves, 27 % of the space) and on
+  20 of 20 with the defaults (~9,200), and a quarter circle (7^10 designs) to ~0.5 % RMS/L in ~3 s.
+  Where the space is this small, ``auto`` enumerates it instead: exact and cheaper.
 - co-design of the field (the paper's stated future work): one extra continuous gene, the field
   magnitude in a bounded range, mutated by a clipped Gaussian. Without gravity the body couple is
   A*M*B, so a design at field B is solved in the same batch as magnetization levels/n * B/B_max at

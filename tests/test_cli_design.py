@@ -282,3 +282,37 @@ def test_design_co_design_field_writes_the_found_field(tmp_path, capsys):
     d = load_design(out)
     assert res["method"] == "ea" and 10.0 <= d.field.magnitude_mT <= 40.0
     assert d.field.magnitude_mT == res["field_mT"] and d.search["field_range_mT"] == [10.0, 40.0]
+
+
+def _never_converges(real):
+    def fake(problem, m, *a, **kw):
+        sol = real(problem, m, *a, **kw)
+        return type(sol)(**{**sol.__dict__, "converged": np.zeros_like(sol.converged)})
+
+    return fake
+
+
+def test_design_with_nothing_converged_exits_1_and_writes_nothing(tmp_path, capsys, monkeypatch):
+    import design.search
+
+    monkeypatch.setattr(design.search, "solve", _never_converges(design.search.solve))
+    out = tmp_path / "d.yaml"
+    code, stdout, err = run(capsys, "design", "dog_front", "--voxels", "2", "-o", str(out), "--plot",
+                            str(tmp_path / "p.png"), *FAST)  # fmt: skip
+    assert code == 1 and "no design converged" in err and len(err.strip().splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_evaluate_not_converged_exits_1_without_a_shape(tmp_path, capsys, monkeypatch):
+    import design.rod
+
+    monkeypatch.setattr(design.rod, "solve", _never_converges(design.rod.solve))
+    p = tmp_path / "hand.yaml"
+    p.write_text(
+        "beam: {length_mm: 20, voxel_length_mm: 5, layers: 2}\nlevels: [2, -1, 0, 1]\nfield: {magnitude_mT: 75}\n"
+    )
+    png = tmp_path / "e.png"
+    code, stdout, err = run(capsys, "evaluate", str(p), "--json", "--plot", str(png), *FAST)
+    assert code == 1 and "did not converge" in err and not png.exists()
+    ev = json.loads(stdout)
+    assert ev["converged"] is False and ev["nodes_mm"] is None and ev["tip_x_mm"] is None
