@@ -256,7 +256,7 @@ def _pd_blocks(diag: np.ndarray, eblk: np.ndarray, info: int | None = None) -> n
         _d, _e, info = pttrf(diag.ravel(), _stack_off(eblk, n))
     ok = np.ones(p, dtype=bool)
     start = 0
-    for _ in range(3):  # a few failing blocks: LAPACK again on the blocks after each
+    for _ in range(8):  # a few failing blocks: LAPACK again on the blocks after each
         if info == 0:
             return ok
         bad = start + (info - 1) // n
