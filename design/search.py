@@ -1,8 +1,8 @@
 """Search for voxel levels whose predicted shape matches a target: DEAP EA or exhaustive enumeration.
 
 - ``exhaustive``: every one of the (2n+1)^m designs, in batches of one rod call each; exact. ``auto``
-  picks it when (2n+1)^m <= ``EXHAUSTIVE_LIMIT`` (200,000: about a minute at the rod's rate on
-  a loaded 2-core machine) and no continuous gene is searched.
+  picks it when (2n+1)^m <= ``EXHAUSTIVE_LIMIT`` (200,000: about 20 s at the rod's rate on a
+  loaded 2-core machine) and no continuous gene is searched.
 - ``ea``: a (mu + lambda) evolutionary algorithm in the style of DEAP's ``eaMuPlusLambda``, written
   out so each generation's new individuals are evaluated in ONE batched rod call and progress is
   reported per generation: offspring by ``varOr`` (``cxTwoPoint`` crossover, ``mutUniformInt``
@@ -511,6 +511,10 @@ def run_search(
     if co_design_field:
         if method == "exhaustive":
             raise SearchError("method exhaustive cannot search a continuous field gene (use ea or auto)")
+        if material.gravity:
+            raise SearchError(
+                "co-design of the field needs gravity off (it solves B as a scaled magnetization)"
+            )
         lo, hi = (
             field_range_mT
             if field_range_mT is not None

@@ -215,6 +215,12 @@ def test_bad_settings_raise_search_error(kw, needle):
         run_search("dog_front", Beam(20.0, 10.0, 1), MAT, Field(20.0), nodes=NODES, **kw)
 
 
+def test_codesign_refuses_gravity():
+    with pytest.raises(SearchError, match="needs gravity off"):
+        run_search("dog_front", Beam(20.0, 10.0, 1), Material(gravity=True, density_kg_m3=1800.0), Field(20.0),
+                   co_design_field=True)  # fmt: skip
+
+
 def test_exhaustive_refuses_huge_spaces():
     with pytest.raises(SearchError, match="282,475,249 designs"):
         run_search("quarter_circle", Beam(50.0, 5.0, 3), MAT, Field(40.0), method="exhaustive")
