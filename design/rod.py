@@ -24,7 +24,8 @@ a Newton iteration costs a few numpy passes over a (P, N) array and no Python lo
 Robustness and honesty:
 - load continuation: the field is ramped, B_k = B k/steps, as in an experiment; each step starts
   from the previous equilibrium and relaxes to the new one (no extrapolating predictor: it can
-  jump across an energy barrier onto another branch). Default steps: ``default_steps``;
+  jump across an energy barrier onto another branch). Default steps: ``default_steps``; designs
+  whose equilibrium depends on the ramp (near a fold) are found by ``branch_sensitive``;
 - each Newton step is a descent step: Levenberg-Marquardt damping in the elastic metric, H + mu K
   (positive definite for mu large enough, since K is), raised where H + mu K is indefinite (past a
   buckling or snap-through point) or the Armijo backtracking on U fails, lowered after full steps;
@@ -193,7 +194,7 @@ class RodSolution:
     tip_angle_rad: np.ndarray  # (P,)
     converged: np.ndarray  # (P,) bool: gradient <= tol and Hessian positive definite (stable)
     iterations: np.ndarray  # (P,) int: Newton iterations summed over all continuation steps
-    residual: np.ndarray  # (P,) final scaled gradient max_i |g_i / l_i| / (1 + q_full)
+    residual: np.ndarray  # (P,) final scaled gradient max_i |g_i / l_i| / (1 + q_full + q_gravity)
 
 
 def voxel_load_weights(voxels: int, nodes: int) -> np.ndarray:
@@ -523,8 +524,9 @@ def _roundoff_floor(dtype: type, nodes: int, q: float) -> float:
 
 def default_steps(q_eff: float) -> int:
     """Load-continuation steps for an effective load q_eff = q_full * max|m|: one per 60 of q (the
-    paper's quarter circle, q ~ 117: 2 steps). Measured: with relaxation steps this coarse, random
-    10-voxel designs land on the same equilibrium as a 100-step ramp (tests/test_rod.py checks it)."""
+    paper's quarter circle, q ~ 117: 2 steps). Measured: with relaxation steps this coarse, 2000
+    random 10-voxel designs at the paper's 40 mT land on the same equilibrium as a 40-step ramp
+    (tests/test_rod.py checks 80); at 100-200 mT about 0.5 % differ (see ``branch_sensitive``)."""
     if not q_eff > 0:
         return 1
     return int(min(40, max(1, math.ceil(q_eff / 60.0))))
