@@ -178,7 +178,7 @@ class RodProblem:
             field_T=float(b_mT) * 1e-3,
             field_angle_rad=math.radians(float(ang)),
             boundary=design.boundary,
-            nodes=int(nodes),
+            nodes=nodes,
             gravity_m_s2=gravity,
             density_kg_m3=float(mat.density_kg_m3 or 0.0),
         )
