@@ -265,6 +265,14 @@ def ea_search(
             tools.cxTwoPoint(a, b)
         return a, b
 
+    def clone(ind: Any) -> Any:  # a flat list of numbers: much cheaper than DEAP's default deepcopy
+        new = Individual(ind)
+        if ind.fitness.valid:
+            new.fitness.values = ind.fitness.values
+        new.converged = getattr(ind, "converged", False)
+        return new
+
+    tb.register("clone", clone)
     tb.register("individual", make)
     tb.register("mate", mate)
     tb.register("mutate", mutate)
@@ -319,7 +327,10 @@ def ea_search(
         if hof[0].fitness.values[0] <= stop_fitness:
             break
         # varOr's reproduction branch returns parents themselves: clone so re-mutation cannot touch them
-        kids = [tb.clone(k) for k in algorithms.varOr(pop, tb, offspring, cxpb, mutpb)]
+        parents = {id(p) for p in pop}
+        kids = [
+            tb.clone(k) if id(k) in parents else k for k in algorithms.varOr(pop, tb, offspring, cxpb, mutpb)
+        ]
         _freshen(kids, tb, ev, m, co)
         kids += _climb(pop, hof, ev, m, n, co, Individual, local_search, offspring)
         evaluate(kids)
