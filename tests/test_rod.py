@@ -117,7 +117,7 @@ def test_buckled_state_reached_through_continuation_is_the_same():
 levels_st = st.lists(st.integers(-3, 3), min_size=1, max_size=6)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True)
 @given(levels=levels_st, phi_deg=st.floats(20, 160), q=st.floats(0.5, 40))
 def test_reversed_magnetization_and_mirrored_field_mirror_the_shape(levels, phi_deg, q):
     # (M, phi) -> (-M, pi - phi) maps theta -> -theta: the shape mirrors about the beam axis
@@ -131,7 +131,7 @@ def test_reversed_magnetization_and_mirrored_field_mirror_the_shape(levels, phi_
         assert np.allclose(b.x_m, a.x_m, atol=1e-11) and np.allclose(b.y_m, -a.y_m, atol=1e-11)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True)
 @given(levels=levels_st, phi_deg=st.floats(20, 160), q=st.floats(0.5, 40))
 def test_field_mirrored_about_the_axis_mirrors_the_shape(levels, phi_deg, q):
     mag = np.array(levels) / 3
@@ -142,7 +142,7 @@ def test_field_mirrored_about_the_axis_mirrors_the_shape(levels, phi_deg, q):
         assert np.allclose(b.theta_rad, -a.theta_rad, atol=1e-8)
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=20, deadline=None, derandomize=True)
 @given(
     levels=st.lists(st.lists(st.integers(-3, 3), min_size=5, max_size=5), min_size=2, max_size=6),
     seed=st.integers(0, 10),
@@ -495,7 +495,7 @@ def test_rotation_kernel_matches_library_trig(dtype, tol, dmax):
 # --- robustness over the whole input space ---------------------------------------------------------
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(
     levels=st.lists(st.lists(st.integers(-3, 3), min_size=4, max_size=4), min_size=1, max_size=5),
     q=st.floats(0.0, 600.0),
