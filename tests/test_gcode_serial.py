@@ -10,6 +10,8 @@ import threading
 import time
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fab.errors import EXIT_INTERRUPTED, MachineFault, PrinterIOError, VoxfabError
 from fab.printers.gcode_serial import GcodeSerialPrinter, frame, program_commands
@@ -454,3 +456,29 @@ def test_pause_message_too_long_for_marlin_is_shortened(marlin):
     shown = [c for c in fw.executed if c.startswith("M0 ")]
     assert len(shown) == 1 and long_pause.strip().startswith(shown[0]) and len(shown[0]) < 90
     assert executed_program(fw)[-2:] == ["G4 P0", "M400"]
+
+
+@settings(max_examples=8, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    rates=st.lists(st.floats(0.0, 0.06), min_size=5, max_size=5),
+    ok_after_resend=st.booleans(),
+    advanced_ok=st.booleans(),
+)
+def test_property_exactly_once_for_any_fault_mix(seed, rates, ok_after_resend, advanced_ok):
+    profile = profile_with()
+    faults = MarlinFaults(seed, *rates)  # resend, checksum, lose, drop_ok, garble
+    server, fw = serve_marlin(
+        profile, faults=faults, ok_after_resend=ok_after_resend, advanced_ok=advanced_ok
+    )
+    try:
+        lines = program(150)
+        progress = []
+        with GcodeSerialPrinter(profile, server.path) as pr:
+            pr.run(lines, on_progress=progress.append)
+        expected = program_commands(lines)
+        assert executed_program(fw)[:-1] == [c for c, _ in expected]
+        assert [p.line_index for p in progress] == [i for _, i in expected]
+        assert fw.overflow_bytes == 0
+    finally:
+        server.close()

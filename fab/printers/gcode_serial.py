@@ -16,8 +16,15 @@ How it streams (the reasoning, so the rules can be checked):
   otherwise the ``Resend:`` itself counts as the answer (a "fake ok").
 - Timeout: with lines in flight and nothing heard for ``timeout_s`` (``busy:`` keepalives count
   as heard) a numbered ``M105`` probe goes out; its ``ok T:`` answer confirms everything before it
-  (a lost ``ok``), a lost line shows up as a line-number error and is resent. After ``max_probes``
-  unanswered probes: PrinterIOError.
+  (a lost ``ok``), a lost line shows up as a line-number error and is resent. A silent, not busy
+  firmware has consumed its buffer, so the window is reopened then. After ``max_probes``
+  unanswered probes: PrinterIOError. ``timeout_s`` must exceed the firmware's keepalive interval
+  (Marlin: 2 s); the shipped profiles use 5 s.
+- Operator pause (``M0``/``M1``): nothing after it is sent; once every line before it is
+  confirmed, ``operator(message)`` is asked; yes -> a numbered ``M108`` (Marlin's emergency parser
+  ends the wait; sent again if it overtook the ``M0``), no -> abort. Without an operator callback
+  the driver waits for the pause to be ended on the printer. Over-long messages are shortened to
+  Marlin's 96-byte line (MAX_CMD_SIZE); any other over-long line is refused before sending.
 - ``start`` mid-print is a reset: the job stops (valves off, lift) and MachineFault is raised.
 - The end of a program is ``M400`` (wait for moves). ``abort()`` = every tool's valve off, lift, M400;
   ``emergency_stop()`` = valves off then ``M112``.
@@ -45,6 +52,7 @@ LogHook = Callable[[str, str], None]  # (direction ">" sent | "<" received | "!"
 
 _RESEND = re.compile(r"(?:Resend|rs)[: ]\s*N?:?(\d+)\s*\Z", re.IGNORECASE)
 MAX_LINE_BYTES = 96  # Marlin's MAX_CMD_SIZE: a longer line loses its tail (and checksum)
+_HISTORY_KEEP = 256  # confirmed lines kept for the log/status; resends only ever ask for unconfirmed ones
 _PAUSE_WORDS = ("M0", "M1")  # operator pause: Marlin waits for the LCD button or M108
 _MESSAGE_WORDS = ("M0", "M1", "M117")  # commands whose text may be shortened to fit a line
 _ADVANCED_OK = re.compile(r"ok n(\d+)\b")
@@ -279,6 +287,7 @@ class GcodeSerialPrinter(Printer):
         self._send_n = last_n + 1
         self._acked = last_n
         self._reported = last_n
+        self._pruned = last_n
         self._ledger: deque[_InFlight] = deque()
         self._stale: deque[_InFlight] = deque()
         self._in_flight = 0
@@ -398,6 +407,10 @@ class GcodeSerialPrinter(Printer):
                     on_confirm(self._reported, self._index.get(self._reported))
             else:
                 self._reported = self._acked
+            while self._pruned < self._reported - _HISTORY_KEEP:  # a confirmed line is never resent
+                self._pruned += 1
+                self._wire.pop(self._pruned, None)
+                self._index.pop(self._pruned, None)
             if exhausted and self._send_n > self._last_assigned and self._acked >= self._last_assigned:
                 return refusals
             # 3. read and handle replies
