@@ -123,7 +123,9 @@ def shape_figure(
     ax.set_title(title + (f"\n{subtitle}" if subtitle else ""), fontsize=10)
     for k, lv in enumerate(levels):
         strip.add_patch(Rectangle((k, 0), 1, 1, fc=level_colour(int(lv), layers), ec="#505050", lw=0.8))
-        arrow = "" if lv == 0 else ("\u2192" if lv > 0 else "\u2190")
+        if m > 40:  # too narrow for text: the colours carry it
+            continue
+        arrow = "" if lv == 0 or m > 20 else ("\u2192" if lv > 0 else "\u2190")
         dark = abs(lv) / layers > 0.6
         strip.text(k + 0.5, 0.5, f"{int(lv):+d}{arrow}" if lv else "0", ha="center", va="center",
                    fontsize=8 if m <= 20 else 6, color="white" if dark else "black")  # fmt: skip

@@ -316,3 +316,29 @@ def test_evaluate_not_converged_exits_1_without_a_shape(tmp_path, capsys, monkey
     assert code == 1 and "did not converge" in err and not png.exists()
     ev = json.loads(stdout)
     assert ev["converged"] is False and ev["nodes_mm"] is None and ev["tip_x_mm"] is None
+
+
+def test_voxel_colours_follow_the_paper_legend():
+    from matplotlib.colors import to_rgb
+
+    from design.plots import ZERO_COLOUR, level_colour
+
+    lum = []
+    for k in (1, 2, 3):
+        r, g, b = to_rgb(level_colour(k, 3))
+        assert b > r  # blue family for + (along +X)
+        lum.append(0.3 * r + 0.6 * g + 0.1 * b)
+        r, g, b = to_rgb(level_colour(-k, 3))
+        assert r > b  # orange family for - (along -X)
+    assert lum == sorted(lum, reverse=True)  # darker for a denser voxel
+    assert level_colour(0, 3) == ZERO_COLOUR
+
+
+def test_plots_are_real_pngs_for_many_voxels(tmp_path):
+    from design.plots import history_figure, save_png, shape_figure
+
+    s = np.linspace(0, 50, 101)
+    save_png(shape_figure(s, 0 * s, [1, -1, 0, 3, -3] * 10, 3, title="50 voxels"), tmp_path / "a.png")
+    save_png(history_figure([0, 1, 2], [0.3, 0.1, 0.05], [0.5, 0.3, 0.2], [10, 20, 30]), tmp_path / "b.png")
+    assert _png(tmp_path / "a.png") and _png(tmp_path / "b.png")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "b.png"]
