@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -209,7 +210,10 @@ def _parse_csv(path: Path, text: str) -> np.ndarray:
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
-        cells = [c.strip() for c in next(csv.reader([line]))]
+        if "," in line:
+            cells = [c.strip() for c in next(csv.reader([line]))]
+        else:  # whitespace- or semicolon-separated exports
+            cells = [c for c in re.split(r"[;\s]+", line.strip()) if c]
         rows.append((lineno, cells))
     if not rows:
         raise TargetError(f"{path}: no points")
@@ -327,7 +331,8 @@ def curve_target(
 
 
 def load_curve(path: str | Path) -> np.ndarray:
-    """Raw points (K, 2) in mm from a CSV (x_mm,y_mm columns, header optional) or YAML file."""
+    """Raw points (K, 2) in mm from a CSV (x_mm,y_mm columns, header optional; whitespace- or
+    semicolon-separated also read) or YAML file."""
     path = Path(path)
     try:
         text = path.read_text()

@@ -150,7 +150,9 @@ def test_csv_with_and_without_header(tmp_path):
     b.write_text("# my curve\n0, 0\n10, 0\n\n10, 10\n")
     c = tmp_path / "c.csv"
     c.write_text("y_mm,x_mm\n0,0\n0,10\n10,10\n")  # columns found by name
-    for p in (a, b, c):
+    d = tmp_path / "d.txt"
+    d.write_text("x_mm y_mm\n0 0\n10\t0\n10;10\n")  # whitespace / semicolons
+    for p in (a, b, c, d):
         assert np.array_equal(load_curve(p), [[0, 0], [10, 0], [10, 10]])
 
 
