@@ -650,15 +650,20 @@ def branch_sensitive(
     return differ | ~coarse.converged | ~fine.converged
 
 
-def hessian_tridiagonal(problem: RodProblem, magnetization: np.ndarray, theta_rad: np.ndarray):
-    """Main and off diagonal of the discrete Hessian at nodal angles theta (P, N) for the full field
-    (free nodes only): the stability of a shape is the sign of its smallest eigenvalue."""
+def hessian_tridiagonal(
+    problem: RodProblem, magnetization: np.ndarray, theta_rad: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Main (P, N-1) and off (N-2,) diagonal of the dimensionless discrete Hessian at nodal angles
+    theta (P, N), full field and gravity, free nodes only: a shape is stable iff it is positive definite."""
     m = _as_batch(magnetization)
     nn = problem.nodes
     w = (m @ voxel_load_weights(m.shape[1], nn))[:, 1:]
     mesh = _Mesh(nn - 1)
+    mesh.set_gravity(problem.q_gravity, problem.field_angle_rad)
     th = np.atleast_2d(np.asarray(theta_rad, dtype=float))[:, 1:]
     diag = mesh.kdiag + problem.q_full * w * np.cos(th - problem.field_angle_rad)
+    if mesh.wg is not None:
+        diag -= mesh.wg * np.sin(th)
     return diag, np.full(nn - 2, -1.0 / mesh.h)
 
 

@@ -165,10 +165,12 @@ def test_batch_rows_are_independent(levels, seed):
 # --- stability and honesty ---------------------------------------------------------------------------
 
 
-def _continuous_energy(theta_nodes: np.ndarray, mag: np.ndarray, q: float, phi: float) -> float:
-    """U = int theta'^2/2 - q m cos(theta - phi) ds of the piecewise-linear theta, by 10-point
-    Gauss-Legendre on every piece between nodes and voxel edges (independent of the solver's nodal
-    interpolation of the magnetic term)."""
+def _continuous_energy(
+    theta_nodes: np.ndarray, mag: np.ndarray, q: float, phi: float, q_g: float = 0.0
+) -> float:
+    """U = int theta'^2/2 - q m cos(theta - phi) + q_g y ds of the piecewise-linear theta (y from the
+    exact integral of sin theta), by 10-point Gauss-Legendre on every piece between nodes and voxel
+    edges (independent of the solver's nodal interpolation of the load terms)."""
     s = np.linspace(0, 1, theta_nodes.size)
     slope = np.diff(theta_nodes) / np.diff(s)
     elastic = 0.5 * float(np.sum(slope**2 * np.diff(s)))
@@ -178,8 +180,15 @@ def _continuous_energy(theta_nodes: np.ndarray, mag: np.ndarray, q: float, phi: 
     a, b = brk[:-1, None], brk[1:, None]
     x = 0.5 * (a + b) + 0.5 * (b - a) * gx
     mx = mag[np.minimum((0.5 * (a + b) * m).astype(int), m - 1)]
-    vals = -q * mx * np.cos(np.interp(x, s, theta_nodes) - phi)
+    thx = np.interp(x, s, theta_nodes)
+    vals = -q * mx * np.cos(thx - phi)
     magnetic = float(np.sum(0.5 * (b - a) * gw * vals))
+    if q_g:  # weight: q_g int y ds with y(s) = int_0^s sin(theta), integrated on the same pieces
+        y_piece = np.sum(0.5 * (b - a) * gw * np.sin(thx), axis=1)
+        y_left = np.concatenate([[0.0], np.cumsum(y_piece)[:-1]])
+        # int over a piece of y = y_left * len + int_a^b (b - t) sin(theta(t)) dt
+        inner = np.sum(0.5 * (b - a) * gw * (b - x) * np.sin(thx), axis=1)
+        magnetic += q_g * float(np.sum(y_left * (b - a)[:, 0] + inner))
     return elastic + magnetic
 
 
@@ -533,3 +542,40 @@ def test_branch_sensitivity_is_reported():
     a, b = solve_levels(pb, lv[:1], 3), solve_levels(pb, lv[:1], 3, steps=40)
     assert a.converged[0] and b.converged[0]  # both are honest stable shapes, just different ones
     assert abs(a.tip_angle_rad[0] - b.tip_angle_rad[0]) > 0.5
+
+
+def test_hessian_with_gravity_matches_finite_differences_of_the_continuous_energy():
+    pb = dataclasses.replace(
+        PAPER,
+        field_T=0.02,
+        field_angle_rad=math.radians(60),
+        gravity_m_s2=9.80665,
+        density_kg_m3=1500.0,
+        nodes=41,
+    )
+    mag = np.array([1.0, -0.5, 1 / 3])
+    sol = solve(pb, mag)
+    assert sol.converged[0]
+    d, e = hessian_tridiagonal(pb, mag, sol.theta_rad)
+    lam = eigh_tridiagonal(d[0], e, eigvals_only=True)[:3]
+    th0 = sol.theta_rad[0]
+    n = th0.size - 1
+    eps = 1e-4
+    hfd = np.zeros((n, n))
+
+    def u(t):
+        return _continuous_energy(t, mag, pb.q_full, pb.field_angle_rad, pb.q_gravity)
+
+    for i in range(n):
+        for j in range(max(0, i - 1), min(n, i + 2)):
+            tt = []
+            for si, sj in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                t = th0.copy()
+                t[i + 1] += si * eps
+                t[j + 1] += sj * eps
+                tt.append(u(t))
+            hfd[i, j] = (tt[0] - tt[1] - tt[2] + tt[3]) / (4 * eps * eps)
+    lam_fd = np.linalg.eigvalsh(0.5 * (hfd + hfd.T))[:3]
+    # same operator up to the O(h^2) quadrature of the load terms
+    assert np.allclose(lam, lam_fd, rtol=5e-3), (lam, lam_fd)  # measured 4e-4
+    assert lam[0] > 0
