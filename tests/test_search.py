@@ -27,12 +27,12 @@ def _rod_shape(beam: Beam, levels, field_mT: float, nodes: int = NODES):
     return np.column_stack([sol.x_m[0], sol.y_m[0]]) * 1e3
 
 
-@pytest.fixture(scope="module")
-def dog_front():
+@pytest.fixture(scope="module", params=["dog_front", "dog_rear"])
+def dog_leg(request):
     beam = Beam(20.0, 20.0 / 6.0, 2)
     fld = Field(75.0, 90.0)
-    ex = run_search("dog_front", beam, MAT, fld, method="exhaustive", nodes=NODES)
-    return beam, fld, ex
+    ex = run_search(request.param, beam, MAT, fld, method="exhaustive", nodes=NODES)
+    return request.param, beam, fld, ex
 
 
 @pytest.fixture(scope="module")
@@ -71,13 +71,13 @@ def test_exhaustive_recovers_a_design_from_its_own_shape():
     assert res.method == "exhaustive" and res.levels == truth and res.fitness < 1e-3
 
 
-def test_ea_reaches_the_dog_leg_optimum_on_most_seeds(dog_front):
-    beam, fld, ex = dog_front
+def test_ea_reaches_the_dog_leg_optimum_on_most_seeds(dog_leg):
+    name, beam, fld, ex = dog_leg
     assert ex.space_size == 5**6 and ex.evaluations == 5**6
     hits = 0
     for seed in range(5):
         r = run_search(
-            "dog_front", beam, MAT, fld, method="ea", seed=seed, population=30, generations=30, nodes=NODES
+            name, beam, MAT, fld, method="ea", seed=seed, population=30, generations=30, nodes=NODES
         )
         assert r.method == "ea" and r.converged
         assert r.fitness >= ex.fitness - 1e-9  # never better than the exact optimum
