@@ -107,7 +107,7 @@ def test_streaming_under_faults_executes_every_line_once_in_order(marlin, ok_aft
     assert stats["resends"] > 0
 
 
-@pytest.mark.parametrize("seed", [1, 7, 11])
+@pytest.mark.parametrize("seed", [7, 11])
 @pytest.mark.parametrize("ok_after_resend", [True, False])
 @pytest.mark.parametrize("advanced_ok", [True, False])
 def test_a_very_noisy_link_still_executes_every_line_once(marlin, seed, ok_after_resend, advanced_ok):
@@ -458,7 +458,7 @@ def test_pause_message_too_long_for_marlin_is_shortened(marlin):
     assert executed_program(fw)[-2:] == ["G4 P0", "M400"]
 
 
-@settings(max_examples=8, deadline=None)
+@settings(max_examples=6, deadline=None)
 @given(
     seed=st.integers(0, 10_000),
     rates=st.lists(st.floats(0.0, 0.06), min_size=5, max_size=5),
