@@ -71,12 +71,17 @@ def _serve_marlin(profile, faults_spec, resend_without_ok: bool, time_scale: flo
     return server, server.start()
 
 
-def _serve_other(kind: str, profile, faults_spec, transport: str, tcp_port: int):
+def _serve_other(kind: str, profile, faults_spec, transport: str, tcp_port: int, time_scale: float):
     if kind == "a3200":
+        import inspect
+
         from fab.virtual import a3200
 
         faults = parse_faults(a3200.A3200Faults, faults_spec)
-        server, address, _ = a3200.serve(profile, transport=transport, port=tcp_port, faults=faults)
+        extra = (
+            {"time_scale": time_scale} if "time_scale" in inspect.signature(a3200.serve).parameters else {}
+        )
+        server, address, _ = a3200.serve(profile, transport=transport, port=tcp_port, faults=faults, **extra)
     else:
         from fab.virtual import ultimus
 
@@ -104,7 +109,9 @@ def serve(
         False, "--advanced-ok", help="Marlin: ADVANCED_OK replies (ok N<line> P<planner> B<queue>)."
     ),
     time_scale: float = typer.Option(
-        0.0, "--time-scale", help="Marlin: real seconds per machine second (0 = instant, 1 = real time)."
+        0.0,
+        "--time-scale",
+        help="marlin/a3200: real seconds per machine second (0 = instant, 1 = real time).",
     ),
     transport: str = typer.Option("pty", "--transport", help="a3200/ultimus: pty or tcp."),
     tcp_port: int = typer.Option(0, "--tcp-port", help="a3200/ultimus with --transport tcp (0 = any)."),
@@ -134,7 +141,7 @@ def serve(
     if kind == "marlin":
         server, address = _serve_marlin(prof, faults, resend_without_ok, time_scale, advanced_ok)
     else:
-        server, address = _serve_other(kind, prof, faults, transport, tcp_port)
+        server, address = _serve_other(kind, prof, faults, transport, tcp_port, time_scale)
     stop = threading.Event()
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -138,3 +138,16 @@ def test_parse_faults_types():
     assert parse_faults(MarlinFaults, None) == MarlinFaults()
     with pytest.raises(BadInput, match="seed"):
         parse_faults(MarlinFaults, "seed=x")
+
+
+def test_serve_a3200_over_tcp_answers_the_ascii_interface():
+    proc, address = _serve("--profile", "aerotech-a3200-dual", "--transport", "tcp")
+    try:
+        assert address.startswith("socket://127.0.0.1:")
+        with serial.serial_for_url(address, timeout=2.0) as link:
+            link.write(b"G90\n")
+            assert link.read(1) == b"%"  # the A3200 success code
+    finally:
+        proc.terminate()
+        _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0 and "virtual a3200" in err
