@@ -120,6 +120,9 @@ def serve(
     """Serve a virtual firmware and print its device path (first line of stdout) until Ctrl-C.
 
     Example: voxfab simulator serve --profile simulated --kind marlin --faults resend=0.05,seed=1
+
+    Rehearse a print on it from another terminal:
+    voxfab print design.yaml --profile marlin-pneumatic --port /dev/pts/N
     """
     prof = load_profile(profile)
     if kind is None:

@@ -482,3 +482,16 @@ def test_property_exactly_once_for_any_fault_mix(seed, rates, ok_after_resend, a
         assert fw.overflow_bytes == 0
     finally:
         server.close()
+
+
+def test_a_busy_firmware_fills_its_buffer_but_never_overflows(marlin):
+    """Moves take real time: lines queue in the firmware's buffer up to the window, no further."""
+    profile = profile_with(timeout_s=0.3)
+    server, fw = marlin(profile, time_scale=0.02, keepalive_s=0.05)
+    lines = ["G21", "G90", "G28"] + [f"G0 X{20 + (i % 2) * 40} Y20 Z5 F6000" for i in range(60)]
+    with GcodeSerialPrinter(profile, server.path) as pr:
+        pr.run(lines)
+        assert pr.status().extra["probes"] == 0
+    assert executed_program(fw) == [*lines, "M400"]
+    assert fw.overflow_bytes == 0
+    assert 2 * 30 < fw.max_fill <= profile.connection.rx_buffer_bytes
