@@ -60,6 +60,7 @@ def marlin():
     yield make
     for s in servers:
         s.close()
+    assert not [e for s in servers for e in s.handler_errors]  # the firmware never crashed
 
 
 def test_frame_is_numbered_and_checksummed():

@@ -298,3 +298,41 @@ def test_emergency_parser_m112_overtakes_queued_lines(profile):
 def test_line_longer_than_max_cmd_size_loses_its_checksum(fw):
     long_cmd = "M117 " + "x" * 100
     assert fw(L(1, long_cmd)).startswith(b"Error:No Checksum with line number, Last Line: 0\n")
+
+
+class _Echo:
+    """A handler with every optional hook, to see what PtyServer calls and when."""
+
+    def __init__(self):
+        self.events = []
+
+    def __call__(self, data: bytes) -> bytes:
+        if b"boom" in data:
+            raise RuntimeError("handler bug")
+        return data.upper()
+
+    def on_connect(self) -> bytes:
+        self.events.append("connect")
+        return b"hello\n"
+
+    def on_disconnect(self) -> None:
+        self.events.append("disconnect")
+
+
+def test_pty_server_hooks_and_a_crashing_handler():
+    from fab.virtual.pty import PtyServer
+
+    h = _Echo()
+    with PtyServer(h) as server:
+        with serial.serial_for_url(server.path, timeout=1.0) as ser:
+            assert ser.readline() == b"hello\n"
+            ser.write(b"boom\n")
+            time.sleep(0.1)  # a separate read, so only this chunk is lost
+            ser.write(b"abc\n")
+            assert ser.readline() == b"ABC\n"  # still serving after the handler raised
+        deadline = time.monotonic() + 2
+        while "disconnect" not in h.events and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert h.events == ["connect", "disconnect"]
+        assert len(server.handler_errors) == 1
+    assert server._master is None  # closed

@@ -53,6 +53,7 @@ class PtyServer:
         self._connect_at: float | None = None
         self.bytes_in = 0
         self.bytes_out = 0
+        self.handler_errors: list[BaseException] = []  # a handler bug must not kill the device
 
     # ---- lifecycle -----------------------------------------------------------------------------
     @property
@@ -180,7 +181,7 @@ class PtyServer:
             if self._connect_at is not None and now >= self._connect_at:
                 self._connect_at = None
                 if on_connect is not None:
-                    self.write(on_connect())
+                    self.write(self._safe(on_connect))
             if readable:
                 try:
                     data = os.read(fd, 65536)
@@ -190,6 +191,14 @@ class PtyServer:
                     continue
                 if data:
                     self.bytes_in += len(data)
-                    self.write(self.handler(data))
+                    self.write(self._safe(self.handler, data))
             if tick is not None and self._connect_at is None:
-                self.write(tick(now))
+                self.write(self._safe(tick, now))
+
+    def _safe(self, fn, *args) -> bytes:
+        """Call the handler; an exception is recorded (``handler_errors``) and answers nothing."""
+        try:
+            return fn(*args) or b""
+        except Exception as exc:  # noqa: BLE001 - keep serving; the test or operator sees it
+            self.handler_errors.append(exc)
+            return b""
