@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 import time
@@ -407,3 +408,194 @@ def register(app: typer.Typer) -> None:
         Console().print(t)
         if result.get("matches_design") is False:
             raise typer.Exit(EXIT_FAILED)
+
+    @app.command("run")
+    def run_cmd(
+        target: str = typer.Argument(
+            ..., help="Paper target (quarter_circle, parabola, ...) or a curve file."
+        ),
+        out: Path = typer.Option(
+            Path("voxfab-run"), "--out", "-o", help="Folder for everything the job makes."
+        ),
+        profile: str = typer.Option(
+            "simulated", "--profile", "-p", help="Printer profile name or YAML path."
+        ),
+        port: str = typer.Option(None, "--port", help="Printer port or URL; none: the simulated printer."),
+        dispenser_port: str = typer.Option(None, "--dispenser-port", help="Ultimus dispenser port(s)."),
+        voxels: str = typer.Option(
+            None, "--voxels", "-m", help="Number of voxels (default: the paper case)."
+        ),
+        voxel_length_mm: str = typer.Option(None, "--voxel-length-mm", help="Voxel length (mm)."),
+        layers: str = typer.Option(None, "--layers", "-n", help="Layers per voxel."),
+        field_mT: str = typer.Option(None, "--field-mT", help="Field magnitude (mT)."),
+        field_angle_deg: str = typer.Option(None, "--field-angle-deg", help="Field angle from +X (deg)."),
+        method: str = typer.Option("auto", "--method", help="auto | ea | exhaustive."),
+        seed: str = typer.Option("0", "--seed", help="Random seed."),
+        generations: str = typer.Option(None, "--generations", help="EA generations."),
+        population: str = typer.Option(None, "--population", help="EA population."),
+        policy: str = typer.Option("auto", "--policy", help="Layer-stack policy: inactive, cancel or auto."),
+        ask: bool = typer.Option(
+            False, "--ask", help="Ask at operator pauses and on Ctrl-C (default: --yes)."
+        ),
+        force: bool = typer.Option(False, "--force", help="Print even if the checks find errors."),
+        as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    ) -> None:
+        """The main job in one command: design, compile, check, estimate and print.
+
+        Leaves in OUT: design.yaml, shape.png, fitness.png, beam.gcode (or .pgm), toolpath.png,
+        report.html, print.log and the print journal.
+
+        Example: voxfab run quarter_circle --out run/
+        Example: voxfab run dog_front --profile aerotech-a3200-dual --out legs/ --json
+        """
+        result = run_job(
+            target, out, profile_name=profile, port=port, dispenser_port=dispenser_port,
+            design_options={
+                "voxels": voxels, "voxel_length_mm": voxel_length_mm, "layers": layers, "field_mT": field_mT,
+                "field_angle_deg": field_angle_deg, "method": method, "seed": seed,
+                "generations": generations, "population": population,
+            },
+            policy=policy, yes=not ask, force=force, quiet=as_json,
+        )  # fmt: skip
+        if as_json:
+            typer.echo(json.dumps(result, indent=2))
+            return
+        t = Table(title=f"voxfab run {target}", show_header=False)
+        for k in ("out", "design", "program", "report", "log", "levels", "fitness", "estimated_time_s"):
+            t.add_row(k, str(result[k]))
+        c, n = result["compiled"], result["naive"]
+        t.add_row("filaments / lifts / ink switches", f"{c['filaments']} / {c['lifts']} / {c['ink_switches']}"
+                  f"   (naive {n['filaments']} / {n['lifts']} / {n['ink_switches']})")  # fmt: skip
+        p = result["print"]
+        t.add_row("printed", f"{p.get('status')}: decoded {p.get('decoded')} "
+                  f"{'matches the design' if p.get('matches_design') else 'DOES NOT MATCH'}")  # fmt: skip
+        Console().print(t)
+        if p.get("matches_design") is False:
+            raise typer.Exit(EXIT_FAILED)
+
+
+def run_job(
+    target: str,
+    out: Path,
+    *,
+    profile_name: str = "simulated",
+    port: str | None = None,
+    dispenser_port: str | None = None,
+    design_options: dict | None = None,
+    policy: str = "auto",
+    yes: bool = True,
+    force: bool = False,
+    quiet: bool = False,
+) -> dict:
+    """The main job: design -> compile -> check -> estimate -> print, everything left in ``out``."""
+    from fab import workflow
+    from fab.cli_check import Job as CheckJob
+    from fab.cli_check import build_report
+    from fab.cli_design import design_cmd
+    from fab.compiler import compile_job, summary
+    from fab.plot_toolpath import render_png
+    from fab.report import Chart, Table, Text, write_report
+    from fab.timing import estimate
+
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--out {out}: exists and is not a directory")
+    if out.exists() and any(out.glob("*.journal.jsonl")):
+        raise BadInput(
+            f"--out {out}: holds an earlier job's journal; resume it with voxfab print --resume, or pick a new --out"
+        )
+    profile = load_profile(profile_name)  # files are written atomically, folders made as needed
+    opts = {
+        "voxels": None, "voxel_length_mm": None, "layers": None, "field_mT": None, "field_angle_deg": None,
+        "length_mm": None, "boundary": None, "method": "auto", "seed": "0", "generations": None,
+        "population": None, "co_design_field": False, "field_min_mT": None, "field_max_mT": None,
+        "nodes": "101",
+    }  # fmt: skip
+    opts.update({k: v for k, v in (design_options or {}).items() if v is not None})
+    design_path, shape_png, history_png = out / "design.yaml", out / "shape.png", out / "fitness.png"
+    err.print(f"[bold]1/5 design[/] {target}")
+    with contextlib.redirect_stdout(sys.stderr):  # stdout stays for run's own result (--json)
+        design_cmd(
+            target=target,
+            output=design_path,
+            plot=shape_png,
+            history_plot=history_png,
+            json_out=False,
+            **opts,
+        )
+    designs = workflow.load_designs([design_path])
+    err.print("[bold]2/5 compile[/]")
+    ext = ".pgm" if profile.dialect.name == "aerobasic" else ".gcode"
+    program = out / f"beam{ext}"
+    job = workflow.prepare([design_path], profile, policy=policy, program_out=None)
+    naive = compile_job(designs, profile, policy=policy, naive=True)
+    comp, comp_naive = summary(job.toolpath, profile), summary(naive, profile)
+    toolpath_png = render_png(job.toolpath, profile, title=f"{designs[0].name} on {profile.name}")
+    err.print("[bold]3/5 check[/]")
+    errors = [f for f in job.findings if f.severity == "error"]
+    if errors and not force:
+        raise VoxfabError(
+            f"checks found {len(errors)} error(s), first: {errors[0].kind}: {errors[0].message}; "
+            f"see voxfab check {design_path} --profile {profile.name}",
+            exit_code=EXIT_FAILED,
+        )
+    from design.schema import write_atomic
+    from fab.emit import write_program
+
+    write_program(program, job.lines)
+    write_atomic(out / "toolpath.png", toolpath_png)
+    err.print("[bold]4/5 estimate[/]")
+    est = estimate(job.toolpath, profile)
+    rep = build_report(CheckJob(job.toolpath, designs, "design", str(design_path)), profile, est, None)
+    d = designs[0]
+    rep.title = f"voxfab run: {target} on {profile.name}"
+    intro = [
+        Text(
+            f"Design {d.name}: {d.beam.voxels} voxels of {d.beam.voxel_length_mm:g} mm x {d.beam.layers} layers, "
+            f"{d.beam.length_mm:g} x {d.beam.width_mm:g} mm, field {d.field.magnitude_mT:g} mT at "
+            f"{d.field.angle_deg:g} deg. Levels (root first): {list(d.levels)}. Fitness (RMS distance / L): "
+            f"{d.fitness:.5f}; method {d.method}, seed {d.seed}."
+        ),
+        Chart("Predicted shape against the target", shape_png.read_bytes(), "shape"),
+        Chart("Search history", history_png.read_bytes(), "fitness"),
+        Chart("Toolpath: filaments per layer", toolpath_png, "toolpath"),
+        Table(
+            "Compiled layout against the naive one-voxel-at-a-time layout",
+            ["", "voxfab", "naive"],
+            [[k, comp[k], comp_naive[k]] for k in ("filaments", "lifts", "tool_changes", "operator_pauses",
+                                                    "print_length_mm", "travel_length_mm", "ops")],
+        ),
+        Table(
+            "Checks",
+            ["severity", "kind", "message"],
+            [[f.severity, f.kind, f.message] for f in job.findings] or [["-", "-", "no findings"]],
+        ),
+    ]  # fmt: skip
+    rep.sections[:0] = intro
+    err.print(f"[bold]5/5 print[/] on {'the simulated printer' if port is None else port}")
+    printed = print_job(
+        [design_path], profile.name, port=port, dispenser_port=dispenser_port, yes=yes, force=force, program=program,
+        journal_path=out / "print.journal.jsonl", log_path=out / "print.log", quiet=quiet,
+    )  # fmt: skip
+    rep.add(
+        Table(
+            "Print",
+            ["", ""],
+            [[k, v] for k, v in printed.items() if k not in ("program", "journal", "log")],
+        )
+    )
+    report = out / "report.html"
+    write_report(rep, report)
+    return {
+        "out": str(out),
+        "design": str(design_path),
+        "program": str(program),
+        "report": str(report),
+        "log": str(out / "print.log"),
+        "levels": list(d.levels),
+        "fitness": d.fitness,
+        "estimated_time_s": round(est.total_s, 2),
+        "compiled": comp,
+        "naive": comp_naive,
+        "check_errors": len(errors),
+        "print": printed,
+    }
