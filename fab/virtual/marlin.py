@@ -127,6 +127,7 @@ class VirtualMarlin:
         keepalive_s: float = 2.0,
         require_homing: bool = True,
         advanced_ok: bool = False,
+        strict_buffer: bool = False,
     ):
         self.profile = profile
         self.rx_buffer_bytes = rx_buffer_bytes or profile.connection.rx_buffer_bytes
@@ -136,6 +137,7 @@ class VirtualMarlin:
         self.keepalive_s = keepalive_s  # Marlin's DEFAULT_KEEPALIVE_INTERVAL is 2 s
         self.require_homing = require_homing
         self.advanced_ok = advanced_ok  # Marlin's ADVANCED_OK: "ok N<n> P<planner> B<queue>"
+        self.strict_buffer = strict_buffer  # a host that overflows the buffer is a bug: raise
         self._rng = random.Random(self.faults.seed)
         # statistics that outlive resets
         self.executed: list[str] = []  # every command executed, in order (after the protocol layer)
@@ -185,6 +187,11 @@ class VirtualMarlin:
         if len(data) > room:
             self.overflow_bytes += len(data) - max(room, 0)
             data = data[: max(room, 0)]
+            if self.strict_buffer:
+                raise AssertionError(
+                    f"host overflowed the {self.rx_buffer_bytes}-byte receive buffer "
+                    f"({self.overflow_bytes} bytes lost)"
+                )
         self._rx += data
         self.max_fill = max(self.max_fill, len(self._rx) + self._exec_bytes)
         return out + self._process(time.monotonic())
