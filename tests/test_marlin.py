@@ -163,6 +163,9 @@ def test_rx_overflow_loses_bytes(profile):
     kept = chunk[:64]
     assert f.executed == ["G4 P0"] * kept.count(b"\n")
     assert out.count(b"ok\n") == kept.count(b"\n")
+    strict = VirtualMarlin(profile, rx_buffer_bytes=64, strict_buffer=True)
+    with pytest.raises(AssertionError, match="overflowed the 64-byte receive buffer"):
+        strict(chunk)
 
 
 def test_busy_keepalive_during_a_long_dwell(profile):
@@ -234,7 +237,12 @@ def test_fault_spec_parsing():
         MarlinFaults.parse("resend=2")
 
 
-_CMD = st.text(alphabet="GMXYZFPS0123456789. ", min_size=1, max_size=30).map(str.strip).filter(bool)
+_CMD = (
+    st.text(alphabet="GMXYZFPS0123456789. ", min_size=1, max_size=30)
+    .map(str.strip)
+    .filter(bool)
+    .filter(lambda c: not re.match(r"M *112(?![0-9])", c))  # M112 kills, by design
+)
 
 
 @settings(max_examples=150, deadline=None)
@@ -257,6 +265,8 @@ def test_any_single_byte_corruption_is_refused(profile, cmd, pos, repl):
         # a non-digit still matches (queue.cpp parses the checksum with strtol)
         return
     corrupted = line[:i] + repl + line[i + 1 :]
+    if re.match(r" *(N[-0-9 ]*)?M *112(?![0-9])", corrupted):
+        return  # noise that spells M112 meets the emergency parser first, as on a real board
     out = f(corrupted.encode() + b"\n").decode()
     assert f.executed == []
     assert "Resend: 10\n" in out

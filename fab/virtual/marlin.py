@@ -53,7 +53,7 @@ STR_ERR_KILLED = "Printer halted. kill() called!"
 STR_BUSY_PROCESSING = "busy: processing"
 STR_BUSY_PAUSED_FOR_USER = "busy: paused for user"
 MAX_CMD_SIZE = 96  # Marlin's line buffer: characters past MAX_CMD_SIZE - 1 are dropped
-_EMERGENCY = re.compile(rb"\s*(?:N[-0-9 ]*)?M(108|112|410)(?![0-9])", re.IGNORECASE)
+_EMERGENCY = re.compile(rb" *(?:N[-0-9 ]*)?M *(108|112|410)(?![0-9])", re.IGNORECASE)
 STR_START = "start"
 BOOT_LINES = ("start", "echo:voxfab virtual Marlin (Marlin 2.x serial protocol)")
 
