@@ -567,3 +567,23 @@ def test_round_trip_a_plate_of_beams(which, naive):
     assert {op.prov.beam for op in read.ops if isinstance(op, Print)} >= {0, 1, 2}
     assert read.counts()["filaments"] == tp.counts()["filaments"]
     assert read.counts()["tool_changes"] == tp.counts()["tool_changes"]
+
+
+def test_lead_moves_are_recognised_so_a_read_program_checks_like_its_toolpath():
+    """A lead-in/out runs at print height straight into/out of a filament: the reader must call it one."""
+    from design.designfile import Beam, Design, Field
+    from fab.checks import has_errors, run_checks
+    from fab.compiler import compile_job
+    from fab.emit import emit_program
+    from fab.emit.reader import read_program
+    from fab.profiles import load_profile
+    from fab.toolpath import Travel
+
+    profile = load_profile("aerotech-a3200-dual")
+    design = Design(beam=Beam(20.0, 20.0 / 6, 2), levels=(2, -1, 0, 1, -2, 2), field=Field(75.0))
+    tp = compile_job([design, design], profile)
+    back = read_program(emit_program(tp, profile, design_name="legs"), profile)
+    kinds = [op.kind for op in tp.ops if isinstance(op, Travel) and op.kind in ("lead_in", "lead_out")]
+    back_kinds = [op.kind for op in back.ops if isinstance(op, Travel) and op.kind in ("lead_in", "lead_out")]
+    assert kinds and back_kinds == kinds
+    assert not has_errors(run_checks(back, profile, None))

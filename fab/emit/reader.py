@@ -300,10 +300,46 @@ def read_program(lines: Sequence[str] | str, profile: Profile, *, source: str = 
     if r.open:
         raise BadInput(f"{source}: the program ends with the valve of T{sorted(r.open)[0]} open")
     return Toolpath(
-        ops=tuple(r.ops),
+        ops=tuple(_mark_leads(r.ops, r.start)),
         profile=profile.name,
         beams=(),
         start=r.start,
         start_tool=start_tool,
         meta={"header": header, "source": source},
     )
+
+
+_VALVE_OR_DWELL = (DispenseOn, DispenseOff, Dwell)
+
+
+def _mark_leads(ops: list, start: tuple[float, float, float]) -> list:
+    """Travels at print height that run straight into a print (lead-in) or straight on out of one
+    (lead-out) are the compiler's lead moves; the text does not say so, the geometry does."""
+    out = list(ops)
+    before = []  # position before each op
+    pos = start
+    for op in out:
+        before.append(pos)
+        if isinstance(op, Travel):
+            pos = op.to
+        elif isinstance(op, Print):
+            pos = op.end
+    for i, op in enumerate(out):
+        if not isinstance(op, Print) or op.end[0] == op.start[0]:
+            continue
+        d = 1.0 if op.end[0] > op.start[0] else -1.0
+        j = i - 1
+        while j >= 0 and isinstance(out[j], _VALVE_OR_DWELL):
+            j -= 1
+        if j >= 0 and isinstance(out[j], Travel) and out[j].kind == "travel":
+            a, b = before[j], out[j].to
+            if b == op.start and a[1] == b[1] and a[2] == b[2] and (b[0] - a[0]) * d > 0:
+                out[j] = Travel(b, out[j].feed_mm_s, "lead_in", out[j].prov)
+        k = i + 1
+        while k < len(out) and isinstance(out[k], _VALVE_OR_DWELL):
+            k += 1
+        if k < len(out) and isinstance(out[k], Travel) and out[k].kind == "travel":
+            a, b = before[k], out[k].to
+            if a == op.end and a[1] == b[1] and a[2] == b[2] and (b[0] - a[0]) * d > 0:
+                out[k] = Travel(b, out[k].feed_mm_s, "lead_out", out[k].prov)
+    return out
