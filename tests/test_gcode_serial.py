@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fab.errors import EXIT_INTERRUPTED, MachineFault, PrinterIOError, VoxfabError
+from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
 from fab.printers.gcode_serial import GcodeSerialPrinter, frame, program_commands
 from fab.profiles import load_profile
 from fab.virtual.marlin import MarlinFaults, serve_marlin
@@ -349,9 +349,17 @@ def test_line_longer_than_the_buffer_is_refused_before_sending(marlin):
     profile = profile_with(rx=40)
     server, fw = marlin(profile)
     with GcodeSerialPrinter(profile, server.path) as pr:
-        with pytest.raises(PrinterIOError, match="rx_buffer_bytes"):
+        with pytest.raises(BadInput, match=r"program line 1: .*rx_buffer_bytes") as err:
             pr.run(["G28", "G0 X10.1234 Y10.1234 Z10.1234 F1200.5"])
-    assert "G0 X10.1234 Y10.1234 Z10.1234 F1200.5" not in fw.executed
+        assert err.value.exit_code == 2
+        with pytest.raises(BadInput, match="program line 0: 'G1 X1 µ'"):
+            pr.run(["G1 X1 µ", "G28"])
+    assert fw.executed == []  # nothing was sent: no half-run program
+    profile = profile_with()
+    server, fw = marlin(profile)
+    with GcodeSerialPrinter(profile, server.path, operator=lambda m: True) as pr:
+        pr.run(["G28", "M0 Load the ink (70 µm mesh)", "G4 P0"])
+    assert "M0 Load the ink (70 ?m mesh)" in fw.executed
 
 
 def test_resume_from_a_line_sends_only_the_rest(marlin):

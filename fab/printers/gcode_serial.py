@@ -44,7 +44,7 @@ from dataclasses import dataclass
 
 import serial
 
-from fab.errors import EXIT_INTERRUPTED, MachineFault, PrinterIOError, VoxfabError
+from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
 from fab.printers.base import Printer, Progress, ProgressCallback, Status
 from fab.profiles import Profile
 
@@ -311,8 +311,12 @@ class GcodeSerialPrinter(Printer):
     def _assign(self, command: str, index: int | None) -> None:
         n = self._last_assigned + 1
         limit = min(self.rx_buffer_bytes, MAX_LINE_BYTES)
-        wire = frame(n, command)
         word = command.split(" ", 1)[0].upper()
+        if not command.isascii() or not _PRINTABLE.match(command):
+            if word not in _MESSAGE_WORDS:
+                raise BadInput(f"program line {index}: {command!r} has characters a firmware cannot take")
+            command = "".join(c if " " <= c <= "~" else "?" for c in command)  # a display message
+        wire = frame(n, command)
         while len(wire) > limit and word in _MESSAGE_WORDS and " " in command:
             command = command[:-1].rstrip()  # a shorter message on the printer's display
             wire = frame(n, command)
@@ -326,6 +330,25 @@ class GcodeSerialPrinter(Printer):
         self._wire[n] = wire
         self._index[n] = index
         self._last_assigned = n
+
+    def _check_program(self, commands: list[tuple[str, int]]) -> None:
+        """Refuse, before a byte is sent, a line no Marlin can take: BadInput naming the line."""
+        limit = min(self.rx_buffer_bytes, MAX_LINE_BYTES)
+        n_max = self._last_assigned + 2 * len(commands) + 10_000  # room for resends' probes
+        for command, index in commands:
+            word = command.split(" ", 1)[0].upper()
+            if word in _MESSAGE_WORDS:
+                continue  # shortened and cleaned to fit, a display text
+            if not command.isascii() or not _PRINTABLE.match(command):
+                raise BadInput(f"program line {index}: {command!r} has characters a firmware cannot take")
+            size = len(frame(n_max, command))
+            if size > limit:
+                what = (
+                    "Marlin's line buffer (MAX_CMD_SIZE)"
+                    if limit == MAX_LINE_BYTES
+                    else ("the firmware's receive buffer (connection.rx_buffer_bytes)")
+                )
+                raise BadInput(f"program line {index}: {size} bytes on the wire, more than {limit}, {what}")
 
     def _settle(self, entry: _InFlight) -> None:
         self._in_flight -= entry.nbytes
@@ -645,6 +668,7 @@ class GcodeSerialPrinter(Printer):
             if on_progress is not None:
                 on_progress(Progress(index, len(lines), confirmed, comments.get(index)))
 
+        self._check_program(commands)
         body: list[tuple[str, int | None]] = [*commands, ("M400", None)]
         try:
             self._stream(body, on_confirm)
