@@ -504,3 +504,20 @@ def test_a_busy_firmware_fills_its_buffer_but_never_overflows(marlin):
     assert executed_program(fw) == [*lines, "M400"]
     assert fw.overflow_bytes == 0
     assert 2 * 30 < fw.max_fill <= profile.connection.rx_buffer_bytes
+
+
+@pytest.mark.parametrize("at", [4, 6, 7, 8, 9, 42, 43, 44, 250])
+def test_abort_at_any_line_leaves_valves_closed_and_nozzle_lifted(marlin, at):
+    profile = profile_with()
+    server, fw = marlin(profile)
+    lines = program(300)  # lines 5.. open and close the valve every few lines
+    with GcodeSerialPrinter(profile, server.path) as pr:
+
+        def on_progress(p):
+            if p.line_index == at:
+                pr.abort()  # from the progress callback, i.e. the streaming thread itself
+
+        with pytest.raises(VoxfabError) as err:
+            pr.run(lines, on_progress=on_progress)
+    assert err.value.exit_code == EXIT_INTERRUPTED
+    assert fw.machine.is_safe(), (fw.machine.open_valves, fw.machine.position_mm)
