@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Rebuild every example of the paper's designs; each line is the one command that reproduces it.
+# Run from the repository root after `pip install -e .`:  bash examples/make.sh
+set -euo pipefail
+cd "$(dirname "$0")"
+rm -rf quarter_circle_2mm quarter_circle_5mm quarter_circle_10mm parabola cosine half_circle inchworm dog_trot
+
+# Fig. 4: the quarter circle (50 mm beam, 3 layers, 40 mT up) with 2, 5 and 10 mm voxels
+voxfab run quarter_circle --voxel-length-mm 2 --out quarter_circle_2mm
+voxfab run quarter_circle --voxel-length-mm 5 --out quarter_circle_5mm
+voxfab run quarter_circle --voxel-length-mm 10 --out quarter_circle_10mm
+# Fig. 5: parabola (20 mT), cosine (30 mT), half circle (35 mT)
+voxfab run parabola --out parabola
+voxfab run cosine --out cosine
+voxfab run half_circle --out half_circle
+# Fig. 6: the inchworm's half body (25 mm, symmetry + roller, 70 mT)
+voxfab run inchworm_half --out inchworm
+# Fig. 7: the four dog-trot legs (20 mm, 6 voxels x 2 layers, 75 mT) printed as one plate on the
+# two-nozzle Aerotech. The left legs are designed for the reversed field, so the diagonal pairs
+# lift in turn as the field alternates.
+mkdir -p dog_trot
+voxfab design dog_front -o dog_trot/front_right.yaml --plot dog_trot/front_right.png
+voxfab design dog_front --field-angle-deg -90 -o dog_trot/front_left.yaml --plot dog_trot/front_left.png
+voxfab design dog_rear -o dog_trot/rear_right.yaml --plot dog_trot/rear_right.png
+voxfab design dog_rear --field-angle-deg -90 -o dog_trot/rear_left.yaml --plot dog_trot/rear_left.png
+voxfab compile dog_trot/front_right.yaml dog_trot/front_left.yaml dog_trot/rear_right.yaml \
+  dog_trot/rear_left.yaml --profile aerotech-a3200-dual -o dog_trot/legs.pgm --plot dog_trot/legs.png
+voxfab print dog_trot/front_right.yaml dog_trot/front_left.yaml dog_trot/rear_right.yaml \
+  dog_trot/rear_left.yaml --profile aerotech-a3200-dual --program dog_trot/legs.pgm --yes
