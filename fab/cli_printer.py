@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import signal
 import sys
 import threading
@@ -43,6 +44,8 @@ def parse_faults(cls: type, spec: str | None, option: str = "--faults"):
                 values[key] = (not eq) or raw.lower() in ("1", "true", "yes", "on")
             elif "int" in kind:
                 values[key] = int(raw)
+                if values[key] < 0:  # seeds, line and command numbers are counts
+                    raise ValueError
             elif "float" in kind:
                 rate = float(raw)
                 if not 0.0 <= rate <= 1.0:
@@ -139,8 +142,8 @@ def serve(
         raise BadInput(f"--transport: {transport!r} is not pty or tcp")
     if kind == "marlin" and transport != "pty":
         raise BadInput("--transport: the virtual Marlin is served on a pty only")
-    if time_scale < 0:
-        raise BadInput(f"--time-scale: must be >= 0, got {time_scale:g}")
+    if not (math.isfinite(time_scale) and time_scale >= 0):
+        raise BadInput(f"--time-scale: must be >= 0 and finite, got {time_scale:g}")
     if kind == "marlin":
         server, address = _serve_marlin(prof, faults, resend_without_ok, time_scale, advanced_ok)
     else:
