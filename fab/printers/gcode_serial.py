@@ -220,6 +220,44 @@ class GcodeSerialPrinter(Printer):
             f"{self.port!r} answers but not as a Marlin-like printer (no 'ok' to M110; got {sample!r})"
         )
 
+    def _resync(self) -> None:
+        """After an interrupted stream: ``M110 N0`` and a numbered ``M105``. Answers to lines
+        still in flight come first; the ``ok T:`` of the M105 marks the point where all are
+        done (from a firmware without temperatures: a quiet spell after two oks)."""
+        # earlier M105 probes still unanswered answer first, in order: ours is the last "ok T:"
+        expect = 1 + sum(e.probe for e in (*self._ledger, *self._stale))
+        for _attempt in range(self.max_probes + 3):
+            self._reset_line_state(1)
+            self._write(frame(0, "M110 N0") + frame(1, "M105"))
+            deadline = time.monotonic() + self.timeout_s
+            oks, refused, quiet_from, heard = 0, False, time.monotonic(), False
+            while time.monotonic() < deadline:
+                lines = self._read_lines(0.05)
+                if not lines:
+                    quiet = time.monotonic() - quiet_from > 0.2
+                    if quiet and refused:
+                        expect = 1
+                        break  # our pair (or an old line) was refused: once all is quiet, again
+                    if quiet and oks >= 2:
+                        return
+                    continue
+                quiet_from, heard = time.monotonic(), True
+                texts = [line.strip().lower() for line in lines]
+                expect -= sum(t.startswith("ok") and "t:" in t for t in texts)
+                if expect <= 0:
+                    self._rxbuf.clear()
+                    return
+                if "start" in texts:
+                    expect = 1
+                    break  # reset meanwhile: say it again
+                refused = refused or any(_RESEND.match(t) for t in texts)
+                oks += sum(t == "ok" or t.startswith("ok ") for t in texts)
+                if any(t.startswith("echo:busy") for t in texts):
+                    deadline = time.monotonic() + self.timeout_s
+            if not heard:
+                break  # a whole timeout of silence: the link is dead, do not wait again
+        raise PrinterIOError(f"printer on {self.port!r} did not answer M110/M105 after the stop")
+
     def close(self) -> None:
         self._close_port()
         self._state = "idle" if self._state not in ("aborted", "fault", "done") else self._state
@@ -740,8 +778,9 @@ class GcodeSerialPrinter(Printer):
             commands = self._safe_commands()
             if self._op_pause is not None:  # a pending M0 blocks the queue: release it first
                 self._write(b"M108\n")
-            self._sync()
+            self._resync()
             problems = self._stream(((c, None) for c in commands), None, tolerant=True)
+            self._resync()  # its answer comes after every safe line has been executed
             self._valves_open.clear()
         except (VoxfabError, _Reset, _Fault) as exc:
             problems.append(str(exc) or type(exc).__name__)
