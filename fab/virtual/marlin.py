@@ -27,10 +27,14 @@ with any host. What it reproduces, checked against the Marlin source (MarlinFirm
 Machine refusals that are not "unknown command" (a move outside the travel, not homed, a bad
 number) are answered ``Error:<text>`` then ``ok``: a host must treat a non-protocol ``Error:`` as a
 fault. With ``advanced_ok`` the ``ok`` carries the line number as Marlin's ADVANCED_OK does
-(queue.cpp ``ok_to_send()``: ``ok N<n> P<planner free> B<queue free>``). The receive buffer is modelled as ``rx_buffer_bytes`` of bytes received and not yet
-acknowledged (the line executing counts until its ``ok``); bytes beyond it are lost, as a real UART
-ring loses them, and ``overflow_bytes`` / ``max_fill`` record it so a test can assert a host never
-overflows it.
+(queue.cpp ``ok_to_send()``: ``ok N<n> P<planner free> B<queue free>``).
+
+The receive buffer is modelled as ``rx_buffer_bytes`` of bytes received and not yet acknowledged
+(the line executing counts until its ``ok``); bytes beyond it are lost, as a real UART ring loses
+them. ``overflow_bytes`` / ``max_fill`` record it, and ``strict_buffer=True`` makes an overflow
+raise inside the firmware, so a test proves a host never overflows it. ``time_scale`` > 0 makes
+commands take their machine time (from the Machine's clock) in real time x time_scale, with
+``busy:`` keepalives every ``keepalive_s``. ``executed`` lists every command run, in order.
 """
 
 from __future__ import annotations
