@@ -265,6 +265,20 @@ def test_wrong_port_is_one_clear_error():
     assert err.value.exit_code == 3
 
 
+@pytest.mark.parametrize(
+    ("port", "needle"),
+    [
+        ("/dev/voxfab-missing", "No such file or directory"),
+        ("/etc/hostname", "cannot open serial port '/etc/hostname'"),  # a file, not a tty
+        ("bogus://x", "protocol 'bogus' not known"),
+    ],
+)
+def test_ports_that_are_no_serial_device(port, needle):
+    with pytest.raises(PrinterIOError, match=needle) as err:
+        GcodeSerialPrinter(profile_with(), port).connect()
+    assert "\n" not in str(err.value)
+
+
 def test_no_port_configured():
     with pytest.raises(PrinterIOError, match="connection.port"):
         GcodeSerialPrinter(profile_with(), None).connect()

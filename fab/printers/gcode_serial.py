@@ -35,6 +35,7 @@ How it streams (the reasoning, so the rules can be checked):
 
 from __future__ import annotations
 
+import os
 import re
 import threading
 import time
@@ -169,7 +170,11 @@ class GcodeSerialPrinter(Printer):
                 self.port, baudrate=self.baudrate, timeout=0.05, write_timeout=self.timeout_s
             )
         except (serial.SerialException, OSError, ValueError) as exc:
-            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            code = getattr(exc, "errno", None)
+            if isinstance(code, int):
+                reason = os.strerror(code)  # e.g. "No such file or directory", "Permission denied"
+            else:
+                reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise PrinterIOError(f"cannot open serial port {self.port!r}: {reason}") from None
         try:
             self._handshake()
