@@ -5,6 +5,7 @@ same run, so the ratio is meaningful on a loaded machine. Target: >= 2,000 lines
 
     python tools/bench_serial.py                    # 10,000 lines, firmware in this process
     python tools/bench_serial.py --firmware subprocess --faults resend=0.01,drop_ok=0.01 --json
+    python tools/bench_serial.py --latency-ms 1        # a USB-like link: 1 ms each way
 """
 
 from __future__ import annotations
@@ -46,10 +47,46 @@ def make_program(n: int) -> list[str]:
     return lines[:n]
 
 
+class Latency:
+    """A link with a fixed one-way delay (USB frames: ~1 ms) in front of the firmware handler."""
+
+    def __init__(self, fw: VirtualMarlin, one_way_s: float):
+        self.fw, self.d = fw, one_way_s
+        self._inbound: list[tuple[float, bytes]] = []
+        self._outbound: list[tuple[float, bytes]] = []
+
+    def __call__(self, data: bytes) -> bytes:
+        self._inbound.append((time.monotonic() + self.d, data))
+        return self.tick(time.monotonic())
+
+    def on_connect(self) -> bytes:
+        return self.fw.on_connect()
+
+    def tick(self, now: float) -> bytes:
+        while self._inbound and self._inbound[0][0] <= now:
+            out = self.fw(self._inbound.pop(0)[1])
+            if out:
+                self._outbound.append((now + self.d, out))
+        out = self.fw.tick(now)
+        if out:
+            self._outbound.append((now + self.d, out))
+        ready = b""
+        while self._outbound and self._outbound[0][0] <= now:
+            ready += self._outbound.pop(0)[1]
+        return ready
+
+
 class Firmware:
     """The virtual Marlin, in this process (a PtyServer thread) or as `voxfab simulator serve`."""
 
-    def __init__(self, profile_name: str, where: str, faults: str | None, advanced_ok: bool = False):
+    def __init__(
+        self,
+        profile_name: str,
+        where: str,
+        faults: str | None,
+        advanced_ok: bool = False,
+        latency_s: float = 0.0,
+    ):
         self.where = where
         self.proc: subprocess.Popen | None = None
         self.server: PtyServer | None = None
@@ -67,7 +104,10 @@ class Firmware:
             fw = VirtualMarlin(
                 load_profile(profile_name), faults=MarlinFaults.parse(faults or ""), advanced_ok=advanced_ok
             )
-            self.server = PtyServer(fw)
+            if latency_s > 0:
+                self.server = PtyServer(Latency(fw, latency_s), poll_s=0.001)
+            else:
+                self.server = PtyServer(fw)
             self.path = self.server.start()
 
     def close(self) -> None:
@@ -125,6 +165,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--firmware", choices=("inprocess", "subprocess"), default="inprocess")
     ap.add_argument("--faults", default=None, help="faults for the windowed run only (marlin spec)")
     ap.add_argument("--advanced-ok", action="store_true", help="firmware answers ok N<line> (windowed run)")
+    ap.add_argument(
+        "--latency-ms",
+        type=float,
+        default=0.0,
+        help="one-way link delay, e.g. 1 for USB (in-process firmware)",
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
@@ -138,14 +184,17 @@ def main(argv: list[str] | None = None) -> int:
     console = Console(stderr=True)
     with Progress(console=console, transient=True) as bar:
         task = bar.add_task("stop-and-wait", total=len(commands))
-        fw = Firmware(args.profile, args.firmware, None)
+        if args.latency_ms and args.firmware != "inprocess":
+            ap.error("--latency-ms needs --firmware inprocess")
+        latency_s = args.latency_ms / 1000.0
+        fw = Firmware(args.profile, args.firmware, None, latency_s=latency_s)
         try:
             saw = stop_and_wait(fw.path, commands, lambda k: bar.advance(task, k))
         finally:
             fw.close()
         rows.append({"sender": "stop-and-wait", "lines": len(commands), "seconds": saw})
         task = bar.add_task("windowed", total=len(commands))
-        fw = Firmware(args.profile, args.firmware, args.faults, args.advanced_ok)
+        fw = Firmware(args.profile, args.firmware, args.faults, args.advanced_ok, latency_s)
         try:
             win, stats = windowed(fw.path, profile, lines, lambda k: bar.advance(task, k))
         finally:
@@ -159,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         "rx_buffer_bytes": profile.connection.rx_buffer_bytes,
         "faults": args.faults,
         "advanced_ok": args.advanced_ok,
+        "latency_ms": args.latency_ms,
         "target_lines_per_s": TARGET_LINES_S,
         "meets_target": rows[1]["lines_per_s"] >= TARGET_LINES_S,
         "rows": rows,
@@ -168,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         table = Table(
             title=f"G-code streaming over a pty ({args.firmware} firmware, rx buffer "
-            f"{profile.connection.rx_buffer_bytes} B, faults: {args.faults or 'none'})"
+            f"{profile.connection.rx_buffer_bytes} B, link delay {args.latency_ms:g} ms, "
+            f"faults: {args.faults or 'none'})"
         )
         for col in ("sender", "lines", "seconds", "lines/s", "ratio", "resends", "probes"):
             table.add_column(col, justify="left" if col == "sender" else "right")
