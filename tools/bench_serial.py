@@ -234,10 +234,16 @@ def main(argv: list[str] | None = None) -> int:
                 str(r.get("probes", "-")),
             )
         Console().print(table)
-        verdict = "meets" if result["meets_target"] else "MISSES"
-        print(
-            f"windowed {rows[1]['lines_per_s']:.0f} lines/s {verdict} the {TARGET_LINES_S:.0f} lines/s target"
-        )
+        if args.latency_ms or args.faults:
+            print(
+                "(the 2,000 lines/s target is for the plain pty without faults; with a link delay the "
+                "window's bound is rx_buffer_bytes per round trip)"
+            )
+        else:
+            verdict = "meets" if result["meets_target"] else "MISSES"
+            print(
+                f"windowed {rows[1]['lines_per_s']:.0f} lines/s {verdict} the {TARGET_LINES_S:.0f} lines/s target"
+            )
     return 0
 
 
