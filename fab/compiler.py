@@ -128,6 +128,10 @@ def _validate(designs: Sequence[Design], profile: Profile, policy: str) -> None:
     p = profile.process
     for i, d in enumerate(designs):
         b = d.beam
+        if any(ord(ch) < 32 or ord(ch) == 127 for ch in d.name):  # line breaks, NUL, tab, ESC
+            raise BadInput(
+                f"design {i} ({d.name!r}): name must be one line of printable text (it goes into the program)"
+            )
         if b.layers > p.max_layers:
             raise BadInput(
                 f"design {i} ({d.name}): beam.layers = {b.layers} is beyond the profile's "

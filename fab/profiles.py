@@ -322,6 +322,11 @@ def shipped_profiles() -> list[str]:
 
 
 def resolve_profile_path(name_or_path: str) -> Path:
+    """The file a shipped profile name or a path stands for; BadInput for an unknown name."""
+    if not str(name_or_path).strip():
+        raise BadInput(
+            f"empty profile name (shipped: {', '.join(shipped_profiles())}, or a path to a YAML file)"
+        )
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml") or p.exists():
         return p
@@ -334,6 +339,8 @@ def resolve_profile_path(name_or_path: str) -> Path:
 def load_profile(name_or_path: str) -> Profile:
     """Load and validate a profile by shipped name or path; raises BadInput naming file and key."""
     path = resolve_profile_path(name_or_path)
+    if path.is_dir():
+        raise BadInput(f"{path}: is a directory, not a profile file")
     try:
         data = yaml.load(path.read_text(), Loader=_YAML_LOADER)
     except FileNotFoundError:
