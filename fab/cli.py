@@ -57,6 +57,8 @@ try:  # typer >= 0.20 vendors click as typer._click; older typer uses click itse
     from typer._click import exceptions as _click_exc
 except ImportError:  # pragma: no cover - depends on the installed typer
     from click import exceptions as _click_exc
+# click < 8.2 prints the help itself and exits 0 instead of raising this
+_NoArgsIsHelp = getattr(_click_exc, "NoArgsIsHelpError", ())
 
 
 def _usage_line(exc: Exception) -> str:
@@ -82,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rv = app(args=argv, standalone_mode=False, prog_name="voxfab")
         return rv if isinstance(rv, int) else 0
-    except _click_exc.NoArgsIsHelpError as exc:  # `voxfab` or a group alone: its help, as click does
+    except _NoArgsIsHelp as exc:  # `voxfab` or a group alone: its help, as click does
         exc.show()
         return exc.exit_code
     except _click_exc.ClickException as exc:  # usage errors: one line, not click's box
