@@ -185,22 +185,7 @@ def print_job(
     if isinstance(printer, SimulatedPrinter) and realtime:
         printer.realtime = realtime
     log = _Log(log_path)
-    journal = Journal(
-        journal_path,
-        JobInfo(
-            program=str(prog),
-            content_sha256=header.content_sha256,
-            profile=profile.name,
-            profile_sha256=profile_sha256(profile),
-            lines_total=len(lines),
-            port=port,
-            dispenser_port=dispenser_port,
-            design=",".join(str(p) for p in inputs) if inputs else None,
-            beams=workflow.beams_to_json(beams),
-        )
-        if resume is None
-        else None,
-    )
+    journal: Journal | None = None  # opened once the printer answers, so a failed connect leaves none
     plate = workflow.PlateLog(plate_path) if simulated else None
     clock = workflow.line_clock(lines, profile)
     total_est = clock[-1] if clock else 0.0
@@ -246,6 +231,22 @@ def print_job(
     try:
         with printer:
             log.note(f"connected: {type(printer).__name__} port={port or 'simulated'}")
+            journal = Journal(
+                journal_path,
+                JobInfo(
+                    program=str(prog),
+                    content_sha256=header.content_sha256,
+                    profile=profile.name,
+                    profile_sha256=profile_sha256(profile),
+                    lines_total=len(lines),
+                    port=port,
+                    dispenser_port=dispenser_port,
+                    design=",".join(str(p) for p in inputs) if inputs else None,
+                    beams=workflow.beams_to_json(beams),
+                )
+                if resume is None
+                else None,
+            )
             if progress is not None:
                 progress.start()
                 task = progress.add_task(
@@ -323,9 +324,10 @@ def print_job(
             if "clock_s" in st.extra:
                 result["machine_time_s"] = round(st.extra["clock_s"], 3)
     finally:
-        if progress is not None:
+        if progress is not None and progress.live.is_started:
             progress.stop()
-        journal.close()
+        if journal is not None:
+            journal.close()
         log.close()
         if plate is not None:
             plate.close()
