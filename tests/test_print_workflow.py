@@ -229,3 +229,25 @@ def test_controller_fault_stops_safely_with_its_text_exit_4(tmp_path, capsys):
     fault = st.events[-1]
     assert fault["type"] == "fault" and fault["valves_open"] == [] and fault["position_mm"][2] >= 10.0 - 1e-6
     assert st.last_confirmed < 120
+
+
+def test_wrong_port_exit_3_leaves_no_journal_so_the_same_command_can_be_rerun(tmp_path, capsys):
+    d = _design(tmp_path)
+    for _ in range(2):
+        assert (
+            main(
+                [
+                    "print",
+                    str(d),
+                    "--profile",
+                    "marlin-pneumatic",
+                    "--port",
+                    str(tmp_path / "ttyNOPE"),
+                    "--yes",
+                ]
+            )
+            == 3
+        )
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert len(err) == 1 and "ttyNOPE" in err[0]
+    assert not list(tmp_path.glob("*.journal.jsonl"))
