@@ -665,8 +665,9 @@ def _coverage(w: _Walk, beams: Sequence[BeamPlacement], width: float) -> list[Fi
             spot = (None, None, None)
             if wf > 1e-9:
                 hole = shapely.difference(vox[worst], union)
-                rp = shapely.point_on_surface(hole)
-                spot = (float(shapely.get_x(rp)), float(shapely.get_y(rp)), (k + 1) * h)
+                if not shapely.is_empty(hole):  # the closed-form area and GEOS can disagree at the margin
+                    rp = shapely.point_on_surface(hole)
+                    spot = (float(shapely.get_x(rp)), float(shapely.get_y(rp)), (k + 1) * h)
             msg = (
                 f"beam {b.index} layer {k}: gap {gap_area:.3f} mm2 ({100 * gap_area / area:.2f} %), row overlap "
                 f"{overlap:.3f} mm2, serpentine turns {turn_area:.3f} mm2, outside the beam {spill:.3f} mm2; "
