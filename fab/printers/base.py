@@ -65,6 +65,20 @@ class Printer(abc.ABC):
     @abc.abstractmethod
     def close(self) -> None: ...
 
+    def machine_position(self) -> tuple[float, float, float] | None:
+        """Where the machine itself says it is (machine coordinates, mm), asked after (re)connecting.
+
+        Resume uses it to tell whether the line in flight when the host died was executed
+        (fab.workflow.reconcile_resume). None (the default) = the back end cannot know: the
+        journal alone decides. gcode-serial answers None on purpose: Marlin resets when the port
+        opens (DTR), so after a reconnect M114 reports the power-on position, not the job's.
+        """
+        return None
+
+    def machine_valves_open(self) -> tuple[int, ...] | None:
+        """Tools whose valve output the machine reports open, or None when it cannot say."""
+        return None
+
     def __enter__(self) -> Printer:
         self.connect()
         return self
