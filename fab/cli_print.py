@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import sys
 import time
@@ -96,6 +97,30 @@ def _offer_acknowledge(printer, exc: Exception, yes: bool, log: _Log, journal: J
         printer.acknowledge_faults()
         journal.event("acknowledged")
         log.note("operator acknowledged the controller fault (ACKNOWLEDGEALL)")
+
+
+def _reconcile(printer, lines, profile, at, journal: Journal, log: _Log, result: dict):
+    """Ask the machine where it is and move the resume line past what it evidently ran."""
+    from fab import workflow
+
+    ask = getattr(printer, "machine_position", None)
+    position = ask() if ask is not None else None
+    valves = printer.machine_valves_open() if hasattr(printer, "machine_valves_open") else None
+    rec = workflow.reconcile_resume(lines, profile, at, position)
+    journal.event(
+        "reconcile",
+        journal_at=at,
+        at=rec.at,
+        machine_position_mm=list(position) if position is not None else None,
+        machine_valves_open=list(valves) if valves is not None else None,
+        from_mm=list(rec.position_mm) if rec.position_mm is not None else None,
+        reason=rec.reason,
+    )
+    log.note(f"reconcile: {rec.reason}")
+    if not rec.recognised:
+        err.print(f"[yellow]resume: {rec.reason}[/]")
+    result["reconcile"] = rec.reason
+    return rec.at, rec.position_mm
 
 
 def print_job(
@@ -257,10 +282,18 @@ def print_job(
                     voxel="-",
                     eta="-",
                 )
+            check_machine = resume is not None
             while True:
                 preamble: list[str] = []
+                from_mm = None
+                if check_machine:  # the machine may be one line past the journal: ask it
+                    at, from_mm = _reconcile(printer, lines, profile, at, journal, log, result)
+                    state["last"] = max(state["last"], at - 1)
+                    check_machine = False
                 if at > 0:
                     mstate, _ = workflow.replay(lines, profile, at)
+                    if from_mm is not None:  # stopped mid-move: print only the rest of line `at`
+                        mstate = dataclasses.replace(mstate, position_mm=from_mm)
                     preamble = workflow.resume_preamble(profile, mstate)
                     journal.event(
                         "resume",
@@ -316,6 +349,7 @@ def print_job(
                     at = state["last"] + 1
                     if plate is not None:
                         at = max(at, workflow.read_plate(plate_path)[0] + 1)
+                    check_machine = True
                     if progress is not None:
                         progress.start()
             journal.event("done", line=state["last"])

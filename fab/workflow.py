@@ -13,6 +13,7 @@ valves opened again with the start dwell. Then the program continues at ``at``.
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -176,6 +177,123 @@ def replay(lines: Sequence[str], profile: Profile, upto: int) -> tuple[MachineSt
     return state, clock
 
 
+@dataclass(frozen=True)
+class Reconciled:
+    """Where to resume once the machine's own position has been heard.
+
+    ``at``: the first program line still to send. ``position_mm``: when the machine stopped partway
+    along line ``at`` (a watchdog or ABORT mid-move), the point to resume from instead of the line's
+    start, so only the rest of that line is printed; else None. ``reason``: one line for the journal.
+    """
+
+    at: int
+    position_mm: tuple[float, float, float] | None
+    reason: str
+    recognised: bool = True  # False: the position matched nothing near the journal's line
+
+
+def _is_command(text: str, marker: str) -> bool:
+    t = text.strip()
+    return bool(t) and not t.startswith(marker)
+
+
+def reconcile_resume(
+    lines: Sequence[str],
+    profile: Profile,
+    at: int,
+    position: Sequence[float] | None,
+    *,
+    lookahead: int = 4,
+    tol_mm: float = 0.01,
+) -> Reconciled:
+    """Advance the journal's resume line ``at`` past lines the machine has evidently executed.
+
+    The journal lags the machine by the line in flight (the driver confirms a line after the
+    controller has run it): a host killed in between would resend it, doubling a filament. Rule:
+    replay the program to ``at``, then step through the next ``lookahead`` command lines. The
+    machine "is at" a state when its XY is within ``tol_mm`` of the state's XY and its Z is within
+    ``tol_mm`` of the state's Z or above it (a watchdog or safe stop lifts the nozzle, so a higher
+    Z is expected and Z is only compared when the machine is not lifted).
+
+    - machine at the state before ``at``: nothing evident ran; resume at ``at`` (the lines between
+      that do not move XY (valves, dwells, Z moves) deposit nothing and are safe to run again);
+    - machine at the end of an XY move k in the window (and not at its start): k and every line
+      before it ran; resume at k + 1 (the earliest such k);
+    - machine strictly inside the first XY move k (absolute mode): resume at k from that point;
+    - anything else (jogged, homed, another job): unrecognised, resume at ``at`` as the journal says.
+
+    Limits: only XY moves are evidence; a program that returns to the same XY within the window
+    is ambiguous and the earliest line is taken; a machine that lost its position (re-homed,
+    power cycle) is unrecognised. None for ``position`` leaves ``at`` unchanged.
+    """
+    if position is None:
+        return Reconciled(at, None, "the machine reports no position: the journal decides")
+    px, py, pz = (float(v) for v in position)
+    m = Machine(profile, require_homing=False)
+
+    def step(i: int) -> None:
+        try:
+            m.execute(lines[i], i)
+        except CommandError as exc:
+            raise BadInput(f"program line {i + 1}: {exc} (cannot rebuild the machine state)") from None
+        if m.paused_for_operator is not None:
+            m.resume_operator()
+
+    for i in range(at):
+        step(i)
+
+    def at_state(q: Sequence[float]) -> bool:
+        return math.hypot(px - q[0], py - q[1]) <= tol_mm and pz >= q[2] - tol_mm
+
+    before = tuple(m.position_mm)
+    if at_state(before):
+        return Reconciled(at, None, f"the machine is where line {at} left it: resume at line {at + 1}")
+    marker = MARKERS[profile.dialect.name]
+    prev, first_move, n, k = before, True, 0, at
+    while k < len(lines) and n < lookahead:
+        absolute = m.absolute
+        step(k)
+        n += _is_command(lines[k], marker)
+        post = tuple(m.position_mm)
+        if math.hypot(post[0] - prev[0], post[1] - prev[1]) > tol_mm:
+            if at_state(post):
+                return Reconciled(
+                    k + 1, None, f"the machine is at the end of line {k + 1}: it ran; resume at line {k + 2}"
+                )
+            if first_move and absolute:
+                inside = _inside_segment((px, py), prev, post, tol_mm)
+                if inside is not None and pz >= prev[2] + inside * (post[2] - prev[2]) - tol_mm:
+                    z = prev[2] + inside * (post[2] - prev[2])
+                    return Reconciled(
+                        k,
+                        (px, py, z),
+                        f"the machine stopped {inside:.0%} along line {k + 1}: resume there from its position",
+                    )
+            first_move = False
+        prev = post
+        k += 1
+    return Reconciled(
+        at,
+        None,
+        f"the machine's position ({px:g}, {py:g}, {pz:g}) matches no line near line {at + 1}: "
+        "the journal decides",
+        recognised=False,
+    )
+
+
+def _inside_segment(p, a, b, tol_mm: float) -> float | None:
+    """Fraction t in (0, 1) of p's projection on the XY segment a->b if p lies on it (within tol)."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    length = math.hypot(dx, dy)
+    t = ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / (length * length)
+    if not 0.0 < t < 1.0:
+        return None
+    off = abs((p[0] - a[0]) * dy - (p[1] - a[1]) * dx) / length
+    if off > tol_mm or t * length <= tol_mm or (1.0 - t) * length <= tol_mm:
+        return None
+    return t
+
+
 def line_clock(lines: Sequence[str], profile: Profile) -> list[float]:
     """Estimated machine seconds at the end of each line (for progress and ETA)."""
     return replay(lines, profile, len(lines))[1]
@@ -201,8 +319,10 @@ def resume_preamble(profile: Profile, state: MachineState) -> list[str]:
     travel = profile.process.travel_speed_mm_s * spec.feed_scale
     zfeed = profile.process.z_speed_mm_s * spec.feed_scale
     out = [f"{c} voxfab resume: re-establish position, tool and valves"]
-    out += list(profile.dialect.start)
+    # every valve closed first: a machine left with a valve open (host killed mid-filament) would
+    # otherwise deposit while the start lines home it
     out += [spec.valve(profile, t, False) for t in range(len(profile.tools))]
+    out += list(profile.dialect.start)
     out.append(f"{spec.travel_word} Z{fmt_num(safe_z, dec)} F{fmt_num(zfeed, dec)}")
     if state.tool != 0:
         out.append(f"{c} tool T0 -> T{state.tool}")

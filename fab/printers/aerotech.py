@@ -646,6 +646,42 @@ class AerotechPrinter(Printer):
             extra={"port": self.port, "version": self.version, "pressures_psi": dict(self.pressures_set)},
         )
 
+    def machine_position(self) -> tuple[float, float, float] | None:
+        """The controller's own position: ``~STATUS (X, ProgramPositionFeedback) (Y, ...) (Z, ...)``.
+
+        The status items the EPICS drvA3200Asyn driver polls; program units (mm after G71). A
+        controller that refuses the query or answers something else gives None (resume then goes by
+        the journal). The host-side position is set from it, so reply timeouts are right at once.
+        """
+        self.connect()
+        query = " ".join(f"({a}, ProgramPositionFeedback)" for a in "XYZ")
+        try:
+            code, data = self._transact(f"~STATUS {query}", self.timeout_s)
+        except (_Garbled, _NoReply):
+            return None
+        try:
+            values = [float(v) for v in data.split()]
+        except ValueError:
+            return None
+        if code != "%" or len(values) != 3 or not all(math.isfinite(v) for v in values):
+            return None
+        self._pos = list(values)
+        return (values[0], values[1], values[2])
+
+    def machine_valves_open(self) -> tuple[int, ...] | None:
+        """Tools whose valve bit is on in ``~STATUS (X, DigitalOutput)`` (None if not answered)."""
+        if not self._valve_bits:
+            return None
+        self.connect()
+        try:
+            code, data = self._transact("~STATUS (X, DigitalOutput)", self.timeout_s)
+        except (_Garbled, _NoReply):
+            return None
+        if code != "%" or not data.strip().isdigit():
+            return None
+        bits = int(data.strip())
+        return tuple(sorted(t for b, t in self._valve_bits.items() if bits >> b & 1))
+
 
 class _LinkLost(PrinterIOError):
     """The serial/TCP link failed (closed, EOF, OS error)."""

@@ -280,6 +280,19 @@ class SimulatedPrinter(Printer):
             if self._state in ("idle", "paused"):
                 self._state = "aborted"
 
+    def machine_position(self) -> tuple[float, float, float] | None:
+        """The model machine's position once this printer has run lines; None for a fresh one.
+
+        A fresh simulated printer (a new process) has no memory of an earlier job: there the plate
+        log is the machine's memory, and its position would be the power-on one, not the job's.
+        """
+        if self._n == 0:
+            return None
+        return tuple(float(v) for v in self.machine.position_mm)  # type: ignore[return-value]
+
+    def machine_valves_open(self) -> tuple[int, ...] | None:
+        return tuple(sorted(self.machine.open_valves)) if self._n else None
+
     def status(self) -> Status:
         m = self.machine
         return Status(
