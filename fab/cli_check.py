@@ -80,6 +80,8 @@ def load_job(inputs: Sequence[Path], profile: Profile, policy: str, design_files
             raise BadInput(f"{p}: no such file")
         if p.is_dir():
             raise BadInput(f"{p}: is a directory, not a design or program file")
+        if not p.is_file():  # a device or FIFO: /dev/zero would be read forever
+            raise BadInput(f"{p}: not a regular file, not a design or program file")
     if all(_is_design(p) for p in inputs):
         if design_files:
             raise BadInput("--design is only for program input (design files are compiled directly)")

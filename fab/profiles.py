@@ -341,6 +341,8 @@ def load_profile(name_or_path: str) -> Profile:
     path = resolve_profile_path(name_or_path)
     if path.is_dir():
         raise BadInput(f"{path}: is a directory, not a profile file")
+    if path.exists() and not path.is_file():  # a device or FIFO (/dev/zero would never end)
+        raise BadInput(f"{path}: not a regular file, not a profile file")
     try:
         data = yaml.load(path.read_text(), Loader=_YAML_LOADER)
     except FileNotFoundError:

@@ -129,6 +129,7 @@ def work(tmp_path_factory) -> Path:
     (d / "list.yaml").write_text("- 1\n- 2\n")
     (d / "bad.yaml").write_text("foo: [\n")
     (d / "file").write_text("hello\n")
+    os.mkfifo(d / "fifo.gcode")  # reading it would block forever
     for i, (key, value, _) in enumerate(PROFILE_MUTATIONS):
         (d / f"p{i}.yaml").write_text(yaml.safe_dump(_set(SIM, key, value)))
     for i, (key, value, _) in enumerate(DESIGN_MUTATIONS):
@@ -322,6 +323,15 @@ CASES += [
         2,
         "one design",
     ),
+    ("validate-dev-zero", ["profiles", "validate", "/dev/zero"], 2, "not a regular file"),
+    (
+        "compile-profile-dev-zero",
+        ["compile", "good.yaml", "-o", "o.gcode", "-p", "/dev/zero"],
+        2,
+        "not a regular",
+    ),
+    ("check-dev-zero", ["check", "/dev/zero", "-p", "simulated"], 2, "not a regular file"),
+    ("estimate-fifo", ["estimate", "fifo.gcode", "-p", "simulated"], 2, "not a regular file"),
     (
         "estimate-sweep-two",
         ["estimate", "good.yaml", "good.yaml", "-p", "simulated", "--sweep-voxel-length", "5"],
