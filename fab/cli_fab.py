@@ -47,9 +47,31 @@ def _writable_dir(path: Path, opt: str) -> None:
         raise BadInput(f"{opt} {path}: folder {parent} is not writable")
 
 
+def _same_file(a: Path, b: Path) -> bool:
+    """True when ``a`` and ``b`` name one file (or would: the same resolved path)."""
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and a.samefile(b))
+    except OSError:
+        return False
+
+
+def _check_inputs_kept(out: Path, plot: Path | None, inputs: list[Path]) -> None:
+    """BadInput when an output would overwrite an input (design file or profile): swapped arguments."""
+    for opt, path in (("-o", out), ("--plot", plot)):
+        if path is None:
+            continue
+        for src in inputs:
+            if _same_file(path, src):
+                raise BadInput(f"{opt} {path}: is an input of this compile ({src}); it would be overwritten")
+
+
 def _check_paths(out: Path, plot: Path | None, dialect: str) -> None:
     if out.is_dir():
         raise BadInput(f"-o {out}: is a directory")
+    if out.suffix.lower() in (".yaml", ".yml"):
+        raise BadInput(
+            f"-o {out}: a program is not YAML (write {DIALECT_SUFFIX[dialect]}; arguments swapped?)"
+        )
     _writable_dir(out, "-o")
     want = DIALECT_SUFFIX[dialect]
     other = {s for d, s in DIALECT_SUFFIX.items() if d != dialect}
@@ -101,6 +123,9 @@ def compile_cmd(
 
     check_profile(prof)
     _check_paths(out, plot, prof.dialect.name)
+    from fab.profiles import resolve_profile_path
+
+    _check_inputs_kept(out, plot, [*designs, resolve_profile_path(profile)])
     loaded = [load_design(p) for p in designs]
     err = Console(stderr=True)
     with Progress(

@@ -264,6 +264,14 @@ CASES += [
     ("compile-out-inside-file", [*C, "-o", "file/x.gcode"], 2, "file/x.gcode"),
     ("compile-out-dir", [*C, "-o", "adir"], 2, "adir"),
     ("compile-out-wrong-dialect", [*C, "-o", "x.pgm"], 2, ".pgm"),
+    ("compile-out-is-the-design", [*C, "-o", "good.yaml"], 2, "good.yaml"),
+    (
+        "compile-out-is-the-profile",
+        ["compile", "good.yaml", "-p", "prof.yaml", "-o", "./prof.yaml"],
+        2,
+        "prof.yaml",
+    ),
+    ("compile-plot-is-the-design", [*C, "-o", "o.gcode", "--plot", "good.yaml"], 2, "good.yaml"),
     ("compile-plot-proc", [*C, "-o", "o.gcode", "--plot", "/proc/x.png"], 2, "/proc/x.png"),
     ("compile-plot-inside-file", [*C, "-o", "o.gcode", "--plot", "file/x.png"], 2, "file/x.png"),
     ("compile-plot-dir", [*C, "-o", "o.gcode", "--plot", "adir"], 2, "adir"),
@@ -404,6 +412,8 @@ CASES += [
 def test_bad_input_is_one_line_with_its_exit_code(work, capsys, monkeypatch, argv, code, text):
     got, out, err, new = _run(work, argv, capsys, monkeypatch)
     _assert_one_line(got, err, out, new, code, text)
+    assert yaml.safe_load((work / "good.yaml").read_text()) == GOOD_DESIGN  # no input was overwritten
+    assert yaml.safe_load((work / "prof.yaml").read_text()) == SIM
 
 
 def test_every_table_file_exists(work):
