@@ -120,6 +120,7 @@ def work(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("badinput")
     (d / "good.yaml").write_text(yaml.safe_dump(GOOD_DESIGN))
     (d / "prof.yaml").write_text(yaml.safe_dump(SIM))
+    (d / "dsn.gcode").write_text(yaml.safe_dump(GOOD_DESIGN))  # a design file with a program's name
     (d / "adir").mkdir()
     (d / "empty.yaml").write_text("")
     (d / "empty.gcode").write_text("")
@@ -265,6 +266,12 @@ CASES += [
     ("compile-out-dir", [*C, "-o", "adir"], 2, "adir"),
     ("compile-out-wrong-dialect", [*C, "-o", "x.pgm"], 2, ".pgm"),
     ("compile-out-is-the-design", [*C, "-o", "good.yaml"], 2, "good.yaml"),
+    (
+        "compile-out-is-its-input",
+        ["compile", "dsn.gcode", "-p", "simulated", "-o", "./dsn.gcode"],
+        2,
+        "an input",
+    ),
     (
         "compile-out-is-the-profile",
         ["compile", "good.yaml", "-p", "prof.yaml", "-o", "./prof.yaml"],
