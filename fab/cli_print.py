@@ -389,7 +389,10 @@ def register(app: typer.Typer) -> None:
             None, help="Design file(s) (.yaml) or one program (.gcode/.pgm)."
         ),
         profile: str = typer.Option(
-            "simulated", "--profile", "-p", help="Printer profile name or YAML path."
+            None,
+            "--profile",
+            "-p",
+            help="Printer profile name or YAML path (default: simulated; on --resume the journal's).",
         ),
         port: str = typer.Option(
             None, "--port", help="Serial device or URL (socket://host:8000). None: simulated."
@@ -417,7 +420,7 @@ def register(app: typer.Typer) -> None:
         """Print a design or program: preflight checks, live progress, journal, safe stop on Ctrl-C.
 
         Example: voxfab print design.yaml --profile simulated --yes
-        Resume:  voxfab print --resume design.gcode.journal.jsonl --profile simulated
+        Resume:  voxfab print --resume design.gcode.journal.jsonl   (profile and ports from the journal)
         """
         result = print_job(
             list(inputs or []),

@@ -215,8 +215,9 @@ def reconcile_resume(
     ``tol_mm`` of the state's Z or above it (a watchdog or safe stop lifts the nozzle, so a higher
     Z is expected and Z is only compared when the machine is not lifted).
 
-    - machine at the state before ``at``: nothing evident ran; resume at ``at`` (the lines between
-      that do not move XY (valves, dwells, Z moves) deposit nothing and are safe to run again);
+    - machine at the state before ``at``, or after lines from ``at`` that do not move XY (valves,
+      dwells, Z moves): nothing evident ran; resume at ``at`` (such lines deposit nothing and are
+      safe to run again: the resume preamble closes the valves and re-establishes Z first);
     - machine at the end of an XY move k in the window (and not at its start): k and every line
       before it ran; resume at k + 1 (the earliest such k);
     - machine strictly inside the first XY move k (absolute mode): resume at k from that point;
@@ -270,6 +271,9 @@ def reconcile_resume(
                         f"the machine stopped {inside:.0%} along line {k + 1}: resume there from its position",
                     )
             first_move = False
+        elif first_move and at_state(post):  # e.g. the lowering ran: no XY motion, safe to run again
+            return Reconciled(at, None, f"the machine is where line {k + 1} left it, no XY motion since "
+                              f"line {at}: resume at line {at + 1}")  # fmt: skip
         prev = post
         k += 1
     return Reconciled(
