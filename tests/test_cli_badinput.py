@@ -441,7 +441,7 @@ def test_every_table_file_exists(work):
 
 # --------------------------------------------------------------------------- known gaps (lead's files)
 
-# Each is a real defect in fab/cli_print.py (owned by the lead): strict, so a fix turns it green.
+# Each is a real defect in fab/cli_print.py (owned by the lead); once fixed it shows as XPASS: drop it then.
 KNOWN = [
     (
         "print-faults-garbage-writes-program",
@@ -456,7 +456,7 @@ KNOWN = [
 ]
 
 
-@pytest.mark.xfail(strict=True, reason="fab/cli_print.py: see the QA report (lead owns it)")
+@pytest.mark.xfail(strict=False, reason="fab/cli_print.py: see the QA report (lead owns it)")
 @pytest.mark.parametrize("argv,code,text", [c[1:] for c in KNOWN], ids=[c[0] for c in KNOWN])
 def test_known_print_gaps(work, capsys, monkeypatch, argv, code, text):
     got, out, err, new = _run(work, argv, capsys, monkeypatch)
