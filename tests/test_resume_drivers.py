@@ -364,3 +364,79 @@ def test_reconcile_mid_move_resumes_from_the_machine(frac, t):
     p = tuple(a[i] + t * (b[i] - a[i]) for i in range(3))
     rec = reconcile_resume(lines, PROFILE, k, p)
     assert rec.at == k and rec.position_mm == pytest.approx(p, abs=1e-9)
+
+
+# ---- what each back end says about the machine -----------------------------------------------------------
+class _Moving(a3200.VirtualA3200):
+    """Reports X moving for the first ``moving_for`` velocity queries (a move the dead host sent)."""
+
+    def __init__(self, profile, moving_for: int, refuse_outputs: bool = False):
+        super().__init__(profile)
+        self.moving_for, self.refuse_outputs, self.queries = moving_for, refuse_outputs, 0
+
+    def _status_item(self, target, item):
+        if item == "programvelocityfeedback" and target == "X":
+            self.queries += 1
+            return "12.5" if self.queries <= self.moving_for else "0"
+        if item == "digitaloutput" and self.refuse_outputs:
+            return None  # not a status item this controller knows: the whole query is '!'
+        return super()._status_item(target, item)
+
+
+def _drive(ctl: a3200.VirtualA3200, text: str) -> None:
+    for line in text.strip().splitlines():
+        assert ctl.handle_line(line.strip()).startswith("%"), line
+
+
+def test_a3200_reports_the_controllers_position_and_valve_outputs():
+    ctl = _Moving(PROFILE, moving_for=0)
+    _drive(ctl, "ENABLE X Y Z\nHOME X Y Z\nG71\nG76\nG90\nG1 X62.5 Y40.25 Z0.3 F40\n$DO[1].X = 1")
+    server, url = a3200.serve_tcp(ctl)
+    try:
+        with AerotechPrinter(PROFILE, url, dispenser_port="none") as p:
+            assert p.machine_position() == pytest.approx((62.5, 40.25, 0.3), abs=1e-6)
+            assert p.machine_valves_open() == (1,)  # output bit 1 is T1's valve
+            assert p.status().position_mm == pytest.approx((62.5, 40.25, 0.3), abs=1e-6)
+            sent = [s for s in p.sent if s.startswith("~STATUS") and "ProgramPositionFeedback" in s]
+            assert sent == [
+                "~STATUS (X, ProgramPositionFeedback) (Y, ProgramPositionFeedback) (Z, ProgramPositionFeedback)"
+                " (X, ProgramVelocityFeedback) (Y, ProgramVelocityFeedback) (Z, ProgramVelocityFeedback)"
+            ]
+    finally:
+        server.close()
+
+
+def test_a3200_waits_for_the_axes_to_stop_and_gives_up_on_a_machine_that_keeps_moving():
+    ctl = _Moving(PROFILE, moving_for=3, refuse_outputs=True)
+    _drive(ctl, "ENABLE X Y Z\nHOME X Y Z\nG71\nG76\nG90\nG1 X10 Y20 Z30 F40")
+    server, url = a3200.serve_tcp(ctl)
+    try:
+        with AerotechPrinter(PROFILE, url, dispenser_port="none") as p:
+            assert p.machine_position() == pytest.approx((10, 20, 30), abs=1e-6)
+            assert ctl.queries == 4  # three answers "moving", the fourth at rest
+            assert p.machine_valves_open() is None  # DigitalOutput refused ('!'): cannot say
+            ctl.moving_for, ctl.queries = 10**9, 0
+            p.settle_timeout_s = 0.2
+            t0 = time.monotonic()
+            assert p.machine_position() is None
+            assert time.monotonic() - t0 < 2.0
+    finally:
+        server.close()
+
+
+def test_simulated_printer_knows_its_position_only_after_running_lines():
+    from fab.printers.simulated import SimulatedPrinter
+
+    profile = load_profile("simulated")
+    p = SimulatedPrinter(profile, verify_header=False)
+    with p:
+        assert p.machine_position() is None and p.machine_valves_open() is None  # a fresh process
+        p.run(list(profile.dialect.start) + ["G0 X12 Y7 Z5 F3000"])
+        x, y, z = p.machine_position()
+        assert (x, y) == pytest.approx((12, 7)) and z >= profile.process.safe_z_mm - 1e-9  # lifted at the end
+        assert p.machine_valves_open() == ()
+
+
+def test_reconcile_ignores_a_position_that_is_not_finite():
+    rec = reconcile_resume(HAND, PROFILE, 7, (float("nan"), 10, 0.3))
+    assert rec.at == 7 and rec.position_mm is None and not rec.recognised

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import re
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Mapping
 
@@ -104,6 +105,7 @@ class AerotechPrinter(Printer):
         self._open: set[int] = set()
         z_off = max(0.0, max(t.offset_mm[2] for t in profile.tools))
         self.safe_z_mm = min(profile.motion.z.max_mm, profile.process.safe_z_mm + z_off)
+        self.settle_timeout_s = 4.0 * self.timeout_s  # machine_position: how long to wait for rest
         self._pause_re = _pause_regex(profile.dialect.pause)
 
     # ---- configuration ------------------------------------------------------------------------------
@@ -647,25 +649,37 @@ class AerotechPrinter(Printer):
         )
 
     def machine_position(self) -> tuple[float, float, float] | None:
-        """The controller's own position: ``~STATUS (X, ProgramPositionFeedback) (Y, ...) (Z, ...)``.
+        """The controller's own position once the axes are at rest, or None if it cannot say.
 
-        The status items the EPICS drvA3200Asyn driver polls; program units (mm after G71). A
-        controller that refuses the query or answers something else gives None (resume then goes by
-        the journal). The host-side position is set from it, so reply timeouts are right at once.
+        ``~STATUS (X, ProgramPositionFeedback) ... (X, ProgramVelocityFeedback) ...``: the status
+        items the EPICS drvA3200Asyn driver polls (program units: mm after G71). A move the dead
+        host sent may still be running on a real controller, so it polls (every 50 ms, at most
+        ``settle_timeout_s``) until every axis velocity is below 1e-3 mm/s. A refused or odd reply,
+        or axes still moving, gives None (resume then goes by the journal). The host-side position
+        is set from the answer, so reply timeouts are right from the first line.
         """
         self.connect()
-        query = " ".join(f"({a}, ProgramPositionFeedback)" for a in "XYZ")
-        try:
-            code, data = self._transact(f"~STATUS {query}", self.timeout_s)
-        except (_Garbled, _NoReply):
-            return None
-        try:
-            values = [float(v) for v in data.split()]
-        except ValueError:
-            return None
-        if code != "%" or len(values) != 3 or not all(math.isfinite(v) for v in values):
-            return None
-        self._pos = list(values)
+        query = "~STATUS " + " ".join(
+            f"({a}, {item})" for item in ("ProgramPositionFeedback", "ProgramVelocityFeedback") for a in "XYZ"
+        )
+        deadline = time.monotonic() + self.settle_timeout_s
+        while True:
+            try:
+                code, data = self._transact(query, self.timeout_s)
+            except (_Garbled, _NoReply):
+                return None
+            try:
+                values = [float(v) for v in data.split()]
+            except ValueError:
+                return None
+            if code != "%" or len(values) != 6 or not all(math.isfinite(v) for v in values):
+                return None
+            if all(abs(v) < 1e-3 for v in values[3:]):
+                break
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(0.05)
+        self._pos = list(values[:3])
         return (values[0], values[1], values[2])
 
     def machine_valves_open(self) -> tuple[int, ...] | None:
