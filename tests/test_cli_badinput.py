@@ -234,7 +234,7 @@ for prof, text in PROFILE_FILE_CASES:
             continue  # a known gap, below
         CASES.append((f"{cmd[0]}-{cmd[1]}-profile={prof!r}", cmd, 2, text))
 for i, (key, value, text) in enumerate(DESIGN_MUTATIONS):
-    for cmd in ("compile", "check", "estimate"):
+    for cmd in ("compile", "check"):  # estimate loads designs through the same load_job as check
         extra = ["-o", "o.gcode"] if cmd == "compile" else []
         CASES.append((f"{cmd}-{key}={value!r}", [cmd, f"d{i}.yaml", "-p", "simulated", *extra], 2, text))
 DESIGN_FILE_CASES = [
