@@ -201,10 +201,12 @@ def write_report(report: Report, path: str | Path) -> list[Path]:
     for s in report.sections:
         if isinstance(s, Chart) and not s.png.startswith(PNG_MAGIC):
             raise ValueError(f"chart {s.title!r} is not a PNG")
+    if path.is_dir():
+        raise BadInput(f"--report {path}: is a directory")
+    written: list[Path] = []
     try:
         if suffix == ".md":
             names: dict[int, str] = {}
-            written = []
             for i, s in enumerate(report.sections):
                 if isinstance(s, Chart):
                     names[i] = f"{path.stem}_{_slug(s.name)}.png"
@@ -215,4 +217,6 @@ def write_report(report: Report, path: str | Path) -> list[Path]:
         write_atomic(path, render_html(report))
         return [path]
     except OSError as exc:
+        for p in written:  # no charts left behind without their report
+            p.unlink(missing_ok=True)
         raise BadInput(f"--report {path}: cannot write: {exc.strerror or exc}") from None

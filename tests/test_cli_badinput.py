@@ -122,6 +122,7 @@ def work(tmp_path_factory) -> Path:
     (d / "prof.yaml").write_text(yaml.safe_dump(SIM))
     (d / "dsn.gcode").write_text(yaml.safe_dump(GOOD_DESIGN))  # a design file with a program's name
     (d / "adir").mkdir()
+    (d / "adir.md").mkdir()
     (d / "empty.yaml").write_text("")
     (d / "empty.gcode").write_text("")
     rnd = random.Random(1)
@@ -331,6 +332,7 @@ CASES += [
     ("estimate-report-proc", [*E, "--report", "/proc/x.html"], 2, "/proc/x.html"),
     ("estimate-report-inside-file", [*E, "--report", "file/x.html"], 2, "file/x.html"),
     ("estimate-report-dir", [*E, "--report", "adir"], 2, "adir"),
+    ("estimate-report-md-dir", [*E, "--report", "adir.md"], 2, "adir.md"),  # left its PNG charts behind
     ("estimate-report-pdf", [*E, "--report", "x.pdf"], 2, "x.pdf"),
     (
         "estimate-sweep-program",
