@@ -17,6 +17,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -440,3 +441,60 @@ def test_simulated_printer_knows_its_position_only_after_running_lines():
 def test_reconcile_ignores_a_position_that_is_not_finite():
     rec = reconcile_resume(HAND, PROFILE, 7, (float("nan"), 10, 0.3))
     assert rec.at == 7 and rec.position_mm is None and not rec.recognised
+
+
+# ---- an ABORT stops a print move partway: resume prints exactly the rest --------------------------------
+class _AbortMidway(a3200.VirtualA3200):
+    """Paces one filament and ABORTs it (a watchdog, another client) partway along its print move."""
+
+    def __init__(self, profile, after: int):
+        super().__init__(profile, abort_stops_midway=True)
+        self.after, self.cut_line, self._armed = after, None, False
+
+    def _handle(self, line: str):
+        text = " ".join(line.split())
+        if (
+            self.cut_line is None
+            and self.state.commands > self.after
+            and text.startswith("$DO[")
+            and text.endswith("= 1")
+        ):
+            self._armed = True
+            self.time_scale = 0.2  # this filament at a fifth of real time: its print move holds ~0.2 s
+        reply = super()._handle(line)
+        if self._armed and text.startswith("G1") and _XY.search(text) and self.machine.open_valves:
+            self._armed, self.cut_line = False, text
+            threading.Timer(0.08, lambda: self.handle_line("ABORT X Y Z")).start()
+        return reply
+
+
+def _length(seg) -> float:
+    (a, b, _) = seg
+    return math.dist(a, b)
+
+
+def test_print_move_aborted_partway_then_resumed_prints_the_rest_once(tmp_path, capsys, reference):
+    d = _design(tmp_path)
+    ctl = _AbortMidway(PROFILE, after=180)
+    server, url = a3200.serve_tcp(ctl)
+    try:
+        code = main(["print", str(d), "-p", PROFILE.name, "--port", url, "--dispenser-port", "none", "--yes"])
+        assert code == 4 and ctl.cut_line is not None  # the controller answered '#' (motion aborted)
+        assert ctl.machine.is_safe()
+        ctl.time_scale = 0.0
+        journal = tmp_path / "d.pgm.journal.jsonl"
+        code, res = _resume(journal, capsys)
+        assert code == 0 and res["status"] == "done", res
+        assert _reconcile_event(journal)["from_mm"] is not None  # resumed from where the machine stopped
+        got = _plate(ctl.machine)
+        missing, extra = reference - got, got - reference
+        # the one cut filament A->B is there as A->P and P->B: nothing missing, nothing twice
+        assert sum(missing.values()) == 1 and sum(extra.values()) == 2, (missing, extra)
+        ((a, b, tool),) = missing
+        halves = sorted(extra, key=lambda s: s[0] != a)
+        assert halves[0][0] == a and halves[1][1] == b and halves[0][1] == halves[1][0]
+        assert {s[2] for s in halves} == {tool}
+        assert _length(halves[0]) + _length(halves[1]) == pytest.approx(_length((a, b, tool)), abs=1e-3)
+        assert 0 < _length(halves[0]) < _length((a, b, tool))
+    finally:
+        server.close()

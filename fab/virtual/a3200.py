@@ -26,17 +26,20 @@ off, ABORT, G90, a straight Z lift upwards); anything else is refused with ``#``
 our model, stricter than a real controller, so a host that prints on after a fault is caught.
 
 The virtual machine executes a command instantly (its clock is simulated), so queue mode behaves
-like immediate mode here. Fault injection (seeded, counted over AeroBasic commands, 0-based): a
+like immediate mode here (``abort_stops_midway``: an ABORT that cuts a paced motion short leaves
+the machine and that line's filament partway, for resume tests). Fault injection (seeded, counted over AeroBasic commands, 0-based): a
 fault at line k, a timeout reply, a controller that goes silent, garbled replies, a dropped link.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import random
 import re
 import socket
 import socketserver
 import threading
+import time
 from dataclasses import dataclass, field
 
 from fab.printers.machine import CommandError, Machine
@@ -107,7 +110,14 @@ class A3200State:
 class VirtualA3200:
     """The controller: feed(bytes) -> bytes (PtyServer handler) or handle_line(str) -> reply."""
 
-    def __init__(self, profile: Profile, faults: A3200Faults | None = None, *, time_scale: float = 0.0):
+    def __init__(
+        self,
+        profile: Profile,
+        faults: A3200Faults | None = None,
+        *,
+        time_scale: float = 0.0,
+        abort_stops_midway: bool = False,
+    ):
         if not time_scale >= 0:
             from fab.errors import BadInput
 
@@ -115,6 +125,9 @@ class VirtualA3200:
         self.profile = profile
         self.faults = faults or A3200Faults()
         self.time_scale = float(time_scale)  # wall seconds per machine second before a reply (0: at once)
+        # an ABORT that cuts a held motion leaves the machine (and the filament) where the motion was
+        # at that moment (the fraction of the hold elapsed), as a real stage would; off: at its end
+        self.abort_stops_midway = bool(abort_stops_midway)
         self.machine = Machine(profile)
         self.state = A3200State()
         self._rng = random.Random(self.faults.seed)
@@ -140,15 +153,32 @@ class VirtualA3200:
             timed = self.time_scale > 0
             before = self.machine.clock_s if timed else 0.0
             gen = self._abort_gen
+            start_mm, n_deps = self.machine.position_mm, len(self.machine.deposits)
             reply = self._handle(line)
             hold_s = (self.machine.clock_s - before) * self.time_scale if timed and reply == SUCCESS else 0.0
             if hold_s > 0:
                 # the controller answers when the motion is done, unless an ABORT (from any client) stops it
+                t0 = time.monotonic()
                 if self._cond.wait_for(lambda: self._abort_gen != gen, timeout=hold_s):
                     self.state.last_error = f"Task {self.state.task}: motion aborted by ABORT"
                     reply = FAULT
                     self.state.replies[-1] = reply
+                    if self.abort_stops_midway:
+                        self._stop_midway(start_mm, n_deps, min(1.0, (time.monotonic() - t0) / hold_s))
         return reply
+
+    def _stop_midway(self, start_mm, n_deps: int, fraction: float) -> None:
+        """Put the machine and the line's deposits ``fraction`` of the way along its motion."""
+        m = self.machine
+        end_mm = m.position_mm
+
+        def lerp(a, b):
+            return tuple(a[i] + fraction * (b[i] - a[i]) for i in range(3))
+
+        m.position_mm = lerp(start_mm, end_mm)
+        for i in range(n_deps, len(m.deposits)):
+            d = m.deposits[i]
+            m.deposits[i] = dataclasses.replace(d, end_xyz_plate=lerp(d.start_xyz_plate, d.end_xyz_plate))
 
     def handle_line(self, line: str) -> str | None:
         """One command line (no terminator) -> the reply line (None when nothing is answered)."""
