@@ -123,6 +123,12 @@ def work(tmp_path_factory) -> Path:
     (d / "dsn.gcode").write_text(yaml.safe_dump(GOOD_DESIGN))  # a design file with a program's name
     (d / "adir").mkdir()
     (d / "adir.md").mkdir()
+    sim_text = (PROFILE_DIR / "simulated.yaml").read_text()
+    assert sim_text.count("  print_speed_mm_s: 5.0\n") == 1
+    (d / "dup.yaml").write_text(
+        sim_text.replace("  print_speed_mm_s: 5.0\n", "  print_speed_mm_s: 5.0\n" * 2)
+    )
+    (d / "unhashable.yaml").write_text("name: x\n[1, 2]: 3\n")
     (d / "empty.yaml").write_text("")
     (d / "empty.gcode").write_text("")
     rnd = random.Random(1)
@@ -332,6 +338,8 @@ CASES += [
     ("estimate-report-proc", [*E, "--report", "/proc/x.html"], 2, "/proc/x.html"),
     ("estimate-report-inside-file", [*E, "--report", "file/x.html"], 2, "file/x.html"),
     ("estimate-report-dir", [*E, "--report", "adir"], 2, "adir"),
+    ("validate-duplicate-key", ["profiles", "validate", "dup.yaml"], 2, "'print_speed_mm_s' is given twice"),
+    ("validate-unhashable-key", ["profiles", "validate", "unhashable.yaml"], 2, "not valid YAML"),
     ("estimate-report-md-dir", [*E, "--report", "adir.md"], 2, "adir.md"),  # left its PNG charts behind
     ("estimate-report-pdf", [*E, "--report", "x.pdf"], 2, "x.pdf"),
     (
@@ -423,6 +431,16 @@ def test_bad_input_is_one_line_with_its_exit_code(work, capsys, monkeypatch, arg
     _assert_one_line(got, err, out, new, code, text)
     assert yaml.safe_load((work / "good.yaml").read_text()) == GOOD_DESIGN  # no input was overwritten
     assert yaml.safe_load((work / "prof.yaml").read_text()) == SIM
+
+
+def test_yaml_merge_keys_still_load(tmp_path, capsys):
+    """'<<: *anchor' followed by an override is not a duplicate key (the strict loader allows it)."""
+    text = (PROFILE_DIR / "simulated.yaml").read_text()
+    text = text.replace("motion:\n  x: {", "motion:\n  x: &ax {", 1)
+    text = text.replace("  y: {min_mm: 0.0, max_mm: 200.0,", "  y: {<<: *ax, min_mm: 0.0, max_mm: 200.0,", 1)
+    assert "<<: *ax" in text
+    (tmp_path / "merge.yaml").write_text(text)
+    assert main(["profiles", "validate", str(tmp_path / "merge.yaml")]) == 0, capsys.readouterr().err
 
 
 def test_every_table_file_exists(work):
