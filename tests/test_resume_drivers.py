@@ -460,11 +460,11 @@ class _AbortMidway(a3200.VirtualA3200):
             and text.endswith("= 1")
         ):
             self._armed = True
-            self.time_scale = 0.2  # this filament at a fifth of real time: its print move holds ~0.2 s
+            self.time_scale = 1.0  # this filament in real time: its print move holds the reply ~1 s
         reply = super()._handle(line)
         if self._armed and text.startswith("G1") and _XY.search(text) and self.machine.open_valves:
             self._armed, self.cut_line = False, text
-            threading.Timer(0.08, lambda: self.handle_line("ABORT X Y Z")).start()
+            threading.Timer(0.3, lambda: self.handle_line("ABORT X Y Z")).start()
         return reply
 
 
