@@ -498,3 +498,22 @@ def test_print_move_aborted_partway_then_resumed_prints_the_rest_once(tmp_path, 
         assert 0 < _length(halves[0]) < _length((a, b, tool))
     finally:
         server.close()
+
+
+def test_resume_preamble_closes_every_valve_before_the_start_lines_home_the_machine():
+    """A host killed mid-filament leaves a valve open: homing with it open would draw a filament."""
+    from fab.workflow import MachineState, resume_preamble
+
+    state = MachineState(
+        position_mm=(40.0, 21.68, 0.3), tool=0, open_valves=(0,), tool_inks=("magnetic", "inactive")
+    )
+    pre = resume_preamble(PROFILE, state)
+    home = pre.index("HOME X Y Z")
+    assert {"$DO[0].X = 0", "$DO[1].X = 0"} <= set(pre[:home])
+    m = Machine(PROFILE)
+    for line in ["ENABLE X Y Z", "HOME X Y Z", "G71", "G76", "G90", "G1 X40 Y21.68 Z0.3 F10", "$DO[0].X = 1"]:
+        m.execute(line)
+    for line in pre:
+        m.execute(line)
+    assert m.deposits == []  # nothing drawn on the way back
+    assert m.position_mm == pytest.approx((40.0, 21.68, 0.3)) and m.open_valves == {0}
