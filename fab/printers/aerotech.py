@@ -41,6 +41,7 @@ from fab.profiles import Profile
 CODES = "%!#$"
 TASKSTATE_ERROR = 8  # ~STATUS (task, TaskState): TASKSTATE_Error
 PROBE = "~VERSION"
+REST_MM_S = 0.05  # machine_position: an axis slower than this is at rest
 _WORD = re.compile(r"([XYZF])(-?\d+(?:\.\d*)?|-?\.\d+)", re.IGNORECASE)
 _DO = re.compile(r"\$DO\[(\d+)\]\.X\s*=\s*([01])\Z")
 _TOOL = re.compile(r"//\s*tool T(\d+) -> T(\d+)\s*\Z")
@@ -654,7 +655,8 @@ class AerotechPrinter(Printer):
         ``~STATUS (X, ProgramPositionFeedback) ... (X, ProgramVelocityFeedback) ...``: the status
         items the EPICS drvA3200Asyn driver polls (program units: mm after G71). A move the dead
         host sent may still be running on a real controller, so it polls (every 50 ms, at most
-        ``settle_timeout_s``) until every axis velocity is below 1e-3 mm/s. A refused or odd reply,
+        ``settle_timeout_s``) until every axis is below REST_MM_S (servo dither at rest is far
+        below it, the slowest print move far above). A refused or odd reply,
         or axes still moving, gives None (resume then goes by the journal). The host-side position
         is set from the answer, so reply timeouts are right from the first line.
         """
@@ -674,7 +676,7 @@ class AerotechPrinter(Printer):
                 return None
             if code != "%" or len(values) != 6 or not all(math.isfinite(v) for v in values):
                 return None
-            if all(abs(v) < 1e-3 for v in values[3:]):
+            if all(abs(v) < REST_MM_S for v in values[3:]):
                 break
             if time.monotonic() >= deadline:
                 return None
