@@ -26,6 +26,7 @@ from rich.progress import Progress
 from rich.table import Table as RichTable
 
 from design.designfile import Design, load_design
+from fab.compiler import MAX_VOXELS_PER_BEAM
 from fab.errors import EXIT_FAILED, BadInput
 from fab.profiles import Profile, load_profile
 from fab.timing import TimeEstimate, estimate, format_duration
@@ -119,7 +120,7 @@ def resample_levels(levels: Sequence[int], length_mm: float, new_voxel_mm: float
     )
 
 
-MAX_SWEEP_VOXELS = 2000  # far beyond the paper's 50 one-millimetre voxels; keeps a typo from hanging
+MAX_SWEEP_VOXELS = MAX_VOXELS_PER_BEAM  # what the compiler accepts: a typo (1e-9 mm) must not hang
 
 
 def _voxel_count(length_mm: float, voxel_mm: float) -> int:

@@ -120,6 +120,9 @@ def check_spacing(beams: Sequence[BeamPlacement], spacing_mm: float) -> None:
                 )
 
 
+MAX_VOXELS_PER_BEAM = 2000  # 40x the paper's finest beam (50 x 1 mm); 15,000 voxels took minutes
+
+
 def _validate(designs: Sequence[Design], profile: Profile, policy: str) -> None:
     if policy not in POLICIES:
         raise BadInput(f"policy: must be one of {', '.join(POLICIES)}, got {policy!r}")
@@ -131,6 +134,11 @@ def _validate(designs: Sequence[Design], profile: Profile, policy: str) -> None:
         if any(ord(ch) < 32 or ord(ch) == 127 for ch in d.name):  # line breaks, NUL, tab, ESC
             raise BadInput(
                 f"design {i} ({d.name!r}): name must be one line of printable text (it goes into the program)"
+            )
+        if b.voxels > MAX_VOXELS_PER_BEAM:
+            raise BadInput(
+                f"design {i} ({d.name}): {b.voxels} voxels of {b.voxel_length_mm:g} mm; voxfab compiles at most "
+                f"{MAX_VOXELS_PER_BEAM} per beam (the filament is {p.filament_width_mm:g} mm wide)"
             )
         if b.layers > p.max_layers:
             raise BadInput(
