@@ -123,8 +123,8 @@ def work(tmp_path_factory) -> Path:
     (d / "dsn.gcode").write_text(yaml.safe_dump(GOOD_DESIGN))  # a design file with a program's name
     (d / "adir").mkdir()
     (d / "adir.md").mkdir()
-    fine = {**GOOD_DESIGN, "beam": {"length_mm": 150, "voxel_length_mm": 0.01, "layers": 3}}
-    (d / "fine.yaml").write_text(yaml.safe_dump({**fine, "levels": [i % 7 - 3 for i in range(15000)]}))
+    fine = {**GOOD_DESIGN, "beam": {"length_mm": 20.01, "voxel_length_mm": 0.01, "layers": 3}}  # 2001 voxels
+    (d / "fine.yaml").write_text(yaml.safe_dump({**fine, "levels": [i % 7 - 3 for i in range(2001)]}))
     sim_text = (PROFILE_DIR / "simulated.yaml").read_text()
     assert sim_text.count("  print_speed_mm_s: 5.0\n") == 1
     (d / "dup.yaml").write_text(
@@ -340,8 +340,8 @@ CASES += [
     ("estimate-report-proc", [*E, "--report", "/proc/x.html"], 2, "/proc/x.html"),
     ("estimate-report-inside-file", [*E, "--report", "file/x.html"], 2, "file/x.html"),
     ("estimate-report-dir", [*E, "--report", "adir"], 2, "adir"),
-    ("compile-15000-voxels", ["compile", "fine.yaml", "-p", "simulated", "-o", "o.gcode"], 2, "at most 2000"),
-    ("check-15000-voxels", ["check", "fine.yaml", "-p", "simulated"], 2, "15000 voxels"),
+    ("compile-2001-voxels", ["compile", "fine.yaml", "-p", "simulated", "-o", "o.gcode"], 2, "at most 2000"),
+    ("check-2001-voxels", ["check", "fine.yaml", "-p", "simulated"], 2, "2001 voxels"),
     ("validate-duplicate-key", ["profiles", "validate", "dup.yaml"], 2, "'print_speed_mm_s' is given twice"),
     ("validate-unhashable-key", ["profiles", "validate", "unhashable.yaml"], 2, "not valid YAML"),
     ("estimate-report-md-dir", [*E, "--report", "adir.md"], 2, "adir.md"),  # left its PNG charts behind
