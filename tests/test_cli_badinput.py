@@ -491,12 +491,13 @@ def test_known_print_gaps(work, capsys, monkeypatch, argv, code, text):
 
 
 class _Pty:
-    """A pseudo-terminal whose far end answers every write with random bytes (or never answers)."""
+    """A pseudo-terminal whose far end answers every write with random bytes, echoes it, or is silent."""
 
-    def __init__(self, garbage: bool):
+    def __init__(self, garbage: bool, echo: bool = False):
         self.master, self.slave = pty.openpty()
         self.path = os.ttyname(self.slave)
         self.garbage = garbage
+        self.echo = echo
         self.rnd = random.Random(7)
         self.thread = threading.Thread(target=self._loop, daemon=True)
         self.thread.start()
@@ -504,8 +505,10 @@ class _Pty:
     def _loop(self) -> None:
         while True:
             try:
-                os.read(self.master, 4096)
-                if self.garbage:
+                data = os.read(self.master, 4096)
+                if self.echo:
+                    os.write(self.master, data)
+                elif self.garbage:
                     noise = bytes(self.rnd.randrange(256) for _ in range(40))
                     os.write(self.master, noise + b"\n")
             except OSError:
@@ -519,6 +522,13 @@ class _Pty:
 @pytest.fixture
 def garbage_pty():
     p = _Pty(garbage=True)
+    yield p.path
+    p.close()
+
+
+@pytest.fixture
+def echo_pty():
+    p = _Pty(garbage=False, echo=True)
     yield p.path
     p.close()
 
@@ -560,6 +570,16 @@ def test_a_pty_that_answers_garbage_is_not_a_printer(work, capsys, monkeypatch, 
         got, out, err, _ = _run(work, _print_port(profile, garbage_pty, prog), capsys, monkeypatch)
         _assert_one_line(got, err, out, set(), 3, text)
         assert garbage_pty in err
+
+
+def test_a_pty_that_echoes_every_command_is_not_a_printer(work, capsys, monkeypatch, echo_pty):
+    """A loopback cable or a terminal with echo on: the driver hears its own line, not an answer."""
+    for profile, prog, text in [
+        ("marlin-fast.yaml", "pm.gcode", "no 'ok' to M110; got 'N0 M110 N0*125'"),  # 125: XOR of 'N0 M110 N0'
+        ("a3200-fast.yaml", "pa.pgm", "~VERSION"),
+    ]:
+        got, out, err, _ = _run(work, _print_port(profile, echo_pty, prog), capsys, monkeypatch)
+        _assert_one_line(got, err, out, set(), 3, text)
 
 
 def test_a_pty_that_never_answers_times_out(work, capsys, monkeypatch, silent_pty):
