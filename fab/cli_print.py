@@ -5,6 +5,8 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -25,6 +27,23 @@ def _out_paths(job_program: Path | None, first_input: Path, profile: Profile, pr
     ext = ".pgm" if profile.dialect.name == "aerobasic" else ".gcode"
     prog = program or job_program or first_input.with_suffix(ext)
     return prog, prog.with_suffix(prog.suffix + ".journal.jsonl"), prog.with_suffix(prog.suffix + ".log")
+
+
+def _check_writable(path: Path, opt: str) -> None:
+    """BadInput naming the option unless ``path`` can be created or appended to."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise BadInput(f"{opt} {path}: is a directory")
+    if path.exists() and not path.is_file():
+        raise BadInput(f"{opt} {path}: is not a regular file")
+    if parent.exists() and not parent.is_dir():
+        raise BadInput(f"{opt} {path}: {parent} is not a directory")
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    if not os.access(probe, os.W_OK) or str(probe.resolve()).startswith(("/proc", "/sys")):
+        raise BadInput(f"{opt} {path}: cannot write there")
 
 
 class _Log:
@@ -148,6 +167,18 @@ def print_job(
     from fab.printers.faults import FaultPlan
     from fab.printers.simulated import SimulatedPrinter
 
+    if profile_name is not None and not profile_name.strip():
+        raise BadInput("--profile: empty name (shipped: voxfab profiles list)")
+    if not (isinstance(realtime, (int, float)) and math.isfinite(realtime) and realtime >= 0):
+        raise BadInput(
+            f"--realtime: must be a finite number >= 0 (1 = real time, 0 = fast), got {realtime!r}"
+        )
+    plan = FaultPlan.parse(faults) if faults else None
+    if dispenser_port is not None and port is None and resume is None:
+        raise BadInput("--dispenser-port: needs --port (the simulated printer has no dispensers)")
+    for path, opt in ((journal_path, "--journal"), (log_path, "--log"), (program, "--program")):
+        if path is not None:
+            _check_writable(path, opt)
     at = 0
     st = read_journal(resume) if resume is not None else None
     profile = load_profile(profile_name or (st.job.profile if st is not None else "simulated"))
@@ -185,7 +216,7 @@ def print_job(
                 f"{journal_path}: a journal for an earlier job is there: resume it with "
                 f"--resume {journal_path}, or give --journal NEW"
             )
-        job = workflow.prepare(inputs, profile, policy=policy, program_out=None if is_prog else prog0)
+        job = workflow.prepare(inputs, profile, policy=policy, program_out=None)
         prog = job.program_path or prog0
         lines, header, beams = job.lines, job.header, job.beams
         findings = job.findings
@@ -200,12 +231,15 @@ def print_job(
                     exit_code=EXIT_FAILED,
                 )
             err.print(f"[yellow]--force: printing despite {len(errors)} check error(s)[/]")
+        if not is_prog:
+            from fab.emit import write_program
+
+            write_program(prog, lines)  # only once the checks have passed (or --force)
     simulated = port is None or profile.connection.kind == "simulated"
     plate_path = Path(str(journal_path) + ".plate") if simulated else None
     if simulated and resume is not None:
         plate_last, _ = workflow.read_plate(plate_path)
         at = max(at, plate_last + 1)  # the machine's own record may be one line ahead of the journal
-    plan = FaultPlan.parse(faults) if faults else None
     printer = open_printer(profile, port, dispenser_port=dispenser_port, faults=plan)
     if isinstance(printer, SimulatedPrinter) and realtime:
         printer.realtime = realtime

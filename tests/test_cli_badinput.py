@@ -463,9 +463,9 @@ def test_every_table_file_exists(work):
     assert (work / "good.gcode").read_text().startswith("; ")
 
 
-# --------------------------------------------------------------------------- known gaps (lead's files)
+# --------------------------------------------------------------------------- print gaps QA found (fixed)
 
-# Each is a real defect in fab/cli_print.py (owned by the lead); once fixed it shows as XPASS: drop it then.
+# Each was a real defect in fab/cli_print.py: validated up front now, before anything is written.
 KNOWN = [
     (
         "print-faults-garbage-writes-program",
@@ -480,9 +480,8 @@ KNOWN = [
 ]
 
 
-@pytest.mark.xfail(strict=False, reason="fab/cli_print.py: see the QA report (lead owns it)")
 @pytest.mark.parametrize("argv,code,text", [c[1:] for c in KNOWN], ids=[c[0] for c in KNOWN])
-def test_known_print_gaps(work, capsys, monkeypatch, argv, code, text):
+def test_print_gaps_found_by_qa(work, capsys, monkeypatch, argv, code, text):
     got, out, err, new = _run(work, argv, capsys, monkeypatch)
     _assert_one_line(got, err, out, new, code, text)
 
@@ -677,3 +676,13 @@ def test_no_traceback_reaches_the_terminal(work):
         (work / p).unlink()
     # known gap (fab/cli_print.py): print writes its program and log before it opens the journal
     assert not (new - {"pp.gcode", "pp.gcode.log"}), new
+
+
+def test_print_checks_fail_before_anything_is_written(work, capsys, monkeypatch):
+    """A print refused for bad options leaves no program, journal or log behind."""
+    for argv, text in (
+        ([*P, "--program", "pp.gcode", "--dispenser-port", "/dev/ttyX"], "--dispenser-port"),
+        ([*P, "--program", "pp.gcode", "--journal", "/proc/j.jsonl"], "--journal"),
+    ):
+        got, out, err, new = _run(work, argv, capsys, monkeypatch)
+        _assert_one_line(got, err, out, new, 2, text)
