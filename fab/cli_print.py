@@ -569,9 +569,16 @@ def run_job(
     from fab.plot_toolpath import render_png
     from fab.report import Chart, Table, Text, write_report
     from fab.timing import estimate
+    from fab.voxel import POLICIES
 
+    if policy not in POLICIES:  # before the design step, so a typo costs nothing and writes nothing
+        raise BadInput(f"--policy: must be one of {', '.join(POLICIES)}, got {policy!r}")
     if out.exists() and not out.is_dir():
         raise BadInput(f"--out {out}: exists and is not a directory")
+    try:
+        _check_writable(out / "design.yaml", "--out")
+    except BadInput:
+        raise BadInput(f"--out {out}: cannot write there") from None
     if out.exists() and any(out.glob("*.journal.jsonl")):
         raise BadInput(
             f"--out {out}: holds an earlier job's journal; resume it with voxfab print --resume, or pick a new --out"
