@@ -19,7 +19,7 @@ from typing import Any, Literal
 import yaml
 
 from design import __version__
-from design.schema import SchemaError, from_dict, to_dict, write_atomic
+from design.schema import DuplicateKeyError, SchemaError, StrictLoader, from_dict, to_dict, write_atomic
 
 SCHEMA_VERSION = 1
 
@@ -31,6 +31,7 @@ DEFAULT_WIDTH_MM = 4.8
 DEFAULT_LAYER_HEIGHT_MM = 0.3  # ASSUMPTION: the paper gives no layer height (410 um nozzle)
 # Paper Fig. 4h: measured M-density against voxel length (1 mm: 40.8 kA/m; >= 5 mm: 70.7 kA/m).
 PAPER_M_CALIBRATION = ((1.0, 40.8), (5.0, 70.7), (10.0, 70.7))
+MAX_FIELD_MT = 10_000.0  # 10 T: beyond any actuation magnet; larger is a typo (and overflows the model)
 
 
 class DesignFileError(SchemaError):
@@ -123,8 +124,8 @@ class Field:
     angle_deg: float = 90.0
 
     def __post_init__(self) -> None:
-        if not self.magnitude_mT >= 0:
-            raise ValueError(f"magnitude_mT must be >= 0, got {self.magnitude_mT}")
+        if not 0 <= self.magnitude_mT <= MAX_FIELD_MT:
+            raise ValueError(f"magnitude_mT must be in 0..{MAX_FIELD_MT:g}, got {self.magnitude_mT}")
 
 
 @dataclass(frozen=True)
@@ -174,6 +175,8 @@ def design_from_dict(data: Any, where: str = "<design>") -> Design:
 def load_design(path: str | Path) -> Design:
     """Read and validate a design file; raises DesignFileError naming the file and the key."""
     path = Path(path)
+    if path.exists() and not path.is_file():  # a directory, a device or a FIFO: never read forever
+        raise DesignFileError(f"{path}: not a regular file")
     try:
         text = path.read_text()
     except FileNotFoundError:
@@ -181,7 +184,9 @@ def load_design(path: str | Path) -> Design:
     except (OSError, UnicodeDecodeError) as exc:
         raise DesignFileError(f"{path}: cannot read: {exc}") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=StrictLoader)
+    except DuplicateKeyError as exc:
+        raise DesignFileError(f"{path}: {exc}") from None
     except yaml.YAMLError as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
         at = f" (line {line + 1})" if line is not None else ""

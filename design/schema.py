@@ -15,7 +15,34 @@ import typing
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
+import yaml
+
 T = TypeVar("T")
+_BASE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when present: same result, 10x faster
+
+
+class DuplicateKeyError(yaml.YAMLError):
+    """A mapping names one key twice (YAML would silently keep the last one)."""
+
+
+class StrictLoader(_BASE_LOADER):
+    """Safe loader that refuses a key given twice in one mapping (a careless edit of a file)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # '<<: *base' then overrides: allowed
+                continue
+            key = self.construct_object(key_node, deep=True)
+            try:
+                hash(key)
+            except TypeError:  # the base constructor reports an unhashable key as a YAMLError
+                continue
+            if key in seen:
+                line = key_node.start_mark.line + 1 if key_node.start_mark else "?"
+                raise DuplicateKeyError(f"key {key!r} is given twice (line {line})")
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
 
 class SchemaError(ValueError):
@@ -147,6 +174,9 @@ def write_atomic(path: str | os.PathLike, data: str | bytes) -> None:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # as open() would make it, not mkstemp's 0600
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -154,3 +184,22 @@ def write_atomic(path: str | os.PathLike, data: str | bytes) -> None:
         except FileNotFoundError:
             pass
         raise
+
+
+def check_writable(path: str | os.PathLike, option: str) -> None:
+    """SchemaError naming ``option`` unless ``path`` can be written (checked before any work is done)."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise SchemaError(f"{option} {path}: is a directory")
+    if path.exists() and not path.is_file():
+        raise SchemaError(f"{option} {path}: is not a regular file")
+    if parent.exists() and not parent.is_dir():
+        raise SchemaError(f"{option} {path}: {parent} is not a directory")
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise SchemaError(f"{option} {path}: {probe} is not a directory")
+    if not os.access(probe, os.W_OK) or str(probe.resolve()).startswith(("/proc", "/sys")):
+        raise SchemaError(f"{option} {path}: cannot write there")

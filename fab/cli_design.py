@@ -20,9 +20,18 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from design.designfile import Beam, Design, DesignFileError, Field, Material, load_design, save_design
+from design.designfile import (
+    MAX_FIELD_MT,
+    Beam,
+    Design,
+    DesignFileError,
+    Field,
+    Material,
+    load_design,
+    save_design,
+)
 from design.fitness import fitness as centreline_fitness
-from design.schema import write_atomic
+from design.schema import SchemaError, check_writable, write_atomic
 from design.targets import PAPER_CASES, PAPER_TARGETS, Target, TargetError, TargetWarning, resolve_target
 from fab.errors import BadInput, VoxfabError
 
@@ -75,12 +84,22 @@ def _int(value: str | None, option: str, *, minimum: int | None = None) -> int |
     return v
 
 
+def _field_mT(value: str | None) -> float | None:
+    """--field-mT: a number in 0..MAX_FIELD_MT (a typo such as 1e308 would overflow the model)."""
+    b = _float(value, "--field-mT", nonneg=True)
+    if b is not None and b > MAX_FIELD_MT:
+        raise BadInput(f"--field-mT: {b:g} mT is beyond {MAX_FIELD_MT:g} mT (10 T)")
+    return b
+
+
 def _check_output(path: Path, option: str) -> None:
-    if path.exists() and path.is_dir():
-        raise BadInput(f"{option}: {path} is a directory")
-    parent = path.parent if str(path.parent) else Path(".")
-    if parent.exists() and not parent.is_dir():
-        raise BadInput(f"{option}: {parent} is not a directory")
+    """Before any work: the output can be written; pictures must be .png."""
+    try:
+        check_writable(path, option)
+    except SchemaError as exc:
+        raise BadInput(str(exc)) from None
+    if option.endswith("plot") and path.suffix.lower() != ".png":
+        raise BadInput(f"{option} {path}: pictures are written as PNG; give a .png file name")
 
 
 def _resolve_target(spec: Any, length_mm: float, base_dir: Path | None = None) -> tuple[Target, list[str]]:
@@ -171,7 +190,7 @@ def design_cmd(
     m = _int(voxels, "--voxels", minimum=1)
     vl = _float(voxel_length_mm, "--voxel-length-mm", positive=True)
     n = _int(layers, "--layers", minimum=1)
-    b_mT = _float(field_mT, "--field-mT", nonneg=True)
+    b_mT = _field_mT(field_mT)
     ang = _float(field_angle_deg, "--field-angle-deg")
     L = _float(length_mm, "--length-mm", positive=True)
     s = _int(seed, "--seed")
@@ -360,7 +379,7 @@ def evaluate_cmd(
 ) -> None:
     from design.plots import figure_png_bytes, shape_figure
 
-    b_mT = _float(field_mT, "--field-mT", nonneg=True)
+    b_mT = _field_mT(field_mT)
     ang = _float(field_angle_deg, "--field-angle-deg")
     nn = _int(nodes, "--nodes", minimum=3)
     if plot is not None:

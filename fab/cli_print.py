@@ -6,7 +6,6 @@ import contextlib
 import dataclasses
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -31,19 +30,12 @@ def _out_paths(job_program: Path | None, first_input: Path, profile: Profile, pr
 
 def _check_writable(path: Path, opt: str) -> None:
     """BadInput naming the option unless ``path`` can be created or appended to."""
-    path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    if path.is_dir():
-        raise BadInput(f"{opt} {path}: is a directory")
-    if path.exists() and not path.is_file():
-        raise BadInput(f"{opt} {path}: is not a regular file")
-    if parent.exists() and not parent.is_dir():
-        raise BadInput(f"{opt} {path}: {parent} is not a directory")
-    probe = parent
-    while not probe.exists():
-        probe = probe.parent
-    if not os.access(probe, os.W_OK) or str(probe.resolve()).startswith(("/proc", "/sys")):
-        raise BadInput(f"{opt} {path}: cannot write there")
+    from design.schema import SchemaError, check_writable
+
+    try:
+        check_writable(path, opt)
+    except SchemaError as exc:
+        raise BadInput(str(exc)) from None
 
 
 class _Log:

@@ -14,36 +14,12 @@ from typing import Literal
 
 import yaml
 
-from design.schema import SchemaError, from_dict, to_dict
+from design.schema import DuplicateKeyError, SchemaError, StrictLoader, from_dict, to_dict
 from fab.errors import BadInput
 
 PROFILE_DIR = Path(__file__).resolve().parent.parent / "printer_profiles"
-_BASE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when present: same result, 10x faster
-
-
-class DuplicateKeyError(yaml.YAMLError):
-    """A mapping names one key twice (YAML would silently keep the last one)."""
-
-
-class _YAML_LOADER(_BASE_LOADER):  # noqa: N801 - kept the name other modules may use
-    """Safe loader that refuses a key given twice in one mapping (a careless edit of a profile)."""
-
-    def construct_mapping(self, node, deep=False):
-        seen = set()
-        for key_node, _ in node.value:
-            if key_node.tag == "tag:yaml.org,2002:merge":  # '<<: *base' then overrides: allowed
-                continue
-            key = self.construct_object(key_node, deep=True)
-            try:
-                hash(key)
-            except TypeError:  # the base constructor reports an unhashable key as a YAMLError
-                continue
-            if key in seen:
-                line = key_node.start_mark.line + 1 if key_node.start_mark else "?"
-                raise DuplicateKeyError(f"key {key!r} is given twice (line {line})")
-            seen.add(key)
-        return super().construct_mapping(node, deep=deep)
-
+# the strict loader is shared with the design file (design/schema.py)
+_YAML_LOADER = StrictLoader
 
 # Plausibility limits for profile numbers: far beyond any DIW machine, but small enough that the
 # compiler, estimator and geometry never overflow (a 1e300 mm/s speed or a 1e-300 mm filament is a typo).
