@@ -115,7 +115,8 @@ def test_swap_program_pauses_and_annotates_ink():
     profile, tp = golden_case("handbuilt-swap.gcode")
     body = emit_program(tp, profile, design_name="golden")[9:]
     i = body.index("M0 load the inactive ink syringe, then resume")
-    assert body[i - 1] == "; ink T0 inactive"
+    # the ink note as a comment, and on the display (firmware never sees comments)
+    assert body[i - 2 : i] == ["; ink T0 inactive", "M117 ink T0 inactive"]
     # decimals 3 in this profile
     assert all(
         len(w.split(".")[1]) <= 3 for ln in body if ln.startswith("G") for w in ln.split()[1:] if "." in w

@@ -72,3 +72,21 @@ def test_gcode_dialect_through_virtual_marlin(tmp_path):
         assert fw.max_fill <= profile.connection.rx_buffer_bytes
     finally:
         server.close()
+
+
+def test_one_nozzle_manual_swap_through_virtual_marlin(tmp_path):
+    """marlin-pneumatic: the operator swaps syringes at M0 pauses; the firmware learns each ink from the
+    program's M117 note, so what it deposits decodes to the design, inactive layers included."""
+    profile = load_profile("marlin-pneumatic")
+    d = tmp_path / "d.yaml"
+    d.write_text(DESIGN)
+    server, fw = serve_marlin(profile)
+    try:
+        res = print_job([d], profile.name, port=server.path, yes=True, quiet=True)
+        assert res["status"] == "done"
+        inks = {dep.ink for dep in fw.machine.deposits}
+        assert inks == {"magnetic", "inactive"}
+        assert _decoded(res["journal"], fw.machine, profile) == [(3, -2, 0, 1)]
+        assert "operator pause" in Path(res["log"]).read_text()
+    finally:
+        server.close()

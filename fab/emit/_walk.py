@@ -221,6 +221,8 @@ def walk(
                 if op.ink not in ("magnetic", "inactive"):
                     raise BadInput(f"{where}: unknown ink {op.ink!r}")
                 body.append(f"{c} ink T{active} {op.ink}")
+                if spec.name == "gcode":  # firmware drops comments: say it on the display, where a
+                    body.append(f"M117 ink T{active} {op.ink}")  # virtual firmware also learns it
                 inks[active] = op.ink
             body.append(template.replace("{message}", op.message))
         elif isinstance(op, Comment):

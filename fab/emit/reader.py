@@ -232,6 +232,11 @@ class _Reader:
             if mt:
                 self.dwell(int(mt.group(1)) / 1000.0)
                 return
+            if line.startswith("M117 ") and _INK.fullmatch(line[5:]):  # the ink note on the display
+                if self.open:
+                    raise self.fail("ink change with a valve open")
+                self.comment(line[5:])
+                return
         else:
             mt = _DWELL.fullmatch(line)
             if mt:

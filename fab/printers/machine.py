@@ -622,8 +622,10 @@ class Machine:
                 raise CommandError("G92: this pneumatic machine has no extruder axis", "syntax")
         elif code in ("M0", "M1"):
             self._operator_pause(" ".join(words))
-        elif code == "M117":
-            pass  # LCD message
+        elif code == "M117":  # LCD message; "ink T<t> <ink>" is the program's ink note (one-nozzle swaps)
+            m = _INK_COMMENT.match(" ".join(words))
+            if m:
+                self._ink_note(int(m.group(1)), m.group(2))
         elif code in ("M17",):
             self._params(code, words, "", text)
         elif code in ("M18", "M84"):

@@ -5,8 +5,8 @@
 ; dialect: gcode
 ; tool_version: 0.1.0
 ; estimated_time_s: 12.500
-; body_lines: 62
-; content_sha256: 28e15aa7d708229b652941a52ad12124be3cb27abdce8593dcc587f08e5061c1
+; body_lines: 63
+; content_sha256: 9fd9706bf87593148ebd7b32aaa6a47b5aed42afe53509b294864eb279e9fb71
 G21
 G90
 M83
@@ -52,6 +52,7 @@ G0 Z1.3 F300
 ; @
 G0 Z10 F300
 ; ink T0 inactive
+M117 ink T0 inactive
 M0 load the inactive ink syringe, then resume
 ; @ beam=0 layer=1 voxels=0-1 filament=4
 G0 X20 Y20.24 Z1.6 F1200
