@@ -449,10 +449,18 @@ def can_print_inactive(profile: Profile) -> bool:
     return profile.tool_for_ink(False) is not None
 
 
+def magnetised_direction_sign(profile: Profile) -> int:
+    """The magnetised ink's calibration: that of the tool carrying it, else (one nozzle whose syringe
+    starts with inactive ink and is swapped by hand) that of the profile's first magnetised ink."""
+    mag_tool = profile.tool_for_ink(True)
+    if mag_tool is not None:
+        return profile.inks[profile.tools[mag_tool].ink].direction_sign
+    return next(ink.direction_sign for ink in profile.inks.values() if ink.magnetised)
+
+
 def beam_codes(design: Design, profile: Profile, policy: str) -> np.ndarray:
     """The (m, n) stack codes of one beam under ``policy`` for this profile (ink calibration, costs)."""
-    mag_tool = profile.tool_for_ink(True)
-    sign = profile.inks[profile.tools[mag_tool].ink].direction_sign
+    sign = magnetised_direction_sign(profile)
     has_inactive = can_print_inactive(profile)
     costs = StackCosts.from_profile(profile, design.beam.width_mm, design.beam.voxel_length_mm)
     return levels_to_codes(

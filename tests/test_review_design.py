@@ -1,0 +1,47 @@
+"""Review of the design side and the compiler: each test pins a defect found in review, checked
+against something independent of the code under test (geometry decode, hand counts, closed forms)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from design.designfile import Beam, Design, Field
+from fab.compiler import compile_job
+from fab.decode import decode
+from fab.profiles import load_profile
+from fab.toolpath import OperatorPause, Print
+
+
+def _design(levels, n, voxel_mm=1.0, width_mm=0.96):
+    beam = Beam(length_mm=len(levels) * voxel_mm, voxel_length_mm=voxel_mm, layers=n, width_mm=width_mm)
+    return Design(beam=beam, levels=tuple(levels), field=Field(40.0), name="b")
+
+
+def _inactive_first(sign: int):
+    """The one-nozzle Marlin profile with the inactive syringe loaded at the start."""
+    prof = load_profile("marlin-pneumatic")
+    tools = (dataclasses.replace(prof.tools[0], ink="inactive"),)
+    inks = dict(prof.inks)
+    inks["magnetic"] = dataclasses.replace(inks["magnetic"], direction_sign=sign)
+    return dataclasses.replace(prof, tools=tools, inks=inks)
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+def test_manual_swap_starting_with_inactive_ink_compiles_and_encodes_levels(sign):
+    # Defect: beam_codes looked the ink calibration up through the tool carrying magnetised ink; a
+    # one-nozzle profile whose syringe starts with inactive ink has none, and compile crashed
+    # (TypeError, a traceback). The levels must come back from the deposits' geometry (decode).
+    prof = _inactive_first(sign)
+    levels = (3, -2, 0, 1, -3, 2)
+    tp = compile_job([_design(levels, 3)], prof, policy="inactive")
+    assert decode(tp, prof) == [levels]
+    # hand count: voxel 0 (level +3) is printed in all three layers toward sign * (+X)
+    v0 = [op for op in tp.ops if isinstance(op, Print) and op.prov.beam == 0 and 0 in op.prov.voxels]
+    assert {op.prov.layer for op in v0} == {0, 1, 2}
+    assert all(op.ink == "magnetic" and (op.end[0] - op.start[0]) * sign > 0 for op in v0)
+    # the operator is asked for the magnetic ink before the first magnetised deposit
+    first_mag = next(i for i, op in enumerate(tp.ops) if isinstance(op, Print) and op.ink == "magnetic")
+    pauses = [i for i, op in enumerate(tp.ops) if isinstance(op, OperatorPause) and op.ink == "magnetic"]
+    assert pauses and pauses[0] < first_mag
