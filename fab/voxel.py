@@ -215,21 +215,7 @@ def count_switches(codes: np.ndarray, start_magnetised: bool = True) -> int:
     Layers containing both inks cost one switch each; a layer with one ink costs one switch when it
     differs from the ink held at the end of the previous layer (``start_magnetised``: ink at start).
     """
-    held: int | None = 1 if start_magnetised else 0  # 1 = magnetised, 0 = inactive
-    switches = 0
-    for j in range(codes.shape[1]):
-        col = codes[:, j]
-        has_mag = bool(np.any(col != _I))
-        has_ina = bool(np.any(col == _I))
-        inks = [x for x, present in ((1, has_mag), (0, has_ina)) if present]
-        if held is not None and held in inks:
-            inks.remove(held)
-            inks.insert(0, held)
-        for ink in inks:
-            if held is not None and ink != held:
-                switches += 1
-            held = ink
-    return switches
+    return _switches_of_types(_layer_types(codes), 1 if start_magnetised else 0)
 
 
 def _cost_vectors(costs: StackCosts) -> tuple[np.ndarray, np.ndarray]:

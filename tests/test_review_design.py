@@ -6,12 +6,15 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from design.designfile import Beam, Design, Field
 from fab.compiler import compile_job
 from fab.decode import decode
 from fab.profiles import load_profile
 from fab.toolpath import OperatorPause, Print
+from fab.voxel import count_switches, stacks_to_codes
 
 
 def _design(levels, n, voxel_mm=1.0, width_mm=0.96):
@@ -45,3 +48,19 @@ def test_manual_swap_starting_with_inactive_ink_compiles_and_encodes_levels(sign
     first_mag = next(i for i, op in enumerate(tp.ops) if isinstance(op, Print) and op.ink == "magnetic")
     pauses = [i for i, op in enumerate(tp.ops) if isinstance(op, OperatorPause) and op.ink == "magnetic"]
     assert pauses and pauses[0] < first_mag
+
+
+@given(
+    st.lists(st.lists(st.sampled_from("ILR"), min_size=3, max_size=3), min_size=1, max_size=8),
+    st.booleans(),
+)
+@settings(max_examples=200, deadline=None)
+def test_count_switches_against_a_direct_layer_walk(stacks, start_magnetised):
+    # independent count: per layer the inks present; the one in hand goes first, each other costs one
+    held = start_magnetised
+    want = 0
+    for j in range(3):
+        inks = {s[j] != "I" for s in stacks}
+        want += len(inks) - (held in inks)
+        held = (not held) if len(inks) == 2 else next(iter(inks))  # both: ends on the other ink
+    assert count_switches(stacks_to_codes(stacks), start_magnetised) == want
