@@ -368,8 +368,10 @@ class AerotechPrinter(Printer):
         self._abort.clear()
         self._running.set()
         self._state = "running"
+        started = False  # a program line may have reached the controller
         try:
             self._set_pressures()
+            started = True
             confirmed = 0
             comment: str | None = None
             for i in range(max(start_at, first), len(lines)):
@@ -405,10 +407,15 @@ class AerotechPrinter(Printer):
             summary = self._stop_summary(self._safe_stop())
             raise VoxfabError(f"interrupted by the operator; {summary}", exit_code=EXIT_INTERRUPTED) from None
         except VoxfabError as exc:
-            if self._state == "running":  # e.g. a dispenser failed before any motion
+            # the driver's own paths stop safely and leave "fault"/"aborted"; still running or paused
+            # means a callback raised it (a progress or pause hook) or a dispenser failed before any
+            # motion (nothing to stop then)
+            if self._state in ("running", "paused"):
+                if started:
+                    self._safe_stop()
                 self._state, self._last_error = "aborted", str(exc)
-            raise  # every path that raises one has already stopped safely
-        except Exception:  # a failing progress/pause callback: stop safely, then let it propagate
+            raise
+        except BaseException:  # a failing progress/pause callback (OSError, click's Abort): stop safely
             self._state = "aborted"
             self._safe_stop()
             raise

@@ -740,6 +740,11 @@ class GcodeSerialPrinter(Printer):
             self._state = "fault"
             self._last_error = str(exc)
             raise
+        except BaseException as exc:  # a progress callback raised (Ctrl-C, a full journal disk, a prompt)
+            self._safe_stop(reset=False)
+            self._state = "aborted"
+            self._last_error = f"stopped: {type(exc).__name__}: {exc}"
+            raise
         self._state = "done"
 
     def _index_of_acked(self, ahead: int = 0) -> str:

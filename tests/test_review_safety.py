@@ -1,0 +1,93 @@
+"""Safety review: valves closed and nozzle lifted whatever happens at a printer.
+
+Each test drives a real driver against a virtual firmware over a real pty (or the simulated printer)
+and makes something go wrong that the happy path never sees: a progress callback that raises (a full
+journal disk, Ctrl-C, click's Abort from a prompt), Ctrl-C at an operator prompt, two prints on one
+journal. The firmware's own machine model is the judge of the safe state.
+"""
+
+from __future__ import annotations
+
+import errno
+
+import click
+import pytest
+
+from fab.errors import BadInput
+from fab.printers.aerotech import AerotechPrinter
+from fab.printers.gcode_serial import GcodeSerialPrinter
+from fab.virtual.marlin import serve_marlin
+from tests.test_aerotech import Rig
+from tests.test_aerotech import program as a3200_program
+from tests.test_gcode_serial import profile_with
+from tests.test_gcode_serial import program as gcode_program
+
+# what a progress callback (journal write, progress bar, prompt) can raise in the streaming thread
+CALLBACK_ERRORS = {
+    "disk-full": lambda: OSError(errno.ENOSPC, "No space left on device"),
+    "ctrl-c": KeyboardInterrupt,
+    "click-abort": click.exceptions.Abort,  # what click turns Ctrl-C / EOF at a prompt into
+    "bad-input": lambda: BadInput("journal: something the workflow refused"),
+}
+
+
+def _valve_open_index(lines: list[str], on: str) -> int:
+    """Index of the first command after ``on`` (a valve-on), while the valve is still open."""
+    i = lines.index(on) + 1
+    while lines[i].lstrip().startswith((";", "//")):
+        i += 1
+    return i
+
+
+@pytest.mark.parametrize("kind", sorted(CALLBACK_ERRORS))
+def test_gcode_serial_callback_raising_with_a_valve_open_still_stops_safely(kind):
+    profile = profile_with()
+    server, fw = serve_marlin(profile)
+    try:
+        lines = gcode_program(60)  # a long filament: the valve stays open for 300 lines
+        lines += ["M42 P4 S255"] + [f"G1 X{20 + (i % 100) * 0.5:g} Y80 Z1.3 F300" for i in range(300)]
+        lines += ["M42 P4 S0", "G0 Z10 F600"]
+        k = len(lines) - 250
+        seen = {}
+
+        def on_progress(p):
+            if p.line_index == k:
+                seen["open"] = set(fw.machine.open_valves)
+                raise CALLBACK_ERRORS[kind]()
+
+        pr = GcodeSerialPrinter(profile, server.path)
+        pr.connect()
+        with pytest.raises((OSError, KeyboardInterrupt, click.exceptions.Abort, BadInput)):
+            pr.run(lines, on_progress=on_progress)
+        assert seen["open"] == {0}  # the callback really raised while the valve was open
+        # the driver stopped safely before the exception left run(): not only at close()
+        assert not fw.machine.open_valves, fw.machine.open_valves
+        assert fw.machine.is_safe(), fw.machine.position_mm
+        assert pr.status().state in ("aborted", "fault") and pr.status().valves_open == ()
+        pr.close()
+    finally:
+        server.close()
+    assert not server.handler_errors
+
+
+@pytest.mark.parametrize("kind", sorted(CALLBACK_ERRORS))
+def test_a3200_callback_raising_with_a_valve_open_still_stops_safely(kind):
+    r = Rig(units=False)
+    try:
+        lines = a3200_program()
+        k = _valve_open_index(lines, "$DO[0].X = 1")
+        seen = {}
+
+        def on_progress(p):
+            if p.line_index == k:
+                seen["open"] = set(r.ctl.valves_open)
+                raise CALLBACK_ERRORS[kind]()
+
+        pr: AerotechPrinter = r.printer(dispenser_port="none")
+        with pytest.raises(Exception) as ei:  # noqa: PT011 - any of the kinds, checked below
+            pr.run(lines, on_progress=on_progress)
+        assert seen["open"] == {0}
+        assert r.ctl.is_safe(), (kind, r.ctl.valves_open, r.ctl.machine.position_mm)
+        assert ei.value is not None
+    finally:
+        r.close()
