@@ -75,6 +75,8 @@ def _operator(yes: bool, log: _Log, progress: Progress | None):
             progress.stop()
         try:
             ok = typer.confirm(f"\nOperator: {message}\nDone? continue printing", default=True)
+        except (KeyboardInterrupt, EOFError, typer.Abort):  # Ctrl-C at the prompt: stop, safely
+            ok = False  # click turns Ctrl-C into Abort, which no driver or safe-stop path expects
         finally:
             if progress is not None:
                 progress.start()

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import errno
 
-import click
 import pytest
+import typer
 
 from fab.errors import BadInput
 from fab.printers.aerotech import AerotechPrinter
@@ -26,7 +26,7 @@ from tests.test_gcode_serial import program as gcode_program
 CALLBACK_ERRORS = {
     "disk-full": lambda: OSError(errno.ENOSPC, "No space left on device"),
     "ctrl-c": KeyboardInterrupt,
-    "click-abort": click.exceptions.Abort,  # what click turns Ctrl-C / EOF at a prompt into
+    "click-abort": typer.Abort,  # what click turns Ctrl-C / EOF at a prompt into
     "bad-input": lambda: BadInput("journal: something the workflow refused"),
 }
 
@@ -57,7 +57,7 @@ def test_gcode_serial_callback_raising_with_a_valve_open_still_stops_safely(kind
 
         pr = GcodeSerialPrinter(profile, server.path)
         pr.connect()
-        with pytest.raises((OSError, KeyboardInterrupt, click.exceptions.Abort, BadInput)):
+        with pytest.raises((OSError, KeyboardInterrupt, typer.Abort, BadInput)):
             pr.run(lines, on_progress=on_progress)
         assert seen["open"] == {0}  # the callback really raised while the valve was open
         # the driver stopped safely before the exception left run(): not only at close()
@@ -91,3 +91,52 @@ def test_a3200_callback_raising_with_a_valve_open_still_stops_safely(kind):
         assert ei.value is not None
     finally:
         r.close()
+
+
+# ---- voxfab print: Ctrl-C at an operator prompt ---------------------------------------------------
+DESIGN = """name: qc
+beam: {length_mm: 20, voxel_length_mm: 5, layers: 3}
+levels: [3, -2, 0, 1]
+field: {magnitude_mT: 40}
+"""
+
+
+def _ctrl_c_at_prompts(monkeypatch):
+    """A terminal where the operator presses Ctrl-C at every prompt (click turns it into Abort)."""
+    import importlib
+    import sys
+
+    def interrupted(prompt=""):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sys.stdin, "isatty", lambda: True)
+    termui = importlib.import_module(typer.confirm.__module__)  # typer may vendor its own click
+    monkeypatch.setattr(termui, "visible_prompt_func", interrupted)
+
+
+def _events(journal) -> list[str]:
+    from fab.journal import read_journal
+
+    return [e["type"] for e in read_journal(journal).events]
+
+
+def test_ctrl_c_at_an_operator_prompt_is_a_safe_stop_exit_130(tmp_path, monkeypatch):
+    from fab.cli_print import print_job
+    from fab.errors import EXIT_INTERRUPTED, VoxfabError
+    from fab.profiles import load_profile
+
+    profile = load_profile("marlin-pneumatic")  # one nozzle: M0 pauses for the syringe swap
+    d = tmp_path / "d.yaml"
+    d.write_text(DESIGN)
+    server, fw = serve_marlin(profile)
+    _ctrl_c_at_prompts(monkeypatch)
+    try:
+        with pytest.raises(VoxfabError) as ei:
+            print_job([d], profile.name, port=server.path, quiet=True)
+    finally:
+        server.close()
+    assert ei.value.exit_code == EXIT_INTERRUPTED and "--resume" in str(ei.value)
+    journal = tmp_path / "d.gcode.journal.jsonl"
+    assert _events(journal)[-2:] == ["safe_stop", "abort"]  # recorded where it stopped
+    assert not fw.machine.open_valves and fw.machine.is_safe()
+    assert "operator pause" in (tmp_path / "d.gcode.log").read_text()
