@@ -10,10 +10,12 @@ Two ways to pair points (``mode``):
   of the target polyline and b the same from the target to the prediction (so neither a beam that
   covers only part of the target nor one that overshoots it scores zero).
 
-Both are 0 for a perfect match and at most 2 for a converged shape (both curves start at the root and
-are at most L long, so every distance is at most 2L). A design the rod model did not converge for
-gets ``NONCONVERGED_FITNESS`` = 10.0: larger than any real fitness, so it is never the best, and finite,
-so statistics and JSON stay well defined. Predictions are compared relative to their root node (node
+Both are 0 for a perfect match. A converged shape scores at most 2 in ``arc_length`` mode (both curves
+start at the root and are about L long) and at most 1 + T/L in ``closest_point`` mode (T the target's
+length); targets longer than ``targets.MAX_LENGTH_RATIO`` (8) beam lengths are refused, so a real
+fitness stays below 9. A design the rod model did not converge for gets ``NONCONVERGED_FITNESS`` =
+10.0: larger than any real fitness, so it is never the best, and finite, so statistics and JSON stay
+well defined. Predictions are compared relative to their root node (node
 0 moved to (0, 0)), which matters for the inchworm half model whose foot sits on the ground line.
 """
 

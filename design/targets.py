@@ -49,6 +49,10 @@ LENGTH_TOLERANCE = (
     0.01  # relative length mismatch above which a target is flagged (and matched by closest point)
 )
 MIN_LENGTH_MM = 1e-6  # a curve shorter than this has no usable shape
+# A converged shape's closest-point fitness is at most 1 + T/L (every point of either curve is within
+# its own length of the root); it must stay below the non-converged marker (10), so a target longer
+# than this many beam lengths is refused (it is a unit slip, e.g. a curve in um for a mm beam).
+MAX_LENGTH_RATIO = 8.0
 _DENSE = 20001  # dense evaluation of y = f(x) shapes before arc-length resampling
 
 
@@ -311,6 +315,11 @@ def curve_target(
             f"target {name} starts at {start_deg:.1f} deg from +X; a clamped beam starts along +X (0 deg)"
         )
     if beam_length_mm is not None:
+        if length > MAX_LENGTH_RATIO * beam_length_mm:
+            raise TargetError(
+                f"target {name} is {length:.6g} mm long but the beam is {beam_length_mm:.6g} mm: more than "
+                f"{MAX_LENGTH_RATIO:g} beam lengths (are the curve's units mm?)"
+            )
         rel = (length - beam_length_mm) / beam_length_mm
         if abs(rel) > LENGTH_TOLERANCE:
             notes.append(
@@ -356,12 +365,13 @@ def load_curve(path: str | Path) -> np.ndarray:
 
 def resolve_target(
     spec: str | Path | dict[str, Any],
-    beam_length_mm: float,
+    beam_length_mm: float | None,
     samples: int = DEFAULT_SAMPLES,
     base_dir: str | Path | None = None,
 ) -> Target:
     """A target from a paper name, a curve file path, or a design file's ``target`` mapping.
 
+    ``beam_length_mm`` None reads a curve without comparing it with a beam (to learn its length).
     Mappings: ``{name: quarter_circle}``, ``{file: curve.csv}`` (relative to ``base_dir`` when not
     found as given) or ``{file: ..., points_mm: [[x, y], ...]}`` (the points win: self-contained).
     """
@@ -386,7 +396,9 @@ def resolve_target(
     )
 
 
-def _file_target(path: Path, beam_length_mm: float, samples: int, base_dir: str | Path | None) -> Target:
+def _file_target(
+    path: Path, beam_length_mm: float | None, samples: int, base_dir: str | Path | None
+) -> Target:
     if not path.exists() and base_dir is not None and not path.is_absolute():
         alt = Path(base_dir) / path
         if alt.exists():
@@ -399,6 +411,7 @@ def _file_target(path: Path, beam_length_mm: float, samples: int, base_dir: str 
 __all__ = [
     "DEFAULT_SAMPLES",
     "LENGTH_TOLERANCE",
+    "MAX_LENGTH_RATIO",
     "PAPER_CASES",
     "PAPER_TARGETS",
     "PaperCase",

@@ -102,7 +102,9 @@ def _check_output(path: Path, option: str) -> None:
         raise BadInput(f"{option} {path}: pictures are written as PNG; give a .png file name")
 
 
-def _resolve_target(spec: Any, length_mm: float, base_dir: Path | None = None) -> tuple[Target, list[str]]:
+def _resolve_target(
+    spec: Any, length_mm: float | None, base_dir: Path | None = None
+) -> tuple[Target, list[str]]:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", TargetWarning)
         try:
@@ -210,7 +212,7 @@ def design_cmd(
     # target first: a curve file's length is the default beam length
     notes: list[str] = []
     if case is None and L is None:
-        probe, _ = _resolve_target(target, 1.0)
+        probe, _ = _resolve_target(target, None)
         L = probe.length_mm
     if L is None:
         L = case.length_mm

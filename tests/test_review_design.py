@@ -5,11 +5,15 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from design.designfile import Beam, Design, Field
+from design.designfile import Beam, Design, Field, Material
+from design.fitness import NONCONVERGED_FITNESS, fitness_from_points
+from design.search import run_search
+from design.targets import TargetError, curve_target
 from fab.compiler import compile_job
 from fab.decode import decode
 from fab.profiles import load_profile
@@ -64,3 +68,33 @@ def test_count_switches_against_a_direct_layer_walk(stacks, start_magnetised):
         want += len(inks) - (held in inks)
         held = (not held) if len(inks) == 2 else next(iter(inks))  # both: ends on the other ink
     assert count_switches(stacks_to_codes(stacks), start_magnetised) == want
+
+
+def test_closest_point_fitness_bound_and_overlong_targets():
+    # Hand case: a straight (unloaded) beam of length L along +X against a straight target of length
+    # T = k L along -X. Beam points (s, 0) are s from the target; target points (-u, 0) are u from
+    # the beam: f = sqrt((L^2/3 + T^2/3) / 2) / L = sqrt((1 + k^2) / 6). For k = 7.5 that is 3.1: a
+    # converged shape can score above 2 in closest-point mode, so the bound is 1 + T/L, not 2.
+    L = 10.0
+    for k in (3.0, 7.5):
+        tgt = curve_target(np.array([[0.0, 0.0], [-k * L, 0.0]]), "line", L)
+        pred = np.column_stack([np.linspace(0, L, 101), np.zeros(101)])
+        f = fitness_from_points(tgt, pred, L)[0]
+        assert f == pytest.approx(np.sqrt((1 + k * k) / 6), rel=1e-3)
+        assert f < NONCONVERGED_FITNESS
+
+
+def test_target_too_long_for_the_nonconverged_marker_is_refused():
+    # Defect: a curve 30x the beam (e.g. a file in um for a mm beam) scores converged shapes above
+    # NONCONVERGED_FITNESS = 10, so every design was reported as not converged ("no design converged
+    # in the rod model"), a wrong diagnosis. Now the target is refused, naming both lengths.
+    beam = Beam(length_mm=10.0, voxel_length_mm=5.0, layers=1)
+    pts = np.array([[0.0, 0.0], [300.0, 0.0]])
+    with pytest.raises(TargetError, match=r"300.*10"):
+        curve_target(pts, "long", beam.length_mm)
+    with pytest.raises(TargetError):
+        run_search({"points_mm": pts.tolist()}, beam, Material(), Field(10.0), method="exhaustive")
+    # just inside the bound (1 + T/L < 10) it is still a usable, converged search
+    ok = np.array([[0.0, 0.0], [80.0, 0.0]])
+    res = run_search({"points_mm": ok.tolist()}, beam, Material(), Field(10.0), method="exhaustive")
+    assert res.converged and res.fitness < NONCONVERGED_FITNESS
