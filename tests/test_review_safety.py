@@ -140,3 +140,92 @@ def test_ctrl_c_at_an_operator_prompt_is_a_safe_stop_exit_130(tmp_path, monkeypa
     assert _events(journal)[-2:] == ["safe_stop", "abort"]  # recorded where it stopped
     assert not fw.machine.open_valves and fw.machine.is_safe()
     assert "operator pause" in (tmp_path / "d.gcode.log").read_text()
+
+
+# ---- Ctrl-C twice: a second Ctrl-C must not cut the safe stop short ------------------------------
+def test_second_ctrl_c_during_the_gcode_safe_stop_does_not_cut_it_short():
+    import os
+    import signal
+    import threading
+
+    assert threading.current_thread() is threading.main_thread()
+    profile = profile_with()
+    server, fw = serve_marlin(profile)
+    armed = {"stop": False, "sent": 0}
+
+    def log(direction, text):  # the operator presses Ctrl-C again as the safe stop starts talking
+        if armed["stop"] and direction == ">" and "M110" in text and not armed["sent"]:
+            armed["sent"] += 1
+            os.kill(os.getpid(), signal.SIGINT)
+
+    try:
+        lines = gcode_program(60)
+        lines += ["M42 P4 S255"] + [f"G1 X{20 + (i % 100) * 0.5:g} Y80 Z1.3 F300" for i in range(300)]
+        lines += ["M42 P4 S0", "G0 Z10 F600"]
+        k = len(lines) - 250
+
+        def on_progress(p):
+            if p.line_index == k:
+                armed["stop"] = True
+                raise KeyboardInterrupt  # the first Ctrl-C
+
+        pr = GcodeSerialPrinter(profile, server.path, log=log)
+        pr.connect()
+        with pytest.raises(KeyboardInterrupt):
+            pr.run(lines, on_progress=on_progress)
+        assert armed["sent"] == 1  # the second Ctrl-C really came during the safe stop
+        assert not fw.machine.open_valves and fw.machine.is_safe(), fw.machine.open_valves
+        pr.close()
+    finally:
+        server.close()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
+
+
+def test_second_ctrl_c_during_the_a3200_safe_stop_does_not_cut_it_short():
+    import os
+    import signal
+
+    r = Rig(units=False)
+    armed = {"stop": False, "sent": 0, "notes": []}
+
+    def log(text):  # Ctrl-C again as the safe stop sends its first valve-off
+        if text.startswith("!"):
+            armed["notes"].append(text)
+        if armed["stop"] and text.startswith("> $DO[") and text.endswith("= 0") and not armed["sent"]:
+            armed["sent"] += 1
+            os.kill(os.getpid(), signal.SIGINT)
+
+    try:
+        lines = a3200_program()
+        k = _valve_open_index(lines, "$DO[0].X = 1")
+
+        def on_progress(p):
+            if p.line_index == k:
+                armed["stop"] = True
+                raise KeyboardInterrupt
+
+        pr = r.printer(dispenser_port="none", log=log)
+        with pytest.raises(Exception) as ei:  # noqa: PT011 - the driver turns Ctrl-C into exit 130
+            pr.run(lines, on_progress=on_progress)
+        assert getattr(ei.value, "exit_code", None) == 130
+        assert armed["sent"] == 1 and any("Ctrl-C during the safe stop" in n for n in armed["notes"])
+        assert r.ctl.is_safe(), (r.ctl.valves_open, r.ctl.machine.position_mm)
+    finally:
+        r.close()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_third_ctrl_c_gives_up_the_shield():
+    import os
+    import signal
+
+    from fab.printers.safety import GIVE_UP_AFTER, ctrl_c_deferred
+
+    notes = []
+    with pytest.raises(KeyboardInterrupt), ctrl_c_deferred(notes.append):
+        for _ in range(GIVE_UP_AFTER):
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):  # let the handler run (it runs between bytecodes)
+                pass
+    assert len(notes) == GIVE_UP_AFTER
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -35,6 +35,7 @@ import serial
 
 from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
 from fab.printers.base import Printer, Progress, ProgressCallback, Status
+from fab.printers.safety import ctrl_c_deferred
 from fab.printers.dispensers import LINK_ERRORS, UltimusDispenser, no_delay
 from fab.profiles import Profile
 
@@ -274,7 +275,12 @@ class AerotechPrinter(Printer):
 
     # ---- safe stop --------------------------------------------------------------------------------
     def _safe_stop(self) -> list[str]:
-        """Valves off for every tool, ABORT, lift straight up to the safe Z; returns what failed."""
+        """Valves off for every tool, ABORT, lift straight up to the safe Z; returns what failed.
+        A second Ctrl-C meanwhile is deferred (fab/printers/safety.py) so the stop runs to its end."""
+        with ctrl_c_deferred(lambda text: self.log(f"! {text}") if self.log else None):
+            return self._safe_stop_now()
+
+    def _safe_stop_now(self) -> list[str]:
         problems: list[str] = []
 
         def step(cmd: str, timeout_s: float) -> str | None:

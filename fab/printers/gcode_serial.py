@@ -47,6 +47,7 @@ import serial
 
 from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
 from fab.printers.base import Printer, Progress, ProgressCallback, Status
+from fab.printers.safety import ctrl_c_deferred
 from fab.profiles import Profile
 
 LogHook = Callable[[str, str], None]  # (direction ">" sent | "<" received | "!" note, text)
@@ -779,7 +780,12 @@ class GcodeSerialPrinter(Printer):
         return cmds
 
     def _safe_stop(self, reset: bool) -> list[str]:
-        """Best effort: valves off, lift, M400. Records (not raises) what goes wrong."""
+        """Best effort: valves off, lift, M400. Records (not raises) what goes wrong; a second
+        Ctrl-C meanwhile is deferred (fab/printers/safety.py) so the stop runs to its end."""
+        with ctrl_c_deferred(lambda text: self._note("!", text)):
+            return self._safe_stop_now(reset)
+
+    def _safe_stop_now(self, reset: bool) -> list[str]:
         if self._ser is None:
             return []
         problems: list[str] = []
