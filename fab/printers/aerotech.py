@@ -35,8 +35,8 @@ import serial
 
 from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
 from fab.printers.base import Printer, Progress, ProgressCallback, Status
-from fab.printers.safety import ctrl_c_deferred
 from fab.printers.dispensers import LINK_ERRORS, UltimusDispenser, no_delay
+from fab.printers.safety import ctrl_c_deferred
 from fab.profiles import Profile
 
 CODES = "%!#$"
