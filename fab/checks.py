@@ -523,13 +523,9 @@ def run_checks(toolpath: Toolpath, profile: Profile, designs: Sequence | None = 
         findings.extend(_audit(toolpath, profile, designs))
     else:
         findings.append(
-            Finding(
+            _f(
                 "coverage",
                 "info",
-                None,
-                None,
-                None,
-                None,
                 None,
                 None,
                 "no beam placements in the toolpath: coverage and magnetization audit skipped",
@@ -717,13 +713,9 @@ def _audit(tp: Toolpath, profile: Profile, designs: Sequence | None) -> list[Fin
     if designs is not None:
         if len(designs) != len(tp.beams):
             return [
-                Finding(
+                _f(
                     "magnetization",
                     "error",
-                    None,
-                    None,
-                    None,
-                    None,
                     None,
                     None,
                     f"{len(designs)} designs given for a toolpath of {len(tp.beams)} beams",
@@ -759,17 +751,13 @@ def _audit(tp: Toolpath, profile: Profile, designs: Sequence | None) -> list[Fin
         bp = tp.beams[bi]
         if len(g) != len(e):
             out.append(
-                Finding(
+                _f(
                     "magnetization",
                     "error",
                     None,
                     None,
-                    None,
-                    None,
-                    None,
-                    None,
                     f"beam {bi}: {len(g)} voxels printed, the design has {len(e)}",
-                    bi,
+                    beam=bi,
                 )
             )
             continue
@@ -793,13 +781,9 @@ def _audit(tp: Toolpath, profile: Profile, designs: Sequence | None) -> list[Fin
                 )
     if not out:
         out.append(
-            Finding(
+            _f(
                 "magnetization",
                 "info",
-                None,
-                None,
-                None,
-                None,
                 None,
                 None,
                 f"decoded levels match the design for {len(want)} beam(s)",
@@ -820,13 +804,9 @@ def _fold(findings: list[Finding]) -> list[Finding]:
     for (kind, sev), n in seen.items():
         if n > MAX_PER_KIND:
             out.append(
-                Finding(
+                _f(
                     kind,
                     sev,
-                    None,
-                    None,
-                    None,
-                    None,
                     None,
                     None,
                     f"... and {n - MAX_PER_KIND} more {kind} findings",
