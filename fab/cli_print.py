@@ -15,8 +15,9 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from fab.errors import EXIT_FAILED, EXIT_INTERRUPTED, BadInput, VoxfabError
+from fab.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, BadInput, VoxfabError
 from fab.journal import JobInfo, Journal, read_journal
+from fab.printers.safety import ctrl_c_deferred
 from fab.profiles import Profile, load_profile, profile_sha256
 
 err = Console(stderr=True)
@@ -38,23 +39,46 @@ def _check_writable(path: Path, opt: str) -> None:
         raise BadInput(str(exc)) from None
 
 
-class _Log:
-    """print.log: every line sent and received, with a timestamp; flushed as it goes."""
+def _file_error(path: Path, what: str, exc: OSError, journal: Path) -> VoxfabError:
+    """A job file that cannot be written mid-print: the print stops (exit 2), naming the file."""
+    return VoxfabError(
+        f"{path}: cannot write {what} ({exc.strerror or exc}); the print was stopped safely (valves "
+        f"closed, nozzle lifted); free the disk, then: voxfab print --resume {journal}",
+        exit_code=EXIT_BAD_INPUT,
+    )
 
-    def __init__(self, path: Path):
+
+class _Log:
+    """print.log: every line sent and received, with a timestamp; flushed as it goes.
+
+    A write that fails (full disk) raises once, naming the log, and the log goes quiet after it,
+    so the safe stop that follows is not cut short by its own notes."""
+
+    def __init__(self, path: Path, journal: Path):
         path.parent.mkdir(parents=True, exist_ok=True)
+        self.path, self.journal = path, journal
         self._fh = open(path, "a", encoding="utf-8")  # noqa: SIM115 - open for the job
         self.t0 = time.monotonic()
+        self.failed: OSError | None = None
 
     def __call__(self, direction: str, text: str) -> None:
-        self._fh.write(f"{time.monotonic() - self.t0:10.3f} {direction} {text}\n")
-        self._fh.flush()
+        if self.failed is not None:
+            return
+        try:
+            self._fh.write(f"{time.monotonic() - self.t0:10.3f} {direction} {text}\n")
+            self._fh.flush()
+        except OSError as exc:
+            self.failed = exc
+            raise _file_error(self.path, "the print log", exc, self.journal) from None
 
     def note(self, text: str) -> None:
-        self("#", text)
+        """A note that never raises (used on the way to and during a safe stop)."""
+        with contextlib.suppress(VoxfabError):
+            self("#", text)
 
     def close(self) -> None:
-        self._fh.close()
+        with contextlib.suppress(OSError):
+            self._fh.close()
 
 
 def _parse_at(comment: str | None) -> tuple[str, str]:
@@ -110,6 +134,35 @@ def _offer_acknowledge(printer, exc: Exception, yes: bool, log: _Log, journal: J
         printer.acknowledge_faults()
         journal.event("acknowledged")
         log.note("operator acknowledged the controller fault (ACKNOWLEDGEALL)")
+
+
+def _stop_and_record(printer, journal: Journal, log: _Log, last: int, exc: BaseException, interrupted: bool):
+    """The workflow's safe stop after anything went wrong: abort, then the journal's record.
+
+    Best effort at each step: a driver raising inside abort or a journal disk that is full must not
+    stop the rest (the drivers have already stopped safely inside run(); this is the second line).
+    """
+    try:
+        printer.abort()
+    except Exception as e:  # noqa: BLE001 - a driver bug must not skip the record
+        log.note(f"abort raised {type(e).__name__}: {e}")
+    try:
+        st = printer.status()
+        position, valves = (list(st.position_mm) if st.position_mm else None), list(st.valves_open)
+    except Exception as e:  # noqa: BLE001
+        log.note(f"status raised {type(e).__name__}: {e}")
+        position, valves = None, None
+    try:
+        journal.event(
+            "safe_stop" if interrupted else "fault",
+            line=last,
+            error=None if interrupted else str(exc),
+            position_mm=position,
+            valves_open=valves,
+        )
+    except OSError as e:
+        log.note(f"journal: cannot record the stop: {e}")
+    log.note(f"safe stop after line {last + 1}: {exc or 'Ctrl-C'}")
 
 
 def _reconcile(printer, lines, profile, at, journal: Journal, log: _Log, result: dict):
@@ -237,7 +290,7 @@ def print_job(
     printer = open_printer(profile, port, dispenser_port=dispenser_port, faults=plan)
     if isinstance(printer, SimulatedPrinter) and realtime:
         printer.realtime = realtime
-    log = _Log(log_path)
+    log = _Log(log_path, journal_path)
     journal: Journal | None = None  # opened once the printer answers, so a failed connect leaves none
     plate = workflow.PlateLog(plate_path) if simulated else None
     clock = workflow.line_clock(lines, profile)
@@ -267,7 +320,10 @@ def print_job(
     log_lines = isinstance(printer, SimulatedPrinter)  # real drivers log through their own hook
 
     def on_line(i: int, comment: str | None) -> None:
-        journal.confirmed(i)
+        try:
+            journal.confirmed(i)
+        except OSError as exc:  # a full or vanished journal disk: stop now, resume needs the record
+            raise _file_error(journal_path, "the journal", exc, journal_path) from None
         if log_lines:
             log(">", lines[i])
             log("<", "ok")
@@ -336,23 +392,20 @@ def print_job(
                 try:
                     workflow.run_lines(printer, lines, at=at, preamble=preamble, on_line=on_line, plate=plate)
                     break
-                except (KeyboardInterrupt, VoxfabError) as exc:
-                    interrupted = isinstance(exc, KeyboardInterrupt) or exc.exit_code == EXIT_INTERRUPTED
-                    try:
-                        printer.abort()
-                    except VoxfabError:
-                        pass
-                    st = printer.status()
-                    journal.event(
-                        "safe_stop" if interrupted else "fault",
-                        line=state["last"],
-                        error=None if interrupted else str(exc),
-                        position_mm=list(st.position_mm) if st.position_mm else None,
-                        valves_open=list(st.valves_open),
+                except BaseException as exc:  # whatever it is, the machine is stopped safely first
+                    interrupted = isinstance(exc, (KeyboardInterrupt, typer.Abort)) or (
+                        isinstance(exc, VoxfabError) and exc.exit_code == EXIT_INTERRUPTED
                     )
-                    log.note(f"safe stop after line {state['last'] + 1}: {exc or 'Ctrl-C'}")
+                    with ctrl_c_deferred(log.note):
+                        _stop_and_record(printer, journal, log, state["last"], exc, interrupted)
                     if not interrupted:
                         _offer_acknowledge(printer, exc, yes, log, journal, progress)
+                        if isinstance(exc, OSError):  # a job file the workflow did not name
+                            raise VoxfabError(
+                                f"cannot write a job file ({exc}); the print was stopped safely; "
+                                f"resume with: voxfab print --resume {journal_path}",
+                                exit_code=EXIT_BAD_INPUT,
+                            ) from None
                         raise
                     if progress is not None:
                         progress.stop()
@@ -389,10 +442,12 @@ def print_job(
         if progress is not None and progress.live.is_started:
             progress.stop()
         if journal is not None:
-            journal.close()
+            with contextlib.suppress(OSError):  # a full disk must not hide the error that stopped us
+                journal.close()
         log.close()
         if plate is not None:
-            plate.close()
+            with contextlib.suppress(OSError):
+                plate.close()
     if plate is not None and beams:
         from fab.decode import DecodeError, decode_filaments
 

@@ -229,3 +229,77 @@ def test_third_ctrl_c_gives_up_the_shield():
                 pass
     assert len(notes) == GIVE_UP_AFTER
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+# ---- voxfab print: a full journal disk, a driver whose abort raises ------------------------------
+def _capture_printer(monkeypatch) -> list:
+    import fab.printers.factory as factory
+
+    made = []
+    real = factory.open_printer
+
+    def opener(*a, **kw):
+        made.append(real(*a, **kw))
+        return made[-1]
+
+    monkeypatch.setattr(factory, "open_printer", opener)
+    return made
+
+
+def test_journal_disk_full_mid_print_stops_safely_with_one_line_naming_the_journal(tmp_path, monkeypatch):
+    from fab.cli_print import print_job
+    from fab.errors import VoxfabError
+    from fab.journal import Journal
+
+    d = tmp_path / "d.yaml"
+    d.write_text(DESIGN)
+    made = _capture_printer(monkeypatch)
+    real_confirmed, calls = Journal.confirmed, {"n": 0}
+
+    def confirmed(self, line_index):
+        calls["n"] += 1
+        if calls["n"] > 40:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_confirmed(self, line_index)
+
+    monkeypatch.setattr(Journal, "confirmed", confirmed)
+    with pytest.raises(VoxfabError) as ei:
+        print_job([d], "simulated", yes=True, quiet=True)
+    msg = str(ei.value)
+    assert ei.value.exit_code == 2 and "\n" not in msg
+    assert "d.gcode.journal.jsonl" in msg and "No space left" in msg and "stopped safely" in msg
+    pr = made[0]
+    assert pr.machine.is_safe() and not pr.machine.open_valves
+    assert 0 < len(pr.machine.executed) < 300  # it stopped, it did not print on without a journal
+    assert "safe stop" in (tmp_path / "d.gcode.log").read_text()
+
+
+def test_a_driver_raising_inside_abort_still_records_the_safe_stop(tmp_path, monkeypatch):
+    from fab.cli_print import print_job
+    from fab.errors import EXIT_INTERRUPTED, VoxfabError
+    from fab.journal import Journal
+    from fab.printers.simulated import SimulatedPrinter
+
+    d = tmp_path / "d.yaml"
+    d.write_text(DESIGN)
+    real_abort = SimulatedPrinter.abort
+
+    def abort(self):
+        real_abort(self)
+        raise RuntimeError("driver bug inside abort")
+
+    monkeypatch.setattr(SimulatedPrinter, "abort", abort)
+    real_confirmed = Journal.confirmed
+
+    def confirmed(self, line_index):
+        real_confirmed(self, line_index)
+        if line_index == 60:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(Journal, "confirmed", confirmed)
+    with pytest.raises(VoxfabError) as ei:
+        print_job([d], "simulated", yes=True, quiet=True)
+    assert ei.value.exit_code == EXIT_INTERRUPTED
+    journal = tmp_path / "d.gcode.journal.jsonl"
+    assert _events(journal)[-2:] == ["safe_stop", "abort"]
+    assert "driver bug inside abort" in (tmp_path / "d.gcode.log").read_text()
