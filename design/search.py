@@ -456,6 +456,34 @@ def _climb(
     return out
 
 
+def _check_ea_settings(
+    mu: int,
+    tournament_size: int,
+    elite: int,
+    hall_of_fame_size: int,
+    local_search: int,
+    stall_generations: int | None,
+) -> None:
+    """SearchError naming the first out-of-range selection setting (DEAP would crash or, for a negative
+    elite, silently let the population grow)."""
+
+    def is_int(v: Any) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    for name, v, lo, hi in (
+        ("tournament_size", tournament_size, 1, None),
+        ("elite", elite, 0, mu),
+        ("hall_of_fame_size", hall_of_fame_size, 1, None),
+        ("local_search", local_search, 0, None),
+        ("stall_generations", stall_generations, 1, None),
+    ):
+        if v is None and name == "stall_generations":
+            continue
+        if not is_int(v) or v < lo or (hi is not None and v > hi):
+            bound = f">= {lo}" if hi is None else f"in {lo}..{hi} (the population)"
+            raise SearchError(f"{name} must be an integer {bound}, got {v!r}")
+
+
 def space_size(beam: Beam) -> int:
     """Number of distinct designs, (2n + 1)^m."""
     return (2 * beam.layers + 1) ** beam.voxels
@@ -514,6 +542,7 @@ def run_search(
         raise SearchError(f"cxpb and mutpb must be >= 0 with cxpb + mutpb <= 1, got {cxpb}, {mutpb}")
     if not (isinstance(batch_size, int) and batch_size >= 1):
         raise SearchError(f"batch_size must be a positive integer, got {batch_size!r}")
+    _check_ea_settings(mu, tournament_size, elite, hall_of_fame_size, local_search, stall_generations)
     m = beam.voxels
     pm = min(0.5, max(0.05, 1.5 / m)) if indpb is None else indpb
     if not 0 < pm <= 1:

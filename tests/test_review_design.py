@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from design.designfile import Beam, Design, Field, Material
 from design.fitness import NONCONVERGED_FITNESS, fitness_from_points
-from design.search import run_search
+from design.search import SearchError, run_search
 from design.targets import TargetError, curve_target
 from fab.compiler import compile_job
 from fab.decode import decode
@@ -98,3 +98,34 @@ def test_target_too_long_for_the_nonconverged_marker_is_refused():
     ok = np.array([[0.0, 0.0], [80.0, 0.0]])
     res = run_search({"points_mm": ok.tolist()}, beam, Material(), Field(10.0), method="exhaustive")
     assert res.converged and res.fitness < NONCONVERGED_FITNESS
+
+
+@pytest.mark.parametrize(
+    "setting",
+    [
+        {"tournament_size": 0},
+        {"tournament_size": 1.5},
+        {"elite": -1},
+        {"elite": 5},  # more elites than the population of 4
+        {"hall_of_fame_size": 0},
+        {"local_search": -1},
+        {"stall_generations": 0},
+    ],
+)
+def test_ea_settings_out_of_range_are_refused_by_name(setting):
+    # Defect: tournament_size 0 and hall_of_fame_size 0 crashed inside DEAP (ValueError / IndexError
+    # without naming the setting); elite -1 ran and let the population grow (selBest(pool, -1) keeps
+    # all but one of mu + lambda). Each is now a SearchError naming the setting.
+    beam = Beam(length_mm=10.0, voxel_length_mm=5.0, layers=1)
+    name = next(iter(setting))
+    with pytest.raises(SearchError, match=name):
+        run_search(
+            "quarter_circle",
+            beam,
+            Material(),
+            Field(10.0),
+            method="ea",
+            generations=2,
+            population=4,
+            **setting,
+        )
