@@ -10,6 +10,11 @@ from __future__ import annotations
 
 import json
 import os
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not on Windows: no lock, one print per journal by convention
+    fcntl = None  # type: ignore[assignment]
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,31 +57,54 @@ class JournalState:
 
 
 class Journal:
-    """Append-only writer. Every record is one JSON line, flushed; fsync on milestones."""
+    """Append-only writer. Every record is one JSON line, flushed; fsync on milestones.
+
+    One print at a time: the file is locked (flock) while open, so a second ``voxfab print`` on the
+    same journal (a resume started while the job still runs) is refused instead of interleaving
+    its records. A new job (``job`` given) needs an empty or missing file.
+    """
 
     def __init__(self, path: str | os.PathLike, job: JobInfo | None = None, *, fsync_every: int = 200):
         self.path = Path(path)
         self._fsync_every = fsync_every
         self._since_sync = 0
-        exists = self.path.exists() and self.path.stat().st_size > 0
-        if job is None and not exists:
+        if job is None and not (self.path.exists() and self.path.stat().st_size > 0):
             raise BadInput(f"{self.path}: no such journal")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - kept open for the job
+        self._lock()
+        exists = os.fstat(self._fh.fileno()).st_size > 0  # decided under the lock
+        if job is not None and exists:
+            self._fh.close()
+            raise BadInput(
+                f"{self.path}: already holds a job: resume it with --resume {self.path}, "
+                "or give --journal NEW"
+            )
         if exists:
             self._repair_tail()
         if job is not None and not exists:
             self._write({"type": "job", "version": JOURNAL_VERSION, **job.__dict__}, sync=True)
 
+    def _lock(self) -> None:
+        if fcntl is None:
+            return
+        try:
+            fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._fh.close()
+            raise BadInput(
+                f"{self.path}: in use by another voxfab print (one print per journal; "
+                "let it finish or stop it first)"
+            ) from None
+
     def _repair_tail(self) -> None:
-        """A torn last line (crash mid-write) is cut off before appending, so the file stays valid."""
+        """A torn last line (crash mid-write) is cut off before appending, so the file stays valid.
+
+        Cut through the open (locked) descriptor: reopening the file would drop the lock."""
         data = self.path.read_bytes()
         if data and not data.endswith(b"\n"):
-            cut = data.rfind(b"\n") + 1
-            self._fh.close()
-            with open(self.path, "r+b") as fh:
-                fh.truncate(cut)
-            self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115
+            self._fh.flush()
+            os.ftruncate(self._fh.fileno(), data.rfind(b"\n") + 1)
 
     def _write(self, record: dict[str, Any], *, sync: bool = False) -> None:
         record.setdefault("t", round(time.time(), 3))

@@ -303,3 +303,71 @@ def test_a_driver_raising_inside_abort_still_records_the_safe_stop(tmp_path, mon
     journal = tmp_path / "d.gcode.journal.jsonl"
     assert _events(journal)[-2:] == ["safe_stop", "abort"]
     assert "driver bug inside abort" in (tmp_path / "d.gcode.log").read_text()
+
+
+# ---- the journal: one print at a time ------------------------------------------------------------
+HOLDER = """
+import sys, time
+from fab.journal import JobInfo, Journal
+job = JobInfo(program="p.gcode", content_sha256="ab" * 32, profile="simulated",
+              profile_sha256="cd" * 32, lines_total=10)
+j = Journal(sys.argv[1], job if sys.argv[2] == "new" else None)
+j.confirmed(0)
+print("holding", flush=True)
+sys.stdin.readline()  # until the test lets go
+j.close()
+"""
+
+
+def _hold_journal(path, mode: str):
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(path), mode],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout.readline().strip() == "holding"
+    return proc
+
+
+def test_a_second_print_on_a_journal_in_use_is_refused_and_writes_nothing(tmp_path):
+    from fab.journal import JobInfo, Journal, read_journal
+
+    p = tmp_path / "j.jsonl"
+    proc = _hold_journal(p, "new")  # another voxfab print is running this job
+    try:
+        before = p.read_bytes()
+        with pytest.raises(BadInput, match="in use by another voxfab print"):
+            Journal(p)  # a resume of the same journal, at the same time
+        job = JobInfo(
+            program="q.gcode", content_sha256="ef" * 32, profile="simulated", profile_sha256="cd" * 32,
+            lines_total=5,
+        )  # fmt: skip
+        with pytest.raises(BadInput, match="in use by another voxfab print"):
+            Journal(p, job)
+        assert p.read_bytes() == before  # nothing appended by the refused ones
+    finally:
+        proc.communicate("\n", timeout=10)
+    assert proc.returncode == 0
+    with Journal(p) as j:  # once the first print has ended, a resume opens it
+        j.confirmed(1)
+    assert read_journal(p).last_confirmed == 1
+
+
+def test_a_new_job_on_a_journal_that_already_holds_one_is_refused(tmp_path):
+    from fab.journal import JobInfo, Journal, read_journal
+
+    p = tmp_path / "j.jsonl"
+    proc = _hold_journal(p, "new")
+    proc.communicate("\n", timeout=10)
+    before = p.read_bytes()
+    job = JobInfo(
+        program="q.gcode", content_sha256="ef" * 32, profile="simulated", profile_sha256="cd" * 32,
+        lines_total=5,
+    )  # fmt: skip
+    with pytest.raises(BadInput, match="already holds a job"):
+        Journal(p, job)  # would have appended this job's lines under the other job's header
+    assert p.read_bytes() == before and read_journal(p).job.content_sha256 == "ab" * 32
