@@ -231,8 +231,20 @@ def print_job(
     profile = load_profile(profile_name or (st.job.profile if st is not None else "simulated"))
     if st is not None:
         prog_path = Path(st.job.program)
-        if not prog_path.is_absolute():
+        if inputs:  # the program was moved: the operator names it; its hash must be the journal's
+            if len(inputs) != 1 or not workflow.is_program_file(Path(inputs[0])):
+                raise BadInput(
+                    f"--resume {resume}: give no input, or the job's program (a .gcode/.pgm), "
+                    "not design files"
+                )
+            prog_path = Path(inputs[0])
+        elif not prog_path.is_absolute():
             prog_path = (resume.parent / prog_path).resolve() if not prog_path.exists() else prog_path
+        if not prog_path.exists():
+            raise BadInput(
+                f"--resume {resume}: the job's program {st.job.program} is not there (moved?); "
+                f"give it: voxfab print PROGRAM --resume {resume}"
+            )
         lines = workflow.read_program_lines(prog_path)
         workflow.check_job_matches(st.job, lines, profile, str(resume))
         header = verify_program(lines, profile, source=str(prog_path))
@@ -504,6 +516,7 @@ def register(app: typer.Typer) -> None:
 
         Example: voxfab print design.yaml --profile simulated --yes
         Resume:  voxfab print --resume design.gcode.journal.jsonl   (profile and ports from the journal)
+        Moved:   voxfab print moved/design.gcode --resume design.gcode.journal.jsonl
         """
         result = print_job(
             list(inputs or []),

@@ -371,3 +371,54 @@ def test_a_new_job_on_a_journal_that_already_holds_one_is_refused(tmp_path):
     with pytest.raises(BadInput, match="already holds a job"):
         Journal(p, job)  # would have appended this job's lines under the other job's header
     assert p.read_bytes() == before and read_journal(p).job.content_sha256 == "ab" * 32
+
+
+# ---- resume: a program that was moved or edited --------------------------------------------------
+def _interrupted_print(tmp_path, monkeypatch, at_line: int = 60):
+    """A simulated print stopped by Ctrl-C after ``at_line``; returns (program, journal)."""
+    from fab.cli_print import print_job
+    from fab.errors import VoxfabError
+    from fab.journal import Journal
+
+    d = tmp_path / "d.yaml"
+    d.write_text(DESIGN)
+    real_confirmed = Journal.confirmed
+
+    def confirmed(self, line_index):
+        real_confirmed(self, line_index)
+        if line_index == at_line:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(Journal, "confirmed", confirmed)
+    with pytest.raises(VoxfabError):
+        print_job([d], "simulated", yes=True, quiet=True)
+    monkeypatch.setattr(Journal, "confirmed", real_confirmed)
+    return tmp_path / "d.gcode", tmp_path / "d.gcode.journal.jsonl"
+
+
+def test_resume_with_the_program_moved_names_it_and_takes_it_as_argument(tmp_path, monkeypatch):
+    from fab.cli_print import print_job
+
+    prog, journal = _interrupted_print(tmp_path, monkeypatch)
+    moved = tmp_path / "elsewhere" / "beam.gcode"
+    moved.parent.mkdir()
+    prog.rename(moved)
+    with pytest.raises(BadInput, match=r"d\.gcode.*(moved|not there).*voxfab print PROGRAM --resume"):
+        print_job([], None, resume=journal, yes=True, quiet=True)
+    res = print_job([moved], None, resume=journal, yes=True, quiet=True)
+    assert res["status"] == "done" and res["matches_design"] is True, res
+
+
+def test_resume_with_an_edited_program_is_refused_before_anything_moves(tmp_path, monkeypatch):
+    from fab.cli_print import print_job
+
+    prog, journal = _interrupted_print(tmp_path, monkeypatch)
+    edited = tmp_path / "edited.gcode"
+    edited.write_text(prog.read_text().replace("G1 ", "G1  ", 1))
+    before = journal.read_bytes()
+    with pytest.raises(BadInput, match="another job|edited or corrupted"):
+        print_job([edited], None, resume=journal, yes=True, quiet=True)
+    prog.write_text(prog.read_text().replace("G1 ", "G1  ", 1))  # edited in place
+    with pytest.raises(BadInput, match="another job|edited or corrupted"):
+        print_job([], None, resume=journal, yes=True, quiet=True)
+    assert journal.read_bytes() == before
