@@ -40,6 +40,7 @@ import socket
 import socketserver
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from fab.printers.machine import CommandError, Machine
@@ -552,12 +553,18 @@ def serve(
     ``server.close()`` when done (or ``server.serve_forever()`` in the foreground).
     """
     controller = VirtualA3200(profile, faults, time_scale=time_scale)
-    if transport == "pty":
-        server, address = serve_pty(controller)
-    elif transport == "tcp":
-        server, address = serve_tcp(controller, port=port)
-    else:
-        from fab.errors import BadInput
-
-        raise BadInput(f"transport: {transport!r} is not pty or tcp")
+    server, address = on_transport(
+        transport, lambda: serve_pty(controller), lambda: serve_tcp(controller, port=port)
+    )
     return server, address, controller
+
+
+def on_transport(transport: str, pty: Callable[[], tuple], tcp: Callable[[], tuple]) -> tuple:
+    """(server, address) from ``pty()`` or ``tcp()`` as ``transport`` names; BadInput otherwise."""
+    if transport == "pty":
+        return pty()
+    if transport == "tcp":
+        return tcp()
+    from fab.errors import BadInput
+
+    raise BadInput(f"transport: {transport!r} is not pty or tcp")

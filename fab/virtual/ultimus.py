@@ -189,13 +189,10 @@ def serve(*, transport: str = "pty", port: int = 0, faults: UltimusFaults | None
 
     ``transport`` is ``pty`` (address = device path) or ``tcp`` (address = ``socket://127.0.0.1:port``).
     """
-    dispenser = VirtualUltimus(faults)
-    if transport == "pty":
-        server, address = serve_pty(dispenser)
-    elif transport == "tcp":
-        server, address = serve_tcp(dispenser, port=port)
-    else:
-        from fab.errors import BadInput
+    from fab.virtual.a3200 import on_transport
 
-        raise BadInput(f"transport: {transport!r} is not pty or tcp")
+    dispenser = VirtualUltimus(faults)
+    server, address = on_transport(
+        transport, lambda: serve_pty(dispenser), lambda: serve_tcp(dispenser, port=port)
+    )
     return server, address, dispenser
