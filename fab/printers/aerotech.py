@@ -35,7 +35,7 @@ import serial
 
 from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
 from fab.printers.base import Printer, Progress, ProgressCallback, Status
-from fab.printers.dispensers import LINK_ERRORS, UltimusDispenser, no_delay
+from fab.printers.dispensers import LINK_ERRORS, UltimusDispenser, close_quietly, no_delay
 from fab.printers.safety import ctrl_c_deferred
 from fab.profiles import Profile
 
@@ -216,11 +216,7 @@ class AerotechPrinter(Printer):
     def close(self) -> None:
         with self._io:
             ser, self._ser = self._ser, None
-            if ser is not None:
-                try:
-                    ser.close()
-                except LINK_ERRORS:
-                    pass
+            close_quietly(ser)
 
     # ---- wire -----------------------------------------------------------------------------------------
     def _transact(self, text: str, timeout_s: float) -> tuple[str, str]:
@@ -634,10 +630,7 @@ class AerotechPrinter(Printer):
         except LINK_ERRORS:
             pass
         finally:
-            try:
-                side.close()
-            except LINK_ERRORS:
-                pass
+            close_quietly(side)
 
     def acknowledge_faults(self) -> None:
         """ACKNOWLEDGEALL: the CLI calls this only after the operator has confirmed."""

@@ -107,6 +107,16 @@ def pressure_data(pressure_psi: float) -> str:
     return f"{int(round(pressure_psi * 10)):04d}"
 
 
+def close_quietly(ser: serial.SerialBase | None) -> None:
+    """Close a link whose other end may already be gone: closing must not raise on the way out."""
+    if ser is None:
+        return
+    try:
+        ser.close()
+    except LINK_ERRORS:
+        pass
+
+
 def no_delay(ser: serial.SerialBase) -> None:
     """Disable Nagle on a ``socket://`` link: request/reply traffic of small packets would otherwise
     wait for delayed ACKs (tens of ms per exchange); a no-op for real serial ports."""
@@ -158,11 +168,7 @@ class UltimusDispenser:
 
     def close(self) -> None:
         ser, self._ser = self._ser, None
-        if ser is not None:
-            try:
-                ser.close()
-            except LINK_ERRORS:
-                pass
+        close_quietly(ser)
 
     def __enter__(self) -> UltimusDispenser:
         self.connect()
