@@ -422,3 +422,42 @@ def test_resume_with_an_edited_program_is_refused_before_anything_moves(tmp_path
     with pytest.raises(BadInput, match="another job|edited or corrupted"):
         print_job([], None, resume=journal, yes=True, quiet=True)
     assert journal.read_bytes() == before
+
+
+def test_a_resume_after_a_resume_deposits_exactly_the_uninterrupted_print(tmp_path, monkeypatch):
+    from fab import workflow
+    from fab.cli_print import print_job
+    from fab.errors import VoxfabError
+    from fab.journal import Journal
+
+    ref_dir = tmp_path / "ref"
+    ref_dir.mkdir()
+    (ref_dir / "d.yaml").write_text(DESIGN)
+    ref = print_job([ref_dir / "d.yaml"], "simulated", yes=True, quiet=True)
+    _, want = workflow.read_plate(ref["journal"] + ".plate")
+
+    _, journal = _interrupted_print(tmp_path, monkeypatch, at_line=60)
+    real_confirmed = Journal.confirmed
+
+    def confirmed(self, line_index):
+        real_confirmed(self, line_index)
+        if line_index == 150:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(Journal, "confirmed", confirmed)
+    with pytest.raises(VoxfabError):
+        print_job([], None, resume=journal, yes=True, quiet=True)  # the first resume, stopped again
+    monkeypatch.setattr(Journal, "confirmed", real_confirmed)
+    res = print_job([], None, resume=journal, yes=True, quiet=True)
+    assert res["status"] == "done" and res["matches_design"] is True
+    _, got = workflow.read_plate(str(journal) + ".plate")
+
+    def rounded(deps):
+        return sorted(
+            (tuple(round(v, 6) for v in s), tuple(round(v, 6) for v in e), t, k) for s, e, t, k in deps
+        )
+
+    assert rounded(got) == rounded(want)  # none missing, none doubled
+    assert [e for e in _events(journal) if e in ("resume", "safe_stop", "abort", "done")] == [
+        "safe_stop", "abort", "resume", "safe_stop", "abort", "resume", "done",
+    ]  # fmt: skip
