@@ -122,23 +122,18 @@ def _decode_beam(b: BeamPlacement, pitch, along_x, x_lo, x_hi, y, z, s, e, mag) 
     row_y0 = y0 + b.width_mm / 2.0 - (rows - 1) / 2.0 * pitch
     row = np.rint((y[idx] - row_y0) / pitch).astype(np.int64)
     row = np.clip(row, 0, rows - 1)
-    vx0 = x0 + np.arange(m) * lv
-    overlap = np.clip(
-        np.minimum(x_hi[idx, None], vx0[None, :] + lv) - np.maximum(x_lo[idx, None], vx0[None, :]), 0, None
-    )
-    covers = overlap >= COVER_FRACTION * lv - 1e-9  # (d, m)
+    first, last = _covered_voxels(x_lo[idx], x_hi[idx], x0, lv, m)
     levels = []
     # per (layer, voxel): magnetization seen per row; -9 = none yet, +-1/0 otherwise
     seen = np.full((b.layers, m, rows), -9, dtype=np.int64)
-    for d_i, (kk, rr) in enumerate(zip(k.tolist(), row.tolist())):
-        vox = np.flatnonzero(covers[d_i])
-        if vox.size == 0:
+    for d_i, (kk, rr, v_a, v_b) in enumerate(zip(k.tolist(), row.tolist(), first.tolist(), last.tolist())):
+        if v_a > v_b:
             continue
         val = int(mag[idx[d_i]])
-        cur = seen[kk, vox, rr]
+        cur = seen[kk, v_a : v_b + 1, rr]
         clash = (cur != -9) & (cur != val)
         if np.any(clash):
-            v = int(vox[np.flatnonzero(clash)[0]])
+            v = v_a + int(np.flatnonzero(clash)[0])
             raise DecodeError(
                 f"beam {b.index} layer {kk} voxel {v}: deposits disagree ({_name(int(seen[kk, v, rr]))} and "
                 f"{_name(val)} in filament row {rr})",
@@ -146,7 +141,7 @@ def _decode_beam(b: BeamPlacement, pitch, along_x, x_lo, x_hi, y, z, s, e, mag) 
                 kk,
                 v,
             )
-        seen[kk, vox, rr] = val
+        seen[kk, v_a : v_b + 1, rr] = val
     for v in range(m):
         total = 0
         for kk in range(b.layers):
@@ -170,6 +165,24 @@ def _decode_beam(b: BeamPlacement, pitch, along_x, x_lo, x_hi, y, z, s, e, mag) 
             total += int(cell[0])
         levels.append(total)
     return tuple(levels)
+
+
+def _covered_voxels(
+    x_lo: np.ndarray, x_hi: np.ndarray, x0: float, lv: float, m: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(first, last) voxel each deposit [x_lo, x_hi] covers over at least COVER_FRACTION of its length
+    (first > last: none). The covered voxels are contiguous: every voxel strictly inside the span is
+    covered whole, so only the two end voxels need their overlap tested (O(deposits), not x voxels)."""
+
+    def overlap(v: np.ndarray) -> np.ndarray:
+        return np.clip(np.minimum(x_hi, x0 + (v + 1) * lv) - np.maximum(x_lo, x0 + v * lv), 0.0, None)
+
+    need = COVER_FRACTION * lv - 1e-9
+    lo = np.clip(np.floor((x_lo - x0) / lv), 0, m - 1).astype(np.int64)
+    hi = np.clip(np.ceil((x_hi - x0) / lv) - 1, 0, m - 1).astype(np.int64)
+    lo = lo + (overlap(lo) < need)
+    hi = hi - (overlap(hi) < need)
+    return lo, hi
 
 
 def _name(val: int) -> str:

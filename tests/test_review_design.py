@@ -129,3 +129,53 @@ def test_ea_settings_out_of_range_are_refused_by_name(setting):
             population=4,
             **setting,
         )
+
+
+def _synthetic_deposits(levels, n, lv_mm, width_mm, pitch, h, x0=10.0, y0=5.0):
+    """Deposits laid by hand, one per (voxel, layer, row): the first |k| layers toward sign(k) X,
+    the rest inactive; direction_sign +1 so a +X deposit of magnetised ink is +1."""
+    rows = int(np.ceil(width_mm / pitch - 1e-9))
+    ys = y0 + width_mm / 2 + (np.arange(rows) - (rows - 1) / 2) * pitch
+    out = []
+    for v, k in enumerate(levels):
+        a, b = x0 + v * lv_mm, x0 + (v + 1) * lv_mm
+        for layer in range(n):
+            z = (layer + 1) * h
+            for y in ys:
+                if layer < abs(k):
+                    s, e = ((a, y, z), (b, y, z)) if k > 0 else ((b, y, z), (a, y, z))
+                    out.append((s, e, 0, "magnetic"))
+                else:
+                    out.append(((a, y, z), (b, y, z), 0, "inactive"))
+    return out
+
+
+def test_decode_is_linear_in_the_voxel_count():
+    # Defect: decode built a (deposits x voxels) overlap matrix: O(m^2) time and memory in checks
+    # (a 2000-voxel beam, the compiler's limit, needed ~1.7 GB). Hand-laid deposits decode to the
+    # levels they were laid for, and 8x the voxels costs far less than the 64x of a quadratic.
+    import random
+    import time
+
+    from fab.decode import decode_filaments
+    from fab.toolpath import BeamPlacement
+
+    prof = load_profile("simulated")
+    pitch = prof.process.filament_width_mm
+
+    def run(m):
+        rnd = random.Random(m)
+        levels = tuple(rnd.randint(-2, 2) for _ in range(m))
+        lv = 0.5
+        beam = BeamPlacement(0, "b", (10.0, 5.0), m * lv, 1.2, 2, 0.3, lv, levels)
+        dep = _synthetic_deposits(levels, 2, lv, 1.2, pitch, 0.3)
+        t0 = time.perf_counter()
+        got = decode_filaments(dep, [beam], prof)
+        dt = time.perf_counter() - t0
+        assert got == [levels]
+        return dt
+
+    run(50)  # warm up
+    small = min(run(400) for _ in range(2))
+    big = min(run(3200) for _ in range(2))
+    assert big / small < 12.0, (small, big)  # linear: 8x; the quadratic version measured 17-22x
