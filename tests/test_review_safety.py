@@ -461,3 +461,49 @@ def test_a_resume_after_a_resume_deposits_exactly_the_uninterrupted_print(tmp_pa
     assert [e for e in _events(journal) if e in ("resume", "safe_stop", "abort", "done")] == [
         "safe_stop", "abort", "resume", "safe_stop", "abort", "resume", "done",
     ]  # fmt: skip
+
+
+# ---- Ctrl-C during connect ------------------------------------------------------------------------
+def test_ctrl_c_during_the_gcode_handshake_leaves_no_half_open_printer():
+    profile = profile_with()
+    server, fw = serve_marlin(profile)
+    state = {"armed": True}
+
+    def log(direction, text):
+        if state["armed"] and direction == ">" and "M110" in text:
+            state["armed"] = False
+            raise KeyboardInterrupt  # Ctrl-C as the driver synchronises line numbers
+
+    try:
+        pr = GcodeSerialPrinter(profile, server.path, log=log)
+        with pytest.raises(KeyboardInterrupt):
+            pr.connect()
+        assert not pr.status().connected  # the port was closed, not left half open
+        pr.connect()  # a second connect does the whole handshake again
+        pr.run(gcode_program(40))
+        assert not fw.machine.open_valves and pr.status().state == "done"
+        pr.close()
+    finally:
+        server.close()
+
+
+def test_ctrl_c_during_the_a3200_probe_leaves_no_half_open_printer():
+    r = Rig(units=False)
+    state = {"armed": True}
+
+    def log(text):
+        if state["armed"] and text.startswith(">"):
+            state["armed"] = False
+            raise KeyboardInterrupt
+
+    try:
+        pr = r.printer(dispenser_port="none", log=log)
+        with pytest.raises(KeyboardInterrupt):
+            pr.connect()
+        assert not pr.status().connected
+        pr.connect()
+        assert pr.version  # the probe ran this time: the controller is known
+        pr.run(a3200_program())
+        assert r.ctl.is_safe()
+    finally:
+        r.close()

@@ -161,6 +161,7 @@ class AerotechPrinter(Printer):
             return
         self._open_port()
         try:
+            self._drain_stale()
             code, data = self._transact(PROBE, self.timeout_s)
         except _Garbled as exc:
             self.close()
@@ -171,6 +172,12 @@ class AerotechPrinter(Printer):
                 f"{self.port}: no A3200 answering ({exc}): wrong port, controller off, or the ASCII "
                 "command interface not enabled?"
             ) from None
+        except LINK_ERRORS as exc:  # the drain found the link gone
+            self.close()
+            raise PrinterIOError(f"cannot use A3200 port {self.port}: {exc}") from None
+        except BaseException:  # Ctrl-C: a half-open link would skip the probe on the next connect
+            self.close()
+            raise
         if code != "%":
             self.close()
             raise PrinterIOError(
@@ -178,6 +185,20 @@ class AerotechPrinter(Printer):
             )
         self.version = data
         self._check_faults()
+
+    def _drain_stale(self, quiet_s: float = 0.05) -> None:
+        """Discard replies still arriving from before this connection (a command of an interrupted
+        connect or job on the same serial device), so the probe does not take one as its answer."""
+        ser = self._ser
+        if ser is None:
+            return
+        deadline = time.monotonic() + self.timeout_s
+        ser.reset_input_buffer()
+        while time.monotonic() < deadline:
+            time.sleep(quiet_s)
+            if not ser.in_waiting:
+                return
+            ser.reset_input_buffer()
 
     def _open_port(self) -> None:
         try:

@@ -179,7 +179,7 @@ class GcodeSerialPrinter(Printer):
             raise PrinterIOError(f"cannot open serial port {self.port!r}: {reason}") from None
         try:
             self._handshake()
-        except PrinterIOError:
+        except BaseException:  # also Ctrl-C: a half-open port would skip the handshake next time
             self._close_port()
             raise
         self._state = "idle"
