@@ -350,9 +350,11 @@ def print_job(
 
     task = None
     try:
+        if resume is not None:  # locked before the port is opened: a second print on this journal
+            journal = Journal(journal_path)  # must not reset or talk to a machine another one drives
         with printer:
             log.note(f"connected: {type(printer).__name__} port={port or 'simulated'}")
-            journal = Journal(
+            journal = journal or Journal(
                 journal_path,
                 JobInfo(
                     program=str(prog),
@@ -364,9 +366,7 @@ def print_job(
                     dispenser_port=dispenser_port,
                     design=",".join(str(p) for p in inputs) if inputs else None,
                     beams=workflow.beams_to_json(beams),
-                )
-                if resume is None
-                else None,
+                ),
             )
             if progress is not None:
                 progress.start()

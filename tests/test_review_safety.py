@@ -507,3 +507,45 @@ def test_ctrl_c_during_the_a3200_probe_leaves_no_half_open_printer():
         assert r.ctl.is_safe()
     finally:
         r.close()
+
+
+def test_a_second_resume_on_a_busy_journal_never_talks_to_the_printer(tmp_path, monkeypatch):
+    """Two `voxfab print --resume J` at once: the second must be refused before it opens the port
+    (its handshake and resume preamble -- homing! -- would land in the middle of the first print)."""
+    from fab.cli_print import print_job
+    from fab.errors import VoxfabError
+    from fab.journal import Journal
+    from fab.profiles import load_profile
+
+    profile = load_profile("marlin-pneumatic")
+    d = tmp_path / "d.yaml"
+    d.write_text(DESIGN)
+    server, fw = serve_marlin(profile)
+    try:
+        real_confirmed = Journal.confirmed
+
+        def confirmed(self, line_index):
+            real_confirmed(self, line_index)
+            if line_index >= 60:  # a command line (the driver confirms only commands)
+                raise KeyboardInterrupt
+
+        monkeypatch.setattr(Journal, "confirmed", confirmed)
+        with pytest.raises(VoxfabError):
+            print_job([d], profile.name, port=server.path, yes=True, quiet=True)
+        monkeypatch.setattr(Journal, "confirmed", real_confirmed)
+        journal = tmp_path / "d.gcode.journal.jsonl"
+        proc = _hold_journal(journal, "resume")  # the first resume is running
+        try:
+            heard = len(fw.received) if hasattr(fw, "received") else None
+            executed = list(fw.executed)
+            resets = fw.resets
+            with pytest.raises(BadInput, match="in use by another voxfab print"):
+                print_job([], None, resume=journal, yes=True, quiet=True)
+            assert fw.resets == resets  # the port was never opened (opening it resets the board)
+            assert fw.executed == executed  # not one line reached the firmware
+            if heard is not None:
+                assert len(fw.received) == heard
+        finally:
+            proc.communicate("\n", timeout=10)
+    finally:
+        server.close()
