@@ -549,3 +549,29 @@ def test_a_second_resume_on_a_busy_journal_never_talks_to_the_printer(tmp_path, 
             proc.communicate("\n", timeout=10)
     finally:
         server.close()
+
+
+@pytest.mark.parametrize("kind", sorted(CALLBACK_ERRORS))
+def test_simulated_callback_raising_with_a_valve_open_still_stops_safely(kind, tmp_path):
+    from design.designfile import load_design
+    from fab.compiler import compile_job
+    from fab.emit import emit_program
+    from fab.printers.simulated import SimulatedPrinter
+    from fab.profiles import load_profile
+
+    profile = load_profile("simulated")
+    d = tmp_path / "d.yaml"
+    d.write_text(DESIGN)
+    lines = emit_program(compile_job([load_design(d)], profile), profile, design_name="qc")
+    pr = SimulatedPrinter(profile)
+    seen = {}
+
+    def on_progress(p):
+        if pr.machine.open_valves and "open" not in seen:
+            seen["open"] = set(pr.machine.open_valves)
+            raise CALLBACK_ERRORS[kind]()
+
+    with pytest.raises((OSError, KeyboardInterrupt, typer.Abort, BadInput)):
+        pr.run(lines, on_progress=on_progress)
+    assert seen["open"]
+    assert pr.machine.is_safe() and not pr.machine.open_valves
