@@ -575,3 +575,49 @@ def test_simulated_callback_raising_with_a_valve_open_still_stops_safely(kind, t
         pr.run(lines, on_progress=on_progress)
     assert seen["open"]
     assert pr.machine.is_safe() and not pr.machine.open_valves
+
+
+def test_log_disk_full_mid_print_on_marlin_stops_safely_naming_the_log(tmp_path, monkeypatch):
+    import fab.cli_print as cli_print
+    from fab.cli_print import print_job
+    from fab.errors import VoxfabError
+    from fab.journal import read_journal
+    from fab.profiles import load_profile
+
+    class FullDisk:  # the log file: writes fail once the disk is full
+        def __init__(self, fh, after):
+            self.fh, self.left = fh, after
+
+        def write(self, text):
+            self.left -= 1
+            if self.left < 0:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return self.fh.write(text)
+
+        def flush(self):
+            self.fh.flush()
+
+        def close(self):
+            self.fh.close()
+
+    real_init = cli_print._Log.__init__
+
+    def init(self, path, journal):
+        real_init(self, path, journal)
+        self._fh = FullDisk(self._fh, after=300)
+
+    monkeypatch.setattr(cli_print._Log, "__init__", init)
+    profile = load_profile("marlin-pneumatic")
+    d = tmp_path / "d.yaml"
+    d.write_text(DESIGN)
+    server, fw = serve_marlin(profile)
+    try:
+        with pytest.raises(VoxfabError) as ei:
+            print_job([d], profile.name, port=server.path, yes=True, quiet=True)
+    finally:
+        server.close()
+    msg = str(ei.value)
+    assert ei.value.exit_code == 2 and "d.gcode.log" in msg and "No space left" in msg, msg
+    assert not fw.machine.open_valves and fw.machine.is_safe(), fw.machine.position_mm
+    st = read_journal(tmp_path / "d.gcode.journal.jsonl")
+    assert [e["type"] for e in st.events][-1] == "fault" and 0 < st.last_confirmed < 200
