@@ -8,6 +8,7 @@ journal. The firmware's own machine model is the judge of the safe state.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 
 import pytest
@@ -231,6 +232,25 @@ def test_third_ctrl_c_gives_up_the_shield():
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
+@contextlib.contextmanager
+def _ctrl_c_at_line(monkeypatch, line: int):
+    """Ctrl-C right after the journal records program line ``line`` (or the first one past it)."""
+    from fab.journal import Journal
+
+    real = Journal.confirmed
+
+    def confirmed(self, line_index):
+        real(self, line_index)
+        if line_index >= line:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(Journal, "confirmed", confirmed)
+    try:
+        yield
+    finally:
+        monkeypatch.setattr(Journal, "confirmed", real)
+
+
 # ---- voxfab print: a full journal disk, a driver whose abort raises ------------------------------
 def _capture_printer(monkeypatch) -> list:
     import fab.printers.factory as factory
@@ -277,7 +297,6 @@ def test_journal_disk_full_mid_print_stops_safely_with_one_line_naming_the_journ
 def test_a_driver_raising_inside_abort_still_records_the_safe_stop(tmp_path, monkeypatch):
     from fab.cli_print import print_job
     from fab.errors import EXIT_INTERRUPTED, VoxfabError
-    from fab.journal import Journal
     from fab.printers.simulated import SimulatedPrinter
 
     d = tmp_path / "d.yaml"
@@ -289,15 +308,7 @@ def test_a_driver_raising_inside_abort_still_records_the_safe_stop(tmp_path, mon
         raise RuntimeError("driver bug inside abort")
 
     monkeypatch.setattr(SimulatedPrinter, "abort", abort)
-    real_confirmed = Journal.confirmed
-
-    def confirmed(self, line_index):
-        real_confirmed(self, line_index)
-        if line_index == 60:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(Journal, "confirmed", confirmed)
-    with pytest.raises(VoxfabError) as ei:
+    with _ctrl_c_at_line(monkeypatch, 60), pytest.raises(VoxfabError) as ei:
         print_job([d], "simulated", yes=True, quiet=True)
     assert ei.value.exit_code == EXIT_INTERRUPTED
     journal = tmp_path / "d.gcode.journal.jsonl"
@@ -378,21 +389,11 @@ def _interrupted_print(tmp_path, monkeypatch, at_line: int = 60):
     """A simulated print stopped by Ctrl-C after ``at_line``; returns (program, journal)."""
     from fab.cli_print import print_job
     from fab.errors import VoxfabError
-    from fab.journal import Journal
 
     d = tmp_path / "d.yaml"
     d.write_text(DESIGN)
-    real_confirmed = Journal.confirmed
-
-    def confirmed(self, line_index):
-        real_confirmed(self, line_index)
-        if line_index == at_line:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(Journal, "confirmed", confirmed)
-    with pytest.raises(VoxfabError):
+    with _ctrl_c_at_line(monkeypatch, at_line), pytest.raises(VoxfabError):
         print_job([d], "simulated", yes=True, quiet=True)
-    monkeypatch.setattr(Journal, "confirmed", real_confirmed)
     return tmp_path / "d.gcode", tmp_path / "d.gcode.journal.jsonl"
 
 
@@ -428,7 +429,6 @@ def test_a_resume_after_a_resume_deposits_exactly_the_uninterrupted_print(tmp_pa
     from fab import workflow
     from fab.cli_print import print_job
     from fab.errors import VoxfabError
-    from fab.journal import Journal
 
     ref_dir = tmp_path / "ref"
     ref_dir.mkdir()
@@ -437,17 +437,8 @@ def test_a_resume_after_a_resume_deposits_exactly_the_uninterrupted_print(tmp_pa
     _, want = workflow.read_plate(ref["journal"] + ".plate")
 
     _, journal = _interrupted_print(tmp_path, monkeypatch, at_line=60)
-    real_confirmed = Journal.confirmed
-
-    def confirmed(self, line_index):
-        real_confirmed(self, line_index)
-        if line_index == 150:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(Journal, "confirmed", confirmed)
-    with pytest.raises(VoxfabError):
+    with _ctrl_c_at_line(monkeypatch, 150), pytest.raises(VoxfabError):
         print_job([], None, resume=journal, yes=True, quiet=True)  # the first resume, stopped again
-    monkeypatch.setattr(Journal, "confirmed", real_confirmed)
     res = print_job([], None, resume=journal, yes=True, quiet=True)
     assert res["status"] == "done" and res["matches_design"] is True
     _, got = workflow.read_plate(str(journal) + ".plate")
@@ -514,7 +505,6 @@ def test_a_second_resume_on_a_busy_journal_never_talks_to_the_printer(tmp_path, 
     (its handshake and resume preamble -- homing! -- would land in the middle of the first print)."""
     from fab.cli_print import print_job
     from fab.errors import VoxfabError
-    from fab.journal import Journal
     from fab.profiles import load_profile
 
     profile = load_profile("marlin-pneumatic")
@@ -522,17 +512,8 @@ def test_a_second_resume_on_a_busy_journal_never_talks_to_the_printer(tmp_path, 
     d.write_text(DESIGN)
     server, fw = serve_marlin(profile)
     try:
-        real_confirmed = Journal.confirmed
-
-        def confirmed(self, line_index):
-            real_confirmed(self, line_index)
-            if line_index >= 60:  # a command line (the driver confirms only commands)
-                raise KeyboardInterrupt
-
-        monkeypatch.setattr(Journal, "confirmed", confirmed)
-        with pytest.raises(VoxfabError):
+        with _ctrl_c_at_line(monkeypatch, 60), pytest.raises(VoxfabError):
             print_job([d], profile.name, port=server.path, yes=True, quiet=True)
-        monkeypatch.setattr(Journal, "confirmed", real_confirmed)
         journal = tmp_path / "d.gcode.journal.jsonl"
         proc = _hold_journal(journal, "resume")  # the first resume is running
         try:
