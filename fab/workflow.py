@@ -142,6 +142,17 @@ def prepare(
     )
 
 
+def _replay_line(m: Machine, lines: Sequence[str], i: int, swap_s: float) -> None:
+    """Execute program line ``i`` on the model; an operator pause is taken as done after ``swap_s``."""
+    try:
+        m.execute(lines[i], i)
+    except CommandError as exc:
+        raise BadInput(f"program line {i + 1}: {exc} (cannot rebuild the machine state)") from None
+    if m.paused_for_operator is not None:
+        m.advance_clock(swap_s)
+        m.resume_operator()
+
+
 @dataclass(frozen=True)
 class MachineState:
     """What the program has made of the machine just before a line: for resume and progress."""
@@ -160,13 +171,7 @@ def replay(lines: Sequence[str], profile: Profile, upto: int) -> tuple[MachineSt
     m = Machine(profile, require_homing=False)
     clock = []
     for i in range(upto):
-        try:
-            m.execute(lines[i], i)
-        except CommandError as exc:
-            raise BadInput(f"program line {i + 1}: {exc} (cannot rebuild the machine state)") from None
-        if m.paused_for_operator is not None:
-            m.advance_clock(profile.process.ink_swap_s)
-            m.resume_operator()
+        _replay_line(m, lines, i, profile.process.ink_swap_s)
         clock.append(m.clock_s)
     state = MachineState(
         position_mm=tuple(float(v) for v in m.position_mm),
@@ -233,12 +238,7 @@ def reconcile_resume(
     m = Machine(profile, require_homing=False)
 
     def step(i: int) -> None:
-        try:
-            m.execute(lines[i], i)
-        except CommandError as exc:
-            raise BadInput(f"program line {i + 1}: {exc} (cannot rebuild the machine state)") from None
-        if m.paused_for_operator is not None:
-            m.resume_operator()
+        _replay_line(m, lines, i, 0.0)  # positions only: the clock does not matter here
 
     for i in range(at):
         step(i)
