@@ -153,9 +153,10 @@ def _synthetic_deposits(levels, n, lv_mm, width_mm, pitch, h, x0=10.0, y0=5.0):
 def test_decode_is_linear_in_the_voxel_count():
     # Defect: decode built a (deposits x voxels) overlap matrix: O(m^2) time and memory in checks
     # (a 2000-voxel beam, the compiler's limit, needed ~1.7 GB). Hand-laid deposits decode to the
-    # levels they were laid for, and 8x the voxels costs far less than the 64x of a quadratic.
+    # levels they were laid for, and 8x the voxels needs far less than the 64x memory of a quadratic.
+    # Measured as peak memory (tracemalloc sees numpy's buffers), not time: deterministic on a busy box.
     import random
-    import time
+    import tracemalloc
 
     from fab.decode import decode_filaments
     from fab.toolpath import BeamPlacement
@@ -169,13 +170,15 @@ def test_decode_is_linear_in_the_voxel_count():
         lv = 0.5
         beam = BeamPlacement(0, "b", (10.0, 5.0), m * lv, 1.2, 2, 0.3, lv, levels)
         dep = _synthetic_deposits(levels, 2, lv, 1.2, pitch, 0.3)
-        t0 = time.perf_counter()
-        got = decode_filaments(dep, [beam], prof)
-        dt = time.perf_counter() - t0
+        tracemalloc.start()
+        try:
+            got = decode_filaments(dep, [beam], prof)
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
         assert got == [levels]
-        return dt
+        return peak
 
     run(50)  # warm up
-    small = min(run(400) for _ in range(2))
-    big = min(run(3200) for _ in range(2))
-    assert big / small < 12.0, (small, big)  # linear: 8x; the quadratic version measured 17-22x
+    small, big = run(400), run(3200)
+    assert big / small < 16.0, (small, big)  # linear: ~8x; a deposits x voxels matrix is ~64x
