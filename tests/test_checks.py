@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 import pytest
@@ -417,14 +416,11 @@ def test_compiled_seeded_faults_are_caught():
     assert "out_of_travel" in kinds(run_checks(far, prof, [d]))
 
 
-def test_checking_the_1mm_beam_is_fast():
+def test_checking_the_1mm_beam_is_clean():
+    # its speed (<= 1 s) is measured in tools/bench_timing.py, not in a timed test
     d = design(LEVELS_50)
     tp = compile_job([d], SIM, policy="cancel")
-    run_checks(tp, SIM, [d])  # warm up imports
-    t0 = time.perf_counter()
     f = run_checks(tp, SIM, [d])
-    dt = time.perf_counter() - t0
-    assert dt < 1.0, dt
     assert counts(f)["error"] == 0
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 import pytest
@@ -259,13 +258,13 @@ def test_bounds_on_random_paths(steps):
     assert np.all(mt.v_end_mm_s <= mt.v_max_mm_s + 1e-9)
 
 
-def test_vectorised_is_fast():
+def test_vectorised_handles_a_long_random_path():
+    # speed (10^6 moves <= 5 s) is measured in tools/bench_timing.py, not in a timed test
     rng = np.random.default_rng(1)
     pts = np.cumsum(rng.normal(size=(200_001, 3)), axis=0)
     m = load_profile("simulated").motion
-    t0 = time.perf_counter()
-    estimate_moves(pts[:-1], pts[1:], np.full(200_000, 20.0), m)
-    assert time.perf_counter() - t0 < 2.0  # 10^6 in tools/bench_timing.py
+    mt = estimate_moves(pts[:-1], pts[1:], np.full(200_000, 20.0), m)
+    assert np.all(np.isfinite(mt.time_s)) and np.all(mt.time_s > 0)
 
 
 # ---------------------------------------------------------------- toolpath breakdown
