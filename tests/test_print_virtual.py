@@ -90,3 +90,24 @@ def test_one_nozzle_manual_swap_through_virtual_marlin(tmp_path):
         assert "operator pause" in Path(res["log"]).read_text()
     finally:
         server.close()
+
+
+def test_a_port_in_use_is_refused_with_one_line_exit_3(tmp_path, capsys):
+    import serial
+
+    from fab.cli import main
+
+    profile = load_profile("marlin-pneumatic")
+    d = tmp_path / "d.yaml"
+    d.write_text(DESIGN)
+    server, fw = serve_marlin(profile)
+    holder = serial.Serial(server.path, exclusive=True)  # another program has the printer open
+    try:
+        assert main(["print", str(d), "--profile", profile.name, "--port", server.path, "--yes"]) == 3
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+        assert len(err) == 1 and "in use" in err[0]
+        assert fw.executed == []  # nothing reached the printer
+        assert not list(tmp_path.glob("*.journal.jsonl"))
+    finally:
+        holder.close()
+        server.close()

@@ -207,10 +207,12 @@ class AerotechPrinter(Printer):
                 baudrate=self.profile.connection.baudrate,
                 timeout=self.timeout_s,
                 write_timeout=self.timeout_s,
+                exclusive=True,  # a serial port another program holds is refused (no effect on TCP)
             )
         except (*LINK_ERRORS, ValueError) as exc:
             self._ser = None
-            raise PrinterIOError(f"cannot open A3200 port {self.port}: {exc}") from None
+            reason = "the port is in use by another program" if "exclusively lock" in str(exc) else exc
+            raise PrinterIOError(f"cannot open A3200 port {self.port}: {reason}") from None
         no_delay(self._ser)
 
     def _check_faults(self) -> None:

@@ -161,9 +161,12 @@ class UltimusDispenser:
         if self._ser is not None:
             return
         try:
-            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.timeout_s)
+            self._ser = serial.serial_for_url(
+                self.port, baudrate=self.baudrate, timeout=self.timeout_s, exclusive=True
+            )
         except (*LINK_ERRORS, ValueError) as exc:
-            raise PrinterIOError(f"{self.name}: cannot open Ultimus port {self.port}: {exc}") from None
+            reason = "the port is in use by another program" if "exclusively lock" in str(exc) else exc
+            raise PrinterIOError(f"{self.name}: cannot open Ultimus port {self.port}: {reason}") from None
         no_delay(self._ser)
 
     def close(self) -> None:

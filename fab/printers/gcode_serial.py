@@ -167,15 +167,19 @@ class GcodeSerialPrinter(Printer):
         if not self.port:
             raise PrinterIOError("no serial port: set connection.port in the profile or pass --port")
         try:
-            self._ser = serial.serial_for_url(
-                self.port, baudrate=self.baudrate, timeout=0.05, write_timeout=self.timeout_s
+            self._ser = serial.serial_for_url(  # exclusive: a port another program holds is refused
+                self.port, baudrate=self.baudrate, timeout=0.05, write_timeout=self.timeout_s, exclusive=True
             )
         except (serial.SerialException, OSError, ValueError) as exc:
             code = getattr(exc, "errno", None)
-            if isinstance(code, int):
+            if "exclusively lock" in str(exc):
+                reason = "exclusively lock"
+            elif isinstance(code, int):
                 reason = os.strerror(code)  # e.g. "No such file or directory", "Permission denied"
             else:
                 reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            if "exclusively lock" in reason:
+                reason = "the port is in use by another program (another voxfab print, a terminal, a host)"
             raise PrinterIOError(f"cannot open serial port {self.port!r}: {reason}") from None
         try:
             self._handshake()
