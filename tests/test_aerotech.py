@@ -382,7 +382,9 @@ def test_pause_holds_between_filaments_and_resume_finishes(rig):
 def test_operator_pause_callback_replaces_the_controller_pause(rig):
     body = BODY[:12] + ['MSGPAUSE 0, "swap to the inactive ink"'] + BODY[12:]
     asked = []
-    rig.printer(on_operator_pause=asked.append).run(program(body))
+    first = rig.printer(on_operator_pause=asked.append)
+    first.run(program(body))
+    first.close()  # ports are opened exclusively: one driver at a time
     assert asked == ["swap to the inactive ink"]
     assert not any(ln.startswith("MSGPAUSE") for ln in rig.ctl.state.received)
     # without a callback the pause goes to the controller (which waits for its operator)
