@@ -342,6 +342,9 @@ def print_job(
         state["last"] = i
         if progress is not None:
             layer, vox = _parse_at(comment)
+            if layer == "-":  # start, park and end lines belong to no layer: keep showing the last one
+                layer, vox = state.get("layer", "-"), state.get("voxel", "-")
+            state["layer"], state["voxel"] = layer, vox
             done_est = clock[i] - (clock[state["start"] - 1] if state["start"] > 0 else 0.0)
             wall = time.monotonic() - state["t0"]
             rate = wall / done_est if done_est > 0 else 0.0
@@ -596,8 +599,10 @@ def register(app: typer.Typer) -> None:
             typer.echo(json.dumps(result, indent=2))
             return
         t = Table(title=f"voxfab run {target}", show_header=False)
-        for k in ("out", "design", "program", "report", "log", "levels", "fitness", "estimated_time_s"):
+        for k in ("out", "design", "program", "report", "log", "levels"):
             t.add_row(k, str(result[k]))
+        t.add_row("fitness (RMS / L)", f"{result['fitness']:.5f}")
+        t.add_row("estimated print time", f"{result['estimated_time_s']:.1f} s")
         c, n = result["compiled"], result["naive"]
         t.add_row("filaments / lifts / ink switches", f"{c['filaments']} / {c['lifts']} / {c['ink_switches']}"
                   f"   (naive {n['filaments']} / {n['lifts']} / {n['ink_switches']})")  # fmt: skip
