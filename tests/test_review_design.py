@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from design.designfile import Beam, Design, Field, Material
 from design.fitness import NONCONVERGED_FITNESS, fitness_from_points
 from design.search import SearchError, run_search
-from design.targets import TargetError, curve_target
+from design.targets import TargetError, TargetWarning, curve_target
 from fab.compiler import compile_job
 from fab.decode import decode
 from fab.profiles import load_profile
@@ -77,7 +77,8 @@ def test_closest_point_fitness_bound_and_overlong_targets():
     # converged shape can score above 2 in closest-point mode, so the bound is 1 + T/L, not 2.
     L = 10.0
     for k in (3.0, 7.5):
-        tgt = curve_target(np.array([[0.0, 0.0], [-k * L, 0.0]]), "line", L)
+        with pytest.warns(TargetWarning):  # it points back along -X and is k times the beam
+            tgt = curve_target(np.array([[0.0, 0.0], [-k * L, 0.0]]), "line", L)
         pred = np.column_stack([np.linspace(0, L, 101), np.zeros(101)])
         f = fitness_from_points(tgt, pred, L)[0]
         assert f == pytest.approx(np.sqrt((1 + k * k) / 6), rel=1e-3)
@@ -96,7 +97,8 @@ def test_target_too_long_for_the_nonconverged_marker_is_refused():
         run_search({"points_mm": pts.tolist()}, beam, Material(), Field(10.0), method="exhaustive")
     # just inside the bound (1 + T/L < 10) it is still a usable, converged search
     ok = np.array([[0.0, 0.0], [80.0, 0.0]])
-    res = run_search({"points_mm": ok.tolist()}, beam, Material(), Field(10.0), method="exhaustive")
+    with pytest.warns(TargetWarning):  # 8x the beam: warned, still searched
+        res = run_search({"points_mm": ok.tolist()}, beam, Material(), Field(10.0), method="exhaustive")
     assert res.converged and res.fitness < NONCONVERGED_FITNESS
 
 
