@@ -205,8 +205,13 @@ def print_job(
     realtime: float = 0.0,
     faults: str | None = None,
     quiet: bool = False,
+    prepared=None,
 ) -> dict:
-    """Preflight, print with a journal and progress, resume after a stop; returns a summary dict."""
+    """Preflight, print with a journal and progress, resume after a stop; returns a summary dict.
+
+    ``prepared``: a ``workflow.PreparedJob`` already compiled from ``inputs`` (``voxfab run`` has
+    one), so the job is not compiled, checked and timed a second time.
+    """
     from fab import workflow
     from fab.checks import has_errors
     from fab.emit.header import verify_program
@@ -275,7 +280,7 @@ def print_job(
                 f"{journal_path}: a journal for an earlier job is there: resume it with "
                 f"--resume {journal_path}, or give --journal NEW"
             )
-        job = workflow.prepare(inputs, profile, policy=policy, program_out=None)
+        job = prepared or workflow.prepare(inputs, profile, policy=policy, program_out=None)
         prog = job.program_path or prog0
         lines, header, beams = job.lines, job.header, job.beams
         findings = job.findings
@@ -635,7 +640,6 @@ def run_job(
     from fab.compiler import compile_job, summary
     from fab.plot_toolpath import render_png
     from fab.report import Chart, Table, Text, write_report
-    from fab.timing import estimate
     from fab.voxel import POLICIES
 
     if policy not in POLICIES:  # before the design step, so a typo costs nothing and writes nothing
@@ -686,12 +690,10 @@ def run_job(
             exit_code=EXIT_FAILED,
         )
     from design.schema import write_atomic
-    from fab.emit import write_program
 
-    write_program(program, job.lines)
     write_atomic(out / "toolpath.png", toolpath_png)
     err.print("[bold]4/5 estimate[/]")
-    est = estimate(job.toolpath, profile)
+    est = job.estimate
     rep = build_report(CheckJob(job.toolpath, designs, "design", str(design_path)), profile, est, None)
     d = designs[0]
     rep.title = f"voxfab run: {target} on {profile.name}"
@@ -721,7 +723,7 @@ def run_job(
     err.print(f"[bold]5/5 print[/] on {'the simulated printer' if port is None else port}")
     printed = print_job(
         [design_path], profile.name, port=port, dispenser_port=dispenser_port, yes=yes, force=force, program=program,
-        journal_path=out / "print.journal.jsonl", log_path=out / "print.log", quiet=quiet,
+        journal_path=out / "print.journal.jsonl", log_path=out / "print.log", quiet=quiet, prepared=job,
     )  # fmt: skip
     rep.add(
         Table(

@@ -41,6 +41,7 @@ class PreparedJob:
     findings: list = field(default_factory=list)
     estimated_time_s: float = 0.0
     program_path: Path | None = None
+    estimate: object | None = None  # fab.timing.TimeEstimate, when the job was compiled here
 
     @property
     def beams(self) -> tuple[BeamPlacement, ...]:
@@ -139,6 +140,7 @@ def prepare(
         findings=findings,
         estimated_time_s=est.total_s,
         program_path=program_out,
+        estimate=est,
     )
 
 
