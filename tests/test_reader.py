@@ -50,7 +50,7 @@ def program(profile, body, design="hand"):
         f"{c} tool_version: 0.1.0",
         f"{c} estimated_time_s: 1.000",
         f"{c} body_lines: {len(body)}",
-        f"{c} content_sha256: {hashlib.sha256(chr(10).join(body).encode()).hexdigest()}",
+        f"{c} content_sha256: {hashlib.sha256(chr(10).join(body).encode('utf-8', 'surrogatepass')).hexdigest()}",
     ]
     return head + list(body)
 
@@ -587,3 +587,18 @@ def test_lead_moves_are_recognised_so_a_read_program_checks_like_its_toolpath():
     back_kinds = [op.kind for op in back.ops if isinstance(op, Travel) and op.kind in ("lead_in", "lead_out")]
     assert kinds and back_kinds == kinds
     assert not has_errors(run_checks(back, profile, None))
+
+
+@pytest.mark.parametrize("which", ["handbuilt.gcode", "handbuilt.pgm"])
+@pytest.mark.parametrize("text", ["\ud800", "G1 X\udcff", "; \udfff comment"])
+def test_a_lone_surrogate_in_a_body_line_is_refused_or_read_never_a_crash(which, text):
+    """Found by hypothesis in CI: a lone surrogate (no UTF-8 file holds one) used to crash the hashing."""
+    profile, lines, _ = golden(which)
+    body = lines[9:]
+    body[0] = text
+    try:
+        tp = read_program(program(profile, body), profile)
+    except BadInput as exc:
+        assert str(exc).startswith("program: ")
+    else:
+        assert isinstance(tp, Toolpath)

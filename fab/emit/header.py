@@ -56,8 +56,12 @@ def comment_marker(dialect: str) -> str:
 
 
 def body_sha256(body: Sequence[str]) -> str:
-    """sha256 of the body lines joined with '\\n' (no trailing newline)."""
-    return hashlib.sha256("\n".join(body).encode("utf-8")).hexdigest()
+    """sha256 of the body lines joined with '\\n' (no trailing newline).
+
+    ``surrogatepass`` so text that no UTF-8 file can hold (a lone surrogate from an API caller) hashes
+    instead of crashing; the reader then refuses the line itself.
+    """
+    return hashlib.sha256("\n".join(body).encode("utf-8", "surrogatepass")).hexdigest()
 
 
 def make_header(
