@@ -308,7 +308,7 @@ def print_job(
     if isinstance(printer, SimulatedPrinter) and realtime:
         printer.realtime = realtime
     log = _Log(log_path, journal_path)
-    journal: Journal | None = None  # opened once the printer answers, so a failed connect leaves none
+    journal: Journal | None = None  # locked before connecting; a failed connect leaves none
     plate = workflow.PlateLog(plate_path) if simulated else None
     clock = workflow.line_clock(lines, profile)
     total_est = clock[-1] if clock else 0.0
@@ -358,11 +358,13 @@ def print_job(
 
     task = None
     try:
-        if resume is not None:  # locked before the port is opened: a second print on this journal
-            journal = Journal(journal_path)  # must not reset or talk to a machine another one drives
-        with printer:
-            log.note(f"connected: {type(printer).__name__} port={port or 'simulated'}")
-            journal = journal or Journal(
+        # The journal is locked before the port is opened: a second print on it (a resume while the
+        # job runs, or two fresh prints started at once) must not reset or talk to a machine another
+        # one drives. A fresh job's record is written only once the printer answers.
+        if resume is not None:
+            journal = Journal(journal_path)
+        else:
+            journal = Journal(
                 journal_path,
                 JobInfo(
                     program=str(prog),
@@ -375,7 +377,11 @@ def print_job(
                     design=",".join(str(p) for p in inputs) if inputs else None,
                     beams=workflow.beams_to_json(beams),
                 ),
+                defer_job=True,
             )
+        with printer:
+            log.note(f"connected: {type(printer).__name__} port={port or 'simulated'}")
+            journal.begin()
             if progress is not None:
                 progress.start()
                 task = progress.add_task(
@@ -463,7 +469,10 @@ def print_job(
             progress.stop()
         if journal is not None:
             with contextlib.suppress(OSError):  # a full disk must not hide the error that stopped us
-                journal.close()
+                if journal.begun:
+                    journal.close()
+                else:  # the printer never answered: no job began, leave no journal behind
+                    journal.discard()
         log.close()
         if plate is not None:
             with contextlib.suppress(OSError):

@@ -8,6 +8,7 @@ after the last line the machine confirmed.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 
@@ -62,18 +63,33 @@ class Journal:
     One print at a time: the file is locked (flock) while open, so a second ``voxfab print`` on the
     same journal (a resume started while the job still runs) is refused instead of interleaving
     its records. A new job (``job`` given) needs an empty or missing file.
+
+    ``defer_job=True`` takes the lock (and the file) now but writes the job record only at
+    ``begin()``: a print reserves its journal before it opens the port, so two prints started at
+    once on one new journal cannot both talk to the machine; ``discard()`` gives the file back
+    (removed if this writer created it and nothing was written) when the connection fails.
     """
 
-    def __init__(self, path: str | os.PathLike, job: JobInfo | None = None, *, fsync_every: int = 200):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        job: JobInfo | None = None,
+        *,
+        fsync_every: int = 200,
+        defer_job: bool = False,
+    ):
         self.path = Path(path)
         self._fsync_every = fsync_every
         self._since_sync = 0
+        self._job: JobInfo | None = None
         if job is None and not (self.path.exists() and self.path.stat().st_size > 0):
             raise BadInput(f"{self.path}: no such journal")
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        created = not self.path.exists()
         self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - kept open for the job
         self._lock()
         exists = os.fstat(self._fh.fileno()).st_size > 0  # decided under the lock
+        self._created = created and not exists
         if job is not None and exists:
             self._fh.close()
             raise BadInput(
@@ -83,7 +99,31 @@ class Journal:
         if exists:
             self._repair_tail()
         if job is not None and not exists:
+            self._job = job
+            if not defer_job:
+                self.begin()
+
+    @property
+    def begun(self) -> bool:
+        """True once the job record is on disk (always, for a journal opened to resume)."""
+        return self._job is None
+
+    def begin(self) -> None:
+        """Write the deferred job record (a no-op when it is already written)."""
+        if self._job is not None:
+            job, self._job = self._job, None
             self._write({"type": "job", "version": JOURNAL_VERSION, **job.__dict__}, sync=True)
+
+    def discard(self) -> None:
+        """Close a journal whose job never began; remove the file if this writer created it empty."""
+        if self.begun:
+            self.close()
+            return
+        empty = os.fstat(self._fh.fileno()).st_size == 0
+        if self._created and empty:
+            with contextlib.suppress(OSError):
+                self.path.unlink()  # unlinked under the lock: a waiting print finds no file, not ours
+        self._fh.close()
 
     def _lock(self) -> None:
         if fcntl is None:

@@ -93,3 +93,38 @@ def test_killed_writer_leaves_a_readable_journal(tmp_path, delay_s):
     lines = [ln for ln in p.read_bytes().split(b"\n")[1:] if ln]
     complete = len(lines) - (1 if st.torn_tail else 0)
     assert st.last_confirmed == complete - 1  # every complete record counted, in order
+
+
+def test_deferred_job_record_is_written_at_begin_and_discard_gives_the_file_back(tmp_path):
+    """A print reserves (locks) its journal before connecting; the job record waits for the printer."""
+    from fab.journal import JobInfo, Journal
+
+    info = JobInfo(
+        program="p.gcode",
+        content_sha256="a" * 64,
+        profile="simulated",
+        profile_sha256="b" * 64,
+        lines_total=3,
+        port=None,
+        dispenser_port=None,
+        design=None,
+        beams=[],
+    )
+    path = tmp_path / "new.jsonl"
+    j = Journal(path, info, defer_job=True)
+    assert path.exists() and path.stat().st_size == 0 and not j.begun
+    j.discard()  # the connection failed: the file this writer created goes away
+    assert not path.exists()
+
+    j = Journal(path, info, defer_job=True)
+    j.begin()
+    j.confirmed(0)
+    j.close()
+    st = read_journal(path)
+    assert st.job.program == "p.gcode" and st.last_confirmed == 0
+
+    kept = tmp_path / "empty.jsonl"
+    kept.write_text("")  # an empty file the operator made: not ours to delete
+    j = Journal(kept, info, defer_job=True)
+    j.discard()
+    assert kept.exists()

@@ -251,3 +251,50 @@ def test_wrong_port_exit_3_leaves_no_journal_so_the_same_command_can_be_rerun(tm
         err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
         assert len(err) == 1 and "ttyNOPE" in err[0]
     assert not list(tmp_path.glob("*.journal.jsonl"))
+
+
+def test_a_second_fresh_print_on_a_journal_being_started_is_refused_before_it_opens_the_port(
+    tmp_path, capsys
+):
+    """Print A holds the new journal while it connects; print B on the same journal must not touch the port.
+
+    B's port does not exist: had B opened it before the journal, it would fail with exit 3 naming the
+    port; it must instead be refused at once (exit 2, 'in use') and leave A's journal alone.
+    """
+    from fab.journal import JobInfo, Journal
+
+    d = _design(tmp_path)
+    journal = tmp_path / "job.journal.jsonl"
+    info = JobInfo(
+        program="a.gcode",
+        content_sha256="0" * 64,
+        profile="marlin-pneumatic",
+        profile_sha256="0" * 64,
+        lines_total=1,
+        port="/dev/ttyA",
+        dispenser_port=None,
+        design=None,
+        beams=[],
+    )
+    a = Journal(journal, info, defer_job=True)  # A: locked, connecting, no job record yet
+    try:
+        code = main(
+            [
+                "print",
+                str(d),
+                "--profile",
+                "marlin-pneumatic",
+                "--port",
+                str(tmp_path / "ttyNOPE"),
+                "--journal",
+                str(journal),
+                "--yes",
+            ]
+        )
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("voxfab:")]
+        assert code == 2 and len(err) == 1 and "in use" in err[0] and "ttyNOPE" not in err[0]
+        assert journal.exists()  # B did not remove A's journal
+        a.begin()  # A's printer answered
+    finally:
+        a.close()
+    assert read_journal(journal).job.port == "/dev/ttyA"
