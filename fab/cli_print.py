@@ -551,15 +551,47 @@ def register(app: typer.Typer) -> None:
             faults=faults,
             quiet=as_json,
         )
-        if as_json:
-            typer.echo(json.dumps(result, indent=2))
-            return
-        t = Table(title="print", show_header=False)
-        for k, v in result.items():
-            t.add_row(k, str(v))
-        Console().print(t)
-        if result.get("matches_design") is False:
-            raise typer.Exit(EXIT_FAILED)
+        _show_print_result(result, as_json, "print")
+
+    @app.command("resume")
+    def resume_cmd(
+        journal: Path = typer.Argument(..., help="The journal of the stopped job (PROGRAM.journal.jsonl)."),
+        program: Path = typer.Argument(
+            None, help="The program, if it moved since the job started (default: the journal's path)."
+        ),
+        profile: str = typer.Option(
+            None, "--profile", "-p", help="Printer profile name or YAML path (default: the journal's)."
+        ),
+        port: str = typer.Option(None, "--port", help="Serial device or URL (default: the journal's)."),
+        dispenser_port: str = typer.Option(None, "--dispenser-port", help="Ultimus dispenser serial port."),
+        yes: bool = typer.Option(
+            False, "--yes", "-y", help="Do not ask: confirm operator pauses, abort on Ctrl-C."
+        ),
+        log: Path = typer.Option(None, "--log", help="Log of every line sent and received."),
+        realtime: float = typer.Option(
+            0.0, "--realtime", help="Simulated printer pace (1 = real time; 0 = fast)."
+        ),
+        as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    ) -> None:
+        """Continue a stopped print from the last line the machine confirmed (same as print --resume).
+
+        First re-establishes position, tool and valve state (lift, move over, lower, open), then goes on.
+
+        Example: voxfab resume run/print.journal.jsonl
+        Moved:   voxfab resume old/beam.gcode.journal.jsonl new/beam.gcode --port /dev/ttyUSB0
+        """
+        result = print_job(
+            [program] if program is not None else [],
+            profile,
+            port=port,
+            dispenser_port=dispenser_port,
+            yes=yes,
+            resume=journal,
+            log_path=log,
+            realtime=realtime,
+            quiet=as_json,
+        )
+        _show_print_result(result, as_json, "resume")
 
     @app.command("run")
     def run_cmd(
@@ -626,6 +658,19 @@ def register(app: typer.Typer) -> None:
         Console().print(t)
         if p.get("matches_design") is False:
             raise typer.Exit(EXIT_FAILED)
+
+
+def _show_print_result(result: dict, as_json: bool, title: str) -> None:
+    """The result of a print as JSON or a table; exit 1 when the deposits do not decode to the design."""
+    if as_json:
+        typer.echo(json.dumps(result, indent=2))
+    else:
+        t = Table(title=title, show_header=False)
+        for k, v in result.items():
+            t.add_row(k, str(v))
+        Console().print(t)
+    if result.get("matches_design") is False:
+        raise typer.Exit(EXIT_FAILED)
 
 
 def run_job(

@@ -426,6 +426,11 @@ CASES += [
     ("print-program-inside-file", [*P, "--program", "file/x.gcode"], 2, "file/x.gcode"),
     ("print-program-dir", [*P, "--program", "adir"], 2, "adir"),
     ("print-journal-dir", [*P, "--program", "pp.gcode", "--journal", "adir"], 2, "adir"),
+    ("resume-missing", ["resume", "missing.jsonl", "-y"], 2, "missing.jsonl"),
+    ("resume-binary", ["resume", "binary.yaml", "-y"], 2, "binary.yaml"),
+    ("resume-dir", ["resume", "adir", "-y"], 2, "adir"),
+    ("resume-empty", ["resume", "empty.gcode", "-y"], 2, "empty.gcode"),
+    ("resume-nothing", ["resume"], 2, "journal"),
 ]
 
 
@@ -602,6 +607,7 @@ def _commands() -> list[list[str]]:
         ["estimate"],
         ["ports"],
         ["print"],
+        ["resume"],
         ["profiles"],
         ["profiles", "list"],
         ["profiles", "show"],

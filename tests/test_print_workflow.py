@@ -298,3 +298,20 @@ def test_a_second_fresh_print_on_a_journal_being_started_is_refused_before_it_op
     finally:
         a.close()
     assert read_journal(journal).job.port == "/dev/ttyA"
+
+
+def test_resume_command_continues_a_cut_print_from_its_journal(tmp_path, capsys):
+    """`voxfab resume JOURNAL` (the operator's verb) does what `print --resume` does: nothing missing or doubled."""
+    want = _uninterrupted(tmp_path, capsys)
+    run = tmp_path / "run"
+    run.mkdir()
+    d = _design(run)
+    assert main(["print", str(d), "--yes", "--faults", "seed=5,disconnect_at=90"]) == 3
+    capsys.readouterr()
+    journal = run / "d.gcode.journal.jsonl"
+    code, res = _run_json(["resume", str(journal), "--yes"], capsys)
+    assert code == 0 and res["status"] == "done" and res["matches_design"] is True
+    assert _deposits(journal) == want
+    assert main(["resume", str(tmp_path / "nope.jsonl"), "--yes"]) == 2  # one line, exit 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "nope.jsonl" in err[0]
