@@ -2,13 +2,21 @@
 
 Layout rules (DESIGN.md section 5; docs in each helper):
 - Beams sit side by side in Y from ``process.plate_origin_mm`` (root corner of the first beam), with
-  exactly ``process.beam_spacing_mm`` between footprints; roots share one X.
+  exactly ``process.beam_spacing_mm`` between footprints; roots of one column share one X. When the
+  next beam would leave the Y travel of some tool (plate Y + tool offset, as ``_check_travel``), the
+  plate wraps: a new column starts at the origin's Y, at X = the last column's root X + its longest
+  beam + max(lead-in, lead-out) at both ends + beam_spacing_mm. Beams are numbered column-major. A
+  plate whose columns run out of X travel is refused in one line (how many beams fit, how much X the
+  plate needs against what the travel allows). One column is exactly the old single-column layout.
 - A voxel layer is ``ceil(W / filament_width)`` filament rows across Y, centred in the width; layer k
   of a beam is printed at Z = (k + 1) * the design's layer height. The design's layer height must be
   within ``LAYER_HEIGHT_TOLERANCE`` (relative) of the profile's: the nozzle stand-off and filament
   width are tuned for the profile's height, so a bigger mismatch would starve or smear the filament.
-- The whole plate is printed layer by layer. In a layer, adjacent voxels of one beam with the same
-  symbol merge into one continuous run (provenance voxels = i..j). Runs are grouped by ink and the
+- The whole plate is printed layer by layer, strictly upward: all (beam, layer) pairs at one Z, lowest
+  Z first (beams of different layer heights are separate levels), so nothing printed stands above the
+  tips; an idle nozzle, at the active tip's height and offset by the tool offsets, may then pass over
+  a neighbouring column of a wrapped plate without touching it. In a layer, adjacent voxels of one
+  beam with the same symbol merge into one continuous run (provenance voxels = i..j). Runs are grouped by ink and the
   group with the ink already in hand goes first, so the tool order alternates layer to layer.
 - A magnetised run prints every row in its layer's direction: valve on, start dwell, print, valve off,
   stop dwell, lift, travel back, lower. An inactive run is one serpentine: its rows are joined by
@@ -16,8 +24,10 @@ Layout rules (DESIGN.md section 5; docs in each helper):
 - Lead-in/out are valve-closed moves at print height along the row, applied only at the beam's ends
   (outside the footprint): inside the beam they would drag through material of the same layer.
 - Lifts go to lift_height above the top of printed material; tool changes and syringe swaps at
-  safe Z. Start: lift to safe Z, prime line (off the part, before the roots) at each first use of a
-  tool (and after each manual syringe swap). End: every valve closed, lift to safe Z, park.
+  safe Z. Start: lift to safe Z, prime line at each first use of a tool (and after each manual syringe
+  swap): below the plate in Y, else above it, before the roots or after the tips, wherever every
+  nozzle (active and idle) stays off every footprint of every column and inside the travel; BadInput
+  when no such spot exists. End: every valve closed, lift to safe Z, park.
 - ``naive=True``: voxel by voxel in each layer (no merging), switching ink whenever the next voxel
   needs the other one: the baseline the summary compares against.
 """
@@ -77,28 +87,96 @@ def layer_z(layer: int, layer_height_mm: float) -> float:
     return (layer + 1) * layer_height_mm
 
 
+def _lead_mm(profile: Profile) -> float:
+    """How far a valve-closed lead-in/out can reach past a beam's root or tip (as _check_travel)."""
+    return max(profile.process.lead_in_mm, profile.process.lead_out_mm)
+
+
+def _plate_window(profile: Profile) -> tuple[float, float, float, float]:
+    """(x_lo, x_hi, y_lo, y_hi) of the plate frame that every tool's nozzle can reach (travel - offset)."""
+    m, offs = profile.motion, [t.offset_mm for t in profile.tools]
+    return (
+        max(m.x.min_mm - o[0] for o in offs),
+        min(m.x.max_mm - o[0] for o in offs),
+        max(m.y.min_mm - o[1] for o in offs),
+        min(m.y.max_mm - o[1] for o in offs),
+    )
+
+
 def place_beams(designs: Sequence[Design], profile: Profile) -> tuple[BeamPlacement, ...]:
-    """Footprints side by side in Y from the plate origin with beam_spacing_mm between them."""
-    x0, y = profile.process.plate_origin_mm
-    out = []
+    """Footprints in columns: up Y from the plate origin with beam_spacing_mm between them; when the next
+    beam would leave the Y travel of some tool, a new column starts at the origin's Y, one column
+    pitch (longest beam of the column + lead-in/out at both ends + beam_spacing_mm) further along X.
+
+    Beams are numbered column-major. A plate whose columns run out of X travel is refused (BadInput,
+    one line: how many beams fit and how much X the plate needs against the travel).
+    """
+    p = profile.process
+    x0, y_start = p.plate_origin_mm
+    lead = _lead_mm(profile)
+    _, _, _, y_top = _plate_window(profile)
+    # columns: lists of design indices, filled in Y; the Y of each beam
+    columns: list[list[int]] = [[]]
+    ys: list[float] = []
+    y = y_start
     for i, d in enumerate(designs):
-        b = d.beam
-        out.append(
-            BeamPlacement(
-                index=i,
-                name=d.name,
-                origin_mm=(float(x0), float(y)),
-                length_mm=float(b.length_mm),
-                width_mm=float(b.width_mm),
-                layers=int(b.layers),
-                layer_height_mm=float(b.layer_height_mm),
-                voxel_length_mm=float(b.voxel_length_mm),
-                levels=tuple(int(v) for v in d.levels),
+        w = d.beam.width_mm
+        if columns[-1] and y + w > y_top + 1e-6:
+            columns.append([])
+            y = y_start
+        columns[-1].append(i)
+        ys.append(float(y))
+        y += w + p.beam_spacing_mm
+    col_x = [float(x0)]
+    for col in columns[:-1]:
+        longest = max(designs[i].beam.length_mm for i in col)
+        col_x.append(col_x[-1] + longest + 2.0 * lead + p.beam_spacing_mm)
+    out = []
+    for c, col in enumerate(columns):
+        for i in col:
+            b = designs[i].beam
+            out.append(
+                BeamPlacement(
+                    index=i,
+                    name=designs[i].name,
+                    origin_mm=(col_x[c], ys[i]),
+                    length_mm=float(b.length_mm),
+                    width_mm=float(b.width_mm),
+                    layers=int(b.layers),
+                    layer_height_mm=float(b.layer_height_mm),
+                    voxel_length_mm=float(b.voxel_length_mm),
+                    levels=tuple(int(v) for v in designs[i].levels),
+                )
             )
-        )
-        y += b.width_mm + profile.process.beam_spacing_mm
-    check_spacing(out, profile.process.beam_spacing_mm)
+    if len(columns) > 1:
+        _check_columns_fit_x(out, columns, col_x, profile)
+    check_spacing(out, p.beam_spacing_mm)
     return tuple(out)
+
+
+def _check_columns_fit_x(
+    beams: Sequence[BeamPlacement], columns: Sequence[Sequence[int]], col_x: Sequence[float], profile: Profile
+) -> None:
+    """BadInput (one line) if a wrapped column leaves the X travel of some tool."""
+    lead = _lead_mm(profile)
+    x_lo, x_hi, _, _ = _plate_window(profile)
+    ends = [col_x[c] + max(beams[i].length_mm for i in col) + lead for c, col in enumerate(columns)]
+    bad = next(
+        (c for c in range(1, len(columns)) if col_x[c] - lead < x_lo - 1e-6 or ends[c] > x_hi + 1e-6), None
+    )
+    if bad is None:
+        return
+    fits = [beams[i] for col in columns[:bad] for i in col]
+    _check_travel(fits, profile)  # a beam of the columns that do fit names itself more precisely
+    m = profile.motion
+    per_col = max(len(col) for col in columns[:bad])
+    raise BadInput(
+        f"plate of {len(beams)} beams does not fit the machine travel of profile {profile.name}: "
+        f"{len(fits)} fit ({bad} column(s) of up to {per_col} along Y), all {len(beams)} need "
+        f"{len(columns)} columns, plate X {col_x[0] - lead:.3f}..{max(ends):.3f} mm "
+        f"({max(ends) - col_x[0] + lead:.3f} mm), but with every tool's offset motion.x "
+        f"{m.x.min_mm}..{m.x.max_mm} allows plate X {x_lo:.3f}..{x_hi:.3f} mm"
+    )
 
 
 def check_spacing(beams: Sequence[BeamPlacement], spacing_mm: float) -> None:
@@ -329,23 +407,28 @@ class _Builder:
         self.lift_to(self.top_z + self.p.lift_height_mm, pv)
 
     def _prime_row(self) -> tuple[float, float, float]:
+        """(x0, x1, y) of the next prime line: below the plate (in Y), above it, before the roots, after
+        the tips; the first spot where _prime_ok holds. BadInput when there is none (never on a part)."""
         p, pitch, j = self.p, self.p.filament_width_mm, self.primes
         self.primes += 1
         gap = p.beam_spacing_mm
         xr = self.x_min
+        xt = max(b.origin_mm[0] + b.length_mm for b in self.beams) + max(p.lead_in_mm, p.lead_out_mm)
+        y_along = self.y_min + (j * 2 * pitch) % max(self.y_max - self.y_min, pitch)
         cands = [
             (xr, xr + p.prime_length_mm, self.y_min - gap - j * 2 * pitch),
             (xr, xr + p.prime_length_mm, self.y_max + gap + j * 2 * pitch),
-            (
-                xr - gap - p.prime_length_mm,
-                xr - gap,
-                self.y_min + (j * 2 * pitch) % max(self.y_max - self.y_min, pitch),
-            ),
+            (xr - gap - p.prime_length_mm, xr - gap, y_along),
+            (xt + gap, xt + gap + p.prime_length_mm, y_along),
         ]
         for c in cands:
             if self._prime_ok(*c):
                 return c
-        return cands[-1]
+        raise BadInput(
+            f"profile {self.pr.name}: no room for prime line {j + 1} ({p.prime_length_mm:g} mm) below, above, "
+            f"before or after the plate of {len(self.beams)} beams inside the machine travel with every nozzle "
+            f"off the beams; move process.plate_origin_mm, or set process.prime_length_mm: 0"
+        )
 
     def _prime_ok(self, x0: float, x1: float, y: float) -> bool:
         off = self.pr.tools[self.tool].offset_mm
@@ -474,6 +557,21 @@ def beam_codes(design: Design, profile: Profile, policy: str) -> np.ndarray:
     )
 
 
+def _z_levels(beams: Sequence[BeamPlacement]) -> list[list[tuple[int, int]]]:
+    """Every (beam, layer) of the plate grouped by the layer's Z, lowest first (beam order inside a group).
+
+    With one layer height these are the plate's layers. With several, printing strictly upward keeps
+    everything already printed at or below the nozzle tips: an idle nozzle rides at the active tip's
+    height, offset in X/Y, so on a wrapped plate it passes over a neighbouring column, whose layers
+    of another height would otherwise stand above it.
+    """
+    by_z: dict[float, list[tuple[int, int]]] = {}
+    for bi, b in enumerate(beams):
+        for k in range(b.layers):
+            by_z.setdefault(layer_z(k, b.layer_height_mm), []).append((bi, k))
+    return [sorted(by_z[z], key=lambda m: (m[1], m[0])) for z in sorted(by_z)]
+
+
 def compile_job(
     designs: Sequence[Design], profile: Profile, *, policy: str = "auto", naive: bool = False
 ) -> Toolpath:
@@ -487,23 +585,22 @@ def compile_job(
     names = ", ".join(d.name for d in designs)
     bld.ops.append(Comment(f"voxfab compile: {names}; policy {policy}{' (naive)' if naive else ''}"))
     bld.lift_to(profile.process.safe_z_mm, NO_PROV)
-    for layer in range(max(b.layers for b in beams)):
+    for level in _z_levels(beams):
         runs: list[Run] = []
-        for bi, b in enumerate(beams):
-            if layer < b.layers:
-                runs.extend(_runs(codes[bi], bi, layer, merge=not naive))
+        for bi, k in level:
+            runs.extend(_runs(codes[bi], bi, k, merge=not naive))
         if naive:
             for r in runs:
-                bld.ensure_ink(r.symbol != "I", layer)
+                bld.ensure_ink(r.symbol != "I", r.layer)
                 bld.run(r)
             continue
         held = bld.loaded[bld.tool]
         groups = sorted({r.symbol != "I" for r in runs}, key=lambda mag: mag != held)
         for mag in groups:
-            bld.ensure_ink(mag, layer)
-            for r in runs:
-                if (r.symbol != "I") == mag:
-                    bld.run(r)
+            mine = [r for r in runs if (r.symbol != "I") == mag]
+            bld.ensure_ink(mag, mine[0].layer)
+            for r in mine:
+                bld.run(r)
     bld.finish()
     tp = Toolpath(
         ops=tuple(bld.ops),
