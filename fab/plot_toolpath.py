@@ -3,7 +3,8 @@
 One panel per layer (X along the beam, Y across, whole plate), each deposited filament drawn as a
 strip of the filament width: blue = magnetised toward +X, orange = toward -X, grey = inactive ink;
 travel moves of that layer faint. A top strip shows each beam's design levels with the paper's
-Fig. 4a-c shading (darker = denser: |level| / n; blue +X, orange -X, white 0).
+Fig. 4a-c shading (darker = denser: |level| / n; blue +X, orange -X, white 0), each beam at its own
+X and in the row of its place in its column, so a plate that wrapped into columns reads as it lies.
 """
 
 from __future__ import annotations
@@ -61,17 +62,19 @@ def render_png(toolpath: Toolpath, profile: Profile, *, title: str | None = None
     width_in = 11.0
     scale = (width_in - 1.5) / (x_hi - x_lo)
     panel_h = max(0.9, min(4.0, plate_h * scale)) + 0.45
-    strip_h = 0.35 * len(beams) + 0.6
+    rows = strip_rows(beams)
+    strip_h = 0.35 * (max(rows) + 1) + 0.6
+    fig_h = strip_h + n_layers * panel_h + 0.6
     fig, axes = plt.subplots(
         n_layers + 1,
         1,
-        figsize=(width_in, strip_h + n_layers * panel_h + 0.6),
+        figsize=(width_in, fig_h),
         gridspec_kw={"height_ratios": [strip_h] + [panel_h] * n_layers},
         squeeze=False,
         sharex=True,
     )
     axes = axes[:, 0]
-    _levels_strip(axes[0], beams, x_lo, x_hi)
+    _levels_strip(axes[0], beams, rows, x_lo, x_hi)
     polys: dict[int, list] = {k: [] for k in range(n_layers)}
     colours: dict[int, list] = {k: [] for k in range(n_layers)}
     travels: dict[int, list] = {k: [] for k in range(n_layers)}
@@ -126,20 +129,42 @@ def render_png(toolpath: Toolpath, profile: Profile, *, title: str | None = None
     fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=8, frameon=False)
     meta = toolpath.meta or {}
     fig.suptitle(
-        title
-        or f"{', '.join(b.name for b in beams)} on {toolpath.profile} (policy {meta.get('policy', '?')})",
+        title or f"{_plate_name(beams)} on {toolpath.profile} (policy {meta.get('policy', '?')})",
         fontsize=10,
     )
-    fig.tight_layout(rect=(0, 0.035, 1, 1))
+    # a tall plate (many beams or columns): keep the legend and title bands a fixed height in inches;
+    # as fractions of the figure they gape at the bottom and let the title run into the levels strip
+    tall = fig_h > 8.0
+    fig.tight_layout(rect=(0, 0.25 / fig_h if tall else 0.035, 1, 1 - 0.3 / fig_h if tall else 1))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
     return buf.getvalue()
 
 
-def _levels_strip(ax, beams: Sequence, x_lo: float, x_hi: float) -> None:
-    """Design levels per voxel, one row per beam, with the Fig. 4a-c shading and the level written in."""
-    for r, b in enumerate(beams):
+def strip_rows(beams: Sequence) -> list[int]:
+    """Row of each beam in the levels strip: its place in its column (beams sharing a root X, counted
+    up in Y), so a plate that wrapped into columns is drawn as it lies, beam 0 at the bottom."""
+    out = []
+    for b in beams:
+        same_col = [c for c in beams if abs(c.origin_mm[0] - b.origin_mm[0]) < 1e-9]
+        out.append(sum(1 for c in same_col if c.origin_mm[1] < b.origin_mm[1]))
+    return out
+
+
+def _plate_name(beams: Sequence) -> str:
+    """The beams' names, or for a big plate how many there are, the first and last, and the columns."""
+    if len(beams) <= 4:
+        return ", ".join(b.name for b in beams)
+    cols = len({b.origin_mm[0] for b in beams})
+    in_cols = f" in {cols} columns" if cols > 1 else ""
+    return f"{len(beams)} beams ({beams[0].name} ... {beams[-1].name}){in_cols}"
+
+
+def _levels_strip(ax, beams: Sequence, rows: Sequence[int], x_lo: float, x_hi: float) -> None:
+    """Design levels per voxel, one row per place in a column, with the Fig. 4a-c shading and the level
+    written in."""
+    for r, b in zip(rows, beams):
         y = r  # beam 0 at the bottom, as on the plate panels
         for i, lv in enumerate(b.levels):
             x = b.origin_mm[0] + i * b.voxel_length_mm
@@ -159,7 +184,7 @@ def _levels_strip(ax, beams: Sequence, x_lo: float, x_hi: float) -> None:
                 )
         ax.text(b.origin_mm[0] - 0.5, y + 0.4, b.name, ha="right", va="center", fontsize=7)
     ax.set_xlim(x_lo, x_hi)
-    ax.set_ylim(-0.1, len(beams))
+    ax.set_ylim(-0.1, max(rows) + 1)
     ax.set_yticks([])
     ax.tick_params(axis="x", which="both", bottom=False, labelbottom=False)
     ax.set_title("design levels (shade = |level| / n; blue +X, orange -X)", fontsize=9, loc="left")
