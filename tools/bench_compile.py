@@ -1,8 +1,9 @@
 """Benchmark the compiler: the paper's 50-voxel x 3-layer beam of 1 mm voxels, and a plate of 20.
 
-Targets (issue 3): one beam <= 0.2 s, a plate of 20 beams <= 2 s. The plate needs more Y travel than
-the shipped simulated profile has, so the benchmark widens its Y axis. On a shared, noisy machine
-the absolute numbers wander, so each is also given as a ratio to a baseline measured in the same run
+Targets (issue 3): one beam <= 0.2 s, a plate of 20 beams <= 2 s, both on the shipped simulated
+profile (its 200 mm of Y hold 18 of the 4.8 mm beams: the plate wraps into a second column, the
+"columns" of the table). On a shared, noisy machine the absolute numbers wander, so each is also
+given as a ratio to a baseline measured in the same run
 (allocating the same number of plain toolpath ops in a Python loop: what any compiler must at least do),
 and as CPU time of this process. The target is judged on CPU time (wall time on a machine shared by
 many processes mostly measures the others); both are reported.
@@ -13,7 +14,6 @@ many processes mostly measures the others); both are reported.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import random
 import statistics
@@ -39,12 +39,6 @@ def beam(seed: int, name: str = "b1mm") -> Design:
     return Design(
         beam=Beam(length_mm=50.0, voxel_length_mm=1.0, layers=3), levels=levels, field=Field(40.0), name=name
     )
-
-
-def big_plate(profile):
-    """The simulated profile with a Y axis long enough for 20 beams side by side."""
-    y = dataclasses.replace(profile.motion.y, max_mm=400.0)
-    return dataclasses.replace(profile, motion=dataclasses.replace(profile.motion, y=y))
 
 
 def timed(fn, repeats: int) -> tuple[float, object, float]:
@@ -75,13 +69,12 @@ def baseline(n_ops: int, repeats: int) -> float:
 
 def run(repeats: int) -> dict:
     sim = load_profile("simulated")
-    plate_profile = big_plate(sim)
     one = beam(1)
     plate = [beam(100 + i, f"b{i}") for i in range(20)]
     rows = []
     for label, designs, prof, target in (
         ("50x1mm x3 beam", [one], sim, TARGET_BEAM_S),
-        ("plate of 20", plate, plate_profile, TARGET_PLATE_S),
+        ("plate of 20", plate, sim, TARGET_PLATE_S),
     ):
         compile_job(designs, prof)  # warm caches and imports
         t, tp, cpu = timed(lambda d=designs, p=prof: compile_job(d, p, policy="auto"), repeats)
@@ -94,6 +87,7 @@ def run(repeats: int) -> dict:
             {
                 "case": label,
                 "beams": len(designs),
+                "columns": len({b.origin_mm[0] for b in tp.beams}),
                 "ops": len(tp.ops),
                 "compile_s": t,
                 "compile_cpu_s": cpu,
@@ -132,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     table = Table(title=f"compile benchmark (median of {args.repeats})")
     for col in (
         "case",
+        "columns",
         "ops",
         "wall s",
         "CPU s",
@@ -147,6 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in res["results"]:
         table.add_row(
             r["case"],
+            str(r["columns"]),
             str(r["ops"]),
             f"{r['compile_s']:.3f}",
             f"{r['compile_cpu_s']:.3f}",
