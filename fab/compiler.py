@@ -170,12 +170,13 @@ def _check_columns_fit_x(
     _check_travel(fits, profile)  # a beam of the columns that do fit names itself more precisely
     m = profile.motion
     per_col = max(len(col) for col in columns[:bad])
+    cols = f"{bad} column{'s' if bad > 1 else ''}"
     raise BadInput(
         f"plate of {len(beams)} beams does not fit the machine travel of profile {profile.name}: "
-        f"{len(fits)} fit ({bad} column(s) of up to {per_col} along Y), all {len(beams)} need "
-        f"{len(columns)} columns, plate X {col_x[0] - lead:.3f}..{max(ends):.3f} mm "
-        f"({max(ends) - col_x[0] + lead:.3f} mm), but with every tool's offset motion.x "
-        f"{m.x.min_mm}..{m.x.max_mm} allows plate X {x_lo:.3f}..{x_hi:.3f} mm"
+        f"{len(fits)} fit ({cols} of up to {per_col} along Y); all {len(beams)} need {len(columns)} columns "
+        f"over plate X {col_x[0] - lead:.3f}..{max(ends):.3f} mm ({max(ends) - col_x[0] + lead:.3f} mm with "
+        f"lead-in/out), but motion.x {m.x.min_mm}..{m.x.max_mm} with every tool's offset allows plate X "
+        f"{x_lo:.3f}..{x_hi:.3f} mm"
     )
 
 

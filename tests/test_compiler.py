@@ -426,9 +426,14 @@ def test_beam_too_long_for_the_second_tool():
 
 
 def test_too_many_beams_for_the_plate_y_travel():
+    # Y 20..200 holds 7 beams 20 mm wide (the last ends at 20 + 6 x 25 + 20 = 190): beam 7 wraps to a
+    # second column at X = 20 + 5 + 5 (tests/test_plate_layout.py has the layout rules)
     beams = [design([1], 1, voxel_mm=5.0, width_mm=20.0, name=f"w{i}") for i in range(8)]
-    with pytest.raises(BadInput, match=r"beam 7 \(w7\) does not fit the machine travel"):
-        compile_job(beams, SIM)
+    assert compile_job(beams, SIM).beams[7].origin_mm == (30.0, 20.0)
+    # 80 mm long: the second column (X 105..185) leaves T1's plate X (<= 170): one line, 7 fit
+    long = [design([1], 1, voxel_mm=80.0, width_mm=20.0, name=f"w{i}") for i in range(8)]
+    with pytest.raises(BadInput, match=r"plate of 8 beams does not fit the machine travel .*: 7 fit"):
+        compile_job(long, SIM)
 
 
 def test_bad_policy_and_no_design():
