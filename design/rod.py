@@ -195,6 +195,11 @@ class RodSolution:
     converged: np.ndarray  # (P,) bool: gradient <= tol and Hessian positive definite (stable)
     iterations: np.ndarray  # (P,) int: Newton iterations summed over all continuation steps
     residual: np.ndarray  # (P,) final scaled gradient max_i |g_i / l_i| / (1 + q_full + q_gravity)
+    # inchworm_half only (None for the cantilever): the ground contact, see the module docstring
+    ground_nodes: np.ndarray | None = None  # (P, N) bool: node on the ground line (y <= CONTACT_TOL L)
+    contact_force_N: np.ndarray | None = None  # (P, N) upward ground force on each node (N), >= 0
+    contact_length_m: np.ndarray | None = None  # (P,) length of the segments lying on the ground
+    contact_total_N: np.ndarray | None = None  # (P,) total ground force (the roller pulls as much down)
 
 
 def voxel_load_weights(voxels: int, nodes: int) -> np.ndarray:
@@ -596,8 +601,36 @@ def solve(
     th, conv, res, _sc = _newton(mesh64, w, q, qs, phi, th.astype(np.float64), tol64, max_iter, iters)
     theta = np.concatenate([np.zeros((p, 1)), th], axis=1)
     x, y = _centreline(theta, problem.length_m)
-    if problem.boundary == "inchworm_half":
-        y = y - y[:, -1:]
+    if problem.boundary != "inchworm_half":
+        return RodSolution(
+            x_m=x,
+            y_m=y,
+            theta_rad=theta,
+            tip_angle_rad=theta[:, -1].copy(),
+            converged=conv,
+            iterations=iters,
+            residual=res,
+        )
+    # inchworm half model: the foot on the ground line; designs that would dip below it get the
+    # unilateral contact solve (the others are already constrained equilibria, with no force)
+    y = y - y[:, -1:]
+    L = problem.length_m
+    lam = np.zeros((p, nn))
+    touch = np.flatnonzero(conv & (np.min(y, axis=1) < -CONTACT_TOL * L))
+    for c0 in range(0, touch.size, 512):
+        rows = touch[c0 : c0 + 512]
+        it_c = np.zeros(rows.size, dtype=int)
+        ct = _contact_solve(w[rows], q, phi, theta[rows], tol64, it_c)
+        theta[rows], lam[rows] = ct.theta, ct.lam
+        conv[rows], res[rows] = ct.converged, ct.residual
+        iters[rows] += it_c
+    if touch.size:
+        x[touch], y[touch] = _centreline(theta[touch], L)
+        y[touch] -= y[touch, -1:]
+    ground = y <= CONTACT_TOL * L
+    ground[:, -1] = True  # the foot stands on the roller
+    seg_on = ground[:, 1:] & ground[:, :-1]
+    force = lam * (problem.bending_stiffness_N_m2 / L**2)
     return RodSolution(
         x_m=x,
         y_m=y,
@@ -606,6 +639,10 @@ def solve(
         converged=conv,
         iterations=iters,
         residual=res,
+        ground_nodes=ground,
+        contact_force_N=force,
+        contact_length_m=seg_on.sum(axis=1) * (L / (nn - 1)),
+        contact_total_N=force.sum(axis=1),
     )
 
 
@@ -620,6 +657,367 @@ def _centreline(theta: np.ndarray, length_m: float) -> tuple[np.ndarray, np.ndar
     np.cumsum(h * np.cos(mid) * sinc, axis=1, out=x[:, 1:])
     np.cumsum(h * np.sin(mid) * sinc, axis=1, out=y[:, 1:])
     return x, y
+
+
+# --- inchworm half model: unilateral ground contact ----------------------------------------------
+
+CONTACT_TOL = 1e-9  # penetration, and height of a loaded node, allowed at a contact solution (/ L)
+_RHO = 1e6  # augmented-Lagrangian penalty (dimensionless: EI/L^3 per unit of y/L)
+_AL_OUTER = 12  # multiplier updates at most (phase 1)
+_AL_TOL = 1e-7  # scaled-gradient tolerance of the phase-1 inner solves
+_AL_MAXIT = 40  # Newton iterations per inner solve at most
+_AS_ROUNDS = 12  # active-set changes at most (phase 2)
+_AS_MAXIT = 25  # Newton iterations per active set at most
+_KL = 3  # half bandwidth of the interleaved (dy_k, V_k, dtheta_{k+1}) KKT system
+
+
+def _sinc_and_derivatives(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """S(d) = sin d / d and its first two derivatives; Taylor series where |d| is small (no 0/0)."""
+    small = np.abs(d) < 0.05
+    ds = np.where(small, 1.0, d)
+    sn, cs = np.sin(ds), np.cos(ds)
+    s_c = sn / ds
+    s1_c = (ds * cs - sn) / (ds * ds)
+    s2_c = -s_c - 2.0 * s1_c / ds  # from (d S)'' = -d S
+    z = d * d
+    s_s = 1.0 - z / 6.0 + z * z / 120.0 - z**3 / 5040.0
+    s1_s = d * (-1.0 / 3.0 + z / 30.0 - z * z / 840.0 + z**3 / 45360.0)
+    s2_s = -1.0 / 3.0 + z / 10.0 - z * z / 168.0 + z**3 / 6480.0
+    return np.where(small, s_s, s_c), np.where(small, s1_s, s1_c), np.where(small, s2_s, s2_c)
+
+
+class _Segments:
+    """Per segment k (nodes k, k+1) of a piecewise-linear theta (P, N), theta_0 = 0: its rise
+    F_k = h int_0^1 sin(theta_k + t (theta_{k+1} - theta_k)) dt = h sin(mid) sinc(half difference)
+    (exact: the integral ``_centreline`` sums) and its derivatives in (a, b) = (theta_k, theta_{k+1})."""
+
+    def __init__(self, theta: np.ndarray, h: float, derivatives: bool = True) -> None:
+        a, b = theta[:, :-1], theta[:, 1:]
+        m = 0.5 * (a + b)
+        if not derivatives:  # the rises only (heights), as ``_centreline`` integrates them
+            self.F = h * np.sin(m) * np.sinc((b - a) / (2.0 * np.pi))
+            return
+        S, S1, S2 = _sinc_and_derivatives(0.5 * (b - a))
+        sm, cm = np.sin(m), np.cos(m)
+        self.F = h * sm * S
+        self.Fa = 0.5 * h * (cm * S - sm * S1)
+        self.Fb = 0.5 * h * (cm * S + sm * S1)
+        self.Faa = 0.25 * h * (-sm * S - 2.0 * cm * S1 + sm * S2)
+        self.Fbb = 0.25 * h * (-sm * S + 2.0 * cm * S1 + sm * S2)
+        self.Fab = -0.25 * h * sm * (S + S2)
+
+    def heights(self) -> np.ndarray:
+        """(P, N-1) heights of nodes 0..N-2 above the foot: y_i = -sum_{k >= i} F_k (y_{N-1} = 0)."""
+        return -np.cumsum(self.F[:, ::-1], axis=1)[:, ::-1]
+
+    def lagrangian_terms(self, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Gradient (P, n), Hessian diagonal (P, n) and off-diagonal (P, n-1) over the free nodes of
+        -sum_i lam_i y_i = sum_k Lam_k F_k, Lam_k = sum_{i <= k} lam_i: tridiagonal in theta."""
+        cum = np.cumsum(lam, axis=1)  # Lam_k (the shear force), segments k = 0..N-2
+        grad = cum * self.Fb
+        grad[:, :-1] += cum[:, 1:] * self.Fa[:, 1:]
+        diag = cum * self.Fbb
+        diag[:, :-1] += cum[:, 1:] * self.Faa[:, 1:]
+        return grad, diag, cum[:, 1:] * self.Fab[:, 1:]
+
+
+def _stack_offv(off: np.ndarray) -> np.ndarray:
+    """Off-diagonal of P stacked tridiagonal blocks with per-entry couplings off (P, n-1)."""
+    p, k = off.shape
+    e = np.zeros((p, k + 1))
+    e[:, :k] = off
+    return e.ravel()[:-1]
+
+
+def _tri_pd(diag: np.ndarray, off: np.ndarray) -> np.ndarray:
+    """(P,) bool: is each tridiagonal block (diag (P, n), off (P, n-1)) positive definite?"""
+    _d, _e, info = lapack.dpttrf(diag.ravel(), _stack_offv(off))
+    if info == 0:
+        return np.ones(diag.shape[0], dtype=bool)
+    piv = diag[:, 0].copy()
+    ok = piv > 0
+    for i in range(1, diag.shape[1]):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            piv = diag[:, i] - off[:, i - 1] ** 2 / piv
+        ok &= piv > 0
+    return ok
+
+
+def _kkt_step(
+    diag: np.ndarray,
+    off: np.ndarray,
+    seg: _Segments,
+    g: np.ndarray,
+    cy: np.ndarray,
+    cv: np.ndarray,
+    ry: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Newton step of the contact problem for all rows at once, in O(N) per design: the heights'
+    increments dy_k and the shear multipliers V_k (of dy_k - dy_{k+1} + Fa_k dth_k + Fb_k dth_{k+1}
+    = 0, the linearised rise of segment k) join dtheta, interleaved per node as (dy_k, V_k, dth_{k+1}),
+    so the symmetric indefinite KKT matrix is banded (3 + 3) and the whole batch is one LAPACK dgbsv.
+    Rows: theta_j: T dth + Fa_j V_j + Fb_{j-1} V_{j-1} = -g_j (T tridiagonal: diag, off);
+    node i: cy_i dy_i + cv_i (V_i - V_{i-1}) = ry_i (penalty: cy = 1, cv = 1/rho, ry = 0 on the
+    penalised nodes; exact contact: cy = 1, cv = 0, ry = -y_i; free: cy = 0, cv = 1, ry = 0).
+    Returns (dtheta (P, n), V (P, n)); V is the change of the shear Lam (so of the forces, by jumps)."""
+    p, n = g.shape
+    m = 3 * n
+    ab = np.zeros((3 * _KL + 1, p, m))
+    rhs = np.zeros((p, m))
+
+    def put(r0: int, c0: int, k0: int, k1: int, val: np.ndarray) -> None:
+        """A[r0 + 3k, c0 + 3k] = val[:, k - k0] for k in k0..k1-1 (one band, strided)."""
+        ab[2 * _KL + r0 - c0, :, c0 + 3 * k0 : c0 + 3 * k1 : 3] = val
+
+    # node rows (dy_k): cy dy_k + cv V_k - cv V_{k-1}
+    put(0, 0, 0, n, cy)
+    put(0, 1, 0, n, cv)
+    put(0, -2, 1, n, -cv[:, 1:])
+    rhs[:, 0::3] = ry
+    # segment rows (V_k): dy_k - dy_{k+1} + Fa_k dth_k + Fb_k dth_{k+1}
+    put(1, 0, 0, n, 1.0)
+    put(1, 3, 0, n - 1, -1.0)
+    put(1, -1, 1, n, seg.Fa[:, 1:])
+    put(1, 2, 0, n, seg.Fb)
+    # theta rows (dth_{k+1}): tridiagonal T plus Fa_{k+1} V_{k+1} + Fb_k V_k
+    put(2, 2, 0, n, diag)
+    put(2, -1, 1, n, off)
+    put(2, 5, 0, n - 1, off)
+    put(2, 1, 0, n, seg.Fb)
+    put(2, 4, 0, n - 1, seg.Fa[:, 1:])
+    rhs[:, 2::3] = -g
+    _lu, _piv, x, info = lapack.dgbsv(_KL, _KL, ab.reshape(3 * _KL + 1, p * m), rhs.reshape(-1, 1))
+    if info != 0:  # pragma: no cover - singular only for degenerate active sets (dependent rows)
+        x = np.full((p * m, 1), np.nan)
+    x = x.reshape(p, m)
+    return x[:, 2::3], x[:, 1::3]
+
+
+def _full(t: np.ndarray) -> np.ndarray:
+    return np.concatenate([np.zeros((t.shape[0], 1), dtype=t.dtype), t], axis=1)
+
+
+class _ContactProblem:
+    """Energy, heights, gradient and tridiagonal Hessian of the inchworm's contact problem; the
+    augmented Lagrangian Phi = U + 1/(2 rho) sum_i (max(0, mu_i - rho y_i)^2 - mu_i^2) of phase 1."""
+
+    def __init__(self, mesh: _Mesh, q: float, phi: float) -> None:
+        self.mesh, self.q, self.phi = mesh, q, phi
+        self.inv_lump = (1.0 / mesh.lump) / (1.0 + abs(q))
+
+    def al(self, th: np.ndarray, w: np.ndarray, mu: np.ndarray, derivatives: bool = True):
+        """(Phi, segments, heights, multipliers max(0, mu - rho y)) at the free angles th (P, n)."""
+        seg = _Segments(_full(th), self.mesh.h, derivatives)
+        y = seg.heights()
+        lam = np.maximum(0.0, mu - _RHO * y)
+        e = self.mesh.energy(th, w, self.q, np.sin(th - self.phi), np.cos(th - self.phi))
+        e += (np.einsum("ij,ij->i", lam, lam) - np.einsum("ij,ij->i", mu, mu)) / (2.0 * _RHO)
+        return e, seg, y, lam
+
+    def lagrangian(self, th: np.ndarray, w: np.ndarray, seg: _Segments, lam: np.ndarray):
+        """Gradient of U - lam.y, the tridiagonal Hessian of it (diag, off) and its scaled max norm."""
+        gl, dl, ol = seg.lagrangian_terms(lam)
+        g = self.mesh.kmul(th) + self.q * w * np.sin(th - self.phi) + gl
+        diag = self.mesh.kdiag + self.q * w * np.cos(th - self.phi) + dl
+        return g, diag, ol - 1.0 / self.mesh.h, np.max(np.abs(g) * self.inv_lump, axis=1)
+
+
+def _al_phase(
+    cp: _ContactProblem, w: np.ndarray, th: np.ndarray, iters: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Phase 1, globalised: augmented-Lagrangian outer loop (mu <- max(0, mu - rho y)) around an
+    LM-damped Newton with Armijo backtracking on Phi. Its Hessian, tridiagonal T plus the dense
+    rho J_A^T J_A of the penalised nodes, is never formed: ``_kkt_step`` solves the equivalent banded
+    system. Ends near the solution with the right loaded set; returns (th, lam)."""
+    mesh = cp.mesh
+    h = mesh.h
+    p = th.shape[0]
+    th = th.copy()
+    mu = np.zeros((p, mesh.n))
+    for _outer in range(_AL_OUTER):
+        idx = np.arange(p)
+        TH, W, MU = th, w, mu
+        LM = np.zeros(p)
+        E, seg, y, lam = cp.al(TH, W, MU)
+        for _it in range(_AL_MAXIT):
+            G, diag, off, r = cp.lagrangian(TH, W, seg, lam)
+            keep = r > _AL_TOL
+            if not keep.all():
+                th[idx[~keep]] = TH[~keep]
+                TH, W, MU, LM, E, lam, y, G, diag, off, idx = (
+                    a[keep] for a in (TH, W, MU, LM, E, lam, y, G, diag, off, idx)
+                )
+                seg = _Segments(_full(TH), h)
+            if idx.size == 0:
+                break
+            iters[idx] += 1
+            pd = _tri_pd(diag + LM[:, None] * mesh.kdiag, off - LM[:, None] / h)
+            for _lm in range(30):
+                if pd.all():
+                    break
+                LM[~pd] = np.maximum(4.0 * LM[~pd], 1.0)
+                bad = ~pd
+                pd[bad] = _tri_pd(diag[bad] + LM[bad, None] * mesh.kdiag, off[bad] - LM[bad, None] / h)
+            pen = lam > 0.0
+            step, _v = _kkt_step(
+                diag + LM[:, None] * mesh.kdiag, off - LM[:, None] / h, seg, G,
+                pen.astype(float), np.where(pen, 1.0 / _RHO, 1.0), np.zeros_like(y),
+            )  # fmt: skip
+            step = np.nan_to_num(step)
+            smax = np.max(np.abs(step), axis=1)
+            step *= np.minimum(1.0, _TRUST_RAD / np.maximum(smax, 1e-300))[:, None]
+            slope = np.einsum("ij,ij->i", G, step)
+            a = 1.0
+            good = np.zeros(idx.size, dtype=bool)
+            pend = np.arange(idx.size)
+            TT = TH.copy()
+            for _bt in range(10):
+                tt = TH[pend] + a * step[pend]
+                et = cp.al(tt, W[pend], MU[pend], False)[0]
+                ok = et <= E[pend] + _ARMIJO * a * slope[pend] + 1e-13 * (1.0 + np.abs(E[pend]))
+                TT[pend[ok]], E[pend[ok]] = tt[ok], et[ok]
+                good[pend[ok]] = True
+                if a == 1.0:
+                    LM[pend[ok]] *= 0.25
+                pend = pend[~ok]
+                if pend.size == 0:
+                    break
+                a *= 0.25
+            LM[LM < 1e-3] = 0.0
+            LM[~good] = np.maximum(4.0 * LM[~good], 1.0)
+            TH = TT
+            E, seg, y, lam = cp.al(TH, W, MU)
+        th[idx] = TH
+        _e, seg, y, lam = cp.al(th, w, mu)
+        mu = lam
+        pen_max = np.maximum(0.0, -np.min(y, axis=1))
+        if np.all(pen_max <= 1e-6):
+            break
+    _e, seg, y, lam = cp.al(th, w, mu)
+    return th, lam
+
+
+def _active_set_phase(
+    cp: _ContactProblem, w: np.ndarray, th: np.ndarray, lam: np.ndarray, tol: float, iters: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Phase 2, exact: primal-dual active-set Newton on the KKT conditions with y_i = 0 enforced on
+    the loaded set A (rho = infinity; same banded system), quadratic once A is right; a node whose
+    force turns negative leaves A, one below the ground joins it. Returns (th, lam)."""
+    th, lam = th.copy(), lam.copy()
+    A = lam > 0.0
+    lam[~A] = 0.0
+    todo = np.arange(th.shape[0])
+    for _round in range(_AS_ROUNDS):
+        T, W, L, AA = th[todo], w[todo], lam[todo], A[todo]
+        for _it in range(_AS_MAXIT):
+            seg = _Segments(_full(T), cp.mesh.h)
+            y = seg.heights()
+            G, diag, off, r = cp.lagrangian(T, W, seg, L)
+            yerr = np.max(np.where(AA, np.abs(y), 0.0), axis=1)
+            live = (r > tol) | (yerr > 0.1 * CONTACT_TOL)
+            if not live.any():
+                break
+            iters[todo[live]] += 1
+            dth, v = _kkt_step(
+                diag[live], off[live], _seg_rows(seg, live), G[live],
+                AA[live].astype(float), np.where(AA[live], 0.0, 1.0), np.where(AA[live], -y[live], 0.0),
+            )  # fmt: skip
+            smax = np.max(np.abs(dth), axis=1)
+            a = np.minimum(1.0, _TRUST_RAD / np.maximum(smax, 1e-300))[:, None]
+            T[live] += np.nan_to_num(a * dth)
+            dlam = np.diff(v, axis=1, prepend=0.0)
+            L[live] += np.nan_to_num(a * dlam)
+        th[todo], lam[todo] = T, L
+        seg = _Segments(_full(T), cp.mesh.h)
+        y = seg.heights()
+        neg = AA & (L < 0.0)
+        below = ~AA & (y < -CONTACT_TOL)
+        # release the node pulled down hardest (one per round: releasing all at once cycles, the
+        # forces of a flat contact stretch alternate in sign until the set is right), else load
+        # every node below the ground
+        has_neg = neg.any(axis=1)
+        rows = np.flatnonzero(has_neg)
+        worst = np.argmin(np.where(neg, L, np.inf), axis=1)[rows]
+        AA[rows, worst] = False
+        L[rows, worst] = 0.0
+        add = below & ~has_neg[:, None]
+        AA |= add
+        change = has_neg | add.any(axis=1)
+        A[todo], lam[todo] = AA, L
+        todo = todo[change]
+        if todo.size == 0:
+            break
+    return th, lam
+
+
+def _seg_rows(seg: _Segments, rows: np.ndarray) -> _Segments:
+    out = _Segments.__new__(_Segments)
+    for name in ("F", "Fa", "Fb", "Faa", "Fbb", "Fab"):
+        setattr(out, name, getattr(seg, name)[rows])
+    return out
+
+
+@dataclass(frozen=True)
+class _Contact:
+    theta: np.ndarray  # (P, N)
+    lam: np.ndarray  # (P, N) nodal ground forces, dimensionless (EI/L^2); 0 at the foot (the roller)
+    converged: np.ndarray  # (P,) KKT met and the reduced Hessian positive definite
+    residual: np.ndarray  # (P,) scaled gradient of the Lagrangian
+
+
+def _contact_solve(
+    w: np.ndarray, q: float, phi: float, theta0: np.ndarray, tol: float, iters: np.ndarray
+) -> _Contact:
+    """Minimise U(theta) subject to y_i(theta) >= 0 (i = 0..N-2; y_{N-1} = 0 is the roller) for every
+    row, from the uncontacted equilibria theta0 (P, N): phase 1 (augmented Lagrangian, globalised)
+    then phase 2 (exact active set), then the KKT test. w: (P, n) load weights."""
+    mesh = _Mesh(theta0.shape[1] - 1)
+    cp = _ContactProblem(mesh, q, phi)
+    th, lam = _al_phase(cp, w, theta0[:, 1:], iters)
+    th, lam = _active_set_phase(cp, w, th, lam, tol, iters)
+    return _contact_kkt(cp, w, th, lam, tol)
+
+
+def _contact_kkt(cp: _ContactProblem, w: np.ndarray, th: np.ndarray, lam: np.ndarray, tol: float) -> _Contact:
+    """The constrained-equilibrium test at the final iterate (float64): every force lam_i >= 0; the
+    scaled gradient of the Lagrangian U - lam.y is <= tol; no node is below the ground by more than
+    CONTACT_TOL L; every loaded node (lam_i > 0) is within CONTACT_TOL L of it (complementarity); and
+    the Hessian of the Lagrangian is positive definite on the tangent space of the loaded nodes'
+    constraints (the reduced Hessian: the tridiagonal Hessian being positive definite suffices; where
+    it is not, Z^T H Z is tested densely, Z a null-space basis of the loaded nodes' height gradients)."""
+    seg = _Segments(_full(th), cp.mesh.h)
+    y = seg.heights()
+    g, diag, off, res = cp.lagrangian(th, w, seg, lam)
+    pen = np.maximum(0.0, -np.min(y, axis=1))
+    lifted = np.max(np.where(lam > 0.0, np.abs(y), 0.0), axis=1)
+    ok = (res <= tol) & (pen <= CONTACT_TOL) & (lifted <= CONTACT_TOL) & np.all(lam >= 0.0, axis=1)
+    ok &= np.all(np.isfinite(th), axis=1)
+    pd = _tri_pd(diag, off)
+    for r in np.flatnonzero(ok & ~pd):
+        pd[r] = _reduced_hessian_pd(seg, lam[r], diag[r], off[r], r)
+    lam_n = np.concatenate([np.maximum(lam, 0.0), np.zeros((lam.shape[0], 1))], axis=1)
+    return _Contact(theta=_full(th), lam=lam_n, converged=ok & pd, residual=res)
+
+
+def _reduced_hessian_pd(seg: _Segments, lam: np.ndarray, diag: np.ndarray, off: np.ndarray, r: int) -> bool:
+    """Dense second-order test for one design: Z^T H Z positive definite, Z an orthonormal basis of
+    the null space of the loaded nodes' height gradients d y_i / d theta (i with lam_i > 0)."""
+    H = np.diag(diag) + np.diag(off, 1) + np.diag(off, -1)
+    nodes = np.flatnonzero(lam > 0.0)
+    n = diag.size
+    if nodes.size:
+        g = seg.Fb[r].copy()
+        g[:-1] += seg.Fa[r, 1:]
+        j = np.arange(1, n + 1)[None, :]
+        J = np.where(j > nodes[:, None], -g[None, :], 0.0)
+        inner = nodes[nodes > 0]
+        J[np.flatnonzero(nodes > 0), inner - 1] = -seg.Fa[r, inner]
+        _u, s, vt = np.linalg.svd(J, full_matrices=True)
+        rank = int(np.sum(s > 1e-12 * max(1.0, s[0])))
+        Z = vt[rank:].T
+    else:
+        Z = np.eye(n)
+    return Z.shape[1] == 0 or bool(np.linalg.eigvalsh(Z.T @ H @ Z)[0] > 0.0)
 
 
 def solve_levels(problem: RodProblem, levels: np.ndarray, layers: int, **kw) -> RodSolution:

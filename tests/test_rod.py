@@ -243,11 +243,15 @@ def test_iterations_and_residual_reported():
 
 
 def test_inchworm_half_is_the_cantilever_translated_onto_the_ground():
-    lv = np.array([[-3, -2, -1, 0, 1], [1, -1, 2, -2, 3]])
+    # designs whose translated cantilever shape stays above the ground line (no contact; the
+    # ground contact of the others is tested in tests/test_inchworm_contact.py)
+    lv = np.array([[-3, -2, -1, 0, 0], [-1, -1, -2, -2, -3]])
     pb = dataclasses.replace(PAPER, field_T=0.07)
     cant = solve_levels(pb, lv, 3)
+    assert np.all(cant.y_m - cant.y_m[:, -1:] >= 0.0)
     inch = solve_levels(dataclasses.replace(pb, boundary="inchworm_half"), lv, 3)
     assert np.array_equal(cant.converged, inch.converged)
+    assert np.all(inch.contact_total_N == 0.0)
     assert np.allclose(inch.theta_rad, cant.theta_rad) and np.allclose(inch.x_m, cant.x_m)
     assert np.allclose(inch.y_m[:, -1], 0.0, atol=1e-15)  # the foot on the ground line
     assert np.allclose(inch.y_m - cant.y_m, -cant.y_m[:, -1:])  # a rigid vertical translation
