@@ -28,6 +28,9 @@ MAX_SPEED_MM_S = 1e4
 MAX_ACCEL_MM_S2 = 1e7
 MAX_TIME_S = 1e5  # ~28 h
 MIN_FILAMENT_WIDTH_MM = 0.01  # 10 um: a beam is at most a few thousand rows wide
+# valve.sync_command values: M400 ("finish moves": Marlin's planner.synchronize(), RepRap's M400).
+# Only M400: the program reader must tell the sync line from a dwell op (G4 P0 would be a Dwell).
+SYNC_COMMANDS = ("M400",)
 
 
 def _require(
@@ -115,8 +118,23 @@ class Valve:
     on_command: str | None = None  # template for kind=mcode, e.g. "M42 P4 S255"
     off_command: str | None = None
     switch_s: float = 0.01  # time for the valve to switch
+    # G-code written on its own line right before each on/off command: "M400" (finish every queued
+    # move). Marlin queues G0/G1 in its planner and answers ok at once, but runs M42 the moment it
+    # is parsed, so without it the valve switches while up to 16 earlier moves are still to run.
+    # None: derived, see valve_sync_command() (M400 for an mcode valve on a gcode-serial machine).
+    sync_command: str | None = None
 
     def __post_init__(self) -> None:
+        if self.sync_command is not None:
+            if self.kind != "mcode":
+                raise ValueError(
+                    f"sync_command: only an mcode valve takes one (a {self.kind} valve switches in step "
+                    f"with motion), got {self.sync_command!r}"
+                )
+            if self.sync_command not in SYNC_COMMANDS:
+                raise ValueError(
+                    f"sync_command: must be one of {', '.join(SYNC_COMMANDS)}, got {self.sync_command!r}"
+                )
         if self.kind == "digital_output" and (self.output is None or self.output < 0):
             raise ValueError("valve kind digital_output needs output (a bit number >= 0)")
         if self.kind == "mcode" and not (self.on_command and self.off_command):
@@ -316,6 +334,21 @@ class Profile:
     def manual_swap(self) -> bool:
         """True when one nozzle carries every ink and the operator swaps syringes."""
         return len(self.tools) == 1
+
+
+def valve_sync_command(profile: Profile, tool: int) -> str | None:
+    """The command written before each on/off line of ``tool``'s valve, or None.
+
+    ``valve.sync_command`` when set; else ``M400`` for an ``mcode`` valve of a ``gcode-serial``
+    machine (Marlin runs M42 at once, ahead of the queued moves: MarlinFirmware/Marlin #3214,
+    #11060); else None (the simulated printer and the A3200 switch valves in step with motion).
+    """
+    v = profile.tools[tool].valve
+    if v.sync_command is not None:
+        return v.sync_command
+    if v.kind == "mcode" and profile.connection.kind == "gcode-serial":
+        return SYNC_COMMANDS[0]
+    return None
 
 
 def shipped_profiles() -> list[str]:

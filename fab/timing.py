@@ -18,7 +18,9 @@ Motion model (after Klipper's ``toolhead.py``, written independently here, vecto
 Klipper's "smoothed" accel-to-decel limit is not modelled (the profiles do not carry it).
 Non-motion time: dwells (their seconds), valve switching (the tool's ``valve.switch_s`` per
 DispenseOn/Off), tool changes (``process.tool_change_s``), operator pauses (``process.ink_swap_s``),
-and ``motion.command_overhead_s`` for every op that becomes a command (all but comments).
+and ``motion.command_overhead_s`` for every op that becomes a command (all but comments), twice for a
+valve op whose valve has a sync command (``M400`` on its own line before it; the stop it asks for is
+already there: every valve op stops the machine).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fab.errors import BadInput
-from fab.profiles import Motion, Profile
+from fab.profiles import Motion, Profile, valve_sync_command
 from fab.toolpath import (
     Comment,
     DispenseOff,
@@ -340,8 +342,14 @@ def estimate(toolpath: Toolpath, profile: Profile) -> TimeEstimate:
         travel = float(mt.time_s[mc == 2].sum())
         lifts_s = float(mt.time_s[mc == 3].sum())
     overhead = motion.command_overhead_s
-    n_cmd = int((cat != 0).sum())
-    per_op = own + overhead * (cat != 0)
+    # commands per op: 1, plus a valve op's sync line (M400, valve.sync_command) -- no extra stop:
+    # a valve op already brings the machine to rest
+    cmds = (cat != 0).astype(float)
+    if vv.size:
+        synced = np.array([valve_sync_command(profile, t) is not None for t in range(nt)])
+        cmds[vv] += synced[vtool]
+    n_cmd = int(cmds.sum())
+    per_op = own + overhead * cmds
     dwells = float(own[cat == 4].sum())
     valve = float(own[cat == 7].sum())
     tools = float(own[cat == 5].sum())
@@ -359,7 +367,7 @@ def estimate(toolpath: Toolpath, profile: Profile) -> TimeEstimate:
             c: np.bincount(slot, weights=own * (cat == code), minlength=len(present))
             for code, c in _CAT.items()
         }
-        ovh = np.bincount(slot, weights=overhead * (cat != 0), minlength=len(present))
+        ovh = np.bincount(slot, weights=overhead * cmds, minlength=len(present))
         for lay in order:
             j = int(np.searchsorted(present, lay))
             key = "other" if lay < 0 else str(lay)

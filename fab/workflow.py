@@ -23,7 +23,7 @@ from design.designfile import Design, DesignFileError, load_design
 from fab.emit.header import MARKERS, ProgramHeader, parse_header, verify_program
 from fab.errors import BadInput
 from fab.printers.machine import CommandError, Machine
-from fab.profiles import Profile, profile_sha256
+from fab.profiles import Profile, profile_sha256, valve_sync_command
 from fab.toolpath import BeamPlacement, Toolpath
 
 PROGRAM_MAGIC_PREFIXES = tuple(f"{m} voxfab program" for m in MARKERS.values())
@@ -338,6 +338,9 @@ def resume_preamble(profile: Profile, state: MachineState) -> list[str]:
     out.append(f"{spec.travel_word} X{fmt_num(x, dec)} Y{fmt_num(y, dec)} F{fmt_num(travel, dec)}")
     out.append(f"{spec.travel_word} Z{fmt_num(z, dec)} F{fmt_num(zfeed, dec)}")
     for t in state.open_valves:
+        sync = valve_sync_command(profile, t) if profile.dialect.name == "gcode" else None
+        if sync is not None:  # the lowering must have run before the valve opens (Marlin's planner)
+            out.append(sync)
         out.append(spec.valve(profile, t, True))
     if state.open_valves and profile.process.start_dwell_s > 0:
         out.append(spec.dwell(profile.process.start_dwell_s, dec))

@@ -43,7 +43,11 @@ tools:
   - name: T0
     ink: magnetic
     offset_mm: [0.0, 0.0, 0.0]
-    valve: {kind: mcode, on_command: "M42 P6 S255", off_command: "M42 P6 S0", switch_s: 0.02}
+    # sync_command M400: Marlin answers ok to G0/G1 once they are QUEUED in its planner (16 blocks)
+    # and runs M42 the moment it is parsed (Marlin/src/gcode/control/M42.cpp has no
+    # planner.synchronize(); MarlinFirmware/Marlin #3214, #11060). Without M400 right before each
+    # M42 the valve would open while the nozzle still travels/lowers and close as the print starts.
+    valve: {kind: mcode, on_command: "M42 P6 S255", off_command: "M42 P6 S0", switch_s: 0.02, sync_command: "M400"}
     nozzle: {inner_diameter_mm: 0.41, outer_diameter_mm: 0.72, cone_half_angle_deg: 12.0, cone_height_mm: 8.0}
 inks:
   magnetic: {magnetised: true, pressure_psi: 30.0, direction_sign: 1, m_density_kA_m: 70.7}

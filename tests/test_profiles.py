@@ -276,6 +276,7 @@ def test_cli_show(capsys):
         "on_command": None,
         "off_command": None,
         "switch_s": 0.01,
+        "sync_command": None,
     }
     assert data["profile_sha256"] == profile_sha256(load_profile("aerotech-a3200-dual"))
     assert main(["profiles", "show", "no-such-printer"]) == 2

@@ -137,8 +137,8 @@ def test_hand_written_aerobasic_program():
 
 
 def test_ink_annotation_changes_the_ink_of_later_prints():
-    body = ["G21", "G90", "M83", "G28", "G0 X1 Y1 Z0.3 F60", "; ink T0 inactive", "M42 P6 S255"]
-    body += ["G1 X3 F60", "M42 P6 S0", "M84"]
+    body = ["G21", "G90", "M83", "G28", "G0 X1 Y1 Z0.3 F60", "; ink T0 inactive", "M400", "M42 P6 S255"]
+    body += ["G1 X3 F60", "M400", "M42 P6 S0", "M84"]  # M400: marlin-pneumatic's valve.sync_command
     tp = read_program(program(MARLIN, body), MARLIN)
     assert tp.prints()[0].ink == "inactive" and tp.prints()[0].direction == 0
 

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 from fab.emit.header import HEADER_LINES, verify_program
 from fab.errors import BadInput
-from fab.profiles import Profile
+from fab.profiles import Profile, valve_sync_command
 from fab.toolpath import (
     NO_PROV,
     Comment,
@@ -68,6 +68,14 @@ class _Reader:
                 self.valves[t.valve.off_command] = (i, False)
             if t.valve.kind == "digital_output" and t.valve.output is not None:
                 self.bits[t.valve.output] = i
+        # valve line -> the sync command that must stand on the line right before it (M400)
+        self.syncs: dict[str, str] = {}
+        for i, t in enumerate(profile.tools):
+            sync = valve_sync_command(profile, i) if self.dialect == "gcode" else None
+            if sync is not None and t.valve.on_command and t.valve.off_command:
+                self.syncs[t.valve.on_command] = self.syncs[t.valve.off_command] = sync
+        self.sync_values = set(self.syncs.values())
+        self.sync_seen: str | None = None  # the sync line just read, waiting for its valve line
         pause = profile.dialect.pause
         self.pause = tuple(pause.split("{message}")) if pause else None
         self.ops: list = []
@@ -214,6 +222,21 @@ class _Reader:
         pending, self.pending_ink = self.pending_ink, None
         if line != line.strip() or not line:
             raise self.fail(f"blank line or stray whitespace in {line!r}")
+        synced, self.sync_seen = self.sync_seen, None
+        want = self.syncs.get(line)  # the sync a valve line needs before it
+        if synced is not None:
+            if want != synced:
+                raise self.fail(
+                    f"{synced} must be followed by a valve line (valve.sync_command), got {line[:60]!r}"
+                )
+        elif want is not None:
+            raise self.fail(
+                f"valve line {line!r} without {want} on the line before it (valve.sync_command: the "
+                "valve would switch while earlier moves are still queued)"
+            )
+        elif line in self.sync_values:
+            self.sync_seen = line
+            return
         m = self.m
         if line == m or line.startswith(m + " "):
             self.comment(line[len(m) + 1 :])
@@ -302,6 +325,8 @@ def read_program(lines: Sequence[str] | str, profile: Profile, *, source: str = 
     for i, line in enumerate(middle):
         r.lineno = HEADER_LINES + len(start) + i + 1
         r.line(line)
+    if r.sync_seen is not None:
+        raise BadInput(f"{source}: line {r.lineno}: {r.sync_seen} must be followed by a valve line")
     if r.open:
         raise BadInput(f"{source}: the program ends with the valve of T{sorted(r.open)[0]} open")
     return Toolpath(
