@@ -166,16 +166,27 @@ def _check_columns_fit_x(
     )
     if bad is None:
         return
+    # the beams that fit are a prefix (column-major): the full columns before ``bad`` and the first
+    # beams of ``bad`` while its longest beam so far stays inside the travel
     fits = [beams[i] for col in columns[:bad] for i in col]
-    _check_travel(fits, profile)  # a beam of the columns that do fit names itself more precisely
+    longest = 0.0
+    for i in columns[bad]:
+        longest = max(longest, beams[i].length_mm)
+        if col_x[bad] - lead < x_lo - 1e-6 or col_x[bad] + longest + lead > x_hi + 1e-6:
+            break
+        fits.append(beams[i])
+    _check_travel(fits, profile)  # a beam of those that fit in X names itself more precisely
     m = profile.motion
     per_col = max(len(col) for col in columns[:bad])
-    cols = f"{bad} column{'s' if bad > 1 else ''}"
+    cols = f"{bad} column{'s' if bad > 1 else ''} of up to {per_col} along Y"
+    part = len(fits) - sum(len(col) for col in columns[:bad])
+    if part:
+        cols += f" and {part} in column {bad + 1}"
     raise BadInput(
         f"plate of {len(beams)} beams does not fit the machine travel of profile {profile.name}: "
-        f"{len(fits)} fit ({cols} of up to {per_col} along Y); all {len(beams)} need {len(columns)} columns "
-        f"over plate X {col_x[0] - lead:.3f}..{max(ends):.3f} mm ({max(ends) - col_x[0] + lead:.3f} mm with "
-        f"lead-in/out), but motion.x {m.x.min_mm}..{m.x.max_mm} with every tool's offset allows plate X "
+        f"the first {len(fits)} fit ({cols}); all {len(beams)} need {len(columns)} columns over plate X "
+        f"{col_x[0] - lead:.3f}..{max(ends):.3f} mm ({max(ends) - col_x[0] + lead:.3f} mm with lead-in/out), "
+        f"but motion.x {m.x.min_mm}..{m.x.max_mm} with every tool's offset allows plate X "
         f"{x_lo:.3f}..{x_hi:.3f} mm"
     )
 

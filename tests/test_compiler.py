@@ -432,7 +432,9 @@ def test_too_many_beams_for_the_plate_y_travel():
     assert compile_job(beams, SIM).beams[7].origin_mm == (30.0, 20.0)
     # 80 mm long: the second column (X 105..185) leaves T1's plate X (<= 170): one line, 7 fit
     long = [design([1], 1, voxel_mm=80.0, width_mm=20.0, name=f"w{i}") for i in range(8)]
-    with pytest.raises(BadInput, match=r"plate of 8 beams does not fit the machine travel .*: 7 fit"):
+    with pytest.raises(
+        BadInput, match=r"plate of 8 beams does not fit the machine travel .*: the first 7 fit"
+    ):
         compile_job(long, SIM)
 
 

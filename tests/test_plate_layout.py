@@ -28,7 +28,9 @@ SIM = load_profile("simulated")
 AERO = load_profile("aerotech-a3200-dual")
 MARLIN = load_profile("marlin-pneumatic")
 PROFILES = (SIM, AERO, MARLIN)
-PLATE_MSG = re.compile(r"plate of (\d+) beams does not fit the machine travel of profile \S+: (\d+) fit \(")
+PLATE_MSG = re.compile(
+    r"plate of (\d+) beams does not fit the machine travel of profile \S+: the first (\d+) fit \("
+)
 
 
 def paper_beam(seed: int, name: str) -> Design:
@@ -121,11 +123,16 @@ def test_columns_run_out_of_x_one_line_refusal():
     msg = str(exc.value)
     assert "\n" not in msg
     assert msg.startswith(
-        "plate of 5 beams does not fit the machine travel of profile simulated: 4 fit (2 columns"
+        "plate of 5 beams does not fit the machine travel of profile simulated: the first 4 fit (2 columns of up to 2"
     )
     assert "need 3 columns over plate X 20.000..180.000 mm" in msg
     assert "allows plate X 0.000..170.000 mm" in msg
     place_beams(ds[:4], SIM)  # the four that fit do
+    # a short beam opening the third column still fits (X 130..160 <= 170); the long one after it not
+    ds = [*ds[:4], block(30.0, 80.0, "short"), block(50.0, 80.0, "long")]
+    assert place_beams(ds[:5], SIM)[4].origin_mm == (130.0, 20.0)
+    with pytest.raises(BadInput, match=r"the first 5 fit \(2 columns of up to 2 along Y and 1 in column 3\)"):
+        place_beams(ds, SIM)
 
 
 def test_a_beam_too_long_alone_still_names_itself():
@@ -276,5 +283,7 @@ def test_cli_plate_that_cannot_fit_is_one_line_exit_2_nothing_written(tmp_path, 
     assert code == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
-    assert "plate of 37 beams does not fit the machine travel of profile simulated: 36 fit" in lines[0]
+    assert (
+        "plate of 37 beams does not fit the machine travel of profile simulated: the first 36 fit" in lines[0]
+    )
     assert not out.exists() and list(tmp_path.glob("*.gcode*")) == []
