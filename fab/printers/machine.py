@@ -308,6 +308,24 @@ class Machine:
         self._flush()
         self._committed_s += max(0.0, seconds)
 
+    def move_to(self, end_mm: Vec3, feed_mm_s: float, index: int | None = None) -> None:
+        """Run one move to machine coordinates ``end_mm`` at ``feed_mm_s`` mm/s, whatever the modal
+        state (G91, G20): a firmware's planner running a block it queued and checked earlier.
+        Checked (travel, homing), planned and deposited exactly as the G0/G1 that queued it."""
+        idx = self._next_index if index is None else index
+        self._line = idx
+        if self.halted:
+            raise CommandError("Printer halted. kill() called!", "halted")
+        saved = (self.absolute, self.unit_mm)
+        self.absolute, self.unit_mm = True, 1.0
+        try:
+            self._move({"X": end_mm[0], "Y": end_mm[1], "Z": end_mm[2]}, feed_mm_s)
+        finally:
+            self.absolute, self.unit_mm = saved
+        self._accept(idx)
+        if self.motion.command_overhead_s:
+            self._committed_s += self.motion.command_overhead_s
+
     def report_position(self) -> str:
         """The M114 position report, in Marlin's format."""
         x, y, z = self.position_mm

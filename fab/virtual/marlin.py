@@ -43,9 +43,10 @@ import math
 import random
 import re
 import time
+from collections import deque
 from dataclasses import dataclass, fields
 
-from fab.printers.machine import CommandError, Machine
+from fab.printers.machine import CommandError, Deposit, Machine, Vec3
 from fab.profiles import Profile
 
 STR_OK = "ok"
@@ -57,6 +58,13 @@ STR_ERR_KILLED = "Printer halted. kill() called!"
 STR_BUSY_PROCESSING = "busy: processing"
 STR_BUSY_PAUSED_FOR_USER = "busy: paused for user"
 MAX_CMD_SIZE = 96  # Marlin's line buffer: characters past MAX_CMD_SIZE - 1 are dropped
+BLOCK_BUFFER_SIZE = 16  # Configuration_adv.h default; the ring holds BLOCK_BUFFER_SIZE - 1 moves
+# Commands that run planner.synchronize() (or finish_and_disable()) first: every queued move has
+# run before they do (G4.cpp, G28.cpp, M0_M1.cpp, M400.cpp, M17_M18_M84.cpp without S). M114 only
+# with M114_LEGACY (off by default): it reports the planned ("projected") position.
+SYNC_CODES = frozenset({"G4", "G28", "M0", "M1", "M400", "M18", "M84"})
+# Parser state only (current_position, units, modes): nothing happens on the machine itself.
+_PARSER_ONLY = frozenset({"G20", "G21", "G90", "G91", "G92", "M82", "M83", "M105", "M110", "M114", "M115"})
 _EMERGENCY = re.compile(rb" *(?:N[-0-9 ]*)?M *(108|112|410)(?![0-9])", re.IGNORECASE)
 STR_START = "start"
 BOOT_LINES = ("start", "echo:voxfab virtual Marlin (Marlin 2.x serial protocol)")
@@ -117,6 +125,15 @@ class MarlinFaults:
         return out
 
 
+@dataclass(frozen=True)
+class Block:
+    """A move in the planner: the command that queued it and where it goes (machine mm, mm/s)."""
+
+    text: str
+    end_mm: Vec3
+    feed_mm_s: float
+
+
 class VirtualMarlin:
     """The firmware as a PtyServer handler: bytes in, bytes out, plus timed output in ``tick``."""
 
@@ -132,6 +149,8 @@ class VirtualMarlin:
         require_homing: bool = True,
         advanced_ok: bool = False,
         strict_buffer: bool = False,
+        block_buffer_size: int = BLOCK_BUFFER_SIZE,
+        idle_drain_s: float = 0.2,
     ):
         self.profile = profile
         self.rx_buffer_bytes = rx_buffer_bytes or profile.connection.rx_buffer_bytes
@@ -142,9 +161,16 @@ class VirtualMarlin:
         self.require_homing = require_homing
         self.advanced_ok = advanced_ok  # Marlin's ADVANCED_OK: "ok N<n> P<planner> B<queue>"
         self.strict_buffer = strict_buffer  # a host that overflows the buffer is a bug: raise
+        if block_buffer_size < 2:
+            raise ValueError(f"block_buffer_size must be >= 2, got {block_buffer_size}")
+        self.block_buffer_size = block_buffer_size  # the planner holds block_buffer_size - 1 moves
+        self.idle_drain_s = idle_drain_s  # host silent this long: the queued moves have run
         self._rng = random.Random(self.faults.seed)
         # statistics that outlive resets
-        self.executed: list[str] = []  # every command executed, in order (after the protocol layer)
+        self.executed: list[str] = []  # every command the parser took, in order (a move: queued)
+        self.ran: list[str] = []  # what the machine did, in Marlin's order: M42 before queued moves
+        self.lost_moves: list[str] = []  # queued moves a reset / M112 / M410 threw away unrun
+        self.plate: list[Deposit] = []  # every deposit since power-on: material outlives a reset
         self.max_fill = 0
         self.overflow_bytes = 0
         self.resets = 0
@@ -155,8 +181,18 @@ class VirtualMarlin:
 
     # ---- state -------------------------------------------------------------------------------
     def _boot(self) -> None:
-        """Power-on / reset state: a fresh machine, line number 0, empty buffers."""
+        """Power-on / reset state: a fresh machine, line number 0, empty buffers and planner.
+
+        ``machine`` is the hardware (position, valves, deposits), fed in the order Marlin runs
+        things; ``logic`` is Marlin's parser state (current_position, modes, homed axes): it takes
+        every command as it is parsed, so a move is checked (and refused) when it is queued."""
+        if getattr(self, "planner", None):
+            self.lost_moves += [b.text for b in self.planner]
         self.machine = Machine(self.profile, require_homing=self.require_homing)
+        self.machine.deposits = self.plate  # the plate keeps what was deposited before the reset
+        self.logic = Machine(self.profile, require_homing=self.require_homing)
+        self.planner: deque[Block] = deque()
+        self._last_rx = time.monotonic()
         self.last_n = 0
         self.halted = False
         self._rx = bytearray()
@@ -177,7 +213,10 @@ class VirtualMarlin:
         return b"" if self.faults.silent else self.reset()
 
     def on_disconnect(self) -> None:
+        """The host let go of the port: the board keeps power, so its queued moves still run."""
         self._rx.clear()
+        if not self.halted:
+            self._drain()
 
     # ---- I/O ---------------------------------------------------------------------------------
     def __call__(self, data: bytes) -> bytes:
@@ -197,6 +236,7 @@ class VirtualMarlin:
                     f"({self.overflow_bytes} bytes lost)"
                 )
         self._rx += data
+        self._last_rx = time.monotonic()
         self.max_fill = max(self.max_fill, len(self._rx) + self._exec_bytes)
         return out + self._process(time.monotonic())
 
@@ -213,18 +253,27 @@ class VirtualMarlin:
                 continue
             code = m.group(1)
             if code == b"112":
-                self.machine.resume_operator()  # kill() does not wait for the user
-                self.machine.execute("M112")
-                self.halted = True
+                self._kill()
                 self.executed.append("M112")
                 return out + self._out([f"Error:{STR_ERR_KILLED}"])
+            if code == b"410":  # quickstop: the planner is emptied, the moves in it never run
+                self._quickstop()
             if code == b"108" and self.machine.paused_for_operator is not None:
                 self.machine.resume_operator()  # wait_for_user = false: the M0 finishes now
+                self.logic.resume_operator()
                 self._busy_until = time.monotonic()
         return out
 
     def tick(self, now: float) -> bytes:
-        """Timed output: the ``ok`` of a finished long command, ``busy:`` keepalives meanwhile."""
+        """Timed output: the ``ok`` of a finished long command, ``busy:`` keepalives meanwhile;
+        and the steppers: a host silent for ``idle_drain_s`` finds its queued moves run."""
+        if (
+            self.planner
+            and self._busy_until is None
+            and not self.halted
+            and now - self._last_rx >= self.idle_drain_s
+        ):
+            self._drain()
         if self._busy_until is None or self.halted:
             return b""
         if now >= self._busy_until:
@@ -346,15 +395,45 @@ class VirtualMarlin:
         """ok_to_send(): plain ``ok``, or with ADVANCED_OK the line number and free planner/queue slots."""
         if not self.advanced_ok:
             return STR_OK
-        # BLOCK_BUFFER_SIZE 16 and BUFSIZE 4 (Marlin defaults); this model runs each line at once
-        return f"{STR_OK}{'' if n is None else f' N{n}'} P15 B3"
+        # planner.moves_free() = BLOCK_BUFFER_SIZE - 1 - moves planned; BUFSIZE 4 (this model
+        # parses each line as it arrives, so the command queue always has 3 free)
+        free = self.block_buffer_size - 1 - len(self.planner)
+        return f"{STR_OK}{'' if n is None else f' N{n}'} P{free} B3"
+
+    # ---- the planner and the machine ---------------------------------------------------------
+    def _run_block(self) -> None:
+        """The stepper finishes the oldest queued move (it deposits if a valve is open now)."""
+        block = self.planner.popleft()
+        self.machine.move_to(block.end_mm, block.feed_mm_s)
+        self.ran.append(block.text)
+
+    def _drain(self) -> None:
+        """planner.synchronize(): every queued move runs, in order."""
+        while self.planner:
+            self._run_block()
+
+    def _kill(self) -> None:
+        """M112 / kill(): the planner is dropped unrun; valves closed, nozzle lifted (the model)."""
+        self.lost_moves += [b.text for b in self.planner]
+        self.planner.clear()
+        for m in (self.machine, self.logic):
+            m.resume_operator()  # kill() does not wait for the user
+            m.execute("M112")
+        self.ran.append("M112")
+        self.halted = True
+
+    def _quickstop(self) -> None:
+        """M410: the queued moves are dropped; the parser's position becomes the machine's."""
+        self.lost_moves += [b.text for b in self.planner]
+        self.planner.clear()
+        self.logic.position_mm = self.machine.position_mm
+        self.ran.append("M410")
 
     def _execute(self, text: str, n: int | None) -> tuple[list[str], float]:
         f = self.faults
         word = text.split(" ", 1)[0].upper()
         if word == "M112":
-            self.machine.execute("M112")
-            self.halted = True
+            self._kill()
             self.executed.append(text)
             return [f"Error:{STR_ERR_KILLED}"], 0.0
         if word == "M110":  # the protocol layer already took the number
@@ -363,13 +442,31 @@ class VirtualMarlin:
             self.executed.append(text)
             return [self._ok(n)], 0.0
         before = self.machine.clock_s
-        try:
-            reply = self.machine.execute(text)
+        planned = self.logic.position_mm
+        try:  # the parser: a bad or impossible command is refused as it is queued
+            reply = self.logic.execute(text)
         except CommandError as exc:
             if exc.kind == "unknown":
                 return [f"echo:{exc}", self._ok(n)], 0.0
             return [f"Error:{exc}", self._ok(n)], 0.0
+        self.logic.deposits.clear()  # the parser's copy deposits nothing
         self.executed.append(text)
+        code = _code(text)
+        if code in ("G0", "G1"):
+            if self.logic.position_mm != planned:  # a zero-length move makes no block
+                if len(self.planner) >= self.block_buffer_size - 1:  # full: wait for the oldest
+                    self._run_block()
+                self.planner.append(Block(text, self.logic.position_mm, self.logic.feed_mm_s))
+        elif code not in _PARSER_ONLY:
+            if code in SYNC_CODES and not (code in ("M18", "M84") and "S" in text.upper()[len(code) :]):
+                self._drain()
+            try:  # M42, M117 ... take effect as they are parsed, ahead of the queued moves
+                self.machine.execute(text)
+            except CommandError as exc:  # the parser took it, so the hardware must: a model bug
+                raise RuntimeError(
+                    f"virtual Marlin: machine refused {text!r} the parser took: {exc}"
+                ) from exc
+            self.ran.append(text)
         duration_s = max(0.0, self.machine.clock_s - before)
         if f.drop_ok and self._rng.random() < f.drop_ok:
             self._count("drop_ok")
@@ -381,6 +478,14 @@ class VirtualMarlin:
         if word == "M105":  # Marlin prints the temperatures on the ok line
             return ([f"{STR_OK} {reply}"] if ok else []), duration_s
         return [reply, *ok], duration_s
+
+
+def _code(text: str) -> str:
+    """The normalised command word of a line: "G1" for "g01 X1", "M0" for a pause message."""
+    head = text.split(" ", 1)[0].upper()
+    if len(head) > 1 and head[0] in "GM" and head[1:].isdigit():
+        return f"{head[0]}{int(head[1:])}"
+    return head
 
 
 def _strtol(s: str) -> int:
