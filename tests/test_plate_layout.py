@@ -71,6 +71,27 @@ def window(profile) -> tuple[float, float, float, float]:
     )
 
 
+def assert_primes_clear(tp, profile):
+    """Every prime line (a print of no beam): each nozzle's disc, active or idle (shifted by the offsets),
+    clear of every footprint, and the active machine position inside the travel."""
+    primes = [op for op in tp.ops if isinstance(op, Print) and op.prov.beam is None]
+    assert primes
+    feet = [shapely.box(x, y, x + b.length_mm, y + b.width_mm) for b in tp.beams for x, y in [b.origin_mm]]
+    mo = profile.motion
+    for op in primes:
+        act = profile.tools[op.tool].offset_mm
+        for pt in (op.start, op.end):
+            assert (
+                mo.x.min_mm <= pt[0] + act[0] <= mo.x.max_mm and mo.y.min_mm <= pt[1] + act[1] <= mo.y.max_mm
+            )
+        for tool in profile.tools:
+            dx, dy = act[0] - tool.offset_mm[0], act[1] - tool.offset_mm[1]
+            seg = shapely.LineString([(op.start[0] + dx, op.start[1] + dy), (op.end[0] + dx, op.end[1] + dy)])
+            r = tool.nozzle.outer_diameter_mm / 2 + profile.process.filament_width_mm / 2
+            for i, foot in enumerate(feet):
+                assert shapely.distance(seg, foot) > r, f"prime of T{op.tool}: {tool.name} over beam {i}"
+
+
 # --------------------------------------------------------------------------- hand-computed layouts
 
 
@@ -84,8 +105,45 @@ def test_three_beams_two_fit_in_y_the_third_starts_a_column():
     assert [b.index for b in beams] == [0, 1, 2] and [b.name for b in beams] == ["a", "b", "c"]
     tp = compile_job(ds, SIM)
     assert errors(run_checks(tp, SIM, ds)) == []
+    assert_primes_clear(tp, SIM)
     fil = [(op.start, op.end, op.tool, op.ink) for op in tp.ops if isinstance(op, Print)]
     assert decode_filaments(fil, beams, SIM) == [d.levels for d in ds]
+
+
+def test_prime_line_goes_after_the_tips_when_below_above_and_before_are_taken():
+    # origin y = 2: no room below; two 95 mm beams fill Y to 197: no room above; before the roots
+    # (X 10..15) T1 would put the idle T0 (+30 mm) at X 40..45, against column 2 (X 45..65).
+    # T0 primes before the roots, T1 after the tips of column 2: X 65 + 5 = 70..75.
+    prof = dataclasses.replace(SIM, process=dataclasses.replace(SIM.process, plate_origin_mm=(20.0, 2.0)))
+    ds = [block(20.0, 95.0, f"t{i}", 10.0, layers=2, seed=i) for i in range(3)]
+    tp = compile_job(ds, prof)
+    assert [b.origin_mm for b in tp.beams] == [(20.0, 2.0), (20.0, 102.0), (45.0, 2.0)]
+    primes = {
+        op.tool: (op.start[0], op.end[0]) for op in tp.ops if isinstance(op, Print) and op.prov.beam is None
+    }
+    assert primes == {0: (10.0, 15.0), 1: (70.0, 75.0)}
+    assert_primes_clear(tp, prof)
+    assert errors(run_checks(tp, prof, ds)) == []
+
+
+def test_no_room_for_a_prime_line_is_one_line_bad_input():
+    # one nozzle (T0, syringe swapped by hand: the inactive ink of level 0 is primed after the swap),
+    # two 95 mm beams from (9, 2), X travel 0..36: below (y -3) and above (y 202) are outside Y,
+    # before the roots (X -1..4) and after the tips (X 34..39) outside X
+    m = SIM.motion
+    tight = dataclasses.replace(
+        SIM,
+        tools=SIM.tools[:1],
+        motion=dataclasses.replace(m, x=dataclasses.replace(m.x, max_mm=36.0)),
+        process=dataclasses.replace(SIM.process, plate_origin_mm=(9.0, 2.0)),
+    )
+    ds = [dataclasses.replace(block(20.0, 95.0, f"t{i}", 10.0), levels=(0, 0)) for i in range(2)]
+    with pytest.raises(BadInput, match=r"no room for prime line 1 .*process.prime_length_mm: 0") as exc:
+        compile_job(ds, tight)
+    assert "\n" not in str(exc.value)
+    compile_job(
+        ds, dataclasses.replace(tight, process=dataclasses.replace(tight.process, prime_length_mm=0.0))
+    )
 
 
 def test_wrap_pitch_counts_the_lead_out_at_both_ends():
@@ -225,6 +283,7 @@ def test_wrapped_plate_of_mixed_layer_heights_prints_upward_and_checks_clean():
             assert z >= top - 1e-9, "printed below material already on the plate"
             top = max(top, z)
     assert errors(run_checks(tp, short, ds)) == []
+    assert_primes_clear(tp, short)
 
 
 # --------------------------------------------------------------------------- the paper plate of 20
@@ -238,6 +297,7 @@ def test_paper_plate_of_20_checks_clean_on_other_profiles(profile):
     # aerotech: Y 0..300 holds all 20 in one column; marlin: Y 0..220 from 30 holds 19, then 30 + 50 + 1 + 5
     assert columns == {AERO.name: [20.0], MARLIN.name: [30.0, 86.0]}[profile.name]
     assert errors(run_checks(tp, profile, ds)) == []
+    assert_primes_clear(tp, profile)
 
 
 def _write_plate(tmp_path, n):
