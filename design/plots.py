@@ -70,8 +70,10 @@ def shape_figure(
     thickness_mm: float | None = None,
     subtitle: str = "",
     root_label: str = "root (clamped)",
+    ground: np.ndarray | None = None,
 ) -> Figure:
-    """The deformed beam as coloured voxels, the target curve, and a strip of levels per voxel."""
+    """The deformed beam as coloured voxels, the target curve, and a strip of levels per voxel.
+    ``ground`` (inchworm half model): (N,) bool, the nodes on the ground line y = 0, drawn with it."""
     x = np.asarray(x_mm, float)
     y = np.asarray(y_mm, float)
     m = len(levels)
@@ -85,6 +87,15 @@ def shape_figure(
     for lv, poly in zip(levels, _voxel_polygons(x, y, m, drawn_t)):
         ax.add_patch(Polygon(poly, closed=True, fc=level_colour(int(lv), layers), ec="#505050", lw=0.6))
     ax.plot(x, y, color="#1f1f1f", lw=0.8, ls="--", label="predicted centreline")
+    if ground is not None:  # the ground, under the drawn beam (contact is of the centreline at y = 0)
+        g = np.asarray(ground, bool)
+        yg = -drawn_t / 2
+        ax.axhline(yg, color="#6b4f2a", lw=1.2, zorder=1, label="ground")
+        ax.axhspan(yg - 0.04 * length, yg, color="#d9c9a8", alpha=0.5, zorder=0, lw=0)
+        if g[:-1].any():
+            ax.plot(x, np.where(g, yg, np.nan), color="#2ca02c", lw=3.0, zorder=7)
+            ax.plot(x[g], np.full(int(g.sum()), yg), ls="none", marker="o", ms=4, color="#2ca02c",
+                    zorder=7, label="on the ground")  # fmt: skip
     if target_xy_mm is not None:
         # targets start at (0, 0); draw them from the prediction's root (the inchworm's is raised)
         t = np.asarray(target_xy_mm, float) + np.array([x[0], y[0]])

@@ -134,6 +134,19 @@ def _solve_one(
     return problem, sol
 
 
+def _contact_summary(sol, x_mm: np.ndarray) -> dict[str, Any]:
+    """The inchworm's ground contact (design 0): nodes on the ground, their length, the forces."""
+    f = sol.contact_force_N[0]
+    loaded = np.flatnonzero(f > 0)
+    return {
+        "nodes": [int(i) for i in np.flatnonzero(sol.ground_nodes[0])],
+        "length_mm": float(sol.contact_length_m[0] * 1e3),
+        "total_force_N": float(sol.contact_total_N[0]),
+        "roller_force_N": -float(sol.contact_total_N[0]),  # the roller holds the foot down by as much
+        "loaded": [{"node": int(i), "x_mm": float(x_mm[i]), "force_N": float(f[i])} for i in loaded],
+    }
+
+
 def _root_label(boundary: str) -> str:
     return "mid-plane (symmetry)" if boundary == "inchworm_half" else "root (clamped)"
 
@@ -419,6 +432,8 @@ def evaluate_cmd(
             tip_angle_deg=math.degrees(float(sol.tip_angle_rad[0])),
             nodes_mm=[[float(a), float(b)] for a, b in zip(x_mm, y_mm)],
         )
+        if sol.contact_total_N is not None:
+            out["contact"] = _contact_summary(sol, x_mm)
     else:
         out.update(tip_x_mm=None, tip_y_mm=None, tip_angle_deg=None, nodes_mm=None)
     if tgt is not None:
@@ -434,6 +449,7 @@ def evaluate_cmd(
             thickness_mm=design.beam.thickness_mm,
             subtitle=(f"fitness {out['fitness']:.4f} (RMS/L), " if tgt is not None else "") + f"q = {problem.q_full:.3g}",
             root_label=_root_label(design.boundary),
+            ground=None if sol.ground_nodes is None else sol.ground_nodes[0],
         )  # fmt: skip
         image = figure_png_bytes(fig)
     if json_out:
