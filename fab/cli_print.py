@@ -136,11 +136,31 @@ def _offer_acknowledge(printer, exc: Exception, yes: bool, log: _Log, journal: J
         log.note("operator acknowledged the controller fault (ACKNOWLEDGEALL)")
 
 
-def _stop_and_record(printer, journal: Journal, log: _Log, last: int, exc: BaseException, interrupted: bool):
+def _maybe_note(maybe: list[dict]) -> str:
+    """One line naming the print moves that may be partly deposited (Marlin's planner)."""
+    what = "; ".join(f"program line {m['line'] + 1} ({m['at'] or 'no provenance'})" for m in maybe[:4])
+    more = f" and {len(maybe) - 4} more" if len(maybe) > 4 else ""
+    return (
+        f"{len(maybe)} print move(s) were queued on the printer but not known to have run: {what}{more}; "
+        "they may be partly deposited, and a resume prints them again"
+    )
+
+
+def _stop_and_record(
+    printer,
+    journal: Journal,
+    log: _Log,
+    last: int,
+    exc: BaseException,
+    interrupted: bool,
+    maybe: list[dict] | None = None,
+):
     """The workflow's safe stop after anything went wrong: abort, then the journal's record.
 
     Best effort at each step: a driver raising inside abort or a journal disk that is full must not
     stop the rest (the drivers have already stopped safely inside run(); this is the second line).
+    ``maybe``: print moves queued but not known executed (fab.workflow.maybe_deposited), recorded
+    with the stop so the operator (and a later resume) can check those filaments.
     """
     try:
         printer.abort()
@@ -152,6 +172,7 @@ def _stop_and_record(printer, journal: Journal, log: _Log, last: int, exc: BaseE
     except Exception as e:  # noqa: BLE001
         log.note(f"status raised {type(e).__name__}: {e}")
         position, valves = None, None
+    extra = {"maybe_deposited": maybe} if maybe else {}
     try:
         journal.event(
             "safe_stop" if interrupted else "fault",
@@ -159,10 +180,26 @@ def _stop_and_record(printer, journal: Journal, log: _Log, last: int, exc: BaseE
             error=None if interrupted else str(exc),
             position_mm=position,
             valves_open=valves,
+            **extra,
         )
     except OSError as e:
         log.note(f"journal: cannot record the stop: {e}")
+    if maybe:
+        log.note(_maybe_note(maybe))
+        err.print(f"[yellow]{_maybe_note(maybe)}[/]")
     log.note(f"safe stop after line {last + 1}: {exc or 'Ctrl-C'}")
+
+
+def _reprints(journal_path: Path, at: int) -> list[dict]:
+    """The print moves the last stop recorded as maybe deposited that this resume prints again."""
+    try:
+        events = read_journal(journal_path).events
+    except BadInput:
+        return []
+    stops = [e for e in events if e.get("type") in ("fault", "safe_stop")]
+    if not stops:
+        return []
+    return [m for m in stops[-1].get("maybe_deposited") or [] if m.get("line", -1) >= at]
 
 
 def _reconcile(printer, lines, profile, at, journal: Journal, log: _Log, result: dict):
@@ -332,7 +369,10 @@ def print_job(
         "log": str(log_path),
         "profile": profile.name,
     }
-    state = {"last": at - 1, "t0": time.monotonic(), "start": at}
+    state = {"last": at - 1, "t0": time.monotonic(), "start": at, "queued": at - 1}
+
+    def on_queued(i: int) -> None:  # gcode-serial: the printer took (queued) line i; not yet run
+        state["queued"] = max(state["queued"], i)
 
     log_lines = isinstance(printer, SimulatedPrinter)  # real drivers log through their own hook
 
@@ -405,25 +445,40 @@ def print_job(
                     if from_mm is not None:  # stopped mid-move: print only the rest of line `at`
                         mstate = dataclasses.replace(mstate, position_mm=from_mm)
                     preamble = workflow.resume_preamble(profile, mstate)
+                    reprints = _reprints(journal_path, at) if resume is not None else []
                     journal.event(
                         "resume",
                         at=at,
                         position_mm=list(mstate.position_mm),
                         tool=mstate.tool,
                         valves=list(mstate.open_valves),
+                        **({"reprints": reprints} if reprints else {}),
                     )
+                    if reprints:
+                        log.note(f"resume prints again: {_maybe_note(reprints)}")
+                        result["reprints"] = reprints
                     log.note(f"resume at line {at + 1}: {len(preamble)} preamble lines")
                 else:
                     journal.event("start")
                 try:
-                    workflow.run_lines(printer, lines, at=at, preamble=preamble, on_line=on_line, plate=plate)
+                    state["queued"] = at - 1
+                    workflow.run_lines(
+                        printer,
+                        lines,
+                        at=at,
+                        preamble=preamble,
+                        on_line=on_line,
+                        plate=plate,
+                        on_queued=on_queued,
+                    )
                     break
                 except BaseException as exc:  # whatever it is, the machine is stopped safely first
                     interrupted = isinstance(exc, (KeyboardInterrupt, typer.Abort)) or (
                         isinstance(exc, VoxfabError) and exc.exit_code == EXIT_INTERRUPTED
                     )
                     with ctrl_c_deferred(log.note):
-                        _stop_and_record(printer, journal, log, state["last"], exc, interrupted)
+                        maybe = workflow.maybe_deposited(lines, state["last"], state["queued"], profile)
+                        _stop_and_record(printer, journal, log, state["last"], exc, interrupted, maybe)
                     if not interrupted:
                         _offer_acknowledge(printer, exc, yes, log, journal, progress)
                         if isinstance(exc, OSError):  # a job file the workflow did not name

@@ -453,6 +453,27 @@ def attach_io(
         printer.operator = operator
 
 
+def maybe_deposited(lines: Sequence[str], executed: int, queued: int, profile: Profile) -> list[dict]:
+    """The print moves the machine took (``ok``) but that are not known to have run.
+
+    Lines ``executed + 1 .. queued``: a G-code machine queues moves (Marlin's planner) and the
+    journal only counts a line once a synchronising command after it was answered. A stop there
+    (a reset, a power cut, a safe stop) may have left such a print move partly or wholly deposited;
+    a resume prints it again. One dict per move: program line index and its ``@`` provenance.
+    """
+    marker = MARKERS[profile.dialect.name]
+    word = _spec(profile).print_word
+    out = []
+    at = None
+    for i in range(0, min(queued, len(lines) - 1) + 1):
+        text = lines[i].strip()
+        if text.startswith(f"{marker} @"):
+            at = text[len(marker) + 2 :].strip() or None
+        elif i > executed and text.split(" ", 1)[0] == word:
+            out.append({"line": i, "at": at})
+    return out
+
+
 def run_lines(
     printer,
     lines: Sequence[str],
@@ -461,11 +482,14 @@ def run_lines(
     preamble: Sequence[str],
     on_line: Callable[[int, str | None], None],
     plate: PlateLog | None = None,
+    on_queued: Callable[[int], None] | None = None,
 ) -> None:
     """Send ``preamble`` then ``lines[at:]``; ``on_line(program_index, comment)`` per confirmed line.
 
     A fresh job (at == 0, no preamble) goes to the printer whole, header included, so a back end that
     verifies the header does; a resumed one goes as preamble + rest with header checks done by us.
+    A back end that executes later than it answers (gcode-serial: Marlin's planner; it has
+    ``on_executed``) calls ``on_line`` only for lines known executed, and ``on_queued`` per ``ok``.
     """
     from fab.printers.base import Progress
 
@@ -478,12 +502,27 @@ def run_lines(
         send = list(preamble) + list(lines[at:])
         offset, skip = at - len(preamble), len(preamble)
 
+    deferred = hasattr(printer, "on_executed")
+
     def cb(p: Progress) -> None:
         if p.line_index < skip:
             return
         i = p.line_index + offset
         if plate is not None:
             plate.record(i, printer.deposits)
-        on_line(i, p.comment)
+        if not deferred:
+            on_line(i, p.comment)
+        elif on_queued is not None:
+            on_queued(i)
 
-    printer.run(send, on_progress=cb, start_at=0)
+    def executed(index: int, comment: str | None) -> None:
+        if index >= skip:
+            on_line(index + offset, comment)
+
+    if deferred:
+        printer.on_executed = executed
+    try:
+        printer.run(send, on_progress=cb, start_at=0)
+    finally:
+        if deferred:
+            printer.on_executed = None

@@ -56,6 +56,10 @@ _RESEND = re.compile(r"(?:Resend|rs)[: ]\s*N?:?(\d+)\s*\Z", re.IGNORECASE)
 MAX_LINE_BYTES = 96  # Marlin's MAX_CMD_SIZE: a longer line loses its tail (and checksum)
 _HISTORY_KEEP = 256  # confirmed lines kept for the log/status; resends only ever ask for unconfirmed ones
 _PAUSE_WORDS = ("M0", "M1")  # operator pause: Marlin waits for the LCD button or M108
+# Commands Marlin runs only once its planner is empty (planner.synchronize(): G4.cpp, G28.cpp,
+# M0_M1.cpp, M400.cpp; M18/M84 without S: finish_and_disable()). Their ok means every line before
+# them has been EXECUTED; a G0/G1's ok only means it was queued (MarlinFirmware/Marlin #3214).
+SYNC_WORDS = frozenset({"G4", "G28", "M0", "M1", "M400", "M18", "M84"})
 _MESSAGE_WORDS = ("M0", "M1", "M117")  # commands whose text may be shortened to fit a line
 _ADVANCED_OK = re.compile(r"ok n(\d+)\b")
 _MOVE_WORD = re.compile(r"([XYZ])([-+]?\d*\.?\d+)")
@@ -155,6 +159,10 @@ class GcodeSerialPrinter(Printer):
         self._tool = 0
         self.stats = {"sent": 0, "resends": 0, "ignored_resends": 0, "probes": 0, "garbled": 0}
         self.max_in_flight = 0
+        # on_executed(program index, latest "; @" comment): each line once it is known EXECUTED,
+        # i.e. once the ok of a later (or its own) synchronising command has come (SYNC_WORDS);
+        # on_progress reports each ok (queued). The journal follows on_executed.
+        self.on_executed: Callable[[int, str | None], None] | None = None
         self._ok_after_resend: bool | None = None
         self._advanced_ok = False  # the firmware numbers its oks (Marlin's ADVANCED_OK)
         self._reset_line_state(0)
@@ -705,16 +713,29 @@ class GcodeSerialPrinter(Printer):
                 latest = text.strip()
             if i >= start_at:
                 comments[i] = latest  # type: ignore[assignment]
+        words = sync_words(self.profile)
+
+        def is_sync(command: str) -> bool:
+            return _is_sync(command, words)
+
         confirmed = 0
+        queued: list[int] = []  # program lines ok'd (queued) since the last synchronising ok
 
         def on_confirm(n: int, index: int | None) -> None:
             nonlocal confirmed
-            if index is None:
-                return
-            confirmed += 1
-            self._track(self._wire_command(n))
-            if on_progress is not None:
-                on_progress(Progress(index, len(lines), confirmed, comments.get(index)))
+            command = self._wire_command(n)
+            if index is not None:
+                confirmed += 1
+                self._track(command)
+                queued.append(index)
+                if on_progress is not None:
+                    on_progress(Progress(index, len(lines), confirmed, comments.get(index)))
+            if is_sync(command):  # everything up to here has run on the machine
+                done = list(queued)
+                queued.clear()
+                if self.on_executed is not None:
+                    for i in done:
+                        self.on_executed(i, comments.get(i))
 
         self._check_program(commands)
         body: list[tuple[str, int | None]] = [*commands, ("M400", None)]
@@ -883,6 +904,27 @@ class GcodeSerialPrinter(Printer):
             last_error=self._last_error,
             extra={**self.stats, "max_in_flight_bytes": self.max_in_flight, "line": self._acked},
         )
+
+
+def sync_words(profile: Profile) -> frozenset[str]:
+    """SYNC_WORDS plus the profile's valve sync commands (valve.sync_command)."""
+    from fab.profiles import valve_sync_command
+
+    extra = {valve_sync_command(profile, i) for i in range(len(profile.tools))} - {None}
+    return SYNC_WORDS | {c.split(" ", 1)[0].upper() for c in extra if c}
+
+
+def _is_sync(command: str, words: frozenset[str]) -> bool:
+    """True for a command Marlin runs only after every queued move (M84 S<t> only sets a timeout)."""
+    parts = command.upper().split()
+    if not parts:
+        return False
+    head = parts[0]
+    if len(head) > 1 and head[0] in "GM" and head[1:].isdigit():
+        head = f"{head[0]}{int(head[1:])}"
+    if head in ("M18", "M84") and any(p.startswith("S") for p in parts[1:]):
+        return False
+    return head in words
 
 
 def _valve_offs(profile: Profile) -> set[str]:
