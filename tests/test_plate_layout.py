@@ -146,6 +146,28 @@ def test_no_room_for_a_prime_line_is_one_line_bad_input():
     )
 
 
+def test_a_y_offset_tool_wraps_the_column_earlier_and_checks_clean():
+    # T1 mounted 10 mm to -Y (machine = plate + (30, 10, 0)): plate Y <= 190 for both nozzles, so a
+    # column holds 4.8 mm beams while 20 + 9.8 i + 4.8 <= 190: i <= 16, 17 of them; beam 17 wraps.
+    tools = (SIM.tools[0], dataclasses.replace(SIM.tools[1], offset_mm=(30.0, 10.0, 0.0)))
+    prof = dataclasses.replace(SIM, tools=tools)
+    ds = [block(10.0, 4.8, f"y{i}", 5.0, layers=2, seed=i) for i in range(18)]
+    tp = compile_job(ds, prof)
+    assert tp.beams[16].origin_mm == (20.0, pytest.approx(20.0 + 16 * 9.8))
+    assert tp.beams[17].origin_mm == (35.0, 20.0)
+    assert errors(run_checks(tp, prof, ds)) == []
+    assert_primes_clear(tp, prof)
+
+
+def test_a_beam_wider_than_the_y_travel_names_itself():
+    # wrapping cannot help a beam wider than the travel: it gets a column of its own and the per-beam
+    # travel message, not a plate message
+    with pytest.raises(
+        BadInput, match=r"beam 1 \(wide\) does not fit the machine travel for tool 0 \(T0\): y"
+    ):
+        compile_job([block(10.0, 4.8, "a"), block(10.0, 250.0, "wide")], SIM)
+
+
 def test_wrap_pitch_counts_the_lead_out_at_both_ends():
     # marlin: Y 0..220, origin (30, 30), lead-out 0.5: beams of 90 mm at y 30..120 and 125..215;
     # the third (220..310) wraps to X = 30 + 40 + 2 x 0.5 + 5 = 76.
