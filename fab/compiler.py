@@ -16,8 +16,9 @@ Layout rules (DESIGN.md section 5; docs in each helper):
   Z first (beams of different layer heights are separate levels), so nothing printed stands above the
   tips; an idle nozzle, at the active tip's height and offset by the tool offsets, may then pass over
   a neighbouring column of a wrapped plate without touching it. In a layer, adjacent voxels of one
-  beam with the same symbol merge into one continuous run (provenance voxels = i..j). Runs are grouped by ink and the
-  group with the ink already in hand goes first, so the tool order alternates layer to layer.
+  beam with the same symbol merge into one continuous run (provenance voxels = i..j). Runs are
+  grouped by ink and the group with the ink already in hand goes first, so the tool order alternates
+  layer to layer.
 - A magnetised run prints every row in its layer's direction: valve on, start dwell, print, valve off,
   stop dwell, lift, travel back, lower. An inactive run is one serpentine: its rows are joined by
   depositing turns along Y at the run's ends (no lifts inside).
