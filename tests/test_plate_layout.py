@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from design.designfile import Beam, Design, Field, save_design
 from fab.checks import run_checks
 from fab.cli import main
-from fab.compiler import compile_job, place_beams
+from fab.compiler import _check_travel, compile_job, place_beams
 from fab.decode import decode_filaments
 from fab.errors import BadInput
 from fab.printers.simulated import SimulatedPrinter
@@ -232,24 +232,63 @@ def plates(draw):
     return [block(length, w, f"r{i}") for i, (w, length) in enumerate(zip(ws, ls))]
 
 
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(ds=plates(), profile=st.sampled_from(PROFILES))
-def test_random_plates_fit_spaced_column_major_or_refuse_in_one_line(ds, profile):
-    p = profile.process
+@st.composite
+def variants(draw):
+    """The simulated profile with another T1 offset (X and Y), lead-in/out, spacing and plate origin."""
+    off = (draw(st.floats(-40.0, 60.0)), draw(st.floats(-20.0, 20.0)), 0.0)
+    pr = dataclasses.replace(
+        SIM.process,
+        lead_in_mm=draw(st.sampled_from([0.0, 0.5, 2.0])),
+        lead_out_mm=draw(st.sampled_from([0.0, 0.7, 1.5])),
+        beam_spacing_mm=draw(st.floats(0.5, 10.0)),
+        plate_origin_mm=(draw(st.floats(0.0, 60.0)), draw(st.floats(0.0, 60.0))),
+    )
+    return dataclasses.replace(
+        SIM, process=pr, tools=(SIM.tools[0], dataclasses.replace(SIM.tools[1], offset_mm=off))
+    )
+
+
+def in_travel(b: BeamPlacement, profile) -> bool:
+    """The footprint with its lead-in/out, for every tool (machine = plate + offset), inside the travel."""
+    mo, ld = profile.motion, lead(profile)
+    x, y = b.origin_mm
+    for t in profile.tools:
+        ox, oy, _ = t.offset_mm
+        if not (mo.x.min_mm - 1e-6 <= x - ld + ox and x + b.length_mm + ld + ox <= mo.x.max_mm + 1e-6):
+            return False
+        if not (mo.y.min_mm - 1e-6 <= y + oy and y + b.width_mm + oy <= mo.y.max_mm + 1e-6):
+            return False
+    return True
+
+
+def layout_or_refusal(ds, profile):
+    """The placement stage of compile_job (place_beams, then its per-beam travel check): the beams, or
+    after asserting the refusal is one line that is right about what fits, None."""
     try:
         beams = place_beams(ds, profile)
+        _check_travel(beams, profile)
+        return beams
     except BadInput as exc:
         msg = str(exc)
-        assert "\n" not in msg
-        m = PLATE_MSG.match(msg)
-        assert m, msg
+    assert "\n" not in msg
+    m = PLATE_MSG.match(msg)
+    if m:  # the columns ran out of X: exactly the first k (column-major) fit
         n, k = int(m.group(1)), int(m.group(2))
         assert n == len(ds) and 0 < k < n
-        # exactly the first k (column-major) fit
-        place_beams(ds[:k], profile)
+        assert all(in_travel(b, profile) for b in place_beams(ds[:k], profile))
         with pytest.raises(BadInput, match="does not fit"):
             place_beams(ds[: k + 1], profile)
-        return
+        return None
+    one = re.match(r"beam (\d+) \(r\d+\) does not fit the machine travel for tool \d", msg)
+    assert one, msg
+    i = int(one.group(1))  # that beam, where the layout of the first i + 1 puts it, is really outside
+    assert not in_travel(place_beams(ds[: i + 1], profile)[i], profile)
+    return None
+
+
+def assert_layout_rules(ds, beams, profile):
+    """Spacing, travel and column-major order of a placement, each from the rule, by hand."""
+    p = profile.process
     assert [b.index for b in beams] == list(range(len(ds)))
     assert [(b.length_mm, b.width_mm) for b in beams] == [(d.beam.length_mm, d.beam.width_mm) for d in ds]
     # every pair of footprints at least beam_spacing_mm apart (Euclidean, shapely)
@@ -257,18 +296,12 @@ def test_random_plates_fit_spaced_column_major_or_refuse_in_one_line(ds, profile
     for i in range(len(boxes)):
         for j in range(i + 1, len(boxes)):
             assert shapely.distance(boxes[i], boxes[j]) >= p.beam_spacing_mm - 1e-6, (i, j)
-    # every footprint with its lead-in/out, for every tool (machine = plate + offset), inside the travel
-    mo, ld = profile.motion, lead(profile)
-    for b in beams:
-        x, y = b.origin_mm
-        for t in profile.tools:
-            ox, oy, _ = t.offset_mm
-            assert mo.x.min_mm - 1e-6 <= x - ld + ox and x + b.length_mm + ld + ox <= mo.x.max_mm + 1e-6
-            assert mo.y.min_mm - 1e-6 <= y + oy and y + b.width_mm + oy <= mo.y.max_mm + 1e-6
+    assert all(in_travel(b, profile) for b in beams)
     # column-major: down a column Y grows by width + spacing; a new column starts at the origin's Y,
     # only when the next beam would have left the Y travel, one pitch further along X
     x0, y0 = p.plate_origin_mm
     y_top = window(profile)[3]
+    ld = lead(profile)
     col_start = 0
     assert beams[0].origin_mm == (x0, y0)
     for i in range(1, len(beams)):
@@ -281,6 +314,22 @@ def test_random_plates_fit_spaced_column_major_or_refuse_in_one_line(ds, profile
             longest = max(c.length_mm for c in beams[col_start:i])
             assert b.origin_mm == (pytest.approx(a.origin_mm[0] + longest + 2 * ld + p.beam_spacing_mm), y0)
             col_start = i
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(ds=plates(), profile=st.sampled_from(PROFILES))
+def test_random_plates_fit_spaced_column_major_or_refuse_in_one_line(ds, profile):
+    beams = layout_or_refusal(ds, profile)
+    if beams is not None:
+        assert_layout_rules(ds, beams, profile)
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(ds=plates(), profile=variants())
+def test_random_plates_on_profile_variants_y_offsets_and_leads(ds, profile):
+    beams = layout_or_refusal(ds, profile)
+    if beams is not None:
+        assert_layout_rules(ds, beams, profile)
 
 
 # --------------------------------------------------------------------------- Z order, idle nozzle
