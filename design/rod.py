@@ -666,8 +666,8 @@ _RHO = 1e6  # augmented-Lagrangian penalty (dimensionless: EI/L^3 per unit of y/
 _AL_OUTER = 12  # multiplier updates at most (phase 1)
 _AL_TOL = 1e-7  # scaled-gradient tolerance of the phase-1 inner solves
 _AL_MAXIT = 40  # Newton iterations per inner solve at most
-_AS_ROUNDS = 12  # active-set changes at most (phase 2)
-_AS_MAXIT = 25  # Newton iterations per active set at most
+_AS_MAXIT = 60  # Newton iterations of the active-set phase at most
+_AS_LOOSE = 1e-5  # gradient and |y_A| at which the active set is updated
 _KL = 3  # half bandwidth of the interleaved (dy_k, V_k, dtheta_{k+1}) KKT system
 
 
@@ -762,12 +762,12 @@ def _kkt_step(
     Returns (dtheta (P, n), V (P, n)); V is the change of the shear Lam (so of the forces, by jumps)."""
     p, n = g.shape
     m = 3 * n
-    ab = np.zeros((3 * _KL + 1, p, m))
+    abt = np.zeros((p, m, 3 * _KL + 1))  # the band storage, transposed: Fortran order for LAPACK
     rhs = np.zeros((p, m))
 
     def put(r0: int, c0: int, k0: int, k1: int, val: np.ndarray) -> None:
         """A[r0 + 3k, c0 + 3k] = val[:, k - k0] for k in k0..k1-1 (one band, strided)."""
-        ab[2 * _KL + r0 - c0, :, c0 + 3 * k0 : c0 + 3 * k1 : 3] = val
+        abt[:, c0 + 3 * k0 : c0 + 3 * k1 : 3, 2 * _KL + r0 - c0] = val
 
     # node rows (dy_k): cy dy_k + cv V_k - cv V_{k-1}
     put(0, 0, 0, n, cy)
@@ -786,7 +786,9 @@ def _kkt_step(
     put(2, 1, 0, n, seg.Fb)
     put(2, 4, 0, n - 1, seg.Fa[:, 1:])
     rhs[:, 2::3] = -g
-    _lu, _piv, x, info = lapack.dgbsv(_KL, _KL, ab.reshape(3 * _KL + 1, p * m), rhs.reshape(-1, 1))
+    _lu, _piv, x, info = lapack.dgbsv(
+        _KL, _KL, abt.reshape(p * m, 3 * _KL + 1).T, rhs.reshape(-1, 1), overwrite_ab=1, overwrite_b=1
+    )
     if info != 0:  # pragma: no cover - singular only for degenerate active sets (dependent rows)
         x = np.full((p * m, 1), np.nan)
     x = x.reshape(p, m)
@@ -900,54 +902,65 @@ def _al_phase(
 def _active_set_phase(
     cp: _ContactProblem, w: np.ndarray, th: np.ndarray, lam: np.ndarray, tol: float, iters: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Phase 2, exact: primal-dual active-set Newton on the KKT conditions with y_i = 0 enforced on
-    the loaded set A (rho = infinity; same banded system), quadratic once A is right; a node whose
-    force turns negative leaves A, one below the ground joins it. Returns (th, lam)."""
+    """Exact primal-dual active-set Newton on the KKT conditions: y_i = 0 is enforced on the loaded
+    set A (rho = infinity; the same banded system). Newton runs until the equations of the current A
+    hold to a loose tolerance, then A changes: the node pulled down hardest leaves it (one per round:
+    releasing all at once cycles, the forces of a flat stretch alternate in sign until A is right),
+    else the lowest node of every dip still below the ground joins it; with A unchanged Newton
+    polishes to ``tol``. Starts from lam > 0, or from the dip bottoms when lam = 0. Rows leave the
+    working arrays as they converge. Returns (th, lam)."""
+    mesh = cp.mesh
     th, lam = th.copy(), lam.copy()
     A = lam > 0.0
     lam[~A] = 0.0
-    todo = np.arange(th.shape[0])
-    for _round in range(_AS_ROUNDS):
-        T, W, L, AA = th[todo], w[todo], lam[todo], A[todo]
-        for _it in range(_AS_MAXIT):
-            seg = _Segments(_full(T), cp.mesh.h)
-            y = seg.heights()
-            G, diag, off, r = cp.lagrangian(T, W, seg, L)
-            yerr = np.max(np.where(AA, np.abs(y), 0.0), axis=1)
-            live = (r > tol) | (yerr > 0.1 * CONTACT_TOL)
-            if not live.any():
-                break
-            iters[todo[live]] += 1
-            dth, v = _kkt_step(
-                diag[live], off[live], _seg_rows(seg, live), G[live],
-                AA[live].astype(float), np.where(AA[live], 0.0, 1.0), np.where(AA[live], -y[live], 0.0),
-            )  # fmt: skip
-            smax = np.max(np.abs(dth), axis=1)
-            a = np.minimum(1.0, _TRUST_RAD / np.maximum(smax, 1e-300))[:, None]
-            T[live] += np.nan_to_num(a * dth)
-            dlam = np.diff(v, axis=1, prepend=0.0)
-            L[live] += np.nan_to_num(a * dlam)
-        th[todo], lam[todo] = T, L
-        seg = _Segments(_full(T), cp.mesh.h)
+    y = _Segments(_full(th), mesh.h, False).heights()
+    A |= ~A.any(axis=1, keepdims=True) & _dip_bottoms(y)
+    idx = np.arange(th.shape[0])
+    T, W, L, AA = th, w, lam, A
+    for _it in range(_AS_MAXIT):
+        seg = _Segments(_full(T), mesh.h)
         y = seg.heights()
-        neg = AA & (L < 0.0)
-        below = ~AA & (y < -CONTACT_TOL)
-        # release the node pulled down hardest (one per round: releasing all at once cycles, the
-        # forces of a flat contact stretch alternate in sign until the set is right), else load
-        # every node below the ground
+        G, diag, off, r = cp.lagrangian(T, W, seg, L)
+        yerr = np.max(np.where(AA, np.abs(y), 0.0), axis=1)
+        settled = (r <= _AS_LOOSE) & (yerr <= _AS_LOOSE)  # this A's equations hold, roughly
+        neg = AA & (L < 0.0) & settled[:, None]
         has_neg = neg.any(axis=1)
+        add = _dip_bottoms(np.where(AA, 0.0, y)) & (settled & ~has_neg)[:, None]
+        change = has_neg | add.any(axis=1)
+        done = (r <= tol) & (yerr <= 0.1 * CONTACT_TOL) & ~change
+        if done.any():
+            th[idx[done]], lam[idx[done]] = T[done], L[done]
+            keep = ~done
+            T, W, L, AA, y, G, diag, off, neg, has_neg, add, change, idx = (
+                a_[keep] for a_ in (T, W, L, AA, y, G, diag, off, neg, has_neg, add, change, idx)
+            )
+            seg = _seg_rows(seg, keep)
+        if idx.size == 0:
+            break
         rows = np.flatnonzero(has_neg)
-        worst = np.argmin(np.where(neg, L, np.inf), axis=1)[rows]
+        worst = np.argmin(np.where(neg[rows], L[rows], np.inf), axis=1)
         AA[rows, worst] = False
         L[rows, worst] = 0.0
-        add = below & ~has_neg[:, None]
         AA |= add
-        change = has_neg | add.any(axis=1)
-        A[todo], lam[todo] = AA, L
-        todo = todo[change]
-        if todo.size == 0:
-            break
+        if rows.size:  # the released force changes the gradient and the Hessian
+            G, diag, off, r = cp.lagrangian(T, W, seg, L)
+        iters[idx] += 1
+        dth, v = _kkt_step(
+            diag, off, seg, G, AA.astype(float), np.where(AA, 0.0, 1.0), np.where(AA, -y, 0.0)
+        )  # fmt: skip
+        smax = np.max(np.abs(dth), axis=1)
+        a = np.minimum(1.0, _TRUST_RAD / np.maximum(smax, 1e-300))[:, None]
+        T = T + np.nan_to_num(a * dth)
+        L = L + np.nan_to_num(a * np.diff(v, axis=1, prepend=0.0))
+    th[idx], lam[idx] = T, L
     return th, lam
+
+
+def _dip_bottoms(y: np.ndarray) -> np.ndarray:
+    """(P, N-1) bool: nodes below the ground (by more than CONTACT_TOL) that are the lowest of their
+    dip (a local minimum of y; node N-1, the foot, is at 0)."""
+    ext = np.concatenate([np.full((y.shape[0], 1), np.inf), y, np.zeros((y.shape[0], 1))], axis=1)
+    return (y < -CONTACT_TOL) & (y <= ext[:, :-2]) & (y <= ext[:, 2:])
 
 
 def _seg_rows(seg: _Segments, rows: np.ndarray) -> _Segments:
@@ -973,9 +986,20 @@ def _contact_solve(
     then phase 2 (exact active set), then the KKT test. w: (P, n) load weights."""
     mesh = _Mesh(theta0.shape[1] - 1)
     cp = _ContactProblem(mesh, q, phi)
-    th, lam = _al_phase(cp, w, theta0[:, 1:], iters)
-    th, lam = _active_set_phase(cp, w, th, lam, tol, iters)
-    return _contact_kkt(cp, w, th, lam, tol)
+    th0 = theta0[:, 1:]
+    # fast path: the active-set Newton straight from the free shape, loading the bottom of each dip
+    th, lam = _active_set_phase(cp, w, th0, np.zeros((th0.shape[0], mesh.n)), tol, iters)
+    out = _contact_kkt(cp, w, th, lam, tol)
+    retry = np.flatnonzero(~out.converged)
+    if retry.size:  # the globalised path for the rest: augmented Lagrangian, then the active set
+        it_r = np.zeros(retry.size, dtype=int)
+        t1, l1 = _al_phase(cp, w[retry], th0[retry], it_r)
+        t1, l1 = _active_set_phase(cp, w[retry], t1, l1, tol, it_r)
+        iters[retry] += it_r
+        o2 = _contact_kkt(cp, w[retry], t1, l1, tol)
+        for name in ("theta", "lam", "converged", "residual"):
+            getattr(out, name)[retry] = getattr(o2, name)
+    return out
 
 
 def _contact_kkt(cp: _ContactProblem, w: np.ndarray, th: np.ndarray, lam: np.ndarray, tol: float) -> _Contact:
