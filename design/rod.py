@@ -50,11 +50,36 @@ rho A g L^3 / EI), which is local in theta, so the Hessian stays tridiagonal. Th
 under its weight, then the field ramps. Not available for the inchworm half model (the roller would
 carry the weight).
 
-Inchworm half model: the body is symmetric about its mid-plane (s = 0: theta = 0, clamp-like) and
-stands on a roller at the foot (s = L). In a uniform field with no gravity a uniform field exerts
-no net force, so the roller reaction vanishes and the shape is exactly the cantilever's; it is
-reported translated vertically so the foot sits on the ground line y = 0 (x unchanged: the
-mid-plane stays at x = 0), i.e. y_inchworm(s) = y_cantilever(s) - y_cantilever(L).
+Inchworm half model: the body is symmetric about its mid-plane (s = 0: theta = 0, clamp-like, height
+free, x = 0) and its foot (s = L) stands on a frictionless roller on the ground line: y(L) = 0, x(L)
+free. Reported in that frame, y(s) = -int_s^L sin(theta). The ground is unilateral: y(s) >= 0 at every
+node. Without contact a uniform field exerts no net force and the shape is the cantilever's,
+translated so the foot is on y = 0; designs whose translated shape stays above the ground (to
+CONTACT_TOL) are returned exactly so. The others would dip through the ground between the arch and
+the foot, and are solved again with the contact:
+
+    min U(theta)  subject to  y_i(theta) >= 0,  i = 0..N-2,
+
+with y_i summed from the exact rise of each linear segment (the integral ``_centreline`` sums, so the
+reported nodes satisfy it). The multipliers lam_i >= 0 are the nodal ground forces (times EI/L^2 in
+newtons); the roller, being bilateral as in the paper's FEM boundary condition, pulls the foot down by
+their sum (no weight, no net magnetic force). The heights are non-local in theta, so a penalty adds a
+dense rank-k term to the tridiagonal Hessian; instead each Newton step solves the equivalent banded
+system in (dy_k, V_k, dtheta_{k+1}) per node (V_k: the shear force, the multiplier of the segment
+rise; lam_i = V_i - V_{i-1}): symmetric, bandwidth 3, O(N) per design, the whole batch in one LAPACK
+dgbsv. Fast path: exact primal-dual active-set Newton from the free shape, starting with the bottom
+of every dip loaded; a design it does not settle goes through the globalised path, an augmented
+Lagrangian (rho = 1e6, LM-damped Newton with Armijo on Phi) then the active set again.
+``converged`` for a contacted design means a stable constrained equilibrium, tested in float64: all
+forces lam_i >= 0; the scaled gradient of the Lagrangian U - lam.y <= tol; no node more than
+CONTACT_TOL L below the ground; every loaded node within CONTACT_TOL L of it (complementarity); and
+the Hessian of the Lagrangian positive definite on the tangent space of the loaded constraints
+(reduced Hessian: implied when the tridiagonal Hessian is positive definite, else tested densely).
+RodSolution then also carries ground_nodes, contact_force_N (per node), contact_length_m and
+contact_total_N. Tests: tests/test_inchworm_contact.py (scipy SLSQP on the same discrete problem
+agrees to 1e-9 L; a uniform beam lies flat with the ground force A M B sin(phi) at the mid-plane).
+Cost: about 20-25x the cantilever's solve for a population of which ~60 % touch the ground (the
+paper's inchworm case); the cantilever path is untouched.
 """
 
 from __future__ import annotations
@@ -188,7 +213,7 @@ class RodProblem:
 class RodSolution:
     """Equilibrium shapes of P designs on N nodes; rows with ``converged`` False are not shapes."""
 
-    x_m: np.ndarray  # (P, N) centreline x; root at (0, 0) (inchworm_half: foot on y = 0, see module doc)
+    x_m: np.ndarray  # (P, N) centreline x; root at (0, 0) (inchworm_half: foot on y = 0, y >= 0; module doc)
     y_m: np.ndarray  # (P, N)
     theta_rad: np.ndarray  # (P, N) tangent angle at the nodes
     tip_angle_rad: np.ndarray  # (P,)
