@@ -427,6 +427,15 @@ class GcodeSerialPrinter(Printer):
         (the safe-stop sequence) firmware refusals are collected and returned instead of raised.
         """
         source: Iterator[tuple[str, int | None]] = iter(commands)
+
+        def report() -> None:
+            if on_confirm is not None:
+                while self._reported < self._acked:
+                    self._reported += 1
+                    on_confirm(self._reported, self._index.get(self._reported))
+            else:
+                self._reported = self._acked
+
         exhausted = False
         refusals: list[str] = []
         last_heard = time.monotonic()
@@ -480,12 +489,7 @@ class GcodeSerialPrinter(Printer):
                     self._write(b"".join(batch))
                     self.stats["sent"] += len(batch)
             # 2. report what is confirmed
-            if on_confirm is not None:
-                while self._reported < self._acked:
-                    self._reported += 1
-                    on_confirm(self._reported, self._index.get(self._reported))
-            else:
-                self._reported = self._acked
+            report()
             while self._pruned < self._reported - _HISTORY_KEEP:  # a confirmed line is never resent
                 self._pruned += 1
                 self._wire.pop(self._pruned, None)
@@ -502,8 +506,12 @@ class GcodeSerialPrinter(Printer):
                     self._handle(line)
                 except _Fault as exc:
                     if not tolerant:
+                        report()
                         raise
                     refusals.append(str(exc))
+                except _Reset:
+                    report()  # the oks read with the "start": they tell what was queued and run
+                    raise
             # 4. an operator pause the firmware has reached: ask, then release it with M108
             if self._op_pause is not None:
                 pause_n, message = self._op_pause
@@ -749,6 +757,8 @@ class GcodeSerialPrinter(Printer):
             ) from None
         except _Reset as exc:
             where = f"after line {self._index_of_acked()}"
+            if queued:  # ok'd but not known run: a reset empties Marlin's planner
+                where += f"; lines {queued[0]}..{queued[-1]} were queued and may not have run"
             self._safe_stop(reset=True)
             self._state = "fault"
             msg = str(exc) or "printer reset (it printed 'start') mid-print"
