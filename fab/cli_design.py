@@ -328,6 +328,7 @@ def design_cmd(
             field_mT=design.field.magnitude_mT, field_angle_deg=ang, thickness_mm=beam.thickness_mm,
             subtitle=f"fitness {result.fitness:.4f} (RMS/L), B = {design.field.magnitude_mT:.4g} mT",
             root_label=_root_label(bnd),
+            ground=None if sol.ground_nodes is None else sol.ground_nodes[0],
         )  # fmt: skip
         images.append((plot, figure_png_bytes(fig)))
     if history_plot is not None:
@@ -361,6 +362,7 @@ def design_cmd(
         "q": problem.q_full,
         "tip_x_mm": float(x_mm[-1]),
         "tip_y_mm": float(y_mm[-1]),
+        **({} if sol.contact_total_N is None else {"contact": _contact_summary(sol, x_mm)}),
         "plots": [str(p_) for p_, _ in images],
         "warnings": notes,
     }
