@@ -3,7 +3,10 @@
 The first record names the job (program hash, profile, line count); later records say which program
 lines the machine confirmed and what happened (pauses, safe stops, faults, completion). A torn last
 line (the process died mid-write) is ignored on read, so a journal is always readable. Resume starts
-after the last line the machine confirmed.
+after the last line the machine confirmed. Over gcode-serial "confirmed" means EXECUTED: Marlin
+answers a move once it is queued, so a line is recorded only once a synchronising command after it
+was answered (fab/printers/gcode_serial.py); a stop's ``maybe_deposited`` names the print moves
+queued but not known to have run, which the resume (``reprints``) prints again.
 """
 
 from __future__ import annotations

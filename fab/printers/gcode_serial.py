@@ -26,6 +26,12 @@ How it streams (the reasoning, so the rules can be checked):
   the driver waits for the pause to be ended on the printer. Over-long messages are shortened to
   Marlin's 96-byte line (MAX_CMD_SIZE); any other over-long line is refused before sending.
 - ``start`` mid-print is a reset: the job stops (valves off, lift) and MachineFault is raised.
+- Executed is not ok'd: Marlin answers a G0/G1 once it is queued in its planner and runs M42 at
+  once (MarlinFirmware/Marlin #3214). A line counts as executed only once the ok of a later (or its
+  own) synchronising command (``SYNC_WORDS``: G4, G28, M0/M1, M400, M18/M84 without S, plus the
+  profile's ``valve.sync_command``) has come. ``on_progress`` reports every ok (queued);
+  ``on_executed(index, comment)`` every executed line, in order: the journal follows it, so a
+  resume after a reset (planner lost) restarts at the first line not known to have run.
 - The end of a program is ``M400`` (wait for moves). ``abort()`` = every tool's valve off, lift, M400;
   ``emergency_stop()`` = valves off then ``M112``.
 - ``ok N<n> P.. B..`` (Marlin's ADVANCED_OK) settles every line up to ``n`` at once, so a lost

@@ -24,6 +24,15 @@ with any host. What it reproduces, checked against the Marlin source (MarlinFirm
 - ``MarlinCore.cpp`` ``setup()``: ``start`` is the first line after a reset (a board resets when a
   host opens the port, DTR); ``M112`` kills: the error line, then silence until the next reset.
 
+The planner (``Marlin/src/module/planner.h``, ``gcode/control/M42.cpp``): G0/G1 are answered
+``ok`` once QUEUED in a planner of ``block_buffer_size - 1`` moves (BLOCK_BUFFER_SIZE 16) and run
+later: when the planner is full and another move arrives, when a synchronising command comes
+(``SYNC_CODES``: G4, G28, M0/M1, M400, M18/M84 without S all call ``planner.synchronize()``), or
+when the host has been silent for ``idle_drain_s``. Everything else (M42, M117 ...) takes effect
+the moment it is parsed, i.e. before the moves still queued. A reset, M112 or M410 loses the queued
+moves (``lost_moves``). ``machine`` is the hardware (its deposits are ``plate``, which outlives
+resets); ``logic`` is Marlin's parser state, which checks (and refuses) a move as it is queued.
+
 Machine refusals that are not "unknown command" (a move outside the travel, not homed, a bad
 number) are answered ``Error:<text>`` then ``ok``: a host must treat a non-protocol ``Error:`` as a
 fault. With ``advanced_ok`` the ``ok`` carries the line number as Marlin's ADVANCED_OK does
@@ -33,8 +42,9 @@ The receive buffer is modelled as ``rx_buffer_bytes`` of bytes received and not 
 (the line executing counts until its ``ok``); bytes beyond it are lost, as a real UART ring loses
 them. ``overflow_bytes`` / ``max_fill`` record it, and ``strict_buffer=True`` makes an overflow
 raise inside the firmware, so a test proves a host never overflows it. ``time_scale`` > 0 makes
-commands take their machine time (from the Machine's clock) in real time x time_scale, with
-``busy:`` keepalives every ``keepalive_s``. ``executed`` lists every command run, in order.
+commands take their machine time (from the Machine's clock, moves included when they run) in real
+time x time_scale, with ``busy:`` keepalives every ``keepalive_s``. ``executed`` lists every command
+the parser took, in order (a move: queued); ``ran`` what the machine did, in Marlin's order.
 """
 
 from __future__ import annotations
