@@ -35,6 +35,7 @@ Layout rules (DESIGN.md section 5; docs in each helper):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -308,6 +309,7 @@ class _Builder:
         self.x_min = min(b.origin_mm[0] for b in beams)
         self.y_min = min(b.origin_mm[1] for b in beams)
         self.y_max = max(b.origin_mm[1] + b.width_mm for b in beams)
+        self.prime_margin_mm = self._prime_margins()
 
     # -- helpers ---------------------------------------------------------------------------------
     def prov(self, beam=None, layer=None, voxels=(), filament=None) -> Provenance:
@@ -403,15 +405,17 @@ class _Builder:
     def _prime(self, prov: Provenance) -> None:
         """A prime line off the part to start the ink flowing (one fresh row per prime).
 
-        Placed in the first free row below the beams (in Y), above them, or before the roots, where
-        neither the active nozzle nor any idle one (offset by the tool offsets) is over a footprint
-        and the machine stays inside its travel.
+        Placed in the first free row below the beams (in Y), above them, before the roots or after the
+        tips, where neither the active nozzle nor any idle one (offset by the tool offsets) comes near
+        a footprint and the machine stays inside its travel. Printed at the plate's lowest first-layer
+        Z (the profile's layer height unless a design's is lower), so that it never stands above a
+        nozzle tip printing a beam.
         """
         self.primed.add((self.tool, self.loaded[self.tool]))
         if self.p.prime_length_mm <= 0:
             return
         x0, x1, y = self._prime_row()
-        z = self.p.layer_height_mm
+        z = min(layer_z(0, b.layer_height_mm) for b in self.beams)
         pv = NO_PROV
         self.go(x0, y, z, pv)
         self.valve_on(pv)
@@ -424,7 +428,7 @@ class _Builder:
         the tips; the first spot where _prime_ok holds. BadInput when there is none (never on a part)."""
         p, pitch, j = self.p, self.p.filament_width_mm, self.primes
         self.primes += 1
-        gap = p.beam_spacing_mm
+        gap = max(p.beam_spacing_mm, max(self.prime_margin_mm) + pitch / 2)
         xr = self.x_min
         xt = max(b.origin_mm[0] + b.length_mm for b in self.beams) + max(p.lead_in_mm, p.lead_out_mm)
         y_along = self.y_min + (j * 2 * pitch) % max(self.y_max - self.y_min, pitch)
@@ -449,18 +453,35 @@ class _Builder:
         for x in (x0, x1):
             if not (m.x.min_mm <= x + off[0] <= m.x.max_mm and m.y.min_mm <= y + off[1] <= m.y.max_mm):
                 return False
-        margin = self.p.beam_spacing_mm / 2.0
+        mx, my = self.prime_margin_mm
         for other in self.pr.tools:
             dx, dy = off[0] - other.offset_mm[0], off[1] - other.offset_mm[1]
             for b in self.beams:
                 bx, by = b.origin_mm
                 if (
-                    x0 + dx < bx + b.length_mm + margin
-                    and x1 + dx > bx - margin
-                    and by - margin < y + dy < by + b.width_mm + margin
+                    x0 + dx < bx + b.length_mm + mx
+                    and x1 + dx > bx - mx
+                    and by - my < y + dy < by + b.width_mm + my
                 ):
                     return False
         return True
+
+    def _prime_margins(self) -> tuple[float, float]:
+        """(along X, along Y) distance a prime line's centreline keeps from every footprint: half the beam
+        spacing, and at least what a nozzle needs: half the filament, the widest nozzle disc, its cone
+        out to the plate's top (a nozzle over a beam, or idle while priming) and, along X, the
+        lead-in/out that runs past a beam's ends."""
+        p = self.p
+        top = max(layer_z(b.layers - 1, b.layer_height_mm) for b in self.beams)
+        low = min(layer_z(0, b.layer_height_mm) for b in self.beams)
+        reach = max(
+            t.nozzle.outer_diameter_mm / 2
+            + (top - low) * math.tan(math.radians(t.nozzle.cone_half_angle_deg))
+            for t in self.pr.tools
+        )
+        clear = p.filament_width_mm / 2 + reach + 0.05
+        lead = max(p.lead_in_mm, p.lead_out_mm)
+        return max(p.beam_spacing_mm / 2, clear + lead), max(p.beam_spacing_mm / 2, clear)
 
     def _park(self, prov: Provenance) -> None:
         """Move the machine to where tool 0's nozzle would be at park_mm (same place for every tool).

@@ -126,6 +126,21 @@ def test_prime_line_goes_after_the_tips_when_below_above_and_before_are_taken():
     assert errors(run_checks(tp, prof, ds)) == []
 
 
+def test_prime_line_keeps_a_nozzle_clear_even_with_a_tight_beam_spacing():
+    # beam_spacing_mm 0.5: a prime line 0.5 mm below the plate (filament 0.24 mm either side) would be
+    # touched by the 0.72 mm nozzle printing the bottom row (centre 0.02 mm inside the beam); with
+    # 0.28 mm design layers under a prime at the profile's 0.3 mm, it would plow. The prime keeps
+    # half a filament + the nozzle radius + 0.05 = 0.65 mm, plus half a filament: y = 20 - 0.89, and
+    # is printed at the plate's lowest layer Z (0.28 mm).
+    prof = dataclasses.replace(SIM, process=dataclasses.replace(SIM.process, beam_spacing_mm=0.5))
+    ds = [block(2.0, 1.0, f"s{i}", layer_height_mm=0.28, seed=i) for i in range(2)]
+    tp = compile_job(ds, prof)
+    primes = [op for op in tp.ops if isinstance(op, Print) and op.prov.beam is None]
+    assert primes[0].start == (20.0, pytest.approx(20.0 - 0.89), pytest.approx(0.28))
+    assert_primes_clear(tp, prof)
+    assert errors(run_checks(tp, prof, ds)) == []
+
+
 def test_no_room_for_a_prime_line_is_one_line_bad_input():
     # one nozzle (T0, syringe swapped by hand: the inactive ink of level 0 is primed after the swap),
     # two 95 mm beams from (9, 2), X travel 0..36: below (y -3) and above (y 202) are outside Y,
@@ -166,6 +181,22 @@ def test_a_beam_wider_than_the_y_travel_names_itself():
         BadInput, match=r"beam 1 \(wide\) does not fit the machine travel for tool 0 \(T0\): y"
     ):
         compile_job([block(10.0, 4.8, "a"), block(10.0, 250.0, "wide")], SIM)
+
+
+def test_plot_draws_a_wrapped_plate_as_it_lies(tmp_path):
+    # levels strip: one row per place in a column (beam 2 opens column 2: row 0, beside beam 0)
+    from fab.plot_toolpath import render_png, strip_rows
+
+    ds = [block(30.0, 80.0, "a", 10.0), block(40.0, 80.0, "b", 10.0), block(10.0, 80.0, "c", 10.0)]
+    tp = compile_job(ds, SIM)
+    assert strip_rows(tp.beams) == [0, 1, 0]
+    assert strip_rows(place_beams([paper_beam(i, f"p{i}") for i in range(20)], SIM)) == [*range(18), 0, 1]
+    png = tmp_path / "plate.png"
+    png.write_bytes(render_png(tp, SIM))
+    import matplotlib.image
+
+    img = matplotlib.image.imread(png)
+    assert img.shape[0] > 300 and img.shape[1] > 600
 
 
 def test_wrap_pitch_counts_the_lead_out_at_both_ends():
@@ -332,6 +363,45 @@ def test_random_plates_on_profile_variants_y_offsets_and_leads(ds, profile):
         assert_layout_rules(ds, beams, profile)
 
 
+@st.composite
+def small_plates(draw):
+    """2-12 short beams (1-4 voxels of 2 or 5 mm, 1-3 layers of 0.28/0.3/0.32 mm, 1-4.8 mm wide)."""
+    out = []
+    for i in range(draw(st.integers(2, 12))):
+        vox = draw(st.sampled_from([2.0, 5.0]))
+        out.append(
+            block(
+                vox * draw(st.integers(1, 4)),
+                draw(st.sampled_from([1.0, 2.4, 4.8])),
+                f"r{i}",
+                vox,
+                layers=draw(st.integers(1, 3)),
+                layer_height_mm=draw(st.sampled_from([0.28, 0.3, 0.32])),
+                seed=draw(st.integers(0, 99)),
+            )
+        )
+    return out
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(ds=small_plates(), profile=variants(), y_max=st.sampled_from([40.0, 60.0, 200.0]))
+def test_random_wrapped_plates_compile_clean_or_refuse(ds, profile, y_max):
+    # short Y travel wraps the plate; random T1 X/Y offsets put the idle nozzle over other columns;
+    # mixed layer heights: every compiled plate passes every check, or the compile is one BadInput line
+    mo = profile.motion
+    profile = dataclasses.replace(
+        profile, motion=dataclasses.replace(mo, y=dataclasses.replace(mo.y, max_mm=y_max))
+    )
+    try:
+        tp = compile_job(ds, profile)
+    except BadInput as exc:
+        msg = str(exc)
+        assert "\n" not in msg and ("does not fit" in msg or "no room for prime line" in msg), msg
+        return
+    assert errors(run_checks(tp, profile, ds)) == []
+    assert_primes_clear(tp, profile)
+
+
 # --------------------------------------------------------------------------- Z order, idle nozzle
 
 
@@ -380,12 +450,10 @@ def _write_plate(tmp_path, n):
     return paths
 
 
-def test_cli_compiles_plots_prints_and_decodes_the_paper_plate_of_20(tmp_path, capsys):
+def test_cli_compiles_prints_and_decodes_the_paper_plate_of_20(tmp_path, capsys):
     paths = _write_plate(tmp_path, 20)
-    out, png = tmp_path / "plate.gcode", tmp_path / "plate.png"
-    code = main(
-        ["compile", *map(str, paths), "--profile", "simulated", "-o", str(out), "--plot", str(png), "--json"]
-    )
+    out = tmp_path / "plate.gcode"
+    code = main(["compile", *map(str, paths), "--profile", "simulated", "-o", str(out), "--json"])
     stdout, err = capsys.readouterr()
     assert code == 0, err
     rep = json.loads(stdout)
@@ -393,7 +461,6 @@ def test_cli_compiles_plots_prints_and_decodes_the_paper_plate_of_20(tmp_path, c
     origins = [tuple(b["origin_mm"]) for b in rep["beams"]]
     assert origins[:18] == [(20.0, pytest.approx(20.0 + i * 9.8)) for i in range(18)]
     assert origins[18:] == [(75.0, 20.0), (75.0, pytest.approx(29.8))]
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # the program text, run on the simulated printer, deposits each beam's levels
     designs = [paper_beam(i, f"p{i:02d}") for i in range(20)]
     beams = [
