@@ -22,6 +22,8 @@ from pathlib import Path
 
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from design.designfile import load_design
 from fab.cli_print import print_job
@@ -238,6 +240,8 @@ def test_what_ends_or_keeps_the_queued_moves(fw, how):
         fw(L(5, how))
     if how == "M84 S60":
         assert fw.lost_moves == [] and len(fw.planner) == 3 and fw.machine.position_mm == (0.0, 0.0, 200.0)
+        fw(L(6, "M400"))  # the steppers stayed on: the moves still run
+        assert fw.machine.position_mm == (30.0, 0.0, 200.0)
         return
     assert fw.lost_moves == ["G1 X10 F600", "G1 X20 F600", "G1 X30 F600"]  # none of them ran
     assert not fw.planner and fw.machine.position_mm[0] == 0.0
@@ -389,3 +393,57 @@ def test_the_journal_ends_at_a_synchronising_line_after_a_reset(tmp_path, job):
     last = lines[st.last_confirmed].split()[0]
     assert last in ("M400", "G4", "G28", "M0", "M84")
     assert Path(tmp_path / "d.gcode.log").exists()
+
+
+# ---- 5. property: with the sync lines, the asynchronous firmware deposits what a synchronous one does
+def _dual_marlin():
+    """The shipped two-nozzle G-code machine behind a Marlin serial port (sync command derived)."""
+    data = yaml.safe_load((PROFILE_DIR / "simulated.yaml").read_text())
+    data["name"] = "dual-marlin"
+    data["connection"] = {"kind": "gcode-serial", "baudrate": 115200, "rx_buffer_bytes": 127}
+    from design.schema import from_dict
+    from fab.profiles import Profile
+
+    return from_dict(Profile, data, "dual-marlin")
+
+
+def _feed(fw: VirtualMarlin, lines: list[str]) -> None:
+    """Send a program line by line, numbered; an operator pause is released with M108 at once."""
+    fw.reset()
+    assert fw(L(0, "M110 N0")).endswith(b"ok\n")
+    n = 0
+    for cmd, _ in program_commands(lines):
+        n += 1
+        out = fw(L(n, cmd))
+        if fw.machine.paused_for_operator is not None:
+            out += fw(b"M108\n")
+        assert b"Error" not in out and b"Unknown" not in out, (cmd, out)
+    fw(L(n + 1, "M400"))
+
+
+@given(
+    levels=st.lists(st.integers(-3, 3), min_size=1, max_size=5),
+    voxel_mm=st.sampled_from([2.0, 5.0]),
+    dual=st.booleans(),
+)
+@settings(max_examples=12, deadline=None)
+def test_synced_programs_deposit_on_the_async_planner_what_the_synchronous_machine_does(
+    levels, voxel_mm, dual
+):
+    from design.designfile import Beam, Design, Field
+
+    profile = _dual_marlin() if dual else MARLIN
+    design = Design(
+        name="p", beam=Beam(length_mm=voxel_mm * len(levels), voxel_length_mm=voxel_mm, layers=3),
+        levels=tuple(levels), field=Field(magnitude_mT=40.0),
+    )  # fmt: skip
+    tp = compile_job([design], profile)
+    lines = emit_program(tp, profile, design_name="p")
+    fw = VirtualMarlin(profile)
+    _feed(fw, lines)
+    sync = Machine(profile)  # runs every line to its end before the next: what the program means
+    for i, line in enumerate(lines):
+        sync.execute(line, i)
+        sync.resume_operator()
+    assert _plate(fw.plate) == _plate(sync.deposits)
+    assert decode_filaments(_filaments(fw.plate), tp.beams, profile) == [tuple(levels)]

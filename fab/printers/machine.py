@@ -647,7 +647,9 @@ class Machine:
         elif code in ("M17",):
             self._params(code, words, "", text)
         elif code in ("M18", "M84"):
-            self._params(code, words, "XYZS", text)
+            p = self._params(code, words, "XYZS", text)
+            if "S" in p:  # M84 S<seconds> only sets the idle timeout (Marlin M17_M18_M84.cpp)
+                return None
             self._flush()
             if self._homing_required:
                 self.homed = set()  # steppers off: position lost
