@@ -1,6 +1,8 @@
 """Plates that wrap into columns (fab.compiler.place_beams): the paper's plate of 20 on `simulated`
-compiled, checked, printed on the simulated printer and decoded; placement properties; hand-computed
-wraps and refusals; the CLI; Z order on a wrapped plate of mixed layer heights."""
+compiled, checked, printed on the simulated printer and decoded; placement properties (shipped
+profiles and random variants: tool offsets in X and Y, lead-in/out, spacing, origin); hand-computed
+wraps and refusals; prime lines clear of every column; the CLI; the plot; Z order on a wrapped plate
+of mixed layer heights (the idle nozzle passes over the neighbouring column)."""
 
 from __future__ import annotations
 
@@ -43,6 +45,7 @@ def paper_beam(seed: int, name: str) -> Design:
 
 
 def block(length_mm, width_mm, name="b", voxel_mm=None, layers=1, layer_height_mm=0.3, seed=0) -> Design:
+    """A beam of any size (one voxel unless ``voxel_mm``) with seeded random levels."""
     voxel_mm = voxel_mm or length_mm
     n = round(length_mm / voxel_mm)
     rng = random.Random(seed)
