@@ -688,7 +688,7 @@ def _centreline(theta: np.ndarray, length_m: float) -> tuple[np.ndarray, np.ndar
 
 CONTACT_TOL = 1e-9  # penetration, and height of a loaded node, allowed at a contact solution (/ L)
 _RHO = 1e6  # augmented-Lagrangian penalty (dimensionless: EI/L^3 per unit of y/L)
-_AL_OUTER = 12  # multiplier updates at most (phase 1)
+_AL_OUTER = 3  # multiplier updates at most (phase 1)
 _AL_TOL = 1e-7  # scaled-gradient tolerance of the phase-1 inner solves
 _AL_MAXIT = 40  # Newton iterations per inner solve at most
 _AS_MAXIT = 60  # Newton iterations of the active-set phase at most
@@ -925,7 +925,13 @@ def _al_phase(
 
 
 def _active_set_phase(
-    cp: _ContactProblem, w: np.ndarray, th: np.ndarray, lam: np.ndarray, tol: float, iters: np.ndarray
+    cp: _ContactProblem,
+    w: np.ndarray,
+    th: np.ndarray,
+    lam: np.ndarray,
+    tol: float,
+    iters: np.ndarray,
+    every_node: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact primal-dual active-set Newton on the KKT conditions: y_i = 0 is enforced on the loaded
     set A (rho = infinity; the same banded system). Newton runs until the equations of the current A
@@ -933,7 +939,9 @@ def _active_set_phase(
     releasing all at once cycles, the forces of a flat stretch alternate in sign until A is right),
     else the lowest node of every dip still below the ground joins it; with A unchanged Newton
     polishes to ``tol``. Starts from lam > 0, or from the dip bottoms when lam = 0. Rows leave the
-    working arrays as they converge. Returns (th, lam)."""
+    working arrays as they converge, or when a released node is wanted back (a cycle: left to the
+    globalised path), except with ``every_node``: then every node below the ground joins A (slower,
+    but it settles the short flat stretches whose nodal forces alternate). Returns (th, lam)."""
     mesh = cp.mesh
     th, lam = th.copy(), lam.copy()
     A = lam > 0.0
@@ -942,6 +950,7 @@ def _active_set_phase(
     A |= ~A.any(axis=1, keepdims=True) & _dip_bottoms(y)
     idx = np.arange(th.shape[0])
     T, W, L, AA = th, w, lam, A
+    DROP = np.zeros_like(A)  # nodes released so far: one wanted back means a cycle
     for _it in range(_AS_MAXIT):
         seg = _Segments(_full(T), mesh.h)
         y = seg.heights()
@@ -950,14 +959,17 @@ def _active_set_phase(
         settled = (r <= _AS_LOOSE) & (yerr <= _AS_LOOSE)  # this A's equations hold, roughly
         neg = AA & (L < 0.0) & settled[:, None]
         has_neg = neg.any(axis=1)
-        add = _dip_bottoms(np.where(AA, 0.0, y)) & (settled & ~has_neg)[:, None]
+        below = (y < -CONTACT_TOL) & ~AA if every_node else _dip_bottoms(np.where(AA, 0.0, y))
+        add = below & (settled & ~has_neg)[:, None]
         change = has_neg | add.any(axis=1)
         done = (r <= tol) & (yerr <= 0.1 * CONTACT_TOL) & ~change
-        if done.any():
-            th[idx[done]], lam[idx[done]] = T[done], L[done]
-            keep = ~done
-            T, W, L, AA, y, G, diag, off, neg, has_neg, add, change, idx = (
-                a_[keep] for a_ in (T, W, L, AA, y, G, diag, off, neg, has_neg, add, change, idx)
+        cycle = (add & DROP).any(axis=1) & (not every_node)  # to the globalised path
+        if done.any() or cycle.any():
+            out = done | cycle
+            th[idx[out]], lam[idx[out]] = T[out], L[out]
+            keep = ~out
+            T, W, L, AA, DROP, y, G, diag, off, neg, has_neg, add, change, idx = (
+                a_[keep] for a_ in (T, W, L, AA, DROP, y, G, diag, off, neg, has_neg, add, change, idx)
             )
             seg = _seg_rows(seg, keep)
         if idx.size == 0:
@@ -965,6 +977,7 @@ def _active_set_phase(
         rows = np.flatnonzero(has_neg)
         worst = np.argmin(np.where(neg[rows], L[rows], np.inf), axis=1)
         AA[rows, worst] = False
+        DROP[rows, worst] = True
         L[rows, worst] = 0.0
         AA |= add
         if rows.size:  # the released force changes the gradient and the Hessian
@@ -1019,7 +1032,7 @@ def _contact_solve(
     if retry.size:  # the globalised path for the rest: augmented Lagrangian, then the active set
         it_r = np.zeros(retry.size, dtype=int)
         t1, l1 = _al_phase(cp, w[retry], th0[retry], it_r)
-        t1, l1 = _active_set_phase(cp, w[retry], t1, l1, tol, it_r)
+        t1, l1 = _active_set_phase(cp, w[retry], t1, l1, tol, it_r, every_node=True)
         iters[retry] += it_r
         o2 = _contact_kkt(cp, w[retry], t1, l1, tol)
         for name in ("theta", "lam", "converged", "residual"):
