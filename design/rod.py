@@ -63,7 +63,10 @@ the foot, and are solved again with the contact:
 with y_i summed from the exact rise of each linear segment (the integral ``_centreline`` sums, so the
 reported nodes satisfy it). The multipliers lam_i >= 0 are the nodal ground forces (times EI/L^2 in
 newtons); the roller, being bilateral as in the paper's FEM boundary condition, pulls the foot down by
-their sum (no weight, no net magnetic force). The heights are non-local in theta, so a penalty adds a
+their sum (no weight, no net magnetic force). Caveat: a real crawler's foot is held down only by its
+weight, and the search does exploit the bilateral roller (the paper case's exhaustive optimum lays two
++3 foot voxels flat with ~21 mN on the roller, ~11x the half body's weight at 1800 kg/m^3); weight
+plus a unilateral foot would be the physical model (not implemented: gravity is refused here). The heights are non-local in theta, so a penalty adds a
 dense rank-k term to the tridiagonal Hessian; instead each Newton step solves the equivalent banded
 system in (dy_k, V_k, dtheta_{k+1}) per node (V_k: the shear force, the multiplier of the segment
 rise; lam_i = V_i - V_{i-1}): symmetric, bandwidth 3, O(N) per design, the whole batch in one LAPACK

@@ -79,15 +79,15 @@ def _heights(th: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     n = th.size
     y = -np.cumsum(rise[::-1])[::-1]
     jac = np.zeros((n, n + 1))  # over theta_0..theta_n, then drop theta_0 (clamped)
-    for i in range(n):
-        for k in range(i, n):
-            jac[i, k] -= da[k]
-            jac[i, k + 1] -= db[k]
+    upper = np.triu(np.ones((n, n)))  # y_i sums the segments k >= i
+    jac[:, :-1] -= upper * da[None, :]
+    jac[:, 1:] -= upper * db[None, :]
     return y, jac[:, 1:]
 
 
-def slsqp_contact(pb: RodProblem, levels: np.ndarray) -> np.ndarray:
-    """min U s.t. y_i >= 0 by scipy SLSQP from the flat beam (theta = 0, feasible); returns theta (N,).
+def slsqp_contact(pb: RodProblem, levels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """min U s.t. y_i >= 0 by scipy SLSQP from the flat beam (theta = 0, feasible); returns theta (N,)
+    and the multipliers of the N-1 constraints (dimensionless forces).
     (From the penetrating free shape SLSQP loses itself on some designs, e.g. the uniform beam.)"""
     nn = pb.nodes
     h = 1.0 / (nn - 1)
@@ -106,7 +106,7 @@ def slsqp_contact(pb: RodProblem, levels: np.ndarray) -> np.ndarray:
     # status 8 ("positive directional derivative in line search") is SLSQP stalling at round-off
     assert res.status in (0, 8), res.message
     assert _heights(res.x, h)[0].min() >= -1e-10  # feasible
-    return np.concatenate([[0.0], res.x])
+    return np.concatenate([[0.0], res.x]), np.asarray(res.multipliers)
 
 
 def energy_of(pb: RodProblem, levels, theta: np.ndarray) -> float:
@@ -129,33 +129,41 @@ def positions(theta: np.ndarray, length_m: float) -> np.ndarray:
 
 
 # designs that dip below the ground without contact (checked in the test): the paper's design, random
-# ones with 1 to 4 loaded nodes (a dip 2-21 mm deep) and the uniform beam, which lies flat
+# ones with 1 to 4 loaded nodes (a dip 2-21 mm deep), the uniform beam, which lies flat, and at N = 101
+# two whose contact is a short flat stretch (nodal forces alternate in sign until the set is right)
 PENETRATING = [
-    [-3, 0, -1, 1, 0],
-    [-3, -1, 0, 2, 1],
-    [-2, 2, -2, 1, 3],
-    [3, -3, -3, 3, 3],
-    [1, 2, -1, 1, 3],
-    [3, 3, 3, 3, 3],
+    (41, 70.0, [-3, 0, -1, 1, 0]),
+    (41, 70.0, [-3, -1, 0, 2, 1]),
+    (41, 70.0, [-2, 2, -2, 1, 3]),
+    (41, 70.0, [3, -3, -3, 3, 3]),
+    (41, 70.0, [1, 2, -1, 1, 3]),
+    (41, 70.0, [3, 3, 3, 3, 3]),
+    (101, 300.0, [0, -1, 3, -3, 1]),
+    (101, 20.0, [-1, -3, 0, -1, 3]),
 ]
 
 
-@pytest.mark.parametrize("levels", PENETRATING)
-def test_contact_solution_matches_a_direct_slsqp_minimisation(levels):
-    pb = problem(nodes=41)
+@pytest.mark.parametrize("nodes, field_mT, levels", PENETRATING)
+def test_contact_solution_matches_a_direct_slsqp_minimisation(nodes, field_mT, levels):
+    pb = problem(nodes=nodes, field_mT=field_mT)
     lv = np.array([levels])
     free, y_free = free_shape(pb, lv)
     assert free.converged[0] and y_free.min() < -1e-4 * pb.length_m  # it would penetrate
     sol = solve_levels(pb, lv, 3)
     assert sol.converged[0]
-    ref = slsqp_contact(pb, levels)
+    ref, mult = slsqp_contact(pb, levels)
     p_ref = positions(ref, pb.length_m)
     p_sol = np.column_stack([sol.x_m[0], sol.y_m[0]])
-    assert np.max(np.abs(p_sol - p_ref)) < 1e-7 * pb.length_m  # measured: <= 1e-9 L
+    assert np.max(np.abs(p_sol - p_ref)) < 1e-7 * pb.length_m  # measured: <= 3e-9 L
     assert np.max(np.abs(p_sol - positions(sol.theta_rad[0], pb.length_m))) < 1e-14  # same heights
     assert energy_of(pb, levels, sol.theta_rad[0]) <= energy_of(pb, levels, ref) + 1e-10
     assert sol.y_m[0].min() >= -CONTACT_TOL * pb.length_m
-    assert sol.contact_total_N[0] > 0 and np.all(sol.contact_force_N[0] >= 0)
+    # the ground forces are SLSQP's Lagrange multipliers (times EI/L^2); measured: within 6e-9 N
+    f_ref = mult * pb.bending_stiffness_N_m2 / pb.length_m**2
+    f = sol.contact_force_N[0]
+    assert np.all(f >= 0) and f[-1] == 0.0  # the foot's reaction is the roller's, not the ground's
+    assert np.max(np.abs(f[:-1] - f_ref)) < 1e-7 * max(1.0, sol.contact_total_N[0] / 1e-2)
+    assert sol.contact_total_N[0] == pytest.approx(f_ref.sum(), rel=1e-6)
 
 
 def test_paper_design_lies_on_the_ground_between_arch_and_foot():
@@ -248,6 +256,16 @@ def test_evaluate_json_and_plot_show_the_contact(tmp_path, capsys):
     assert c["nodes"] and max(c["nodes"]) == len(data["nodes_mm"]) - 1
     assert min(y for _x, y in data["nodes_mm"]) >= -CONTACT_TOL * 25.0
     assert png.read_bytes().startswith(PNG_SIGNATURE)
+
+
+def test_examples_inchworm_design_reproduces_its_stored_fitness(capsys):
+    # examples/inchworm/design.yaml was made by `voxfab run inchworm_half` (examples/make.sh) with
+    # the contact model: re-evaluating its levels gives the fitness it stores
+    d = load_design("examples/inchworm/design.yaml")
+    code = main(["evaluate", "examples/inchworm/design.yaml", "--json"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert json.loads(out)["fitness"] == pytest.approx(d.fitness, rel=1e-9)
 
 
 def test_evaluate_cantilever_has_no_contact_block(tmp_path, capsys):
