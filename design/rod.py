@@ -696,6 +696,7 @@ _AL_TOL = 1e-7  # scaled-gradient tolerance of the phase-1 inner solves
 _AL_MAXIT = 40  # Newton iterations per inner solve at most
 _AS_MAXIT = 60  # Newton iterations of the active-set phase at most
 _AS_LOOSE = 1e-5  # gradient and |y_A| at which the active set is updated
+_SCHUR_MAX = 8  # active sets up to this size take the Schur-complement step (else the banded one)
 _KL = 3  # half bandwidth of the interleaved (dy_k, V_k, dtheta_{k+1}) KKT system
 
 
@@ -986,15 +987,71 @@ def _active_set_phase(
         if rows.size:  # the released force changes the gradient and the Hessian
             G, diag, off, r = cp.lagrangian(T, W, seg, L)
         iters[idx] += 1
-        dth, v = _kkt_step(
-            diag, off, seg, G, AA.astype(float), np.where(AA, 0.0, 1.0), np.where(AA, -y, 0.0)
-        )  # fmt: skip
+        # the Schur-complement step where T is positive definite and A small, else the banded one
+        sc = _tri_pd(diag, off) & (AA.sum(axis=1) <= _SCHUR_MAX)
+        dth, dlam = np.zeros_like(T), np.zeros_like(L)
+        step = _schur_step(diag[sc], off[sc], _seg_rows(seg, sc), G[sc], AA[sc], y[sc]) if sc.any() else None
+        if step is None:
+            sc[:] = False
+        else:
+            dth[sc], dlam[sc] = step
+        bd = ~sc
+        if bd.any():
+            d_, v = _kkt_step(
+                diag[bd], off[bd], _seg_rows(seg, bd), G[bd], AA[bd].astype(float),
+                np.where(AA[bd], 0.0, 1.0), np.where(AA[bd], -y[bd], 0.0),
+            )  # fmt: skip
+            dth[bd], dlam[bd] = d_, np.diff(v, axis=1, prepend=0.0)
         smax = np.max(np.abs(dth), axis=1)
         a = np.minimum(1.0, _TRUST_RAD / np.maximum(smax, 1e-300))[:, None]
         T = T + np.nan_to_num(a * dth)
-        L = L + np.nan_to_num(a * np.diff(v, axis=1, prepend=0.0))
+        L = L + np.nan_to_num(a * dlam)
     th[idx], lam[idx] = T, L
     return th, lam
+
+
+def _schur_step(
+    diag: np.ndarray, off: np.ndarray, seg: _Segments, g: np.ndarray, act: np.ndarray, y: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The active-set Newton step of ``_kkt_step`` (exact constraints y_A + J_A dth = 0) by the Schur
+    complement, when every tridiagonal T is positive definite and the sets are small (the common
+    case): Z = T^{-1} [g, J_A^T] in one multi-right-hand-side dptsv, then the k x k system
+    J_A Z dlam = -y_A + J_A T^{-1} g. Cheaper than the banded solve; None when it does not apply.
+    Returns (dtheta (P, n), dlam (P, N-1))."""
+    p, n = g.shape
+    k = int(act.sum(axis=1).max())
+    if k > _SCHUR_MAX:
+        return None
+    order = np.argsort(~act, axis=1, kind="stable")[:, :k]  # the active nodes first, padded
+    use = np.take_along_axis(act, order, axis=1)
+    gj = seg.Fb.copy()  # d(sum of rises from node i on)/d theta_j for j > i: Fa_j + Fb_{j-1}
+    gj[:, :-1] += seg.Fa[:, 1:]
+    j = np.arange(1, n + 1)[None, :, None]
+    i = order[:, None, :]
+    U = np.where(j > i, -gj[:, :, None], 0.0)  # (P, n, k): columns d y_i / d theta
+    fa_i = np.take_along_axis(seg.Fa, order, axis=1)
+    U = np.where((j == i) & (i > 0), -fa_i[:, None, :], U)
+    U *= use[:, None, :]
+    rhs = np.concatenate([-g[:, :, None], U], axis=2)
+    _d, _e, x, info = lapack.dptsv(diag.ravel(), _stack_offv(off), rhs.reshape(p * n, k + 1))
+    if info != 0:
+        return None
+    x = x.reshape(p, n, k + 1)
+    yv, z = x[:, :, 0], x[:, :, 1:]
+    s = np.einsum("pnk,pnl->pkl", U, z)
+    s[~use] = 0.0
+    diag_k = np.arange(k)
+    s[:, diag_k, diag_k] += np.where(use, 0.0, 1.0)  # padding: dlam = 0 there
+    ya = np.take_along_axis(y, order, axis=1)
+    b = np.where(use, -ya - np.einsum("pnk,pn->pk", U, yv), 0.0)
+    try:
+        dl = np.linalg.solve(s, b[:, :, None])[:, :, 0]
+    except np.linalg.LinAlgError:
+        return None
+    dth = yv + np.einsum("pnk,pk->pn", z, dl)
+    dlam = np.zeros_like(y)
+    np.put_along_axis(dlam, order, np.where(use, dl, 0.0), axis=1)
+    return dth, dlam
 
 
 def _dip_bottoms(y: np.ndarray) -> np.ndarray:
