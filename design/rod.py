@@ -70,9 +70,12 @@ plus a unilateral foot would be the physical model (not implemented: gravity is 
 dense rank-k term to the tridiagonal Hessian; instead each Newton step solves the equivalent banded
 system in (dy_k, V_k, dtheta_{k+1}) per node (V_k: the shear force, the multiplier of the segment
 rise; lam_i = V_i - V_{i-1}): symmetric, bandwidth 3, O(N) per design, the whole batch in one LAPACK
-dgbsv. Fast path: exact primal-dual active-set Newton from the free shape, starting with the bottom
-of every dip loaded; a design it does not settle goes through the globalised path, an augmented
-Lagrangian (rho = 1e6, LM-damped Newton with Armijo on Phi) then the active set again.
+dgbsv (where the tridiagonal Hessian is positive definite and at most 8 nodes are loaded, the
+cheaper Schur complement on the loaded nodes' constraints gives the same step). Fast path: exact
+primal-dual active-set Newton from the free shape, starting with the bottom of every dip loaded; a
+design it does not settle (a cycling set) goes through the globalised path, an augmented Lagrangian
+(rho = 1e6, LM-damped Newton with Armijo on Phi) then the active set again, now letting every node
+below the ground join. Measured: 12,000 random designs at 20-300 mT, N = 41-201, all converged.
 ``converged`` for a contacted design means a stable constrained equilibrium, tested in float64: all
 forces lam_i >= 0; the scaled gradient of the Lagrangian U - lam.y <= tol; no node more than
 CONTACT_TOL L below the ground; every loaded node within CONTACT_TOL L of it (complementarity); and
@@ -81,8 +84,9 @@ the Hessian of the Lagrangian positive definite on the tangent space of the load
 RodSolution then also carries ground_nodes, contact_force_N (per node), contact_length_m and
 contact_total_N. Tests: tests/test_inchworm_contact.py (scipy SLSQP on the same discrete problem
 agrees to 1e-9 L; a uniform beam lies flat with the ground force A M B sin(phi) at the mid-plane).
-Cost: about 20-25x the cantilever's solve for a population of which ~60 % touch the ground (the
-paper's inchworm case); the cantilever path is untouched.
+Cost: 12-26x (noisy machine) the cantilever's solve of the same 2048 random designs, of which ~60 %
+touch the ground (the paper's inchworm case, ~700-800 evaluations/s); the cantilever path is
+untouched (its throughput measured equal to before, ratio 0.99-1.02).
 """
 
 from __future__ import annotations
