@@ -604,6 +604,11 @@ def solve(
     if p == 0:  # an empty population: empty arrays of the right shapes
         z = np.zeros((0, problem.nodes))
         e = np.zeros(0)
+        if problem.boundary == "inchworm_half":
+            return RodSolution(
+                z, z.copy(), z.copy(), e, e.astype(bool), e.astype(int), e.copy(),
+                z.astype(bool), z.copy(), e.copy(), e.copy(),
+            )  # fmt: skip
         return RodSolution(z, z.copy(), z.copy(), e, e.astype(bool), e.astype(int), e.copy())
     nn = problem.nodes
     q = problem.q_full
@@ -1178,7 +1183,9 @@ def hessian_tridiagonal(
     problem: RodProblem, magnetization: np.ndarray, theta_rad: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Main (P, N-1) and off (N-2,) diagonal of the dimensionless discrete Hessian at nodal angles
-    theta (P, N), full field and gravity, free nodes only: a shape is stable iff it is positive definite."""
+    theta (P, N), full field and gravity, free nodes only: a shape is stable iff it is positive definite.
+    (Of the energy alone: for an inchworm design in ground contact stability is the reduced Hessian
+    of the Lagrangian, which ``solve`` tests; see the module docstring.)"""
     m = _as_batch(magnetization)
     nn = problem.nodes
     w = (m @ voxel_load_weights(m.shape[1], nn))[:, 1:]

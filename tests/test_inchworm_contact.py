@@ -211,6 +211,11 @@ def test_uniform_beam_bending_away_from_the_ground_is_unchanged():
     assert np.flatnonzero(sol.ground_nodes[0]).tolist() == [pb.nodes - 1]  # only the foot
 
 
+def test_empty_inchworm_population_has_empty_contact_fields():
+    sol = solve(problem(), np.zeros((0, 5)))
+    assert sol.contact_force_N.shape == (0, 101) and sol.contact_total_N.shape == (0,)
+
+
 def test_cantilever_solutions_carry_no_contact_fields():
     sol = solve_levels(problem(boundary="cantilever"), np.array([[1, 2, 3, 0, -1]]), 3)
     assert sol.contact_force_N is None and sol.ground_nodes is None and sol.contact_total_N is None
@@ -292,6 +297,7 @@ def test_design_inchworm_runs_the_ea_with_contact(tmp_path, capsys):
     assert code == 0, err
     res = json.loads(stdout)
     assert res["boundary"] == "inchworm_half" and res["converged"] and res["fitness"] < 0.2
+    assert res["contact"]["total_force_N"] >= 0 and res["contact"]["nodes"][-1] == 40  # the foot
     d = load_design(out)
     sol = solve_levels(RodProblem.from_design(d, nodes=41), np.array([d.levels]), 3)
     assert sol.converged[0] and sol.y_m.min() >= -CONTACT_TOL * 0.025
