@@ -43,7 +43,7 @@ import numpy as np
 
 from design.designfile import Design
 from fab.errors import BadInput
-from fab.profiles import Profile
+from fab.profiles import Profile, home_position_mm
 from fab.toolpath import (
     NO_PROV,
     BeamPlacement,
@@ -297,7 +297,9 @@ class _Builder:
         self.beams = beams
         self.ops: list = []
         self.tool = 0
-        self.pos: Vec3 = tuple(-c for c in profile.tools[0].offset_mm)  # homed: machine origin
+        # the program starts where homing leaves the machine (the machine model's home, too)
+        home = home_position_mm(profile.motion)
+        self.pos: Vec3 = tuple(float(home[i] - profile.tools[0].offset_mm[i]) for i in range(3))
         self.start: Vec3 = self.pos
         self.loaded = {t: profile.inks[tool.ink].magnetised for t, tool in enumerate(profile.tools)}
         self.top_z = 0.0
@@ -374,6 +376,8 @@ class _Builder:
         prov = self.prov(layer=layer)
         if pr.manual_swap:
             if self.loaded[self.tool] == magnetised:
+                if (self.tool, magnetised) not in self.primed:  # the syringe loaded at the start
+                    self._prime(prov)
                 return
             self._park(prov)
             ink = "magnetic" if magnetised else "inactive"

@@ -84,8 +84,17 @@ class Motion:
     junction_deviation_mm: float = 0.013
     square_corner_velocity_mm_s: float = 5.0
     command_overhead_s: float = 0.0  # fixed per-command cost where the controller has one
+    # Where homing leaves the machine (machine coordinates). None: (x.min, y.min, z.max), a DIW
+    # gantry homing with the nozzle up; a Marlin homing Z onto the bed sets e.g. [0, 0, 0].
+    home_mm: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.home_mm is not None:
+            for axis, v, ax in zip("xyz", self.home_mm, (self.x, self.y, self.z)):
+                if not ax.min_mm - 1e-9 <= v <= ax.max_mm + 1e-9:
+                    raise ValueError(
+                        f"home_mm: {axis} = {v!r} is outside the {axis} travel {ax.min_mm}..{ax.max_mm}"
+                    )
         _require(self, positive=("max_accel_mm_s2",), limit=MAX_ACCEL_MM_S2)
         _require(self, non_negative=("junction_deviation_mm",), limit=MAX_LENGTH_MM)
         _require(self, non_negative=("square_corner_velocity_mm_s",), limit=MAX_SPEED_MM_S)
@@ -334,6 +343,13 @@ class Profile:
     def manual_swap(self) -> bool:
         """True when one nozzle carries every ink and the operator swaps syringes."""
         return len(self.tools) == 1
+
+
+def home_position_mm(motion: Motion) -> tuple[float, float, float]:
+    """Where homing leaves the machine: ``motion.home_mm``, else (x.min, y.min, z.max) (nozzle up)."""
+    if motion.home_mm is not None:
+        return tuple(float(v) for v in motion.home_mm)
+    return (float(motion.x.min_mm), float(motion.y.min_mm), float(motion.z.max_mm))
 
 
 def valve_sync_command(profile: Profile, tool: int) -> str | None:

@@ -75,13 +75,13 @@ def test_hand_counted_magnetised_only():
     s = summary(tp, SIM)
     assert tp.meta["stacks"] == [["RR", "RR", "LL"]]
     assert s["filaments"] == 8
-    # lifts: start 1, prime 1, one per filament 8, end 1
-    assert s["lifts"] == 11
+    # lifts: prime 1, one per filament 8, end 1 (none at the start: homing leaves the nozzle up)
+    assert s["lifts"] == 10
     assert s["tool_changes"] == 0 and s["operator_pauses"] == 0
     # printed: 4 rows of 2 mm + 4 rows of 1 mm + the 5 mm prime line
     assert s["print_length_mm"] == pytest.approx(4 * 2 + 4 * 1 + SIM.process.prime_length_mm)
     n = summary(compile_job([d], SIM, policy="auto", naive=True), SIM)
-    assert n["filaments"] == 12 and n["lifts"] == 15 and n["tool_changes"] == 0
+    assert n["filaments"] == 12 and n["lifts"] == 14  # prime 1, 12 filaments, end 1 and n["tool_changes"] == 0
 
 
 def test_hand_counted_with_inactive_ink():
@@ -95,11 +95,12 @@ def test_hand_counted_with_inactive_ink():
     assert s["filaments"] == 8
     assert s["print_moves"] == 8 + 2 + 2  # + turns + two prime lines (T0, T1)
     assert s["tool_changes"] == 1
-    # lifts: start, prime T0, 4 magnetised rows, to safe Z for the change, prime T1, 2 serpentines, end
-    assert s["lifts"] == 1 + 1 + 4 + 1 + 1 + 2 + 1
+    # lifts: prime T0, 4 magnetised rows, to safe Z for the change, prime T1, 2 serpentines, end
+    # (none at the start: homing leaves the nozzle up)
+    assert s["lifts"] == 1 + 4 + 1 + 1 + 2 + 1
     n = summary(compile_job([d], SIM, policy="inactive", naive=True), SIM)
     # naive: layer 0 R | I | L switches twice, layer 1 starts with I: one more
-    assert n["tool_changes"] == 3 and n["filaments"] == 12 and n["lifts"] == 15
+    assert n["tool_changes"] == 3 and n["filaments"] == 12 and n["lifts"] == 14
 
 
 @pytest.mark.parametrize("profile_name", list(PROFILES))

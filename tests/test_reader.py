@@ -93,7 +93,7 @@ def test_hand_written_gcode_program():
         OperatorPause("hello there", None, NO_PROV),
         Comment("just a note", NO_PROV),
     )
-    assert tp.start_tool == 0 and tp.start == (0.0, 0.0, 0.0) and tp.profile == "simulated"  # homed
+    assert tp.start_tool == 0 and tp.start == (0.0, 0.0, 100.0) and tp.profile == "simulated"  # homed: z max
 
 
 def test_hand_written_aerobasic_program():
@@ -118,7 +118,7 @@ def test_hand_written_aerobasic_program():
     ]
     tp = read_program(program(AERO, body), AERO)
     p = Provenance(beam=0, layer=2, voxels=(1, 4), filament=3)
-    assert tp.start_tool == 1 and tp.start == (-50.0, 0.0, 0.0)  # machine origin, seen from T1
+    assert tp.start_tool == 1 and tp.start == (-50.0, 0.0, 100.0)  # home (x, y min, z max), seen from T1
     assert tp.ops == (
         Travel((20.0, 20.0, 5.0), 40.0, "travel", NO_PROV),
         Travel((20.0, 20.0, 0.9), 10.0, "lower", p),

@@ -10,7 +10,7 @@ What the text cannot carry is inferred and documented: a Travel is a "lift" (pur
 (pure -Z) or "travel"; a Dwell right after a valve opens/closes is "start_flow"/"stop_flow", else
 "other"; after a tool change the new nozzle's tip is where the offsets put it (the machine does
 not move); a magnetic Print's direction is the sign of its X motion (0 if it has none); the program
-starts at the machine origin (its start lines home the machine), as the compiler assumes, in the
+starts where homing leaves the machine (``motion.home_mm``; its start lines home it), as the compiler assumes, in the
 plate frame of the first tool (the first tool-change comment's or valve's tool, else T0).
 """
 
@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 from fab.emit.header import HEADER_LINES, verify_program
 from fab.errors import BadInput
-from fab.profiles import Profile, valve_sync_command
+from fab.profiles import Profile, home_position_mm, valve_sync_command
 from fab.toolpath import (
     NO_PROV,
     Comment,
@@ -318,10 +318,11 @@ def read_program(lines: Sequence[str] | str, profile: Profile, *, source: str = 
     middle = body[len(start) : len(body) - len(end)]
     r.active = _start_tool(middle, r)
     start_tool = r.active
-    # the start lines home the machine: before the first move it is at the machine origin
+    # the start lines home the machine: before the first move it is where homing leaves it
     off = r.offsets[start_tool]
-    r.pos = [0.0, 0.0, 0.0]
-    r.plate_pos = r.start = (-off[0], -off[1], -off[2])
+    home = home_position_mm(profile.motion)
+    r.pos = list(home)
+    r.plate_pos = r.start = (home[0] - off[0], home[1] - off[1], home[2] - off[2])
     for i, line in enumerate(middle):
         r.lineno = HEADER_LINES + len(start) + i + 1
         r.line(line)

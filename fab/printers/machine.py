@@ -34,7 +34,7 @@ import re
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from fab.profiles import Axis, Motion, Profile
+from fab.profiles import Axis, Motion, Profile, home_position_mm
 
 Vec3 = tuple[float, float, float]
 
@@ -237,7 +237,7 @@ class Machine:
         self.dialect = profile.dialect.name
         self.motion = profile.motion
         self._axes: tuple[Axis, Axis, Axis] = (profile.motion.x, profile.motion.y, profile.motion.z)
-        self.home_mm: Vec3 = (self._axes[0].min_mm, self._axes[1].min_mm, self._axes[2].max_mm)
+        self.home_mm: Vec3 = home_position_mm(profile.motion)
         zoff = max(0.0, max(t.offset_mm[2] for t in profile.tools))
         # every nozzle at least safe_z above the plate, within the Z travel
         self.safe_z_mm: float = min(self._axes[2].max_mm, profile.process.safe_z_mm + zoff)
