@@ -190,16 +190,25 @@ def _stop_and_record(
     log.note(f"safe stop after line {last + 1}: {exc or 'Ctrl-C'}")
 
 
-def _reprints(journal_path: Path, at: int) -> list[dict]:
-    """The print moves the last stop recorded as maybe deposited that this resume prints again."""
+def _reprints(journal_path: Path, at: int, lines, profile: Profile) -> list[dict]:
+    """The print moves that may already be (partly) deposited and that this resume prints again.
+
+    From the last stop's record (``maybe_deposited``: the driver knew what was queued); after a
+    host that died without a stop record, from the journal's ``queued`` records plus what may have
+    been on the wire (``connection.rx_buffer_bytes``)."""
+    from fab import workflow
+
     try:
-        events = read_journal(journal_path).events
+        st = read_journal(journal_path)
     except BadInput:
         return []
-    stops = [e for e in events if e.get("type") in ("fault", "safe_stop")]
-    if not stops:
+    marks = [e for e in st.events if e.get("type") in ("start", "resume", "fault", "safe_stop")]
+    if marks and marks[-1]["type"] in ("fault", "safe_stop"):
+        return [m for m in marks[-1].get("maybe_deposited") or [] if m.get("line", -1) >= at]
+    if profile.connection.kind != "gcode-serial":
         return []
-    return [m for m in stops[-1].get("maybe_deposited") or [] if m.get("line", -1) >= at]
+    window = profile.connection.rx_buffer_bytes
+    return workflow.maybe_deposited(lines, at - 1, st.last_queued, profile, window_bytes=window)
 
 
 def _reconcile(printer, lines, profile, at, journal: Journal, log: _Log, result: dict):
@@ -373,6 +382,11 @@ def print_job(
 
     def on_queued(i: int) -> None:  # gcode-serial: the printer took (queued) line i; not yet run
         state["queued"] = max(state["queued"], i)
+        if workflow.is_print_move(lines[i], profile):  # a host killed now: resume names it
+            try:
+                journal.queued(i)
+            except OSError as exc:
+                raise _file_error(journal_path, "the journal", exc, journal_path) from None
 
     log_lines = isinstance(printer, SimulatedPrinter)  # real drivers log through their own hook
 
@@ -445,7 +459,7 @@ def print_job(
                     if from_mm is not None:  # stopped mid-move: print only the rest of line `at`
                         mstate = dataclasses.replace(mstate, position_mm=from_mm)
                     preamble = workflow.resume_preamble(profile, mstate)
-                    reprints = _reprints(journal_path, at) if resume is not None else []
+                    reprints = _reprints(journal_path, at, lines, profile) if resume is not None else []
                     journal.event(
                         "resume",
                         at=at,

@@ -50,6 +50,7 @@ class JournalState:
 
     job: JobInfo
     last_confirmed: int = -1  # index of the last program line the machine confirmed (-1: none)
+    last_queued: int = -1  # gcode-serial: the last print move the printer took (ok) but maybe not ran
     events: list[dict[str, Any]] = field(default_factory=list)
     done: bool = False
     aborted: bool = False
@@ -162,6 +163,11 @@ class Journal:
         """The machine confirmed program line ``line_index`` (0-based)."""
         self._write({"type": "ok", "line": line_index})
 
+    def queued(self, line_index: int) -> None:
+        """gcode-serial: the printer took (ok'd, queued in its planner) print move ``line_index``,
+        not yet known to have run; a resume after a killed host names it as maybe deposited."""
+        self._write({"type": "queued", "line": line_index})
+
     def event(self, kind: str, **data: Any) -> None:
         """A milestone (pause, resume, safe_stop, fault, abort, done ...): always fsynced."""
         self._write({"type": kind, **data}, sync=True)
@@ -212,6 +218,8 @@ def read_journal(path: str | os.PathLike) -> JournalState:
         kind = rec.get("type")
         if kind == "ok":
             state.last_confirmed = max(state.last_confirmed, int(rec["line"]))
+        elif kind == "queued":
+            state.last_queued = max(state.last_queued, int(rec["line"]))
         else:
             state.events.append(rec)
             if kind == "done":

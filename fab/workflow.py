@@ -344,6 +344,11 @@ def resume_preamble(profile: Profile, state: MachineState) -> list[str]:
         out.append(spec.valve(profile, t, True))
     if state.open_valves and profile.process.start_dwell_s > 0:
         out.append(spec.dwell(profile.process.start_dwell_s, dec))
+    syncs = {valve_sync_command(profile, t) for t in range(len(profile.tools))} - {None}
+    if profile.dialect.name == "gcode" and syncs and out[-1].startswith(spec.travel_word + " "):
+        # the program may go on with a valve line whose sync (before the resume point) already ran:
+        # the moves above must have run before it switches (Marlin's planner)
+        out.append(sorted(syncs)[0])
     return out
 
 
@@ -453,24 +458,53 @@ def attach_io(
         printer.operator = operator
 
 
-def maybe_deposited(lines: Sequence[str], executed: int, queued: int, profile: Profile) -> list[dict]:
+def is_print_move(line: str, profile: Profile) -> bool:
+    """True for a program line that is a print move (G1 in G-code: the valve is open)."""
+    return line.strip().split(" ", 1)[0] == _spec(profile).print_word
+
+
+def maybe_deposited(
+    lines: Sequence[str], executed: int, queued: int, profile: Profile, window_bytes: int = 0
+) -> list[dict]:
     """The print moves the machine took (``ok``) but that are not known to have run.
 
     Lines ``executed + 1 .. queued``: a G-code machine queues moves (Marlin's planner) and the
     journal only counts a line once a synchronising command after it was answered. A stop there
     (a reset, a power cut, a safe stop) may have left such a print move partly or wholly deposited;
-    a resume prints it again. One dict per move: program line index and its ``@`` provenance.
+    a resume prints it again. ``window_bytes`` > 0 (a host that died: it cannot say what was on
+    the wire; the journal records queued print moves only) adds the lines up to the next
+    synchronising one (ok'd, maybe, unrecorded), then those that fit in that many bytes on the wire
+    (the driver never has more than ``rx_buffer_bytes`` in flight; a framed line is at least its
+    command plus 6 bytes). One dict per move: program line index and its ``@`` provenance.
     """
+    from fab.printers.gcode_serial import _is_sync, sync_words
+
     marker = MARKERS[profile.dialect.name]
     word = _spec(profile).print_word
+    words = sync_words(profile)
     out = []
     at = None
-    for i in range(0, min(queued, len(lines) - 1) + 1):
+    last = min(max(queued, executed), len(lines) - 1)
+    budget = window_bytes
+    free = window_bytes > 0  # up to the next sync the lines may have been ok'd unrecorded: count all
+    i = 0
+    while i < len(lines):
         text = lines[i].strip()
+        if i > last and text and not text.startswith(marker):
+            free = free and not _is_sync(text, words)
+            if free:
+                pass
+            elif budget >= len(text) + 6:
+                budget -= len(text) + 6
+            else:
+                break
         if text.startswith(f"{marker} @"):
             at = text[len(marker) + 2 :].strip() or None
         elif i > executed and text.split(" ", 1)[0] == word:
             out.append({"line": i, "at": at})
+        if i >= last and budget <= 0:
+            break
+        i += 1
     return out
 
 

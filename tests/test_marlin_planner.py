@@ -332,7 +332,10 @@ def _reset_points(lines: list[str]) -> list[tuple[str, int]]:
     after_print = next(
         k for k in range(40, len(commands)) if commands[k - 1].startswith("G1 ") and commands[k] == "M400"
     )
-    points = [("after-print", after_print + 1)]
+    # and the valve-on right after its M400: the journal ends at the M400, the resume goes on with
+    # the valve line, so the preamble's moves must have run before it (they deposit otherwise)
+    valve_on = next(k for k in range(40, len(commands)) if commands[k] == ON and commands[k - 1] == "M400")
+    points = [("after-print", after_print + 1), ("at-valve-on", valve_on + 1)]
     for seed in (1, 2, 3, 4, 5):
         points.append((f"seed{seed}", random.Random(seed).randrange(20, len(commands) - 5)))
     return points
@@ -447,3 +450,71 @@ def test_synced_programs_deposit_on_the_async_planner_what_the_synchronous_machi
         sync.resume_operator()
     assert _plate(fw.plate) == _plate(sync.deposits)
     assert decode_filaments(_filaments(fw.plate), tp.beams, profile) == [tuple(levels)]
+
+
+# ---- 6. the host killed outright: the journal's queued records and the wire window name the doubt --
+class KillingMarlin(VirtualMarlin):
+    """SIGKILLs the host right after queuing a print move, before its ok goes out."""
+
+    def __init__(self, profile, after: int, **kw):
+        super().__init__(profile, **kw)
+        self.after, self.proc, self.killed_on = after, None, None
+
+    def _execute(self, text, n):
+        out = super()._execute(text, n)
+        if (
+            self.proc is not None
+            and self.killed_on is None
+            and len(self.executed) > self.after
+            and text.startswith("G1 ")
+            and self.machine.open_valves
+        ):
+            self.killed_on = (text, len(self.plate))
+            self.proc.kill()
+            self.proc.wait()
+        return out
+
+
+@pytest.mark.parametrize("after", [150, 420])
+def test_host_killed_with_a_print_move_queued_resume_reports_it_and_misses_nothing(
+    tmp_path, reference, after
+):
+    import subprocess
+    import sys
+
+    ref_plate, by_line = reference
+    d = tmp_path / "d.yaml"
+    d.write_text(DESIGN)
+    fw = KillingMarlin(MARLIN, after=after)
+    from fab.virtual.pty import PtyServer
+
+    server = PtyServer(fw)
+    server.start()
+    try:
+        fw.proc = subprocess.Popen(
+            [sys.executable, "-c", "from fab.cli import run; run()", "print", str(d), "-p", MARLIN.name,
+             "--port", server.path, "--yes"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        assert fw.proc.wait(timeout=60) != 0 and fw.killed_on is not None
+        journal = tmp_path / "d.gcode.journal.jsonl"
+        for _ in range(100):  # the board, left alone, runs what it had queued
+            if not fw.planner:
+                break
+            import time
+
+            time.sleep(0.02)
+        before = _plate(fw.plate)
+        res = print_job([], None, resume=journal, yes=True, quiet=True)
+        got = _plate(fw.plate)
+    finally:
+        server.close()
+    assert res["status"] == "done"
+    assert not ref_plate - got  # nothing missing
+    extra = got - ref_plate
+    reprints = res.get("reprints") or []
+    assert extra, "the queued print move ran after the host died: the resume prints it a second time"
+    assert not extra - Counter(by_line[m["line"]] for m in reprints)  # and that was said beforehand
+    assert sum(extra.values()) <= 2 and len(before) < len(got)
+    ev = [e for e in read_journal(journal).events if e["type"] == "resume"][-1]
+    assert ev["reprints"] == reprints

@@ -453,7 +453,9 @@ class GcodeSerialPrinter(Printer):
                 self._await_mode_until = None
                 self._ok_after_resend = False
                 last_heard = now  # the wait was ours, not the firmware's silence
-            # 1. fill the window
+            # 1. fill the window -- once every answer read so far is reported (journaled): a host
+            # that dies after sending has then recorded all but the bytes in flight
+            report()
             if self._await_mode_until is None and (tolerant or not self._pause.is_set()):
                 batch: list[bytes] = []
                 while True:
