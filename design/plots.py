@@ -92,10 +92,15 @@ def shape_figure(
         yg = -drawn_t / 2
         ax.axhline(yg, color="#6b4f2a", lw=1.2, zorder=1, label="ground")
         ax.axhspan(yg - 0.04 * length, yg, color="#d9c9a8", alpha=0.5, zorder=0, lw=0)
-        if g[:-1].any():
-            ax.plot(x, np.where(g, yg, np.nan), color="#2ca02c", lw=3.0, zorder=7)
-            ax.plot(x[g], np.full(int(g.sum()), yg), ls="none", marker="o", ms=4, color="#2ca02c",
-                    zorder=7, label="on the ground")  # fmt: skip
+        if g[:-1].any():  # stretches as a line, isolated contact points as dots
+            seg = np.zeros_like(g)
+            seg[:-1] |= g[:-1] & g[1:]
+            seg[1:] |= g[:-1] & g[1:]
+            ax.plot(x, np.where(seg, yg, np.nan), color="#2ca02c", lw=3.0, zorder=7)
+            pts = g & ~seg
+            ax.plot(x[pts], np.full(int(pts.sum()), yg), ls="none", marker="o", ms=4, color="#2ca02c",
+                    zorder=7)  # fmt: skip
+            ax.plot([], [], color="#2ca02c", lw=3.0, marker="o", ms=4, label="on the ground")
     if target_xy_mm is not None:
         # targets start at (0, 0); draw them from the prediction's root (the inchworm's is raised)
         t = np.asarray(target_xy_mm, float) + np.array([x[0], y[0]])
