@@ -392,7 +392,9 @@ def evaluate_cmd(
     ),
     nodes: str = typer.Option("101", "--nodes", metavar="N", help="Rod-model nodes along the beam."),
     plot: Path = typer.Option(None, "--plot", help="Write the predicted (and target) shape (PNG)."),
-    json_out: bool = typer.Option(False, "--json", help="Print the prediction as JSON (with every node)."),
+    json_out: bool = typer.Option(
+        False, "--json", help="Print the prediction as JSON (every node; inchworm: the ground contact)."
+    ),
 ) -> None:
     from design.plots import figure_png_bytes, shape_figure
 
