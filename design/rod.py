@@ -84,7 +84,8 @@ the Hessian of the Lagrangian positive definite on the tangent space of the load
 RodSolution then also carries ground_nodes, contact_force_N (per node), contact_length_m and
 contact_total_N. Tests: tests/test_inchworm_contact.py (scipy SLSQP on the same discrete problem
 agrees to 1e-9 L; a uniform beam lies flat with the ground force A M B sin(phi) at the mid-plane).
-Cost: 12-26x (noisy machine) the cantilever's solve of the same 2048 random designs, of which ~60 %
+Accuracy: the contact points sit at nodes, so the contacted shape converges about first order in h
+(at N = 101 within ~1e-3 L of N = 801; the free cantilever is second order). Cost: 12-26x (noisy machine) the cantilever's solve of the same 2048 random designs, of which ~60 %
 touch the ground (the paper's inchworm case, ~700-800 evaluations/s); the cantilever path is
 untouched (its throughput measured equal to before, ratio 0.99-1.02).
 """

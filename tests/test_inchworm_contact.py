@@ -199,6 +199,25 @@ def test_uniform_beam_lies_flat_and_the_ground_carries_AMB_sin_phi_at_the_mid_pl
     assert sol.ground_nodes[0].all()
 
 
+@pytest.mark.parametrize("levels", [[-3, 0, -1, 1, 0], [-2, -1, -1, 3, 3], [-3, -1, 0, 2, 1]])
+def test_contact_shape_converges_with_the_mesh(levels):
+    # the contact points can only sit at nodes, so the order in h drops to about one (the free
+    # cantilever is second order); measured against N = 801: <= 1.1e-3 L at N = 51, 8.6e-4 L at 101
+    u = np.linspace(0.0, 1.0, 51)
+
+    def shape(n):
+        sol = solve_levels(problem(nodes=n), np.array([levels]), 3)
+        assert sol.converged[0]
+        s = np.linspace(0.0, 1.0, n)
+        return np.interp(u, s, sol.x_m[0]), np.interp(u, s, sol.y_m[0]), sol.contact_total_N[0]
+
+    xf, yf, ff = shape(801)
+    for n, bound, rel in ((51, 2e-3, 0.06), (201, 5e-4, 0.01)):  # force: measured 3.8 % and 0.4 %
+        x, y, f = shape(n)
+        assert max(np.abs(x - xf).max(), np.abs(y - yf).max()) < bound * 0.025
+        assert f == pytest.approx(ff, rel=rel)
+
+
 def test_uniform_beam_bending_away_from_the_ground_is_unchanged():
     # level -3 everywhere in an upward field: theta < 0, the foot is the lowest point, no contact
     pb = problem()
