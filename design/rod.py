@@ -655,8 +655,8 @@ def solve(
     L = problem.length_m
     lam = np.zeros((p, nn))
     touch = np.flatnonzero(conv & (np.min(y, axis=1) < -CONTACT_TOL * L))
-    for c0 in range(0, touch.size, 512):
-        rows = touch[c0 : c0 + 512]
+    for c0 in range(0, touch.size, _CONTACT_CHUNK):
+        rows = touch[c0 : c0 + _CONTACT_CHUNK]
         it_c = np.zeros(rows.size, dtype=int)
         ct = _contact_solve(w[rows], q, phi, theta[rows], tol64, it_c)
         theta[rows], lam[rows] = ct.theta, ct.lam
@@ -707,6 +707,7 @@ _AL_MAXIT = 40  # Newton iterations per inner solve at most
 _AS_MAXIT = 60  # Newton iterations of the active-set phase at most
 _AS_LOOSE = 1e-5  # gradient and |y_A| at which the active set is updated
 _SCHUR_MAX = 8  # active sets up to this size take the Schur-complement step (else the banded one)
+_CONTACT_CHUNK = 512  # designs per contact batch (bounds the (P, n, k) Schur arrays)
 _KL = 3  # half bandwidth of the interleaved (dy_k, V_k, dtheta_{k+1}) KKT system
 
 
@@ -1200,6 +1201,7 @@ def hessian_tridiagonal(
 
 
 __all__ = [
+    "CONTACT_TOL",
     "RodProblem",
     "RodSolution",
     "branch_sensitive",
