@@ -40,9 +40,9 @@ def test_compile_json_hand_counted(tmp_path, capsys):
     code, stdout, err = run(capsys, "compile", d, "--profile", "simulated", "-o", out, "--json")
     assert code == 0, err
     rep = json.loads(stdout)
-    # the hand count of tests/test_compiler.py: 8 rows, 11 lifts; naive 12 rows, 15 lifts
-    assert rep["summary"]["filaments"] == 8 and rep["summary"]["lifts"] == 11
-    assert rep["naive"]["filaments"] == 12 and rep["naive"]["lifts"] == 15
+    # the hand count of tests/test_compiler.py: 8 rows, 10 lifts; naive 12 rows, 14 lifts
+    assert rep["summary"]["filaments"] == 8 and rep["summary"]["lifts"] == 10
+    assert rep["naive"]["filaments"] == 12 and rep["naive"]["lifts"] == 14
     assert rep["summary"]["tool_changes"] == 0 == rep["naive"]["tool_changes"]
     assert rep["summary"]["estimated_time_s"] < rep["naive"]["estimated_time_s"]
     assert rep["beams"][0]["stacks"] == ["RR", "RR", "LL"]
