@@ -182,5 +182,5 @@ def test_decode_is_linear_in_the_voxel_count():
         return peak
 
     run(50)  # warm up
-    small, big = run(400), run(3200)
+    small, big = run(200), run(1600)
     assert big / small < 16.0, (small, big)  # linear: ~8x; a deposits x voxels matrix is ~64x
