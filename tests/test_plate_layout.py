@@ -35,12 +35,15 @@ PLATE_MSG = re.compile(
 )
 
 
-def paper_beam(seed: int, name: str) -> Design:
-    """The paper's 50 x 4.8 mm beam: 50 voxels of 1 mm, 3 layers, random levels."""
+def paper_beam(seed: int, name: str, voxel_mm: float = 1.0) -> Design:
+    """The paper's 50 x 4.8 mm beam: 50 voxels of 1 mm (or 50/voxel_mm voxels), 3 layers, random levels."""
     rng = random.Random(seed)
-    levels = tuple(rng.randint(-3, 3) for _ in range(50))
+    levels = tuple(rng.randint(-3, 3) for _ in range(round(50 / voxel_mm)))
     return Design(
-        beam=Beam(length_mm=50.0, voxel_length_mm=1.0, layers=3), levels=levels, field=Field(40.0), name=name
+        beam=Beam(length_mm=50.0, voxel_length_mm=voxel_mm, layers=3),
+        levels=levels,
+        field=Field(40.0),
+        name=name,
     )
 
 
@@ -444,17 +447,19 @@ def test_paper_plate_of_20_checks_clean_on_other_profiles(profile):
     assert_primes_clear(tp, profile)
 
 
-def _write_plate(tmp_path, n):
+def _write_plate(tmp_path, n, voxel_mm=1.0):
     paths = []
     for i in range(n):
         path = tmp_path / f"p{i:02d}.yaml"
-        save_design(paper_beam(i, f"p{i:02d}"), path)
+        save_design(paper_beam(i, f"p{i:02d}", voxel_mm), path)
         paths.append(path)
     return paths
 
 
 def test_cli_compiles_prints_and_decodes_the_paper_plate_of_20(tmp_path, capsys):
-    paths = _write_plate(tmp_path, 20)
+    """The paper's beam with its 5 mm voxels (the 1 mm-voxel plate of 20 is checked through the API
+    above and timed in tools/bench_compile.py; its 117k-line print would dominate the suite)."""
+    paths = _write_plate(tmp_path, 20, voxel_mm=5.0)
     out = tmp_path / "plate.gcode"
     code = main(["compile", *map(str, paths), "--profile", "simulated", "-o", str(out), "--json"])
     stdout, err = capsys.readouterr()
@@ -465,9 +470,9 @@ def test_cli_compiles_prints_and_decodes_the_paper_plate_of_20(tmp_path, capsys)
     assert origins[:18] == [(20.0, pytest.approx(20.0 + i * 9.8)) for i in range(18)]
     assert origins[18:] == [(75.0, 20.0), (75.0, pytest.approx(29.8))]
     # the program text, run on the simulated printer, deposits each beam's levels
-    designs = [paper_beam(i, f"p{i:02d}") for i in range(20)]
+    designs = [paper_beam(i, f"p{i:02d}", 5.0) for i in range(20)]
     beams = [
-        BeamPlacement(i, d.name, o, 50.0, 4.8, 3, 0.3, 1.0, d.levels)
+        BeamPlacement(i, d.name, o, 50.0, 4.8, 3, 0.3, 5.0, d.levels)
         for i, (d, o) in enumerate(zip(designs, origins))
     ]
     pr = SimulatedPrinter(SIM)
