@@ -48,6 +48,7 @@ levels: [3, -2, 0, 1]
 field: {magnitude_mT: 40}
 """
 ON, OFF = "M42 P6 S255", "M42 P6 S0"
+HOME = Machine(MARLIN).home_mm  # where G28 leaves the nozzle (machine frame)
 
 
 def L(n: int, cmd: str) -> bytes:
@@ -192,10 +193,10 @@ def test_m42_runs_before_the_moves_queued_ahead_of_it(fw):
     assert fw.ran == ["G28", ON, "G1 X10 Y10 Z1 F600", "G1 X20 F600", "G1 Z0.3 F300", "G1 X25 F300", "M400"]
     assert fw.executed == ["G28", *seq]  # the parser took them in order
     # so the valve was open during the travel, the lowering and the print: four deposits, by hand
-    # (home is (x.min, y.min, z.max) = (0, 0, 200))
+    # (the first starts where G28 left the nozzle: HOME)
     got = [(d.start_xyz_plate, d.end_xyz_plate) for d in fw.machine.deposits]
     assert got == [
-        ((0.0, 0.0, 200.0), (10.0, 10.0, 1.0)),
+        (HOME, (10.0, 10.0, 1.0)),
         ((10.0, 10.0, 1.0), (20.0, 10.0, 1.0)),
         ((20.0, 10.0, 1.0), (20.0, 10.0, 0.3)),
         ((20.0, 10.0, 0.3), (25.0, 10.0, 0.3)),
@@ -220,10 +221,10 @@ def test_a_full_planner_runs_its_oldest_move_when_another_arrives(fw):
         fw(L(2 + k, cmd))
     # 15 blocks fit (BLOCK_BUFFER_SIZE - 1); the 16th and 17th each wait for the oldest to finish
     assert fw.ran == ["G28", moves[0], moves[1]]
-    assert fw.machine.position_mm == (2.0, 0.0, 200.0) and len(fw.planner) == 15
+    assert fw.machine.position_mm == (2.0, HOME[1], HOME[2]) and len(fw.planner) == 15
     # M114 reports the planned ("projected") position, as Marlin 2.x does without M114_LEGACY
-    assert fw(L(19, "M114")).decode().startswith("X:17.00 Y:0.00 Z:200.00")
-    assert fw(L(20, "G4 P0")) == b"ok N20 P15 B3\n" and fw.machine.position_mm == (17.0, 0.0, 200.0)
+    assert fw(L(19, "M114")).decode().startswith(f"X:17.00 Y:{HOME[1]:.2f} Z:{HOME[2]:.2f}")
+    assert fw(L(20, "G4 P0")) == b"ok N20 P15 B3\n" and fw.machine.position_mm == (17.0, HOME[1], HOME[2])
 
 
 @pytest.mark.parametrize("how", ["reset", "M112", "M410", "M84 S60"])
@@ -239,12 +240,12 @@ def test_what_ends_or_keeps_the_queued_moves(fw, how):
     else:  # M84 S<t> only sets the stepper timeout: no synchronisation
         fw(L(5, how))
     if how == "M84 S60":
-        assert fw.lost_moves == [] and len(fw.planner) == 3 and fw.machine.position_mm == (0.0, 0.0, 200.0)
+        assert fw.lost_moves == [] and len(fw.planner) == 3 and fw.machine.position_mm == HOME
         fw(L(6, "M400"))  # the steppers stayed on: the moves still run
-        assert fw.machine.position_mm == (30.0, 0.0, 200.0)
+        assert fw.machine.position_mm == (30.0, HOME[1], HOME[2])
         return
     assert fw.lost_moves == ["G1 X10 F600", "G1 X20 F600", "G1 X30 F600"]  # none of them ran
-    assert not fw.planner and fw.machine.position_mm[0] == 0.0
+    assert not fw.planner and fw.machine.position_mm[0] == HOME[0]
     if how == "M410":
         assert fw.logic.position_mm == fw.machine.position_mm
 
@@ -255,10 +256,10 @@ def test_a_host_gone_quiet_finds_its_moves_run(fw):
     fw.tick(t + fw.idle_drain_s / 2)
     assert fw.ran == ["G28"]  # still queued while the host keeps talking
     fw.tick(t + fw.idle_drain_s)
-    assert fw.ran == ["G28", "G1 X10 F600"] and fw.machine.position_mm == (10.0, 0.0, 200.0)
+    assert fw.ran == ["G28", "G1 X10 F600"] and fw.machine.position_mm == (10.0, HOME[1], HOME[2])
     fw(L(3, "G1 X20 F600"))
     fw.on_disconnect()  # the host let go of the port: the board keeps power, the move runs
-    assert fw.machine.position_mm == (20.0, 0.0, 200.0)
+    assert fw.machine.position_mm == (20.0, HOME[1], HOME[2])
 
 
 # ---- 3. through the real driver and a pty: the old program prints wrong, the new one right -------
