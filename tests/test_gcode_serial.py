@@ -363,10 +363,10 @@ def test_line_longer_than_the_buffer_is_refused_before_sending(marlin):
     profile = profile_with(rx=40)
     server, fw = marlin(profile)
     with GcodeSerialPrinter(profile, server.path) as pr:
-        with pytest.raises(BadInput, match=r"program line 1: .*rx_buffer_bytes") as err:
+        with pytest.raises(BadInput, match=r"program line 2: .*rx_buffer_bytes") as err:
             pr.run(["G28", "G0 X10.1234 Y10.1234 Z10.1234 F1200.5"])
         assert err.value.exit_code == 2
-        with pytest.raises(BadInput, match="program line 0: 'G1 X1 µ'"):
+        with pytest.raises(BadInput, match="program line 1: 'G1 X1 µ'"):
             pr.run(["G1 X1 µ", "G28"])
     assert fw.executed == []  # nothing was sent: no half-run program
     profile = profile_with()

@@ -9,7 +9,11 @@ from dataclasses import dataclass, field
 
 @dataclass(frozen=True)
 class Progress:
-    """Reported after each program line the machine has confirmed."""
+    """Reported after each program line the machine has acknowledged.
+
+    Over G-code serial an acknowledgement (``ok``) means queued, not executed (Marlin's planner);
+    what the journal records as executed comes from ``GcodeSerialPrinter.on_executed``.
+    """
 
     line_index: int  # 0-based index into the program's lines
     lines_total: int

@@ -123,6 +123,11 @@ class _Aborted(Exception):
     """The operator asked for an abort."""
 
 
+def _line_name(index: int | None) -> str:
+    """A program line as the operator counts it (1-based, as the CLI and the A3200 driver say it)."""
+    return f"program line {index + 1}" if index is not None else "a driver command"
+
+
 class GcodeSerialPrinter(Printer):
     """A Marlin-like printer on a serial port or any pyserial URL (``/dev/ttyUSB0``, a pty, ``loop://``)."""
 
@@ -376,7 +381,7 @@ class GcodeSerialPrinter(Printer):
         word = command.split(" ", 1)[0].upper()
         if not command.isascii() or not _PRINTABLE.match(command):
             if word not in _MESSAGE_WORDS:
-                raise BadInput(f"program line {index}: {command!r} has characters a firmware cannot take")
+                raise BadInput(f"{_line_name(index)}: {command!r} has characters a firmware cannot take")
             command = "".join(c if " " <= c <= "~" else "?" for c in command)  # a display message
         wire = frame(n, command)
         while len(wire) > limit and word in _MESSAGE_WORDS and " " in command:
@@ -387,7 +392,7 @@ class GcodeSerialPrinter(Printer):
             if limit == MAX_LINE_BYTES:
                 what = "Marlin's line buffer (MAX_CMD_SIZE)"
             raise PrinterIOError(
-                f"program line {index}: {len(wire)} bytes on the wire, more than {limit}, {what}"
+                f"{_line_name(index)}: {len(wire)} bytes on the wire, more than {limit}, {what}"
             )
         self._wire[n] = wire
         self._index[n] = index
@@ -402,7 +407,7 @@ class GcodeSerialPrinter(Printer):
             if word in _MESSAGE_WORDS:
                 continue  # shortened and cleaned to fit, a display text
             if not command.isascii() or not _PRINTABLE.match(command):
-                raise BadInput(f"program line {index}: {command!r} has characters a firmware cannot take")
+                raise BadInput(f"{_line_name(index)}: {command!r} has characters a firmware cannot take")
             size = len(frame(n_max, command))
             if size > limit:
                 what = (
@@ -410,7 +415,7 @@ class GcodeSerialPrinter(Printer):
                     if limit == MAX_LINE_BYTES
                     else ("the firmware's receive buffer (connection.rx_buffer_bytes)")
                 )
-                raise BadInput(f"program line {index}: {size} bytes on the wire, more than {limit}, {what}")
+                raise BadInput(f"{_line_name(index)}: {size} bytes on the wire, more than {limit}, {what}")
 
     def _settle(self, entry: _InFlight) -> None:
         self._in_flight -= entry.nbytes
@@ -766,7 +771,7 @@ class GcodeSerialPrinter(Printer):
         except _Reset as exc:
             where = f"after line {self._index_of_acked()}"
             if queued:  # ok'd but not known run: a reset empties Marlin's planner
-                where += f"; lines {queued[0]}..{queued[-1]} were queued and may not have run"
+                where += f"; program lines {queued[0] + 1}..{queued[-1] + 1} were queued and may not have run"
             self._safe_stop(reset=True)
             self._state = "fault"
             msg = str(exc) or "printer reset (it printed 'start') mid-print"
@@ -793,7 +798,7 @@ class GcodeSerialPrinter(Printer):
 
     def _index_of_acked(self, ahead: int = 0) -> str:
         idx = self._index.get(self._acked + ahead)
-        return f"(program line {idx})" if idx is not None else f"(wire line N{self._acked + ahead})"
+        return f"({_line_name(idx)})" if idx is not None else f"(wire line N{self._acked + ahead})"
 
     def _wire_command(self, n: int) -> str:
         payload = self._wire[n].decode("ascii").rsplit("*", 1)[0]
