@@ -31,6 +31,14 @@ DEFAULT_WIDTH_MM = 4.8
 DEFAULT_LAYER_HEIGHT_MM = 0.3  # ASSUMPTION: the paper gives no layer height (410 um nozzle)
 # Paper Fig. 4h: measured M-density against voxel length (1 mm: 40.8 kA/m; >= 5 mm: 70.7 kA/m).
 PAPER_M_CALIBRATION = ((1.0, 40.8), (5.0, 70.7), (10.0, 70.7))
+# ASSUMPTION (the paper gives no density): 20 vol% NdFeB (paper, Methods; ~7600 kg/m^3) in the
+# SE1700 / Ecoflex 00-30 matrix (~1070 kg/m^3): 0.2 x 7600 + 0.8 x 1070 ~ 2400 kg/m^3. Used for the
+# inchworm's weight on the ground when material.density_kg_m3 is not set.
+DEFAULT_INK_DENSITY_KG_M3 = 2400.0
+# The inchworm half model's foot: "ground" (weight, one-sided contact everywhere, physical) or
+# "roller" (the paper's FEM boundary condition: the foot pinned to the ground line, no weight).
+SUPPORTS = ("ground", "roller")
+DEFAULT_INCHWORM_SUPPORT = "ground"
 MAX_FIELD_MT = 10_000.0  # 10 T: beyond any actuation magnet; larger is a typo (and overflows the model)
 
 
@@ -81,7 +89,7 @@ class Material:
     # Optional M-density calibration against voxel length: ((voxel_length_mm, M_kA_m), ...);
     # when given, M is interpolated at the beam's voxel length (paper Fig. 4h).
     m_calibration: tuple[tuple[float, float], ...] | None = None
-    density_kg_m3: float | None = None  # room for gravity; unused while gravity is off
+    density_kg_m3: float | None = None  # gravity's; the inchworm on the ground: default 2400 (assumed)
     gravity: bool = False
 
     def __post_init__(self) -> None:
@@ -137,6 +145,8 @@ class Design:
     field: Field
     material: Material = dataclasses.field(default_factory=Material)
     boundary: Literal["cantilever", "inchworm_half"] = "cantilever"
+    # inchworm_half only: how the foot meets the ground; null = DEFAULT_INCHWORM_SUPPORT
+    support: Literal["ground", "roller"] | None = None
     name: str = "beam"
     target: dict[str, Any] | None = None  # e.g. {name: quarter_circle} or {file: curve.csv}
     fitness: float | None = None  # RMS centreline distance / L at the design field
@@ -157,10 +167,19 @@ class Design:
         for i, lv in enumerate(self.levels):
             if not -n <= lv <= n:
                 raise ValueError(f"levels[{i}] = {lv} is out of range -{n}..{n} for {n} layers")
+        if self.support is not None and self.boundary != "inchworm_half":
+            raise ValueError(f"support {self.support!r} applies to boundary inchworm_half only (set it null)")
         if self.schema_version != SCHEMA_VERSION:
             raise ValueError(
                 f"schema_version {self.schema_version} is not supported (expected {SCHEMA_VERSION})"
             )
+
+
+def support_of(design: Design) -> str | None:
+    """The inchworm's support in effect (the design's, else the default); None for a cantilever."""
+    if design.boundary != "inchworm_half":
+        return None
+    return design.support or DEFAULT_INCHWORM_SUPPORT
 
 
 def design_from_dict(data: Any, where: str = "<design>") -> Design:
@@ -211,6 +230,8 @@ def replace(design: Design, **changes: Any) -> Design:
 
 __all__ = [
     "Beam",
+    "DEFAULT_INCHWORM_SUPPORT",
+    "DEFAULT_INK_DENSITY_KG_M3",
     "Design",
     "DesignFileError",
     "Field",
@@ -220,4 +241,5 @@ __all__ = [
     "design_to_yaml",
     "load_design",
     "save_design",
+    "support_of",
 ]
