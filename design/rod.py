@@ -104,6 +104,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 Boundary = Literal["cantilever", "inchworm_half"]
 BOUNDARIES = ("cantilever", "inchworm_half")
+Support = Literal["ground", "roller"]
+SUPPORTS = ("ground", "roller")  # the inchworm half model's foot (module docstring)
 
 _TRUST_RAD = 0.6  # largest |delta theta| of one Newton step (rad): a trust limit on the quadratic model
 _ARMIJO = 1e-4
@@ -132,7 +134,8 @@ class RodProblem:
     boundary: Boundary = "cantilever"
     nodes: int = 101  # N nodes along the centreline (N - 1 equal segments)
     gravity_m_s2: float = 0.0  # g along -Y (the field's 90 deg is "up"); 0 = off. With density:
-    density_kg_m3: float = 0.0  # own weight rho A g per length (cantilever only)
+    density_kg_m3: float = 0.0  # own weight rho A g per length (cantilever; inchworm on the ground)
+    support: Support = "roller"  # inchworm_half only: "roller" (the paper's FEM) or "ground" (physical)
 
     def __post_init__(self) -> None:
         for name in ("length_m", "width_m", "thickness_m", "youngs_modulus_Pa", "magnetization_A_m"):
@@ -148,6 +151,10 @@ class RodProblem:
         if self.boundary not in BOUNDARIES:
             raise ValueError(
                 f"rod problem: boundary must be one of {', '.join(BOUNDARIES)}, got {self.boundary!r}"
+            )
+        if self.support not in SUPPORTS:
+            raise ValueError(
+                f"rod problem: support must be one of {', '.join(SUPPORTS)}, got {self.support!r}"
             )
         if isinstance(self.nodes, bool) or not isinstance(self.nodes, (int, np.integer)) or self.nodes < 3:
             raise ValueError(f"rod problem: nodes must be an integer >= 3, got {self.nodes!r}")
@@ -190,17 +197,40 @@ class RodProblem:
         nodes: int = 101,
         field_mT: float | None = None,
         field_angle_deg: float | None = None,
+        support: str | None = None,
     ) -> RodProblem:
         """Wire a design file in: mm -> m, E from G and nu (material.stiffness), M calibrated at the
-        design's voxel length (Material.magnetization_A_m), the design's field unless overridden."""
+        design's voxel length (Material.magnetization_A_m), the design's field unless overridden;
+        the inchworm's support (``support`` overrides the design's): on the ground the body carries
+        its weight, with material.density_kg_m3 or DEFAULT_INK_DENSITY_KG_M3 (material.gravity is
+        the cantilever's switch; the roller refuses it)."""
+        from design.designfile import DEFAULT_INK_DENSITY_KG_M3, support_of
+
         beam, mat = design.beam, design.material
+        sup = support_of(design) if support is None else support
+        if design.boundary != "inchworm_half":
+            if support is not None:
+                raise ValueError(f"support {support!r} applies to boundary inchworm_half only")
+            sup = "roller"  # unused by the cantilever
+        elif sup not in SUPPORTS:
+            raise ValueError(f"support must be one of {', '.join(SUPPORTS)}, got {sup!r}")
         b_mT = design.field.magnitude_mT if field_mT is None else field_mT
         ang = design.field.angle_deg if field_angle_deg is None else field_angle_deg
         for name, v in (("field_mT", b_mT), ("field_angle_deg", ang)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"rod problem: {name} must be a finite number, got {v!r}")
         gravity = 9.80665 if mat.gravity else 0.0
-        if mat.gravity and not (mat.density_kg_m3 and mat.density_kg_m3 > 0):
+        density = float(mat.density_kg_m3 or 0.0)
+        if design.boundary == "inchworm_half" and mat.gravity:
+            raise ValueError(
+                "rod problem: the inchworm half model with gravity: its weight comes with support ground "
+                "(the default; density from material.density_kg_m3), the roller has none; set "
+                "material.gravity false"
+            )
+        if sup == "ground":
+            gravity = 9.80665
+            density = density if density > 0 else DEFAULT_INK_DENSITY_KG_M3
+        elif mat.gravity and not (mat.density_kg_m3 and mat.density_kg_m3 > 0):
             raise ValueError("rod problem: material.gravity is on but material.density_kg_m3 is not set")
         return cls(
             length_m=beam.length_mm * 1e-3,
@@ -213,7 +243,8 @@ class RodProblem:
             boundary=design.boundary,
             nodes=nodes,
             gravity_m_s2=gravity,
-            density_kg_m3=float(mat.density_kg_m3 or 0.0),
+            density_kg_m3=density,
+            support=sup,  # type: ignore[arg-type]
         )
 
 
@@ -587,11 +618,13 @@ def solve(
     floor 50 eps (N-1)^2 / (1 + q) when smaller (matters only for N in the thousands). Raises
     ValueError on bad input; NotImplementedError for the inchworm half model with gravity."""
     q_g = problem.q_gravity
-    if q_g != 0.0 and problem.boundary == "inchworm_half":
+    ground = problem.boundary == "inchworm_half" and problem.support == "ground"
+    if q_g != 0.0 and problem.boundary == "inchworm_half" and not ground:
         raise NotImplementedError(
-            "rod model: the inchworm half model with gravity is not implemented (the roller then "
-            "carries the weight); set gravity off"
+            "rod model: the inchworm half model on the roller with gravity is not implemented (the "
+            "roller would carry the weight); set gravity off or use the ground support"
         )
+    q_weight, q_g = (q_g, 0.0) if ground else (0.0, q_g)  # on the ground: the free shape first
     m = _as_batch(magnetization)
     if steps is not None and (
         isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1
@@ -649,10 +682,12 @@ def solve(
             iterations=iters,
             residual=res,
         )
+    L = problem.length_m
+    if ground:
+        return _on_the_ground(problem, w, theta, conv, res, iters, q_weight, tol64)
     # inchworm half model: the foot on the ground line; designs that would dip below it get the
     # unilateral contact solve (the others are already constrained equilibria, with no force)
     y = y - y[:, -1:]
-    L = problem.length_m
     lam = np.zeros((p, nn))
     touch = np.flatnonzero(conv & (np.min(y, axis=1) < -CONTACT_TOL * L))
     for c0 in range(0, touch.size, _CONTACT_CHUNK):
@@ -667,6 +702,54 @@ def solve(
         y[touch] -= y[touch, -1:]
     ground = y <= CONTACT_TOL * L
     ground[:, -1] = True  # the foot stands on the roller
+    seg_on = ground[:, 1:] & ground[:, :-1]
+    force = lam * (problem.bending_stiffness_N_m2 / L**2)
+    return RodSolution(
+        x_m=x,
+        y_m=y,
+        theta_rad=theta,
+        tip_angle_rad=theta[:, -1].copy(),
+        converged=conv,
+        iterations=iters,
+        residual=res,
+        ground_nodes=ground,
+        contact_force_N=force,
+        contact_length_m=seg_on.sum(axis=1) * (L / (nn - 1)),
+        contact_total_N=force.sum(axis=1),
+    )
+
+
+_GROUND_STEPS = 1  # weight steps of the ground solve (each from the previous equilibrium)
+
+
+def _on_the_ground(
+    problem: RodProblem,
+    w: np.ndarray,
+    theta: np.ndarray,
+    conv: np.ndarray,
+    res: np.ndarray,
+    iters: np.ndarray,
+    q_weight: float,
+    tol: float,
+) -> RodSolution:
+    """The inchworm half body on the ground (support "ground"), from its free shapes theta (P, N):
+    without weight each rests on its lowest node, unchanged and unloaded; with weight the converged
+    ones get the ground solve. Heights are above the ground, the mid-plane at x = 0."""
+    p, nn = theta.shape
+    L = problem.length_m
+    lam = np.zeros((p, nn))
+    if q_weight > 0.0:
+        rows = np.flatnonzero(conv)
+        for c0 in range(0, rows.size, _CONTACT_CHUNK):
+            r = rows[c0 : c0 + _CONTACT_CHUNK]
+            it_c = np.zeros(r.size, dtype=int)
+            gs = _ground_solve(w[r], problem.q_full, problem.field_angle_rad, q_weight, theta[r], tol, it_c,
+                               _GROUND_STEPS)  # fmt: skip
+            theta[r], lam[r], conv[r], res[r] = gs.theta, gs.lam, gs.converged, gs.residual
+            iters[r] += it_c
+    x, y = _centreline(theta, L)
+    y -= np.min(y, axis=1, keepdims=True)  # resting on the lowest node (the loaded ones are at 0)
+    ground = y <= CONTACT_TOL * L
     seg_on = ground[:, 1:] & ground[:, :-1]
     force = lam * (problem.bending_stiffness_N_m2 / L**2)
     return RodSolution(
@@ -1153,6 +1236,260 @@ def _reduced_hessian_pd(seg: _Segments, lam: np.ndarray, diag: np.ndarray, off: 
     return Z.shape[1] == 0 or bool(np.linalg.eigvalsh(Z.T @ H @ Z)[0] > 0.0)
 
 
+# --- inchworm half model on the ground: the weight and a one-sided foot ----------------------------
+
+_GROUND_MAXIT = 80  # active-set Newton iterations of one weight step at most
+_FORCE_ROUNDOFF = 1e-12  # nodal forces down to -this x (1 + q + q_g) count as zero (round-off)
+_GROUND_RETRY_STEPS = 6  # weight steps for the designs the one-step solve does not settle
+
+
+def _ground_weights(nodes: int) -> np.ndarray:
+    """(N,) trapezoid weights tau_i of the nodal heights: the weight's potential is q_g sum tau_i Y_i
+    (rho A g int y ds by the trapezoid rule on the exact nodal heights, so a flat beam carries exactly
+    q_g tau_i on node i; tau sums to 1)."""
+    tau = np.full(nodes, 1.0 / (nodes - 1))
+    tau[[0, -1]] *= 0.5
+    return tau
+
+
+def _kkt_step_ground(
+    diag: np.ndarray,
+    off: np.ndarray,
+    seg: _Segments,
+    g: np.ndarray,
+    act: np.ndarray,
+    Y: np.ndarray,
+    rY: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The active-set Newton step of the ground model, all rows at once: ``_kkt_step``'s banded system
+    with one more unknown, the foot's height increment dy_n (after (dy_k, V_k, dth_{k+1}), k < n), tied
+    to the last segment's rise. Its row: loaded foot, dy_n = -Y_n; lifted foot, the balance of the
+    free height, -V_{n-1} = -rY (rY = q_g - sum lam: total ground force = weight). act (P, N) loaded
+    nodes, Y (P, N) heights above the ground. Returns (dtheta (P, n), dY_foot (P,), dlam (P, N))."""
+    p, n = g.shape
+    m = 3 * n + 1
+    abt = np.zeros((p, m, 3 * _KL + 1))
+    rhs = np.zeros((p, m))
+
+    def put(r0: int, c0: int, k0: int, k1: int, val) -> None:
+        abt[:, c0 + 3 * k0 : c0 + 3 * k1 : 3, 2 * _KL + r0 - c0] = val
+
+    cy = act[:, :n].astype(float)
+    cv = 1.0 - cy
+    put(0, 0, 0, n, cy)
+    put(0, 1, 0, n, cv)
+    put(0, -2, 1, n, -cv[:, 1:])
+    rhs[:, 0 : 3 * n : 3] = np.where(act[:, :n], -Y[:, :n], 0.0)
+    put(1, 0, 0, n, 1.0)
+    put(1, 3, 0, n, -1.0)  # the last segment's rise moves the foot too
+    put(1, -1, 1, n, seg.Fa[:, 1:])
+    put(1, 2, 0, n, seg.Fb)
+    put(2, 2, 0, n, diag)
+    put(2, -1, 1, n, off)
+    put(2, 5, 0, n - 1, off)
+    put(2, 1, 0, n, seg.Fb)
+    put(2, 4, 0, n - 1, seg.Fa[:, 1:])
+    rhs[:, 2 : 3 * n : 3] = -g
+    foot = act[:, n]
+    abt[:, 3 * n, 2 * _KL] = foot.astype(float)  # A[3n, 3n]
+    abt[:, 3 * n - 2, 2 * _KL + 2] = np.where(foot, 0.0, -1.0)  # A[3n, 3n - 2]
+    rhs[:, 3 * n] = np.where(foot, -Y[:, n], -rY)
+    _lu, _piv, x, info = lapack.dgbsv(
+        _KL, _KL, abt.reshape(p * m, 3 * _KL + 1).T, rhs.reshape(-1, 1), overwrite_ab=1, overwrite_b=1
+    )
+    if info != 0:  # pragma: no cover - singular only for degenerate active sets
+        x = np.full((p * m, 1), np.nan)
+    x = x.reshape(p, m)
+    v = x[:, 1 : 3 * n : 3]
+    dlam = np.zeros((p, n + 1))
+    dlam[:, :n] = np.where(act[:, :n], np.diff(v, axis=1, prepend=0.0), 0.0)
+    dlam[:, n] = np.where(foot, rY - v[:, -1], 0.0)
+    return x[:, 2 : 3 * n : 3], x[:, 3 * n], dlam
+
+
+def _ground_state(cp: _ContactProblem, w, th, yf, lam, act, wt, q_g):
+    """Segments, heights Y (P, N), the loaded foot's force closing the balance, the Lagrangian's
+    gradient / Hessian (net nodal forces lam - q_g tau) and the residuals (theta, balance)."""
+    n = cp.mesh.n
+    seg = _Segments(_full(th), cp.mesh.h)
+    Y = np.concatenate([seg.heights(), np.zeros((th.shape[0], 1))], axis=1) + yf[:, None]
+    lam[:, n] = np.where(act[:, n], q_g - lam[:, :n].sum(axis=1), 0.0)
+    g, diag, off, _r = cp.lagrangian(th, w, seg, lam[:, :n] - wt[:n])
+    r = np.max(np.abs(g) * cp.inv_lump, axis=1)
+    rY = q_g - lam.sum(axis=1)
+    return seg, Y, g, diag, off, r, rY
+
+
+def _ground_bottoms(Y: np.ndarray) -> np.ndarray:
+    """(P, N) bool: nodes below the ground (by more than CONTACT_TOL) lowest in their dip."""
+    inf = np.full((Y.shape[0], 1), np.inf)
+    ext = np.concatenate([inf, Y, inf], axis=1)
+    return (Y < -CONTACT_TOL) & (Y <= ext[:, :-2]) & (Y <= ext[:, 2:])
+
+
+def _ground_active_set(cp, w, th, yf, lam, act, wt, q_g, tol, iters, every_node=False):
+    """Primal-dual active-set Newton of the ground model (as ``_active_set_phase``, the foot one more
+    node, the free height one more unknown). Returns (th, yf, lam, act); rows whose set cycles are
+    returned as they are (the caller's KKT test decides)."""
+    th, yf, lam, act = th.copy(), yf.copy(), lam.copy(), act.copy()
+    scale = (1.0 + abs(cp.q)) / (1.0 + abs(cp.q) + q_g)  # cp's residual is scaled by 1 + q only
+    ftol = _FORCE_ROUNDOFF * (1.0 + abs(cp.q) + q_g)  # smaller forces are round-off zeros
+    idx = np.arange(th.shape[0])
+    T, W, YF, L, AA = th, w, yf, lam, act
+    DROP = np.zeros_like(AA)
+    for _it in range(_GROUND_MAXIT * (3 if every_node else 1)):
+        seg, Y, G, diag, off, r, rY = _ground_state(cp, W, T, YF, L, AA, wt, q_g)
+        r = r * scale
+        rys = np.abs(rY) / (1.0 + abs(cp.q) + q_g)
+        yerr = np.max(np.where(AA, np.abs(Y), 0.0), axis=1)
+        settled = (r <= _AS_LOOSE) & (yerr <= _AS_LOOSE) & (rys <= _AS_LOOSE)
+        neg = AA & (L < -ftol) & settled[:, None] & (AA.sum(axis=1) > 1)[:, None]
+        has_neg = neg.any(axis=1)
+        below = (Y < -CONTACT_TOL) & ~AA if every_node else _ground_bottoms(np.where(AA, 0.0, Y))
+        gap = ~AA & ~DROP & (Y <= CONTACT_TOL)  # on the ground between two loaded nodes: a flat stretch
+        gap[:, 1:-1] &= AA[:, :-2] & AA[:, 2:]
+        gap[:, [0, -1]] = False
+        add = (below | gap) & (settled & ~has_neg)[:, None]
+        change = has_neg | add.any(axis=1)
+        done = (r <= tol) & (yerr <= 0.1 * CONTACT_TOL) & (rys <= tol) & ~change
+        cycle = (add & DROP).any(axis=1) & (not every_node)
+        out = done | cycle | ~np.all(np.isfinite(T), axis=1)
+        if out.any():
+            th[idx[out]], yf[idx[out]], lam[idx[out]], act[idx[out]] = T[out], YF[out], L[out], AA[out]
+            k = ~out
+            T, W, YF, L, AA, DROP, Y, G, diag, off, neg, has_neg, add, rY, idx = (
+                a_[k] for a_ in (T, W, YF, L, AA, DROP, Y, G, diag, off, neg, has_neg, add, rY, idx)
+            )
+            seg = _seg_rows(seg, k)
+        if idx.size == 0:
+            break
+        rows = np.flatnonzero(has_neg)
+        worst = np.argmin(np.where(neg[rows], L[rows], np.inf), axis=1)
+        AA[rows, worst] = False
+        DROP[rows, worst] = True
+        L[rows, worst] = 0.0
+        AA |= add
+        if rows.size or add.any():
+            seg, Y, G, diag, off, _r, rY = _ground_state(cp, W, T, YF, L, AA, wt, q_g)
+        iters[idx] += 1
+        dth, dyf, dl = _kkt_step_ground(diag, off, seg, G, AA, Y, rY)
+        smax = np.max(np.abs(dth), axis=1)
+        a = np.minimum(1.0, _TRUST_RAD / np.maximum(smax, 1e-300))
+        T = T + np.nan_to_num(a[:, None] * dth)
+        YF = YF + np.nan_to_num(a * dyf)
+        L = L + np.nan_to_num(a[:, None] * dl)
+    th[idx], yf[idx], lam[idx], act[idx] = T, YF, L, AA
+    return th, yf, lam, act
+
+
+@dataclass(frozen=True)
+class _Ground:
+    theta: np.ndarray  # (P, N)
+    y_foot: np.ndarray  # (P,) foot height above the ground (/ L)
+    lam: np.ndarray  # (P, N) nodal ground forces (EI / L^2), foot included; sum = q_g
+    converged: np.ndarray  # (P,)
+    residual: np.ndarray  # (P,)
+
+
+def _ground_solve(
+    w: np.ndarray,
+    q: float,
+    phi: float,
+    q_g: float,
+    theta0: np.ndarray,
+    tol: float,
+    iters: np.ndarray,
+    steps: int = 1,
+) -> _Ground:
+    """The body on the ground under its weight q_g (> 0), from the free shapes theta0 (P, N) resting
+    on their lowest node: the weight ramped over ``steps``, each step by the active-set Newton (a
+    design whose set cycles is retried letting every node below the ground join), then the KKT test."""
+    p, nn = theta0.shape
+    mesh = _Mesh(nn - 1)
+    cp = _ContactProblem(mesh, q, phi)
+    tau = _ground_weights(nn)
+
+    def ramp(rows: np.ndarray, nsteps: int, it: np.ndarray) -> _Ground:
+        """The weight in nsteps from the free shapes on their lowest node; a cycling set at the last
+        step is retried letting every node below the ground join."""
+        th = theta0[rows, 1:].copy()
+        y = np.concatenate(
+            [_Segments(theta0[rows], mesh.h, False).heights(), np.zeros((rows.size, 1))], axis=1
+        )
+        yf = -np.min(y, axis=1)
+        act = y + yf[:, None] <= CONTACT_TOL  # the lowest node(s): a flat stretch all at once
+        lam = np.zeros((rows.size, nn))
+        for k in range(1, nsteps + 1):
+            qk = q_g * k / nsteps
+            th, yf, lam, act = _ground_active_set(cp, w[rows], th, yf, lam, act, qk * tau, qk, tol, it)
+        res = _ground_kkt(cp, w[rows], th, yf, lam, act, q_g * tau, q_g, tol)
+        bad = np.flatnonzero(~res.converged)
+        if bad.size:
+            it_b = np.zeros(bad.size, dtype=int)
+            t1, y1, l1, a1 = _ground_active_set(
+                cp, w[rows[bad]], th[bad], yf[bad], lam[bad], act[bad], q_g * tau, q_g, tol, it_b, True
+            )
+            it[bad] += it_b
+            o2 = _ground_kkt(cp, w[rows[bad]], t1, y1, l1, a1, q_g * tau, q_g, tol)
+            for name in ("theta", "y_foot", "lam", "converged", "residual"):
+                getattr(res, name)[bad] = getattr(o2, name)
+        return res
+
+    out = ramp(np.arange(p), steps, iters)
+    retry = np.flatnonzero(~out.converged)
+    if retry.size:  # the weight in small steps for the rest
+        it_r = np.zeros(retry.size, dtype=int)
+        o2 = ramp(retry, _GROUND_RETRY_STEPS, it_r)
+        iters[retry] += it_r
+        for name in ("theta", "y_foot", "lam", "converged", "residual"):
+            getattr(out, name)[retry] = getattr(o2, name)
+    return out
+
+
+def _ground_kkt(cp, w, th, yf, lam, act, wt, q_g, tol) -> _Ground:
+    """The constrained-equilibrium test of the ground model (float64): forces >= 0 (the loaded foot's
+    to round-off, as it closes the balance), total ground force = weight, the scaled gradient of the
+    Lagrangian <= tol, no node below the ground and every loaded node on it (CONTACT_TOL), and the
+    Hessian positive definite on the tangent space of the loaded constraints (``_contact_kkt``)."""
+    lam = lam.copy()
+    seg, Y, g, diag, off, r, rY = _ground_state(cp, w, th, yf, lam, act, wt, q_g)
+    s = 1.0 + abs(cp.q) + q_g
+    r = r * (1.0 + abs(cp.q)) / s
+    res = np.maximum(r, np.abs(rY) / s)
+    force_ok = np.all(lam >= -_FORCE_ROUNDOFF * s, axis=1)
+    lam = np.maximum(lam, 0.0)
+    loaded = act & (lam > 0.0)
+    pen = np.maximum(0.0, -np.min(Y, axis=1))
+    lifted = np.max(np.where(loaded, np.abs(Y), 0.0), axis=1)
+    ok = (res <= tol) & (pen <= CONTACT_TOL) & (lifted <= CONTACT_TOL) & force_ok
+    ok &= np.all(np.isfinite(th), axis=1) & loaded.any(axis=1)
+    pd = _tri_pd(diag, off)
+    for rr in np.flatnonzero(ok & ~pd):
+        pd[rr] = _reduced_hessian_pd_ground(seg, loaded[rr], diag[rr], off[rr], rr)
+    return _Ground(theta=_full(th), y_foot=yf, lam=np.where(act, lam, 0.0), converged=ok & pd, residual=res)
+
+
+def _reduced_hessian_pd_ground(seg: _Segments, loaded: np.ndarray, diag, off, r: int) -> bool:
+    """Dense second-order test for one design of the ground model: the unknowns are theta_1..theta_n
+    and the foot height (no curvature), the loaded constraints Y_i = y_foot + y_i(theta) = 0."""
+    n = diag.size
+    H = np.zeros((n + 1, n + 1))
+    H[:n, :n] = np.diag(diag) + np.diag(off, 1) + np.diag(off, -1)
+    nodes = np.flatnonzero(loaded)
+    g = seg.Fb[r].copy()
+    g[:-1] += seg.Fa[r, 1:]
+    j = np.arange(1, n + 1)[None, :]
+    J = np.zeros((nodes.size, n + 1))
+    J[:, :n] = np.where(j > nodes[:, None], -g[None, :], 0.0)
+    inner = (nodes > 0) & (nodes < n)
+    J[np.flatnonzero(inner), nodes[inner] - 1] = -seg.Fa[r, nodes[inner]]
+    J[:, n] = 1.0
+    _u, sv, vt = np.linalg.svd(J, full_matrices=True)
+    rank = int(np.sum(sv > 1e-12 * max(1.0, sv[0])))
+    Z = vt[rank:].T
+    return Z.shape[1] == 0 or bool(np.linalg.eigvalsh(Z.T @ H @ Z)[0] > 0.0)
+
+
 def solve_levels(problem: RodProblem, levels: np.ndarray, layers: int, **kw) -> RodSolution:
     """Integer voxel levels (P, m) or (m,) in -layers..layers -> solve(levels / layers)."""
     if isinstance(layers, bool) or not isinstance(layers, (int, np.integer)) or layers < 1:
@@ -1204,6 +1541,7 @@ __all__ = [
     "CONTACT_TOL",
     "RodProblem",
     "RodSolution",
+    "SUPPORTS",
     "branch_sensitive",
     "default_steps",
     "hessian_tridiagonal",

@@ -123,6 +123,7 @@ class Evaluator:
         nodes: int,
         field_max_mT: float | None = None,
         fitness_mode: str = "auto",
+        support: str | None = None,
     ) -> None:
         self.target, self.beam, self.layers = target, beam, beam.layers
         self.field_max_mT = field_.magnitude_mT if field_max_mT is None else field_max_mT
@@ -132,6 +133,7 @@ class Evaluator:
             field=field_,
             material=material,
             boundary=boundary,  # type: ignore[arg-type]
+            support=support,  # type: ignore[arg-type]
         )
         self.problem = RodProblem.from_design(template, nodes=nodes, field_mT=self.field_max_mT)
         self.mode = choose_mode(target, beam.length_mm, fitness_mode)  # type: ignore[arg-type]
@@ -517,13 +519,15 @@ def run_search(
     stall_generations: int | None = None,
     fitness_mode: str = "auto",
     local_search: int = 5,
+    support: str | None = None,
 ) -> SearchResult:
     """Find the voxel levels that best reach ``target`` under ``field``; see the module docstring.
 
     ``generations``/``population`` (mu) default to 60/80; ``offspring`` (lambda) defaults to mu;
     ``indpb`` (per-gene mutation probability) to 1.5/m clipped to [0.05, 0.5]; ``field_range_mT`` (co-design)
     to [0.5 B, 1.5 B]. The EA stops early when the best fitness reaches ``stop_fitness`` or has not
-    improved for ``stall_generations`` generations.
+    improved for ``stall_generations`` generations. ``support``: the inchworm's foot (``ground`` or
+    ``roller``; None: design.designfile.DEFAULT_INCHWORM_SUPPORT), for boundary inchworm_half only.
     """
     if method not in METHODS:
         raise SearchError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
@@ -577,9 +581,15 @@ def run_search(
         tgt = target
     else:
         tgt = resolve_target(target, beam.length_mm)
-    ev = Evaluator(
-        tgt, beam, material, field, boundary, nodes, field_range[1] if field_range else None, fitness_mode
-    )
+    if support is not None and support not in ("ground", "roller"):
+        raise SearchError(f"support must be ground or roller, got {support!r}")
+    try:
+        ev = Evaluator(
+            tgt, beam, material, field, boundary, nodes, field_range[1] if field_range else None, fitness_mode,
+            support,
+        )  # fmt: skip
+    except ValueError as exc:
+        raise SearchError(str(exc)) from None
     t0 = time.perf_counter()
     settings: dict[str, Any] = {"nodes": nodes}
     if use == "exhaustive":

@@ -13,7 +13,7 @@ import re
 import time
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import typer
@@ -29,6 +29,7 @@ from design.designfile import (
     Material,
     load_design,
     save_design,
+    support_of,
 )
 from design.fitness import fitness as centreline_fitness
 from design.schema import SchemaError, check_writable, write_atomic
@@ -41,15 +42,33 @@ DESIGN_HELP = (
     "dog_rear) or a curve file (.csv with x_mm,y_mm columns, or .yaml). Paper targets default to the "
     "paper's beam, layers and field; every option overrides.\n\n"
     "Example: voxfab design quarter_circle -o d.yaml --plot shape.png\n\n"
-    "Example: voxfab design curve.csv --voxels 8 --layers 2 --field-mT 30 -o d.yaml --json"
+    "Example: voxfab design curve.csv --voxels 8 --layers 2 --field-mT 30 -o d.yaml --json\n\n"
+    "Example: voxfab design inchworm_half --support roller -o iw.yaml   # the paper's FEM foot"
+)
+
+SUPPORT_HELP = (
+    "inchworm_half only: ground (the body on the ground under its weight, foot one-sided; default) "
+    "or roller (the paper's FEM: foot pinned to the ground line, no weight)."
 )
 
 EVALUATE_HELP = (
     "Predict the shape of a design file under its field (or another one) with the rod model.\n\n"
     "Prints the tip position and angle, the dimensionless load q = A*M*B*L^2/(EI) of a fully magnetised "
     "voxel, and the fitness when the design has a target; --json adds every node.\n\n"
-    "Example: voxfab evaluate d.yaml --field-mT 30 --json --plot shape.png"
+    "Example: voxfab evaluate d.yaml --field-mT 30 --json --plot shape.png\n\n"
+    "Example: voxfab evaluate iw.yaml --support roller --json   # the inchworm on the paper's roller"
 )
+
+
+def _support(value: Any, boundary: str) -> str | None:
+    """--support: ground | roller, inchworm_half only (None: the design's / the default)."""
+    if not isinstance(value, str):  # not given (or called from Python without it)
+        return None
+    if value not in ("ground", "roller"):
+        raise BadInput(f"--support: must be ground or roller, got {value!r}")
+    if boundary != "inchworm_half":
+        raise BadInput(f"--support: applies to boundary inchworm_half only, not {boundary}")
+    return value
 
 
 # ------------------------------------------------------------------------------------------------
@@ -120,13 +139,17 @@ def _warn(messages: list[str]) -> None:
 
 
 def _solve_one(
-    design: Design, nodes: int, field_mT: float | None = None, field_angle_deg: float | None = None
+    design: Design,
+    nodes: int,
+    field_mT: float | None = None,
+    field_angle_deg: float | None = None,
+    support: str | None = None,
 ):
     from design.rod import RodProblem, solve_levels
 
     try:
         problem = RodProblem.from_design(
-            design, nodes=nodes, field_mT=field_mT, field_angle_deg=field_angle_deg
+            design, nodes=nodes, field_mT=field_mT, field_angle_deg=field_angle_deg, support=support
         )
         sol = solve_levels(problem, np.array([design.levels], dtype=int), design.beam.layers)
     except (ValueError, NotImplementedError) as exc:
@@ -134,15 +157,21 @@ def _solve_one(
     return problem, sol
 
 
-def _contact_summary(sol, x_mm: np.ndarray) -> dict[str, Any]:
-    """The inchworm's ground contact (design 0): nodes on the ground, their length, the forces."""
+def _contact_summary(sol, x_mm: np.ndarray, problem) -> dict[str, Any]:
+    """The inchworm's ground contact (design 0): nodes on the ground, their length, the forces; on
+    the ground the forces sum to the weight, on the roller the roller pulls the foot down by their sum."""
     f = sol.contact_force_N[0]
     loaded = np.flatnonzero(f > 0)
+    ground = problem.support == "ground"
+    weight = problem.density_kg_m3 * problem.area_m2 * problem.gravity_m_s2 * problem.length_m
     return {
+        "support": problem.support,
         "nodes": [int(i) for i in np.flatnonzero(sol.ground_nodes[0])],
         "length_mm": float(sol.contact_length_m[0] * 1e3),
         "total_force_N": float(sol.contact_total_N[0]),
-        "roller_force_N": -float(sol.contact_total_N[0]),  # the roller holds the foot down by as much
+        "weight_N": float(weight) if ground else 0.0,  # of the half body
+        "foot_lifted": bool(ground and not sol.ground_nodes[0, -1]),
+        "roller_force_N": 0.0 if ground else -float(sol.contact_total_N[0]),
         "loaded": [{"node": int(i), "x_mm": float(x_mm[i]), "force_N": float(f[i])} for i in loaded],
     }
 
@@ -197,6 +226,7 @@ def design_cmd(
     plot: Path = typer.Option(None, "--plot", help="Write the predicted vs target shape (PNG)."),
     history_plot: Path = typer.Option(None, "--history-plot", help="Write the fitness history (PNG)."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    support: Annotated[str | None, typer.Option("--support", help=SUPPORT_HELP)] = None,
 ) -> None:
     from design.plots import figure_png_bytes, history_figure, shape_figure
     from design.search import EXHAUSTIVE_LIMIT, METHODS, SearchError, run_search, space_size
@@ -256,6 +286,9 @@ def design_cmd(
     except ValueError as exc:
         raise BadInput(f"beam: {exc}") from None
     bnd = boundary or (case.boundary if case is not None else "cantilever")
+    sup = _support(support, bnd)
+    if bnd == "inchworm_half" and sup is None:
+        sup = support_of(Design(beam=beam, levels=(0,) * beam.voxels, field=Field(b_mT), boundary=bnd))
     material = Material()
     fld = Field(magnitude_mT=b_mT, angle_deg=ang)
     frange = None
@@ -297,6 +330,7 @@ def design_cmd(
             result = run_search(
                 tgt, beam, material, fld, bnd, method=method, seed=s, generations=g, population=p,
                 co_design_field=co_design_field, progress=progress, nodes=nn, field_range_mT=frange,
+                support=sup,
             )  # fmt: skip
         except (SearchError, ValueError) as exc:
             raise BadInput(str(exc)) from None
@@ -310,6 +344,7 @@ def design_cmd(
         field=result.field,
         material=material,
         boundary=bnd,  # type: ignore[arg-type]
+        support=sup,  # type: ignore[arg-type]
         name=f"{_safe_name(target)}-{vl:g}mm",
         target=tgt.spec,
         fitness=float(result.fitness),
@@ -359,10 +394,11 @@ def design_cmd(
         "voxel_length_mm": beam.voxel_length_mm,
         "layers": n,
         "boundary": bnd,
+        "support": sup,
         "q": problem.q_full,
         "tip_x_mm": float(x_mm[-1]),
         "tip_y_mm": float(y_mm[-1]),
-        **({} if sol.contact_total_N is None else {"contact": _contact_summary(sol, x_mm)}),
+        **({} if sol.contact_total_N is None else {"contact": _contact_summary(sol, x_mm, problem)}),
         "plots": [str(p_) for p_, _ in images],
         "warnings": notes,
     }
@@ -395,6 +431,9 @@ def evaluate_cmd(
     json_out: bool = typer.Option(
         False, "--json", help="Print the prediction as JSON (every node; inchworm: the ground contact)."
     ),
+    support: Annotated[
+        str | None, typer.Option("--support", help=SUPPORT_HELP.replace("default", "default: the design's"))
+    ] = None,
 ) -> None:
     from design.plots import figure_png_bytes, shape_figure
 
@@ -404,7 +443,8 @@ def evaluate_cmd(
     if plot is not None:
         _check_output(plot, "--plot")
     design = load_design(design_file)  # DesignFileError -> exit 2 (fab.cli)
-    problem, sol = _solve_one(design, nn, b_mT, ang)
+    sup = _support(support, design.boundary)
+    problem, sol = _solve_one(design, nn, b_mT, ang, sup)
     B = design.field.magnitude_mT if b_mT is None else b_mT
     A = design.field.angle_deg if ang is None else ang
     converged = bool(sol.converged[0])
@@ -421,6 +461,7 @@ def evaluate_cmd(
         "levels": list(design.levels),
         "layers": design.beam.layers,
         "boundary": design.boundary,
+        "support": problem.support if design.boundary == "inchworm_half" else None,
         "field_mT": B,
         "field_angle_deg": A,
         "q": problem.q_full,
@@ -437,7 +478,7 @@ def evaluate_cmd(
             nodes_mm=[[float(a), float(b)] for a, b in zip(x_mm, y_mm)],
         )
         if sol.contact_total_N is not None:
-            out["contact"] = _contact_summary(sol, x_mm)
+            out["contact"] = _contact_summary(sol, x_mm, problem)
     else:
         out.update(tip_x_mm=None, tip_y_mm=None, tip_angle_deg=None, nodes_mm=None)
     if tgt is not None:

@@ -30,6 +30,7 @@ MAT = Material(shear_modulus_kPa=300.5, poisson=0.495, magnetization_kA_m=70.7)
 
 
 def problem(nodes: int = 101, field_mT: float = 70.0, angle_deg: float = 90.0, boundary="inchworm_half"):
+    """The paper's inchworm case on the roller (support "roller", RodProblem's default)."""
     return RodProblem(
         length_m=BEAM.length_mm * 1e-3,
         width_m=BEAM.width_mm * 1e-3,
@@ -167,9 +168,9 @@ def test_contact_solution_matches_a_direct_slsqp_minimisation(nodes, field_mT, l
 
 
 def test_paper_design_lies_on_the_ground_between_arch_and_foot():
-    d = load_design("examples/inchworm/design.yaml")
-    pb = RodProblem.from_design(d)
-    lv = np.array([d.levels])
+    # the roller model's exhaustive optimum (examples/inchworm before the ground support, 0.67 %)
+    pb = problem()
+    lv = np.array([[-2, -1, -1, 3, 3]])
     free, y_free = free_shape(pb, lv)
     sol = solve_levels(pb, lv, 3)
     assert y_free.min() < -0.4e-3  # the uncontacted shape dipped by ~0.42 mm
@@ -271,7 +272,9 @@ def test_property_never_below_ground_and_untouched_designs_unchanged(levels, fie
 
 def test_evaluate_json_and_plot_show_the_contact(tmp_path, capsys):
     png = tmp_path / "shape.png"
-    code = main(["evaluate", "examples/inchworm/design.yaml", "--json", "--plot", str(png)])
+    code = main(
+        ["evaluate", "examples/inchworm/design.yaml", "--support", "roller", "--json", "--plot", str(png)]
+    )
     out, err = capsys.readouterr()
     assert code == 0, err
     data = json.loads(out)
@@ -284,7 +287,7 @@ def test_evaluate_json_and_plot_show_the_contact(tmp_path, capsys):
 
 def test_examples_inchworm_design_reproduces_its_stored_fitness(capsys):
     # examples/inchworm/design.yaml was made by `voxfab run inchworm_half` (examples/make.sh) with
-    # the contact model: re-evaluating its levels gives the fitness it stores
+    # the ground support: re-evaluating its levels gives the fitness it stores
     d = load_design("examples/inchworm/design.yaml")
     code = main(["evaluate", "examples/inchworm/design.yaml", "--json"])
     out, err = capsys.readouterr()
@@ -310,7 +313,7 @@ def test_design_inchworm_runs_the_ea_with_contact(tmp_path, capsys):
     out = tmp_path / "iw.yaml"
     code = main(
         ["design", "inchworm_half", "--method", "ea", "--generations", "3", "--population", "16",
-         "--nodes", "41", "-o", str(out), "--json"]
+         "--nodes", "41", "--support", "roller", "-o", str(out), "--json"]
     )  # fmt: skip
     stdout, err = capsys.readouterr()
     assert code == 0, err
