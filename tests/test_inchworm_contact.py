@@ -272,9 +272,15 @@ def test_property_never_below_ground_and_untouched_designs_unchanged(levels, fie
 
 def test_evaluate_json_and_plot_show_the_contact(tmp_path, capsys):
     png = tmp_path / "shape.png"
-    code = main(
-        ["evaluate", "examples/inchworm/design.yaml", "--support", "roller", "--json", "--plot", str(png)]
-    )
+    from design.designfile import Design, save_design
+
+    d = Design(
+        beam=BEAM, levels=(-2, -1, -1, 3, 3), field=Field(70.0), material=MAT, boundary="inchworm_half",
+        support="roller",
+    )  # fmt: skip
+    f = tmp_path / "iw.yaml"
+    save_design(d, f)
+    code = main(["evaluate", str(f), "--json", "--plot", str(png)])
     out, err = capsys.readouterr()
     assert code == 0, err
     data = json.loads(out)
