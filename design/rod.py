@@ -854,15 +854,29 @@ def _stack_offv(off: np.ndarray) -> np.ndarray:
 
 def _tri_pd(diag: np.ndarray, off: np.ndarray) -> np.ndarray:
     """(P,) bool: is each tridiagonal block (diag (P, n), off (P, n-1)) positive definite?"""
+    p, n = diag.shape
+    ok = np.ones(p, dtype=bool)
+    start = 0
     _d, _e, info = lapack.dpttrf(diag.ravel(), _stack_offv(off))
+    for _ in range(8):  # LAPACK stops at the first failing block: restart after it, a few times
+        if info == 0:
+            return ok
+        bad = start + (info - 1) // n
+        ok[bad] = False
+        start = bad + 1
+        if start >= p:
+            return ok
+        _d, _e, info = lapack.dpttrf(diag[start:].ravel(), _stack_offv(off[start:]))
     if info == 0:
-        return np.ones(diag.shape[0], dtype=bool)
+        return ok
+    diag, off = diag[start:], off[start:]
     piv = diag[:, 0].copy()
-    ok = piv > 0
+    good = piv > 0
     for i in range(1, diag.shape[1]):
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             piv = diag[:, i] - off[:, i - 1] ** 2 / piv
-        ok &= piv > 0
+        good &= piv > 0
+    ok[start:] = good
     return ok
 
 
@@ -1238,7 +1252,7 @@ def _reduced_hessian_pd(seg: _Segments, lam: np.ndarray, diag: np.ndarray, off: 
 
 # --- inchworm half model on the ground: the weight and a one-sided foot ----------------------------
 
-_GROUND_MAXIT = 80  # active-set Newton iterations of one weight step at most
+_GROUND_MAXIT = 30  # active-set Newton iterations of one weight step at most (x 3 letting every node join)
 _FORCE_ROUNDOFF = 1e-12  # nodal forces down to -this x (1 + q + q_g) count as zero (round-off)
 _GROUND_RETRY_STEPS = 6  # weight steps for the designs the one-step solve does not settle
 
@@ -1320,6 +1334,72 @@ def _ground_state(cp: _ContactProblem, w, th, yf, lam, act, wt, q_g):
     return seg, Y, g, diag, off, r, rY
 
 
+def _ground_lagrangian(cp: _ContactProblem, w, th, seg: _Segments, lam, act, wt, q_g):
+    """``_ground_state`` after a change of the forces only: (gradient, diag, off, rY)."""
+    n = cp.mesh.n
+    lam[:, n] = np.where(act[:, n], q_g - lam[:, :n].sum(axis=1), 0.0)
+    g, diag, off, _r = cp.lagrangian(th, w, seg, lam[:, :n] - wt[:n])
+    return g, diag, off, q_g - lam.sum(axis=1)
+
+
+def _schur_step_ground(
+    diag: np.ndarray,
+    off: np.ndarray,
+    seg: _Segments,
+    g: np.ndarray,
+    act: np.ndarray,
+    Y: np.ndarray,
+    rY: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``_kkt_step_ground``'s step by the Schur complement, when every tridiagonal T is positive
+    definite and the loaded sets small: with U = d Y_A / d theta (the foot's column is zero),
+    Z = T^{-1} [-g, U] in one multi-right-hand-side dptsv, then the (k+1) x (k+1) system
+    [U^T Z_U, 1; 1^T, 0] [dlam_A; dY_foot] = [-Y_A - U^T Z_g; rY] (the loaded heights to zero, the
+    forces' change closing the balance with the weight). None when it does not apply."""
+    p, n = g.shape
+    k = int(act.sum(axis=1).max())
+    if k > _SCHUR_MAX or k == 0:
+        return None
+    order = np.argsort(~act, axis=1, kind="stable")[:, :k]  # loaded nodes first, padded
+    use = np.take_along_axis(act, order, axis=1)
+    gj = seg.Fb.copy()
+    gj[:, :-1] += seg.Fa[:, 1:]
+    j = np.arange(1, n + 1)[None, :, None]
+    i = order[:, None, :]
+    U = np.where(j > i, -gj[:, :, None], 0.0)  # (P, n, k): d Y_i / d theta_j
+    fa = np.concatenate([seg.Fa, np.zeros((p, 1))], axis=1)  # the foot (node n) has no segment after it
+    fa_i = np.take_along_axis(fa, order, axis=1)
+    U = np.where((j == i) & (i > 0), -fa_i[:, None, :], U)
+    U *= use[:, None, :]
+    rhs = np.concatenate([-g[:, :, None], U], axis=2)
+    _d, _e, x, info = lapack.dptsv(diag.ravel(), _stack_offv(off), rhs.reshape(p * n, k + 1))
+    if info != 0:
+        return None
+    x = x.reshape(p, n, k + 1)
+    yv, z = x[:, :, 0], x[:, :, 1:]
+    S = np.zeros((p, k + 1, k + 1))
+    S[:, :k, :k] = np.einsum("pnk,pnl->pkl", U, z)
+    S[:, :k, k] = use  # d Y_i / d y_foot = 1
+    S[:, k, :k] = use  # sum of the force changes
+    pad = ~use
+    S[:, :k, :k][pad] = 0.0
+    dk = np.arange(k)
+    S[:, dk, dk] += np.where(use, 0.0, 1.0)  # padding: dlam = 0 there
+    ya = np.take_along_axis(Y, order, axis=1)
+    b = np.zeros((p, k + 1))
+    b[:, :k] = np.where(use, -ya - np.einsum("pnk,pn->pk", U, yv), 0.0)
+    b[:, k] = rY
+    try:
+        sol = np.linalg.solve(S, b[:, :, None])[:, :, 0]
+    except np.linalg.LinAlgError:
+        return None
+    dl = np.where(use, sol[:, :k], 0.0)
+    dth = yv + np.einsum("pnk,pk->pn", z, dl)
+    dlam = np.zeros((p, n + 1))
+    np.put_along_axis(dlam, order, dl, axis=1)
+    return dth, sol[:, k], dlam
+
+
 def _ground_bottoms(Y: np.ndarray) -> np.ndarray:
     """(P, N) bool: nodes below the ground (by more than CONTACT_TOL) lowest in their dip."""
     inf = np.full((Y.shape[0], 1), np.inf)
@@ -1337,7 +1417,7 @@ def _ground_active_set(cp, w, th, yf, lam, act, wt, q_g, tol, iters, every_node=
     idx = np.arange(th.shape[0])
     T, W, YF, L, AA = th, w, yf, lam, act
     DROP = np.zeros_like(AA)
-    for _it in range(_GROUND_MAXIT * (3 if every_node else 1)):
+    for _it in range(_GROUND_MAXIT * (3 if every_node else 1)):  # a fast pass, a slower every-node one
         seg, Y, G, diag, off, r, rY = _ground_state(cp, W, T, YF, L, AA, wt, q_g)
         r = r * scale
         rys = np.abs(rY) / (1.0 + abs(cp.q) + q_g)
@@ -1369,10 +1449,26 @@ def _ground_active_set(cp, w, th, yf, lam, act, wt, q_g, tol, iters, every_node=
         DROP[rows, worst] = True
         L[rows, worst] = 0.0
         AA |= add
-        if rows.size or add.any():
-            seg, Y, G, diag, off, _r, rY = _ground_state(cp, W, T, YF, L, AA, wt, q_g)
+        if rows.size or add.any():  # the forces changed (the heights did not)
+            G, diag, off, rY = _ground_lagrangian(cp, W, T, seg, L, AA, wt, q_g)
         iters[idx] += 1
-        dth, dyf, dl = _kkt_step_ground(diag, off, seg, G, AA, Y, rY)
+        # the Schur-complement step where T is positive definite and the set small, else the banded one
+        sc = _tri_pd(diag, off) & (AA.sum(axis=1) <= _SCHUR_MAX)
+        dth, dyf, dl = np.zeros_like(T), np.zeros_like(YF), np.zeros_like(L)
+        step = (
+            _schur_step_ground(diag[sc], off[sc], _seg_rows(seg, sc), G[sc], AA[sc], Y[sc], rY[sc])
+            if sc.any()
+            else None
+        )
+        if step is None:
+            sc[:] = False
+        else:
+            dth[sc], dyf[sc], dl[sc] = step
+        bd = ~sc
+        if bd.any():
+            dth[bd], dyf[bd], dl[bd] = _kkt_step_ground(
+                diag[bd], off[bd], _seg_rows(seg, bd), G[bd], AA[bd], Y[bd], rY[bd]
+            )
         smax = np.max(np.abs(dth), axis=1)
         a = np.minimum(1.0, _TRUST_RAD / np.maximum(smax, 1e-300))
         T = T + np.nan_to_num(a[:, None] * dth)
@@ -1409,9 +1505,9 @@ def _ground_solve(
     cp = _ContactProblem(mesh, q, phi)
     tau = _ground_weights(nn)
 
-    def ramp(rows: np.ndarray, nsteps: int, it: np.ndarray) -> _Ground:
-        """The weight in nsteps from the free shapes on their lowest node; a cycling set at the last
-        step is retried letting every node below the ground join."""
+    def ramp(rows: np.ndarray, nsteps: int, it: np.ndarray, polish: bool) -> _Ground:
+        """The weight in nsteps from the free shapes on their lowest node; with ``polish`` a design
+        not settled at the last step is retried letting every node below the ground join."""
         th = theta0[rows, 1:].copy()
         y = np.concatenate(
             [_Segments(theta0[rows], mesh.h, False).heights(), np.zeros((rows.size, 1))], axis=1
@@ -1424,7 +1520,7 @@ def _ground_solve(
             th, yf, lam, act = _ground_active_set(cp, w[rows], th, yf, lam, act, qk * tau, qk, tol, it)
         res = _ground_kkt(cp, w[rows], th, yf, lam, act, q_g * tau, q_g, tol)
         bad = np.flatnonzero(~res.converged)
-        if bad.size:
+        if bad.size and polish:
             it_b = np.zeros(bad.size, dtype=int)
             t1, y1, l1, a1 = _ground_active_set(
                 cp, w[rows[bad]], th[bad], yf[bad], lam[bad], act[bad], q_g * tau, q_g, tol, it_b, True
@@ -1435,11 +1531,11 @@ def _ground_solve(
                 getattr(res, name)[bad] = getattr(o2, name)
         return res
 
-    out = ramp(np.arange(p), steps, iters)
+    out = ramp(np.arange(p), steps, iters, False)
     retry = np.flatnonzero(~out.converged)
     if retry.size:  # the weight in small steps for the rest
         it_r = np.zeros(retry.size, dtype=int)
-        o2 = ramp(retry, _GROUND_RETRY_STEPS, it_r)
+        o2 = ramp(retry, _GROUND_RETRY_STEPS, it_r, True)
         iters[retry] += it_r
         for name in ("theta", "y_foot", "lam", "converged", "residual"):
             getattr(out, name)[retry] = getattr(o2, name)
