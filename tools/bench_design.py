@@ -2,6 +2,7 @@
 
     python tools/bench_design.py            # table
     python tools/bench_design.py --json     # JSON for machines
+    python tools/bench_design.py --no-search --inchworm-designs 2048   # the inchworm's cost
 
 Cases: random 10-voxel, 3-layer designs (levels -3..3) at the paper's quarter-circle conditions
 (50 x 4.8 mm beam, 3 layers x 0.3 mm, G = 300.5 kPa, nu = 0.495, M = 70.7 kA/m, 40 mT at 90 deg).
@@ -12,6 +13,9 @@ per-design times is measured in the same run, so it holds on a loaded machine, w
 evaluations/s do not. The scipy baseline keeps its default ramp (4 + 2 sqrt(q) steps, ~26 here):
 measured, coarser ramps (1, 2 or 4 steps) put solve_bvp on other branches (tips up to 1.2 L away)
 and were not faster. Then the quarter-circle search through design.search.run_search (B's API).
+Then the inchworm half model (the paper's 25 mm, 5 x 3, 70 mT case) on random designs, on the roller
+and on the ground under its weight, as evaluations/s and as time ratios to the cantilever solve of
+the same designs in the same run (``inchworm`` in --json).
 """
 
 from __future__ import annotations
@@ -102,6 +106,34 @@ def time_bvp(pb: RodProblem, levels: np.ndarray, rod_sol, progress=None) -> dict
     }
 
 
+def time_inchworm(nodes: int, designs: int, repeats: int, seed: int) -> dict:
+    """The paper's inchworm case (25 mm, 5 voxels x 3 layers, 70 mT up) on random designs: the
+    cantilever solve of the same designs (the baseline, same run), the half model on the paper's
+    roller, and on the ground under its weight (design.designfile.DEFAULT_INK_DENSITY_KG_M3);
+    each as best-of-``repeats`` evaluations/s and as a ratio of times to the cantilever's."""
+    import dataclasses
+
+    from design.designfile import Design
+
+    beam = Beam(length_mm=25.0, voxel_length_mm=5.0, layers=3, width_mm=4.8, layer_height_mm=0.3)
+    mat = Material(shear_modulus_kPa=300.5, poisson=0.495, magnetization_kA_m=70.7)
+    d = Design(beam=beam, levels=(0,) * 5, field=Field(70.0, 90.0), material=mat, boundary="inchworm_half")
+    ground = RodProblem.from_design(d, nodes=nodes, support="ground")
+    roller = RodProblem.from_design(d, nodes=nodes, support="roller")
+    cant = dataclasses.replace(roller, boundary="cantilever")
+    levels = np.random.default_rng(seed).integers(-3, 4, size=(designs, 5))
+    out: dict = {"designs": designs, "nodes": nodes, "q_full": ground.q_full, "q_gravity": ground.q_gravity}
+    for name, pb in (("cantilever", cant), ("roller", roller), ("ground", ground)):
+        r = time_rod(pb, levels, repeats)
+        sol = r.pop("sol")
+        if sol.contact_total_N is not None:
+            r["touching_ground"] = float(np.mean(sol.contact_total_N > 0))
+        out[name] = r
+    for name in ("roller", "ground"):
+        out[f"{name}_time_ratio"] = out[name]["best_s"] / out["cantilever"]["best_s"]
+    return out
+
+
 def run_quarter_circle(beam: Beam, mat: Material, fld: Field, seeds: list[int], nodes: int) -> dict | None:
     try:
         from design.search import run_search
@@ -144,11 +176,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the random designs")
     ap.add_argument("--search-seeds", type=int, default=3, help="quarter-circle searches (seeds 0..k-1)")
     ap.add_argument("--no-search", action="store_true", help="skip the quarter-circle search")
+    ap.add_argument(
+        "--inchworm-designs", type=int, default=1024, help="random inchworm designs timed (0: skip)"
+    )
     args = ap.parse_args(argv)
     for name in ("repeats", "bvp_designs", "nodes", "search_seeds"):
         if getattr(args, name) < 1 or (name == "nodes" and args.nodes < 3):
             print(f"bench_design: error: --{name.replace('_', '-')} must be positive", file=sys.stderr)
             return 2
+    if args.inchworm_designs < 0:
+        print("bench_design: error: --inchworm-designs must be >= 0", file=sys.stderr)
+        return 2
 
     pb, beam, mat, fld = paper_problem(args.nodes)
     rng = np.random.default_rng(args.seed)
@@ -164,6 +202,10 @@ def main(argv: list[str] | None = None) -> int:
             prog.advance(task)
         btask = prog.add_task("scipy solve_bvp", total=args.bvp_designs)
         bvp = time_bvp(pb, levels[: args.bvp_designs], rod[500]["sol"], lambda: prog.advance(btask))
+        inch = None
+        if args.inchworm_designs > 0:
+            prog.add_task("inchworm: cantilever, roller, ground", total=None)
+            inch = time_inchworm(args.nodes, args.inchworm_designs, max(1, min(args.repeats, 3)), args.seed)
         search = None
         if not args.no_search:
             prog.add_task("quarter-circle search", total=None)
@@ -185,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         "scipy_bvp": bvp,
         "speedup_vs_scipy_per_design": ratio,
         "quarter_circle_search": search,
+        "inchworm": inch,
         "targets": {
             "evals_per_s_P500": {"target": TARGET_EVALS_S, "ok": rod[500]["evals_per_s"] >= TARGET_EVALS_S},
             "speedup_vs_scipy": {"target": TARGET_RATIO, "ok": ratio >= TARGET_RATIO},
@@ -241,6 +284,24 @@ def main(argv: list[str] | None = None) -> int:
         f"-> {ratio:,.0f}x; rod vs scipy on the same designs: max tip error {bvp['max_tip_error_L']:.1e} L, "
         f"max centreline error {bvp['max_shape_error_L']:.1e} L"
     )
+    if inch:
+        it = Table(
+            title=f"inchworm half model (25 mm, 5 x 3, 70 mT, N = {inch['nodes']}, {inch['designs']} random "
+            f"designs; q = {inch['q_full']:.1f}, weight q_g = {inch['q_gravity']:.2f})"
+        )
+        for col in ("model", "evals/s (best)", "time / cantilever", "iter/design", "converged", "touching"):
+            it.add_column(col, justify="right")
+        for name in ("cantilever", "roller", "ground"):
+            r = inch[name]
+            it.add_row(
+                name,
+                f"{r['evals_per_s']:,.0f}",
+                "1" if name == "cantilever" else f"{inch[name + '_time_ratio']:.1f}x",
+                f"{r['iterations_mean']:.1f}",
+                f"{r['converged']:.2%}",
+                f"{r['touching_ground']:.0%}" if "touching_ground" in r else "-",
+            )
+        con.print(it)
     if search:
         s = Table(title="quarter circle (m = 10, n = 3, 40 mT) via design.search.run_search")
         for col in ("seed", "method", "wall s", "RMS error / L", "evaluations", "levels"):
