@@ -47,12 +47,42 @@ doubling of N).
 Gravity (optional, off by default): the own weight rho A g per length along -Y adds
 q_g int (1 - sigma) sin(theta) dsigma to U (rho A g int y ds, integrated by parts; q_g =
 rho A g L^3 / EI), which is local in theta, so the Hessian stays tridiagonal. The beam first sags
-under its weight, then the field ramps. Not available for the inchworm half model (the roller would
-carry the weight).
+under its weight, then the field ramps. For the inchworm half model the weight belongs to its
+ground support (below); the roller refuses gravity (it would carry the weight).
 
-Inchworm half model: the body is symmetric about its mid-plane (s = 0: theta = 0, clamp-like, height
-free, x = 0) and its foot (s = L) stands on a frictionless roller on the ground line: y(L) = 0, x(L)
-free. Reported in that frame, y(s) = -int_s^L sin(theta). The ground is unilateral: y(s) >= 0 at every
+Inchworm half model, two supports (RodProblem.support; the design file's default is "ground").
+
+Support "ground" (physical): the body is symmetric about its mid-plane (s = 0: theta = 0, height free,
+no shear), rests on a frictionless one-sided ground under its weight (rho A g per length, q_g =
+rho A g L^3 / EI), and every node, the foot included, has Y_i >= 0. A uniform field exerts no net force
+on the mirror-symmetric body, so the ground forces sum to the weight. Discretely: unknowns theta_1..n
+and the foot height Y_f, Y_i = Y_f + y_i(theta) (y_i the exact rises summed to the foot, as below),
+the weight's potential q_g sum tau_i Y_i (trapezoid weights on the exact nodal heights, so a flat
+beam carries exactly q_g tau_i per node: rho A g per length), and
+
+    min U(theta) + q_g sum_i tau_i Y_i   subject to  Y_i >= 0,  i = 0..N-1.
+
+KKT: lam_i >= 0, complementarity, stationarity in theta (the net nodal forces lam_i - q_g tau_i enter
+the shear exactly as lam does below) and in Y_f: sum_i lam_i = q_g (ground force = weight). With
+zero weight the minimisers are the free (cantilever) shape at any height with no node below the
+ground: it is returned resting on its lowest node with all forces 0, exactly. With weight every
+converged free shape is the start (resting on its lowest node or nodes): the active-set Newton of the
+roller model below with the foot one more candidate node and Y_f one more unknown (the banded system
+grows by one row: loaded foot, dY_f = -Y_f; lifted, the balance sum lam = q_g), the loaded set's
+step by a (k+1) x (k+1) Schur complement where the tridiagonal Hessian is positive definite; nodes
+between two loaded ones that are on the ground join (a flat stretch carries its weight evenly); a
+design the one-step solve does not settle gets the weight in 6 steps, then the every-node set. The
+KKT test is the roller's plus sum lam = q_g and forces >= -1e-12 (1 + q + q_g) (round-off, then 0).
+Measured (2048 random paper-inchworm designs, N = 101, 2400 kg/m^3, q_g = 6.1): converged 99.8 %
+at 20 mT, 99.9 % at 70 mT, 100 % at 150 and 300 mT; the rest are flagged, not returned as shapes.
+Cost: ~18-20x the cantilever's solve at 70 mT (4-8x at 150-300 mT, ~40x at 20 mT, where the weight
+dominates), versus ~20-29x for the roller model (tools/bench_design.py prints both). Tests:
+tests/test_inchworm_ground.py (SLSQP with the foot height free, zero weight, the flat and uniform
+closed forms, the search and the CLI).
+
+Support "roller" (the paper's FEM boundary condition, kept for comparison with the paper): the body
+is symmetric about its mid-plane (s = 0: theta = 0, clamp-like, height free, x = 0) and its foot
+(s = L) stands on a frictionless roller on the ground line: y(L) = 0, x(L) free, no weight. Reported in that frame, y(s) = -int_s^L sin(theta). The ground is unilateral: y(s) >= 0 at every
 node. Without contact a uniform field exerts no net force and the shape is the cantilever's,
 translated so the foot is on y = 0; designs whose translated shape stays above the ground (to
 CONTACT_TOL) are returned exactly so. The others would dip through the ground between the arch and
@@ -65,8 +95,10 @@ reported nodes satisfy it). The multipliers lam_i >= 0 are the nodal ground forc
 newtons); the roller, being bilateral as in the paper's FEM boundary condition, pulls the foot down by
 their sum (no weight, no net magnetic force). Caveat: a real crawler's foot is held down only by its
 weight, and the search does exploit the bilateral roller (the paper case's exhaustive optimum lays two
-+3 foot voxels flat with ~21 mN on the roller, ~11x the half body's weight at 1800 kg/m^3); weight
-plus a unilateral foot would be the physical model (not implemented: gravity is refused here). The heights are non-local in theta, so a penalty adds a
++3 foot voxels flat with ~21 mN on the roller, ~8x the half body's weight at 2400 kg/m^3); hence the
+"ground" support above, the default. Why keep the unilateral ground here at all: without it ~60 % of
+random designs pass through the ground, a shape no experiment shows. The heights are non-local in
+theta, so a penalty adds a
 dense rank-k term to the tridiagonal Hessian; instead each Newton step solves the equivalent banded
 system in (dy_k, V_k, dtheta_{k+1}) per node (V_k: the shear force, the multiplier of the segment
 rise; lam_i = V_i - V_{i-1}): symmetric, bandwidth 3, O(N) per design, the whole batch in one LAPACK
@@ -616,7 +648,8 @@ def solve(
     ``max_iter``: Newton iterations allowed per continuation step (and again for the final float64
     polish); ``tol``: on the scaled gradient (see RodSolution.residual), raised to the round-off
     floor 50 eps (N-1)^2 / (1 + q) when smaller (matters only for N in the thousands). Raises
-    ValueError on bad input; NotImplementedError for the inchworm half model with gravity."""
+    ValueError on bad input; NotImplementedError for the inchworm half model on the roller with
+    gravity (on the ground the weight is part of the model)."""
     q_g = problem.q_gravity
     ground = problem.boundary == "inchworm_half" and problem.support == "ground"
     if q_g != 0.0 and problem.boundary == "inchworm_half" and not ground:
