@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import minimize
 
 from design.designfile import (
@@ -285,3 +287,42 @@ def test_examples_inchworm_is_designed_on_the_ground():
     assert d.support == "ground"
     sol = solve_levels(RodProblem.from_design(d), np.array([d.levels]), 3)
     assert sol.converged[0] and sol.contact_total_N[0] > 0
+
+
+@pytest.mark.parametrize("levels", [[-2, -1, -1, 1, 0], [-3, 0, -1, 1, 0]])
+def test_ground_shape_converges_with_the_mesh(levels):
+    # a single contact point sits at a node, so the error falls irregularly, about first order
+    # (measured against N = 801: <= 2e-3 L at N = 51 and 101, 2.2e-4 L at 201)
+    u = np.linspace(0.0, 1.0, 51)
+
+    def shape(n):
+        sol = solve_levels(problem(nodes=n), np.array([levels]), 3)
+        assert sol.converged[0]
+        s = np.linspace(0.0, 1.0, n)
+        return np.interp(u, s, sol.x_m[0]), np.interp(u, s, sol.y_m[0])
+
+    xf, yf = shape(801)
+    L = BEAM.length_mm * 1e-3
+    for n, bound in ((51, 3e-3), (101, 3e-3), (201, 5e-4)):
+        x, y = shape(n)
+        assert max(np.abs(x - xf).max(), np.abs(y - yf).max()) < bound * L
+
+
+@settings(max_examples=10, deadline=None, derandomize=True)
+@given(
+    levels=st.lists(st.lists(st.integers(-3, 3), min_size=5, max_size=5), min_size=1, max_size=8),
+    field_mT=st.floats(10.0, 200.0),
+    density=st.floats(500.0, 4000.0),
+)
+def test_property_ground_equilibria_balance_the_weight(levels, field_mT, density):
+    pb = problem(nodes=61, field_mT=field_mT, density=density)
+    sol = solve_levels(pb, np.array(levels), 3)
+    c = sol.converged
+    L, W = pb.length_m, weight_N(pb)
+    assert np.all(sol.y_m[c] >= -CONTACT_TOL * L) and np.all(sol.y_m[c].min(axis=1) == 0.0)
+    assert np.all(sol.contact_force_N[c] >= 0.0)
+    assert np.allclose(sol.contact_total_N[c], W, rtol=1e-9, atol=0.0)
+    assert not np.any((sol.contact_force_N[c] > 0) & ~sol.ground_nodes[c])  # complementarity
+    # the mid-plane stays at x = 0 (symmetry)
+    assert np.all(sol.x_m[:, 0] == 0.0)
+    assert c.sum() >= len(levels) - 1  # measured ~99.9 % converge over random designs
