@@ -76,7 +76,10 @@ KKT test is the roller's plus sum lam = q_g and forces >= -1e-12 (1 + q + q_g) (
 Measured (2048 random paper-inchworm designs, N = 101, 2400 kg/m^3, q_g = 6.1): converged 99.8 %
 at 20 mT, 99.9 % at 70 mT, 100 % at 150 and 300 mT; the rest are flagged, not returned as shapes.
 Cost: ~18-20x the cantilever's solve at 70 mT (4-8x at 150-300 mT, ~40x at 20 mT, where the weight
-dominates), versus ~20-29x for the roller model (tools/bench_design.py prints both). Tests:
+dominates), versus ~20-29x for the roller model (tools/bench_design.py prints both); the paper
+case's exhaustive search (16,807 designs): 13.5 s on the ground, 19.8 s on the roller, 1.1 s for the
+cantilever, same run. Accuracy: a contact point sits at a node, so the shape converges about first
+order in h (~1e-3 L at N = 101 against N = 801; second order where the mid-plane node carries it). Tests:
 tests/test_inchworm_ground.py (SLSQP with the foot height free, zero weight, the flat and uniform
 closed forms, the search and the CLI).
 
