@@ -71,10 +71,11 @@ roller model below with the foot one more candidate node and Y_f one more unknow
 grows by one row: loaded foot, dY_f = -Y_f; lifted, the balance sum lam = q_g), the loaded set's
 step by a (k+1) x (k+1) Schur complement where the tridiagonal Hessian is positive definite; nodes
 between two loaded ones that are on the ground join (a flat stretch carries its weight evenly); a
-design the one-step solve does not settle gets the weight in 6 steps, then the every-node set. The
+design the one-step solve does not settle gets the weight in 12 steps, then the every-node set. The
 KKT test is the roller's plus sum lam = q_g and forces >= -1e-12 (1 + q + q_g) (round-off, then 0).
-Measured (2048 random paper-inchworm designs, N = 101, 2400 kg/m^3, q_g = 6.1): converged 99.8 %
-at 20 mT, 99.9 % at 70 mT, 100 % at 150 and 300 mT; the rest are flagged, not returned as shapes.
+Measured (2 x 2048 random paper-inchworm designs, N = 101, 2400 kg/m^3, q_g = 6.1): converged
+99.85-99.9 % at 20 mT (where the weight dominates; 99.5 % at N = 201), 100 % at 70, 150 and 300 mT;
+the rest are flagged, not returned as shapes.
 Cost: ~18-20x the cantilever's solve at 70 mT (4-8x at 150-300 mT, ~40x at 20 mT, where the weight
 dominates), versus ~20-29x for the roller model (tools/bench_design.py prints both); the paper
 case's exhaustive search (16,807 designs): 13.5 s on the ground, 19.8 s on the roller, 1.1 s for the
@@ -1290,7 +1291,7 @@ def _reduced_hessian_pd(seg: _Segments, lam: np.ndarray, diag: np.ndarray, off: 
 
 _GROUND_MAXIT = 30  # active-set Newton iterations of one weight step at most (x 3 letting every node join)
 _FORCE_ROUNDOFF = 1e-12  # nodal forces down to -this x (1 + q + q_g) count as zero (round-off)
-_GROUND_RETRY_STEPS = 6  # weight steps for the designs the one-step solve does not settle
+_GROUND_RETRY_STEPS = 12  # weight steps for the designs the one-step solve does not settle
 
 
 def _ground_weights(nodes: int) -> np.ndarray:
@@ -1443,7 +1444,7 @@ def _ground_bottoms(Y: np.ndarray) -> np.ndarray:
     return (Y < -CONTACT_TOL) & (Y <= ext[:, :-2]) & (Y <= ext[:, 2:])
 
 
-def _ground_active_set(cp, w, th, yf, lam, act, wt, q_g, tol, iters, every_node=False):
+def _ground_active_set(cp, w, th, yf, lam, act, wt, q_g, tol, iters, every_node=False, maxit=_GROUND_MAXIT):
     """Primal-dual active-set Newton of the ground model (as ``_active_set_phase``, the foot one more
     node, the free height one more unknown). Returns (th, yf, lam, act); rows whose set cycles are
     returned as they are (the caller's KKT test decides)."""
@@ -1453,7 +1454,7 @@ def _ground_active_set(cp, w, th, yf, lam, act, wt, q_g, tol, iters, every_node=
     idx = np.arange(th.shape[0])
     T, W, YF, L, AA = th, w, yf, lam, act
     DROP = np.zeros_like(AA)
-    for _it in range(_GROUND_MAXIT * (3 if every_node else 1)):  # a fast pass, a slower every-node one
+    for _it in range(maxit * (3 if every_node else 1)):  # a fast pass, a slower every-node one
         seg, Y, G, diag, off, r, rY = _ground_state(cp, W, T, YF, L, AA, wt, q_g)
         r = r * scale
         rys = np.abs(rY) / (1.0 + abs(cp.q) + q_g)
@@ -1541,7 +1542,7 @@ def _ground_solve(
     cp = _ContactProblem(mesh, q, phi)
     tau = _ground_weights(nn)
 
-    def ramp(rows: np.ndarray, nsteps: int, it: np.ndarray, polish: bool) -> _Ground:
+    def ramp(rows: np.ndarray, nsteps: int, it: np.ndarray, polish: bool, maxit: int) -> _Ground:
         """The weight in nsteps from the free shapes on their lowest node; with ``polish`` a design
         not settled at the last step is retried letting every node below the ground join."""
         th = theta0[rows, 1:].copy()
@@ -1553,13 +1554,15 @@ def _ground_solve(
         lam = np.zeros((rows.size, nn))
         for k in range(1, nsteps + 1):
             qk = q_g * k / nsteps
-            th, yf, lam, act = _ground_active_set(cp, w[rows], th, yf, lam, act, qk * tau, qk, tol, it)
+            th, yf, lam, act = _ground_active_set(
+                cp, w[rows], th, yf, lam, act, qk * tau, qk, tol, it, False, maxit
+            )
         res = _ground_kkt(cp, w[rows], th, yf, lam, act, q_g * tau, q_g, tol)
         bad = np.flatnonzero(~res.converged)
         if bad.size and polish:
             it_b = np.zeros(bad.size, dtype=int)
             t1, y1, l1, a1 = _ground_active_set(
-                cp, w[rows[bad]], th[bad], yf[bad], lam[bad], act[bad], q_g * tau, q_g, tol, it_b, True
+                cp, w[rows[bad]], th[bad], yf[bad], lam[bad], act[bad], q_g * tau, q_g, tol, it_b, True, maxit
             )
             it[bad] += it_b
             o2 = _ground_kkt(cp, w[rows[bad]], t1, y1, l1, a1, q_g * tau, q_g, tol)
@@ -1567,11 +1570,11 @@ def _ground_solve(
                 getattr(res, name)[bad] = getattr(o2, name)
         return res
 
-    out = ramp(np.arange(p), steps, iters, False)
+    out = ramp(np.arange(p), steps, iters, False, _GROUND_MAXIT)
     retry = np.flatnonzero(~out.converged)
     if retry.size:  # the weight in small steps for the rest
         it_r = np.zeros(retry.size, dtype=int)
-        o2 = ramp(retry, _GROUND_RETRY_STEPS, it_r, True)
+        o2 = ramp(retry, _GROUND_RETRY_STEPS, it_r, True, 2 * _GROUND_MAXIT)
         iters[retry] += it_r
         for name in ("theta", "y_foot", "lam", "converged", "residual"):
             getattr(out, name)[retry] = getattr(o2, name)
