@@ -176,6 +176,16 @@ def _contact_summary(sol, x_mm: np.ndarray, problem) -> dict[str, Any]:
     }
 
 
+def _support_note(problem) -> str:
+    """The inchworm's support for a plot subtitle ("" for a cantilever)."""
+    if problem.boundary != "inchworm_half":
+        return ""
+    if problem.support == "roller":
+        return ", foot on a roller (paper's FEM)"
+    w = problem.density_kg_m3 * problem.area_m2 * problem.gravity_m_s2 * problem.length_m
+    return f", on the ground (half-body weight {w * 1e3:.2g} mN)"
+
+
 def _root_label(boundary: str) -> str:
     return "mid-plane (symmetry)" if boundary == "inchworm_half" else "root (clamped)"
 
@@ -361,7 +371,8 @@ def design_cmd(
             x_mm, y_mm, design.levels, n, tgt.points_mm(),
             title=f"{design.name}: {result.method}, {m or beam.voxels} voxels x {n} layers",
             field_mT=design.field.magnitude_mT, field_angle_deg=ang, thickness_mm=beam.thickness_mm,
-            subtitle=f"fitness {result.fitness:.4f} (RMS/L), B = {design.field.magnitude_mT:.4g} mT",
+            subtitle=f"fitness {result.fitness:.4f} (RMS/L), B = {design.field.magnitude_mT:.4g} mT"
+            + _support_note(problem),
             root_label=_root_label(bnd),
             ground=None if sol.ground_nodes is None else sol.ground_nodes[0],
         )  # fmt: skip
@@ -492,7 +503,8 @@ def evaluate_cmd(
             x_mm, y_mm, design.levels, design.beam.layers, None if tgt is None else tgt.points_mm(),
             title=f"{design.name}: prediction", field_mT=B, field_angle_deg=A,
             thickness_mm=design.beam.thickness_mm,
-            subtitle=(f"fitness {out['fitness']:.4f} (RMS/L), " if tgt is not None else "") + f"q = {problem.q_full:.3g}",
+            subtitle=(f"fitness {out['fitness']:.4f} (RMS/L), " if tgt is not None else "") + f"q = {problem.q_full:.3g}"
+            + _support_note(problem),
             root_label=_root_label(design.boundary),
             ground=None if sol.ground_nodes is None else sol.ground_nodes[0],
         )  # fmt: skip
