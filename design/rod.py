@@ -776,14 +776,21 @@ def _on_the_ground(
     L = problem.length_m
     lam = np.zeros((p, nn))
     if q_weight > 0.0:
+        free = theta.copy()
+        q, phi = problem.q_full, problem.field_angle_rad
+        # the weight at once for all, then in small steps for those not settled (one batch for all)
+        passes = ((_GROUND_STEPS, False, _GROUND_MAXIT), (_GROUND_RETRY_STEPS, True, 2 * _GROUND_MAXIT))
         rows = np.flatnonzero(conv)
-        for c0 in range(0, rows.size, _CONTACT_CHUNK):
-            r = rows[c0 : c0 + _CONTACT_CHUNK]
-            it_c = np.zeros(r.size, dtype=int)
-            gs = _ground_solve(w[r], problem.q_full, problem.field_angle_rad, q_weight, theta[r], tol, it_c,
-                               _GROUND_STEPS)  # fmt: skip
-            theta[r], lam[r], conv[r], res[r] = gs.theta, gs.lam, gs.converged, gs.residual
-            iters[r] += it_c
+        for steps, polish, maxit in passes:
+            for c0 in range(0, rows.size, _CONTACT_CHUNK):
+                r = rows[c0 : c0 + _CONTACT_CHUNK]
+                it_c = np.zeros(r.size, dtype=int)
+                gs = _ground_solve(w[r], q, phi, q_weight, free[r], tol, it_c, steps, polish, maxit)
+                theta[r], lam[r], conv[r], res[r] = gs.theta, gs.lam, gs.converged, gs.residual
+                iters[r] += it_c
+            rows = rows[~conv[rows]]
+            if rows.size == 0:
+                break
     x, y = _centreline(theta, L)
     y -= np.min(y, axis=1, keepdims=True)  # resting on the lowest node (the loaded ones are at 0)
     ground = y <= CONTACT_TOL * L
@@ -834,15 +841,17 @@ _KL = 3  # half bandwidth of the interleaved (dy_k, V_k, dtheta_{k+1}) KKT syste
 def _sinc_and_derivatives(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """S(d) = sin d / d and its first two derivatives; Taylor series where |d| is small (no 0/0)."""
     small = np.abs(d) < 0.05
+    z = d * d
+    s_s = 1.0 - z / 6.0 + z * z / 120.0 - z**3 / 5040.0
+    s1_s = d * (-1.0 / 3.0 + z / 30.0 - z * z / 840.0 + z**3 / 45360.0)
+    s2_s = -1.0 / 3.0 + z / 10.0 - z * z / 168.0 + z**3 / 6480.0
+    if small.all():  # the common case on a fine mesh: the series only (the same values)
+        return s_s, s1_s, s2_s
     ds = np.where(small, 1.0, d)
     sn, cs = np.sin(ds), np.cos(ds)
     s_c = sn / ds
     s1_c = (ds * cs - sn) / (ds * ds)
     s2_c = -s_c - 2.0 * s1_c / ds  # from (d S)'' = -d S
-    z = d * d
-    s_s = 1.0 - z / 6.0 + z * z / 120.0 - z**3 / 5040.0
-    s1_s = d * (-1.0 / 3.0 + z / 30.0 - z * z / 840.0 + z**3 / 45360.0)
-    s2_s = -1.0 / 3.0 + z / 10.0 - z * z / 168.0 + z**3 / 6480.0
     return np.where(small, s_s, s_c), np.where(small, s1_s, s1_c), np.where(small, s2_s, s2_c)
 
 
@@ -1533,51 +1542,36 @@ def _ground_solve(
     tol: float,
     iters: np.ndarray,
     steps: int = 1,
+    polish: bool = False,
+    maxit: int = _GROUND_MAXIT,
 ) -> _Ground:
     """The body on the ground under its weight q_g (> 0), from the free shapes theta0 (P, N) resting
-    on their lowest node: the weight ramped over ``steps``, each step by the active-set Newton (a
-    design whose set cycles is retried letting every node below the ground join), then the KKT test."""
+    on their lowest node(s): the weight ramped over ``steps``, each step by the active-set Newton
+    (``maxit`` iterations at most); with ``polish`` a design not settled then is retried letting every
+    node below the ground join; then the KKT test."""
     p, nn = theta0.shape
     mesh = _Mesh(nn - 1)
     cp = _ContactProblem(mesh, q, phi)
     tau = _ground_weights(nn)
-
-    def ramp(rows: np.ndarray, nsteps: int, it: np.ndarray, polish: bool, maxit: int) -> _Ground:
-        """The weight in nsteps from the free shapes on their lowest node; with ``polish`` a design
-        not settled at the last step is retried letting every node below the ground join."""
-        th = theta0[rows, 1:].copy()
-        y = np.concatenate(
-            [_Segments(theta0[rows], mesh.h, False).heights(), np.zeros((rows.size, 1))], axis=1
+    th = theta0[:, 1:].copy()
+    y = np.concatenate([_Segments(theta0, mesh.h, False).heights(), np.zeros((p, 1))], axis=1)
+    yf = -np.min(y, axis=1)
+    act = y + yf[:, None] <= CONTACT_TOL  # the lowest node(s): a flat stretch all at once
+    lam = np.zeros((p, nn))
+    for k in range(1, steps + 1):
+        qk = q_g * k / steps
+        th, yf, lam, act = _ground_active_set(cp, w, th, yf, lam, act, qk * tau, qk, tol, iters, False, maxit)
+    out = _ground_kkt(cp, w, th, yf, lam, act, q_g * tau, q_g, tol)
+    bad = np.flatnonzero(~out.converged)
+    if bad.size and polish:
+        it_b = np.zeros(bad.size, dtype=int)
+        t1, y1, l1, a1 = _ground_active_set(
+            cp, w[bad], th[bad], yf[bad], lam[bad], act[bad], q_g * tau, q_g, tol, it_b, True, maxit
         )
-        yf = -np.min(y, axis=1)
-        act = y + yf[:, None] <= CONTACT_TOL  # the lowest node(s): a flat stretch all at once
-        lam = np.zeros((rows.size, nn))
-        for k in range(1, nsteps + 1):
-            qk = q_g * k / nsteps
-            th, yf, lam, act = _ground_active_set(
-                cp, w[rows], th, yf, lam, act, qk * tau, qk, tol, it, False, maxit
-            )
-        res = _ground_kkt(cp, w[rows], th, yf, lam, act, q_g * tau, q_g, tol)
-        bad = np.flatnonzero(~res.converged)
-        if bad.size and polish:
-            it_b = np.zeros(bad.size, dtype=int)
-            t1, y1, l1, a1 = _ground_active_set(
-                cp, w[rows[bad]], th[bad], yf[bad], lam[bad], act[bad], q_g * tau, q_g, tol, it_b, True, maxit
-            )
-            it[bad] += it_b
-            o2 = _ground_kkt(cp, w[rows[bad]], t1, y1, l1, a1, q_g * tau, q_g, tol)
-            for name in ("theta", "y_foot", "lam", "converged", "residual"):
-                getattr(res, name)[bad] = getattr(o2, name)
-        return res
-
-    out = ramp(np.arange(p), steps, iters, False, _GROUND_MAXIT)
-    retry = np.flatnonzero(~out.converged)
-    if retry.size:  # the weight in small steps for the rest
-        it_r = np.zeros(retry.size, dtype=int)
-        o2 = ramp(retry, _GROUND_RETRY_STEPS, it_r, True, 2 * _GROUND_MAXIT)
-        iters[retry] += it_r
+        iters[bad] += it_b
+        o2 = _ground_kkt(cp, w[bad], t1, y1, l1, a1, q_g * tau, q_g, tol)
         for name in ("theta", "y_foot", "lam", "converged", "residual"):
-            getattr(out, name)[retry] = getattr(o2, name)
+            getattr(out, name)[bad] = getattr(o2, name)
     return out
 
 
