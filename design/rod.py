@@ -71,15 +71,16 @@ roller model below with the foot one more candidate node and Y_f one more unknow
 grows by one row: loaded foot, dY_f = -Y_f; lifted, the balance sum lam = q_g), the loaded set's
 step by a (k+1) x (k+1) Schur complement where the tridiagonal Hessian is positive definite; nodes
 between two loaded ones that are on the ground join (a flat stretch carries its weight evenly); a
-design the one-step solve does not settle gets the weight in 12 steps, then the every-node set. The
+design the one-step solve does not settle is solved again letting every node below the ground join,
+then with the weight in 12 steps (each retry one batch for all the unsettled designs). The
 KKT test is the roller's plus sum lam = q_g and forces >= -1e-12 (1 + q + q_g) (round-off, then 0).
 Measured (2 x 2048 random paper-inchworm designs, N = 101, 2400 kg/m^3, q_g = 6.1): converged
-99.85-99.9 % at 20 mT (where the weight dominates; 99.5 % at N = 201), 100 % at 70, 150 and 300 mT;
+99.95-100 % at 20 mT (where the weight dominates; 99.6 % at N = 201), 100 % at 70, 150 and 300 mT;
 the rest are flagged, not returned as shapes.
-Cost: ~18-20x the cantilever's solve at 70 mT (4-8x at 150-300 mT, ~40x at 20 mT, where the weight
-dominates), versus ~20-29x for the roller model (tools/bench_design.py prints both); the paper
-case's exhaustive search (16,807 designs): 13.5 s on the ground, 19.8 s on the roller, 1.1 s for the
-cantilever, same run. Accuracy: a contact point sits at a node, so the shape converges about first
+Cost: ~14-18x the cantilever's solve at 70 mT (4-6x at 150-300 mT, ~30x at 20 mT, where the weight
+dominates), versus ~14-25x for the roller model (tools/bench_design.py prints both); the paper
+case's exhaustive search (16,807 designs): ~13-16 s on the ground, ~20 s on the roller, 1.1 s for
+the cantilever. Accuracy: a contact point sits at a node, so the shape converges about first
 order in h (~1e-3 L at N = 101 against N = 801; second order where the mid-plane node carries it). Tests:
 tests/test_inchworm_ground.py (SLSQP with the foot height free, zero weight, the flat and uniform
 closed forms, the search and the CLI).
@@ -778,8 +779,13 @@ def _on_the_ground(
     if q_weight > 0.0:
         free = theta.copy()
         q, phi = problem.q_full, problem.field_angle_rad
-        # the weight at once for all, then in small steps for those not settled (one batch for all)
-        passes = ((_GROUND_STEPS, False, _GROUND_MAXIT), (_GROUND_RETRY_STEPS, True, 2 * _GROUND_MAXIT))
+        # the weight at once for all; for those not settled again with the every-node set, then in
+        # small steps (each retry one batch for all of them)
+        passes = (
+            (_GROUND_STEPS, False, _GROUND_MAXIT),
+            (_GROUND_STEPS, True, _GROUND_MAXIT),
+            (_GROUND_RETRY_STEPS, True, 2 * _GROUND_MAXIT),
+        )
         rows = np.flatnonzero(conv)
         for steps, polish, maxit in passes:
             for c0 in range(0, rows.size, _CONTACT_CHUNK):
