@@ -13,7 +13,7 @@ voxfab run quarter_circle --voxel-length-mm 10 --out quarter_circle_10mm
 voxfab run parabola --out parabola
 voxfab run cosine --out cosine
 voxfab run half_circle --out half_circle
-# Fig. 6: the inchworm's half body (25 mm, symmetry + roller, 70 mT)
+# Fig. 6: the inchworm's half body (25 mm, symmetry at the mid-plane, on the ground under its weight, 70 mT; `voxfab design inchworm_half --support roller` is the paper's FEM roller)
 voxfab run inchworm_half --out inchworm
 # Fig. 7: the four dog-trot legs (20 mm, 6 voxels x 2 layers, 75 mT) printed as one plate on the
 # two-nozzle Aerotech. The left legs are designed for the reversed field, so the diagonal pairs
