@@ -458,8 +458,10 @@ def test_bench_design_json(capsys):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
     import bench_design
 
-    assert bench_design.main(["--json", "--repeats", "1", "--bvp-designs", "1", "--no-search"]) == 0
+    argv = ["--json", "--repeats", "1", "--bvp-designs", "1", "--no-search", "--inchworm-designs", "64"]
+    assert bench_design.main(argv) == 0
     out = json.loads(capsys.readouterr().out)
+    assert out["inchworm"] is not None  # the inchworm section runs (its figures live in the benchmark)
     assert out["rod"]["500"]["converged"] == 1.0 and out["rod"]["100"]["P"] == 100
     assert out["scipy_bvp"]["designs"] == 1 and out["scipy_bvp"]["max_tip_error_L"] < 2e-3
     assert out["speedup_vs_scipy_per_design"] > 1.0
