@@ -67,7 +67,10 @@ def _support(value: Any, boundary: str) -> str | None:
     if value not in ("ground", "roller"):
         raise BadInput(f"--support: must be ground or roller, got {value!r}")
     if boundary != "inchworm_half":
-        raise BadInput(f"--support: applies to boundary inchworm_half only, not {boundary}")
+        raise BadInput(
+            f"--support: only the inchworm half model (target inchworm_half) stands on a support; "
+            f"this beam is a {boundary} (clamped root, free tip)"
+        )
     return value
 
 
