@@ -268,7 +268,7 @@ def test_cli_support_option_and_bad_values(tmp_path, capsys):
         (["design", "inchworm_half", "--support", "floor", "-o", str(tmp_path / "x.yaml")], "--support"),
         (
             ["design", "quarter_circle", "--support", "ground", "-o", str(tmp_path / "y.yaml")],
-            "inchworm_half only",
+            "only the inchworm half model",
         ),
     ):
         assert main(args) == 2
