@@ -740,21 +740,7 @@ def solve(
         y[touch] -= y[touch, -1:]
     ground = y <= CONTACT_TOL * L
     ground[:, -1] = True  # the foot stands on the roller
-    seg_on = ground[:, 1:] & ground[:, :-1]
-    force = lam * (problem.bending_stiffness_N_m2 / L**2)
-    return RodSolution(
-        x_m=x,
-        y_m=y,
-        theta_rad=theta,
-        tip_angle_rad=theta[:, -1].copy(),
-        converged=conv,
-        iterations=iters,
-        residual=res,
-        ground_nodes=ground,
-        contact_force_N=force,
-        contact_length_m=seg_on.sum(axis=1) * (L / (nn - 1)),
-        contact_total_N=force.sum(axis=1),
-    )
+    return _contact_solution(problem, x, y, theta, lam, conv, iters, res, ground)
 
 
 _GROUND_STEPS = 1  # weight steps of the ground solve (each from the previous equilibrium)
@@ -800,6 +786,23 @@ def _on_the_ground(
     x, y = _centreline(theta, L)
     y -= np.min(y, axis=1, keepdims=True)  # resting on the lowest node (the loaded ones are at 0)
     ground = y <= CONTACT_TOL * L
+    return _contact_solution(problem, x, y, theta, lam, conv, iters, res, ground)
+
+
+def _contact_solution(
+    problem: RodProblem,
+    x: np.ndarray,
+    y: np.ndarray,
+    theta: np.ndarray,
+    lam: np.ndarray,
+    conv: np.ndarray,
+    iters: np.ndarray,
+    res: np.ndarray,
+    ground: np.ndarray,
+) -> RodSolution:
+    """An inchworm RodSolution with its contact fields: nodes on the ground, forces in N from the
+    dimensionless multipliers ``lam``, and the length of the segments lying on the ground."""
+    L, nn = problem.length_m, theta.shape[1]
     seg_on = ground[:, 1:] & ground[:, :-1]
     force = lam * (problem.bending_stiffness_N_m2 / L**2)
     return RodSolution(
