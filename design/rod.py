@@ -789,6 +789,19 @@ def _on_the_ground(
     return _contact_solution(problem, x, y, theta, lam, conv, iters, res, ground)
 
 
+def _release_worst(
+    active: np.ndarray, dropped: np.ndarray, lam: np.ndarray, neg: np.ndarray, has_neg: np.ndarray
+) -> np.ndarray:
+    """Active-set step, in place: in each design with a negative contact force release the most
+    negative one (out of the set, marked dropped, force 0); returns those designs' rows."""
+    rows = np.flatnonzero(has_neg)
+    worst = np.argmin(np.where(neg[rows], lam[rows], np.inf), axis=1)
+    active[rows, worst] = False
+    dropped[rows, worst] = True
+    lam[rows, worst] = 0.0
+    return rows
+
+
 def _contact_solution(
     problem: RodProblem,
     x: np.ndarray,
@@ -1141,11 +1154,7 @@ def _active_set_phase(
             seg = _seg_rows(seg, keep)
         if idx.size == 0:
             break
-        rows = np.flatnonzero(has_neg)
-        worst = np.argmin(np.where(neg[rows], L[rows], np.inf), axis=1)
-        AA[rows, worst] = False
-        DROP[rows, worst] = True
-        L[rows, worst] = 0.0
+        rows = _release_worst(AA, DROP, L, neg, has_neg)
         AA |= add
         if rows.size:  # the released force changes the gradient and the Hessian
             G, diag, off, r = cp.lagrangian(T, W, seg, L)
@@ -1498,11 +1507,7 @@ def _ground_active_set(cp, w, th, yf, lam, act, wt, q_g, tol, iters, every_node=
             seg = _seg_rows(seg, k)
         if idx.size == 0:
             break
-        rows = np.flatnonzero(has_neg)
-        worst = np.argmin(np.where(neg[rows], L[rows], np.inf), axis=1)
-        AA[rows, worst] = False
-        DROP[rows, worst] = True
-        L[rows, worst] = 0.0
+        rows = _release_worst(AA, DROP, L, neg, has_neg)
         AA |= add
         if rows.size or add.any():  # the forces changed (the heights did not)
             G, diag, off, rY = _ground_lagrangian(cp, W, T, seg, L, AA, wt, q_g)
