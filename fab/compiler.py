@@ -288,6 +288,12 @@ def _runs(codes: np.ndarray, beam: int, layer: int, merge: bool) -> list[Run]:
     return out
 
 
+def swap_message(ink: str, layer: int) -> str:
+    """The operator's syringe-swap message. No 'p'/'s' right before a number: Marlin's M0 would read
+    that as a timeout and go on without the operator (fab/emit/marlin_args.py)."""
+    return f"Swap the syringe: load the {ink} ink for layer {layer}, then resume"
+
+
 class _Builder:
     """Accumulates ops while tracking position, active tool, loaded ink, open valves and material top."""
 
@@ -381,11 +387,7 @@ class _Builder:
                 return
             self._park(prov)
             ink = "magnetic" if magnetised else "inactive"
-            self.ops.append(
-                OperatorPause(
-                    f"Swap the syringe: load the {ink} ink for layer {layer}, then resume", ink, prov
-                )
-            )
+            self.ops.append(OperatorPause(swap_message(ink, layer), ink, prov))
             self.loaded[self.tool] = magnetised
             self.primed.discard((self.tool, magnetised))
             self._prime(prov)

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from fab.emit.header import comment_marker, make_header
+from fab.emit.marlin_args import pause_timeout_s
 from fab.errors import BadInput
 from fab.profiles import Profile
 from fab.toolpath import (
@@ -224,7 +225,14 @@ def walk(
                 if spec.name == "gcode":  # firmware drops comments: say it on the display, where a
                     body.append(f"M117 ink T{active} {op.ink}")  # virtual firmware also learns it
                 inks[active] = op.ink
-            body.append(template.replace("{message}", op.message))
+            line = template.replace("{message}", op.message)
+            if spec.name == "gcode" and pause_timeout_s(line) is not None:
+                raise BadInput(
+                    f"{where}: pause {line!r} would time out after {pause_timeout_s(line):g} s on Marlin "
+                    "(it reads a letter P or S followed by a number in the message as a timeout) and go "
+                    "on without the operator; reword the message"
+                )
+            body.append(line)
         elif isinstance(op, Comment):
             text = op.text
             if (

@@ -34,6 +34,7 @@ import re
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from fab.emit.marlin_args import pause_timeout_s
 from fab.profiles import Axis, Motion, Profile, home_position_mm
 
 Vec3 = tuple[float, float, float]
@@ -247,6 +248,7 @@ class Machine:
         self.tool_inks: list[str] = [t.ink for t in profile.tools]  # updated by "ink T<t> <ink>" notes
         self.deposits: list[Deposit] = []
         self.paused_for_operator: str | None = None
+        self.timed_out_pauses: list[str] = []  # M0/M1 lines Marlin ended by their timeout, not the user
         self.halted: bool = False
         self.executed: list[int] = []  # line indices accepted, in order
         self.homed: set[str] = set() if require_homing and self.dialect == "gcode" else set(_AXES)
@@ -354,7 +356,7 @@ class Machine:
         if self.paused_for_operator is not None:
             raise CommandError(f"Paused for operator: {self.paused_for_operator}", "state")
         if pause is not None:
-            self._operator_pause(pause.group(1) if pause.groups() else "")
+            self._operator_pause(pause.group(1) if pause.groups() else "", text)
             reply = None
         elif self.dialect == "gcode":
             reply = self._gcode(text)
@@ -454,8 +456,14 @@ class Machine:
             self.open_valves.discard(tool)
         self._committed_s += self.profile.tools[tool].valve.switch_s
 
-    def _operator_pause(self, message: str) -> None:
+    def _operator_pause(self, message: str, line: str = "") -> None:
+        """M0/M1 (MSGPAUSE): wait for the operator, unless Marlin reads a timeout in the line."""
         self._flush()
+        timeout_s = pause_timeout_s(line) if self.dialect == "gcode" else None
+        if timeout_s is not None:  # "M0 ... S3": Marlin goes on after 3 s, operator or not
+            self.timed_out_pauses.append(line)
+            self._committed_s += timeout_s
+            return
         self.paused_for_operator = message or "paused"
 
     # -- motion --------------------------------------------------------------------------------
@@ -639,7 +647,7 @@ class Machine:
             if p.get("E", 0.0) != 0.0:
                 raise CommandError("G92: this pneumatic machine has no extruder axis", "syntax")
         elif code in ("M0", "M1"):
-            self._operator_pause(" ".join(words))
+            self._operator_pause(" ".join(words), text)
         elif code == "M117":  # LCD message; "ink T<t> <ink>" is the program's ink note (one-nozzle swaps)
             m = _INK_COMMENT.match(" ".join(words))
             if m:
