@@ -624,7 +624,12 @@ def compile_job(
     bld = _Builder(profile, beams)
     names = ", ".join(d.name for d in designs)
     bld.ops.append(Comment(f"voxfab compile: {names}; policy {policy}{' (naive)' if naive else ''}"))
-    bld.lift_to(profile.process.safe_z_mm, NO_PROV)
+    # First a pure Z move to safe Z where homing left the machine: a lift if it homed Z onto the bed,
+    # a descent if it homed up; never a diagonal that starts at the bed or a travel at the top of Z.
+    x0, y0, z0 = bld.pos
+    safe = profile.process.safe_z_mm
+    if abs(z0 - safe) > _EPS:
+        bld.move((x0, y0, safe), "lift" if safe > z0 else "lower", NO_PROV)
     for level in _z_levels(beams):
         runs: list[Run] = []
         for bi, k in level:

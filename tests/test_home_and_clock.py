@@ -102,3 +102,16 @@ def test_manual_swap_machine_primes_the_syringe_loaded_at_the_start():
     first = prints[0]
     assert first.prov.beam is None  # a prime line (no provenance) comes before any beam filament
     assert abs(first.end[0] - first.start[0]) == pytest.approx(pr.process.prime_length_mm)
+
+
+@pytest.mark.parametrize("home", [None, [0.0, 0.0, 0.0], [5.0, 5.0, 50.0]])
+def test_the_first_move_is_a_pure_z_move_to_safe_z_wherever_homing_left_the_machine(tmp_path, home):
+    """Not a diagonal that starts at the bed (a Marlin homing Z onto it), not a travel at the top of Z."""
+    pr = load_profile(_profile_file(tmp_path, home)) if home is not None else load_profile("simulated")
+    tp = compile_job([_design()], pr, policy="auto")
+    first = next(op for op in tp.ops if type(op).__name__ in ("Travel", "Print"))
+    assert first.to[:2] == pytest.approx(tp.start[:2]) and first.to[2] == pytest.approx(pr.process.safe_z_mm)
+    assert first.kind == ("lift" if pr.process.safe_z_mm > tp.start[2] else "lower")
+    lines = emit_program(tp, pr, design_name="q")
+    moves = [ln for ln in lines if ln.startswith(("G0", "G1"))]
+    assert moves[0].split()[1].startswith("Z") and not any(w[0] in "XY" for w in moves[0].split()[1:])

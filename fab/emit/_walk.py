@@ -124,6 +124,7 @@ def walk(
     pos = tuple(float(v) for v in toolpath.start)
     open_valves: set[int] = set()
     last_axes: list[str | None] = [None, None, None]
+    started = [False]  # a move has been written
     last_prov = NO_PROV
     inks = [ink_name(profile, i) for i in range(ntools)]
 
@@ -134,6 +135,9 @@ def walk(
         changed = [k for k in range(3) if vals[k] != last_axes[k]]
         if not changed:
             changed = [0, 1, 2]
+        if last_axes == [None, None, None] and not started[0] and to[:2] == pos[:2]:
+            changed = [2]  # the first move, a pure Z move from home: Z only, wherever XY homed
+        started[0] = True
         words = [word] + [f"{'XYZ'[k]}{vals[k]}" for k in changed]
         feed = fmt_num(feed_mm_s * spec.feed_scale, dec)
         if feed == "0":

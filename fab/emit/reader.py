@@ -85,6 +85,7 @@ class _Reader:
         self.plate_pos: tuple[float, float, float] | None = None
         self.start: tuple[float, float, float] | None = None
         self.need_all_axes = True
+        self.first_move = True  # before it the machine stands where homing left it
         self.open: set[int] = set()
         self.inks = ["magnetic" if profile.inks[t.ink].magnetised else "inactive" for t in profile.tools]
         self.pending_ink: str | None = None
@@ -160,8 +161,13 @@ class _Reader:
         feed = self.num(mt.group(5), "F")
         if feed <= 0:
             raise self.fail(f"feed F{mt.group(5)} must be positive")
-        if self.need_all_axes and None in axes:
-            raise self.fail("the first move (and the first after a tool change) must give X, Y and Z")
+        first_z_only = self.first_move and axes[0] is None and axes[1] is None and axes[2] is not None
+        if self.need_all_axes and None in axes and not first_z_only:
+            raise self.fail(
+                "the first move must give X, Y and Z or only Z (from home), and the first after a "
+                "tool change X, Y and Z"
+            )
+        self.first_move = False
         if all(a is None for a in axes):
             raise self.fail("move without any axis")
         machine = [axes[k] if axes[k] is not None else self.pos[k] for k in range(3)]  # type: ignore[index]
