@@ -253,7 +253,7 @@ def test_endless_resends_are_capped(marlin):
         with pytest.raises(PrinterIOError, match="resent 4 times") as err:
             pr.run(program(50))
     assert "\n" not in str(err.value)
-    assert executed_program(fw) == []
+    assert [c for c in executed_program(fw) if c != "M410"] == []  # only the safe stop's quickstop ran
 
 
 def test_wrong_port_is_one_clear_error():
@@ -466,7 +466,9 @@ def test_operator_declining_the_pause_aborts_safely(marlin):
     assert err.value.exit_code == EXIT_INTERRUPTED
     done = executed_program(fw)
     after = done[done.index(lines[at]) + 1 :]
-    assert after[0] == "M108" and set(after[1:]) <= {"M42 P4 S0", "M42 P5 S0", "G0 Z10 F300", "M400"}
+    # released, then quickstop (the planner's moves dropped), then valves off and the lift
+    assert after[:2] == ["M108", "M410"]
+    assert set(after[2:]) <= {"M42 P4 S0", "M42 P5 S0", "G0 Z10 F300", "M400"}
     assert fw.machine.is_safe()
 
 

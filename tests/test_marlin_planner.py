@@ -519,3 +519,36 @@ def test_host_killed_with_a_print_move_queued_resume_reports_it_and_misses_nothi
     assert sum(extra.values()) <= 2 and len(before) < len(got)
     ev = [e for e in read_journal(journal).events if e["type"] == "resume"][-1]
     assert ev["reprints"] == reprints
+
+
+@pytest.mark.parametrize("stop_after", [60, 200])
+def test_a_stop_mid_print_drops_the_queued_moves_closes_the_valve_and_lifts(job, stop_after):
+    """Ctrl-C mid-print: the driver's safe stop begins with M410, so the moves still in Marlin's
+    planner never run (the nozzle does not finish up to 15 more moves), then valves off and the lift."""
+    _, _, lines = job
+    # stop on the ok of a print move (valve open, dwell done): Marlin has queued it
+    at = next(i for i in range(stop_after, len(lines)) if lines[i].startswith("G1 X") and lines[i - 2] == ON)
+    server, fw = serve_marlin(MARLIN)
+
+    def progress(p):
+        if p.line_index >= at:
+            raise KeyboardInterrupt
+
+    try:
+        with GcodeSerialPrinter(MARLIN, server.path, operator=lambda message: True) as pr:
+            with pytest.raises(KeyboardInterrupt):
+                pr.run(lines, on_progress=progress)
+        assert not server.handler_errors
+    finally:
+        server.close()
+    ran = fw.ran  # what the machine did, in Marlin's order (a queued move when it ran)
+    assert "M410" in ran
+    after = ran[ran.index("M410") + 1 :]
+    safe = {OFF, "M400", "M105", "M110 N0", "M410", "M108"}
+    lifts = [c for c in after if c not in safe]
+    # after the quickstop only the safe stop ran: valve off and one pure-Z lift, no program move
+    assert OFF in after and all(c.startswith("G0 Z") for c in lifts) and len(lifts) <= 1, after
+    assert fw.machine.open_valves == set()
+    assert fw.machine.position_mm[2] >= MARLIN.process.safe_z_mm - 1e-9  # lifted to safe Z
+    # what the planner held at the stop was dropped unrun, not finished
+    assert all(m.startswith(("G0", "G1")) for m in fw.lost_moves)

@@ -828,7 +828,7 @@ class GcodeSerialPrinter(Printer):
         return cmds
 
     def _safe_stop(self, reset: bool) -> list[str]:
-        """Best effort: valves off, lift, M400. Records (not raises) what goes wrong; a second
+        """Best effort: quickstop (M410), valves off, lift, M400. Records (not raises) what goes wrong; a second
         Ctrl-C meanwhile is deferred (fab/printers/safety.py) so the stop runs to its end."""
         with ctrl_c_deferred(lambda text: self._note("!", text)):
             return self._safe_stop_now(reset)
@@ -842,6 +842,8 @@ class GcodeSerialPrinter(Printer):
             commands = self._safe_commands()
             if self._op_pause is not None:  # a pending M0 blocks the queue: release it first
                 self._write(b"M108\n")
+            if not reset:  # M410 (emergency parser: at once): drop the planner's queued moves, so
+                self._write(b"M410\n")  # motion stops now, not after up to 15 more moves
             self._resync()
             problems = self._stream(((c, None) for c in commands), None, tolerant=True)
             self._resync()  # its answer comes after every safe line has been executed
