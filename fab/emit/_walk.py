@@ -135,7 +135,7 @@ def walk(
         changed = [k for k in range(3) if vals[k] != last_axes[k]]
         if not changed:
             changed = [0, 1, 2]
-        if last_axes == [None, None, None] and not started[0] and to[:2] == pos[:2]:
+        if not started[0] and to[:2] == pos[:2]:
             changed = [2]  # the first move, a pure Z move from home: Z only, wherever XY homed
         started[0] = True
         words = [word] + [f"{'XYZ'[k]}{vals[k]}" for k in changed]
@@ -230,9 +230,10 @@ def walk(
                     body.append(f"M117 ink T{active} {op.ink}")  # virtual firmware also learns it
                 inks[active] = op.ink
             line = template.replace("{message}", op.message)
-            if spec.name == "gcode" and pause_timeout_s(line) is not None:
+            timeout_s = pause_timeout_s(line) if spec.name == "gcode" else None
+            if timeout_s is not None:
                 raise BadInput(
-                    f"{where}: pause {line!r} would time out after {pause_timeout_s(line):g} s on Marlin "
+                    f"{where}: pause {line!r} would time out after {timeout_s:g} s on Marlin "
                     "(it reads a letter P or S followed by a number in the message as a timeout) and go "
                     "on without the operator; reword the message"
                 )
