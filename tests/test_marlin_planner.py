@@ -255,7 +255,7 @@ def test_a_host_gone_quiet_finds_its_moves_run(fw):
     t = fw._last_rx
     fw.tick(t + fw.idle_drain_s / 2)
     assert fw.ran == ["G28"]  # still queued while the host keeps talking
-    fw.tick(t + fw.idle_drain_s)
+    fw.tick(t + fw.idle_drain_s * 1.01)  # (t + d) - t can round below d
     assert fw.ran == ["G28", "G1 X10 F600"] and fw.machine.position_mm == (10.0, HOME[1], HOME[2])
     fw(L(3, "G1 X20 F600"))
     fw.on_disconnect()  # the host let go of the port: the board keeps power, the move runs
