@@ -1,7 +1,7 @@
 """The operator's print workflow: prepare a job, preflight it, print it with a journal, resume it.
 
 Pure orchestration over the compiler, checks, estimator, emitters and printers; the CLI
-(fab/cli_print.py) adds the terminal: progress bar, prompts, Ctrl-C.
+(fab/cli/print.py) adds the terminal: progress bar, prompts, Ctrl-C.
 
 Resume: the journal says which program lines the machine confirmed. To continue at line ``at`` the
 state the program had there (machine position, active tool, inks, open valves) is rebuilt by

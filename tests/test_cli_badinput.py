@@ -470,7 +470,7 @@ def test_every_table_file_exists(work):
 
 # --------------------------------------------------------------------------- print gaps QA found (fixed)
 
-# Each was a real defect in fab/cli_print.py: validated up front now, before anything is written.
+# Each was a real defect in fab/cli/print.py: validated up front now, before anything is written.
 KNOWN = [
     (
         "print-faults-garbage-writes-program",
@@ -680,7 +680,7 @@ def test_no_traceback_reaches_the_terminal(work):
     new = _tree(work) - before
     for p in sorted(new, reverse=True):
         (work / p).unlink()
-    # known gap (fab/cli_print.py): print writes its program and log before it opens the journal
+    # known gap (fab/cli/print.py): print writes its program and log before it opens the journal
     assert not (new - {"pp.gcode", "pp.gcode.log"}), new
 
 

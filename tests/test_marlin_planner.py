@@ -26,7 +26,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from design.designfile import load_design
-from fab.cli_print import print_job
+from fab.cli.print import print_job
 from fab.compiler import compile_job
 from fab.decode import DecodeError, decode_filaments
 from fab.emit import emit_program

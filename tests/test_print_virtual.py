@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from fab.cli_print import print_job
+from fab.cli.print import print_job
 from fab.decode import decode_filaments
 from fab.journal import read_journal
 from fab.profiles import PROFILE_DIR, load_profile

@@ -122,7 +122,7 @@ def _events(journal) -> list[str]:
 
 
 def test_ctrl_c_at_an_operator_prompt_is_a_safe_stop_exit_130(tmp_path, monkeypatch):
-    from fab.cli_print import print_job
+    from fab.cli.print import print_job
     from fab.errors import EXIT_INTERRUPTED, VoxfabError
     from fab.profiles import load_profile
 
@@ -267,7 +267,7 @@ def _capture_printer(monkeypatch) -> list:
 
 
 def test_journal_disk_full_mid_print_stops_safely_with_one_line_naming_the_journal(tmp_path, monkeypatch):
-    from fab.cli_print import print_job
+    from fab.cli.print import print_job
     from fab.errors import VoxfabError
     from fab.journal import Journal
 
@@ -295,7 +295,7 @@ def test_journal_disk_full_mid_print_stops_safely_with_one_line_naming_the_journ
 
 
 def test_a_driver_raising_inside_abort_still_records_the_safe_stop(tmp_path, monkeypatch):
-    from fab.cli_print import print_job
+    from fab.cli.print import print_job
     from fab.errors import EXIT_INTERRUPTED, VoxfabError
     from fab.printers.simulated import SimulatedPrinter
 
@@ -387,7 +387,7 @@ def test_a_new_job_on_a_journal_that_already_holds_one_is_refused(tmp_path):
 # ---- resume: a program that was moved or edited --------------------------------------------------
 def _interrupted_print(tmp_path, monkeypatch, at_line: int = 60):
     """A simulated print stopped by Ctrl-C after ``at_line``; returns (program, journal)."""
-    from fab.cli_print import print_job
+    from fab.cli.print import print_job
     from fab.errors import VoxfabError
 
     d = tmp_path / "d.yaml"
@@ -398,7 +398,7 @@ def _interrupted_print(tmp_path, monkeypatch, at_line: int = 60):
 
 
 def test_resume_with_the_program_moved_names_it_and_takes_it_as_argument(tmp_path, monkeypatch):
-    from fab.cli_print import print_job
+    from fab.cli.print import print_job
 
     prog, journal = _interrupted_print(tmp_path, monkeypatch)
     moved = tmp_path / "elsewhere" / "beam.gcode"
@@ -411,7 +411,7 @@ def test_resume_with_the_program_moved_names_it_and_takes_it_as_argument(tmp_pat
 
 
 def test_resume_with_an_edited_program_is_refused_before_anything_moves(tmp_path, monkeypatch):
-    from fab.cli_print import print_job
+    from fab.cli.print import print_job
 
     prog, journal = _interrupted_print(tmp_path, monkeypatch)
     edited = tmp_path / "edited.gcode"
@@ -427,7 +427,7 @@ def test_resume_with_an_edited_program_is_refused_before_anything_moves(tmp_path
 
 def test_a_resume_after_a_resume_deposits_exactly_the_uninterrupted_print(tmp_path, monkeypatch):
     from fab import workflow
-    from fab.cli_print import print_job
+    from fab.cli.print import print_job
     from fab.errors import VoxfabError
 
     ref_dir = tmp_path / "ref"
@@ -503,7 +503,7 @@ def test_ctrl_c_during_the_a3200_probe_leaves_no_half_open_printer():
 def test_a_second_resume_on_a_busy_journal_never_talks_to_the_printer(tmp_path, monkeypatch):
     """Two `voxfab print --resume J` at once: the second must be refused before it opens the port
     (its handshake and resume preamble -- homing! -- would land in the middle of the first print)."""
-    from fab.cli_print import print_job
+    from fab.cli.print import print_job
     from fab.errors import VoxfabError
     from fab.profiles import load_profile
 
@@ -559,8 +559,8 @@ def test_simulated_callback_raising_with_a_valve_open_still_stops_safely(kind, t
 
 
 def test_log_disk_full_mid_print_on_marlin_stops_safely_naming_the_log(tmp_path, monkeypatch):
-    import fab.cli_print as cli_print
-    from fab.cli_print import print_job
+    import fab.cli.print as cli_print
+    from fab.cli.print import print_job
     from fab.errors import VoxfabError
     from fab.journal import read_journal
     from fab.profiles import load_profile

@@ -1,4 +1,6 @@
-"""The `voxfab` operator CLI (typer). Commands live in small modules that register themselves here."""
+"""The `voxfab` operator CLI (typer): one module per command group, each registering itself here.
+
+Command modules parse, call the library (design/, fab/job/) and render; none imports another."""
 
 from __future__ import annotations
 
@@ -38,9 +40,9 @@ def _root(
 
 
 def _register_all() -> None:
-    from fab import cli_check, cli_design, cli_fab, cli_print, cli_printer, cli_profiles
+    from fab.cli import check, compile, design, print, profiles, simulator
 
-    for mod in (cli_design, cli_fab, cli_profiles, cli_check, cli_printer, cli_print):
+    for mod in (design, compile, profiles, check, simulator, print):
         mod.register(app)
 
 

@@ -757,9 +757,9 @@ def run_job(
 ) -> dict:
     """The main job: design -> compile -> check -> estimate -> print, everything left in ``out``."""
     from fab import workflow
-    from fab.cli_check import Job as CheckJob
-    from fab.cli_check import build_report
-    from fab.cli_design import design_cmd
+    from fab.cli.check import Job as CheckJob
+    from fab.cli.check import build_report
+    from fab.cli.design import design_cmd
     from fab.compiler import compile_job, summary
     from fab.plot_toolpath import render_png
     from fab.report import Chart, Table, Text, write_report
