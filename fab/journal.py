@@ -20,11 +20,13 @@ try:
 except ImportError:  # pragma: no cover - not on Windows: no lock, one print per journal by convention
     fcntl = None  # type: ignore[assignment]
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from fab.errors import BadInput
+from fab.toolpath import BeamPlacement
 
 JOURNAL_VERSION = 1
 
@@ -229,3 +231,23 @@ def read_journal(path: str | os.PathLike) -> JournalState:
             elif kind == "resume":
                 state.aborted = False
     return state
+
+
+def beams_to_json(beams: Sequence[BeamPlacement]) -> list[dict]:
+    """The job record's beams (for decoding the deposits after the print)."""
+    from design.schema import to_dict
+
+    return [to_dict(b) for b in beams]
+
+
+def beams_from_json(data: Sequence[dict]) -> tuple[BeamPlacement, ...]:
+    """The beams of a job record, as the compiler placed them."""
+    out = []
+    for b in data:
+        b = dict(b)
+        b["origin_mm"] = tuple(b["origin_mm"])
+        b["levels"] = tuple(b["levels"])
+        out.append(BeamPlacement(**b))
+    return tuple(out)
+
+

@@ -26,12 +26,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from design.designfile import load_design
-from fab.cli.print import print_job
 from fab.compiler import compile_job
 from fab.decode import DecodeError, decode_filaments
 from fab.emit import emit_program
 from fab.emit.reader import read_program
 from fab.errors import BadInput, MachineFault
+from fab.job.session import print_job
 from fab.journal import read_journal
 from fab.printers.gcode_serial import GcodeSerialPrinter, program_commands
 from fab.printers.machine import Machine
@@ -353,7 +353,7 @@ def test_resume_after_a_reset_anywhere_misses_nothing_and_reports_the_doubt(tmp_
         server, fw = serve_marlin(MARLIN, faults=MarlinFaults(reset_at_line=at_line))
         try:
             with pytest.raises(MachineFault):
-                print_job([d], MARLIN.name, port=server.path, yes=True, quiet=True)
+                print_job([d], MARLIN.name, port=server.path)
             assert fw.resets >= 2  # the connect, then the injected one
             journal = folder / "d.gcode.journal.jsonl"
             st = read_journal(journal)
@@ -362,7 +362,7 @@ def test_resume_after_a_reset_anywhere_misses_nothing_and_reports_the_doubt(tmp_
             before = _plate(fw.plate)
             # the old rule (resume after the last ok) would have skipped these queued, never-run moves
             skipped = [m for m in maybe if by_line[m["line"]] not in before]
-            res = print_job([], None, resume=journal, yes=True, quiet=True)
+            res = print_job([], None, resume=journal)
             assert res["status"] == "done"
             got = _plate(fw.plate)
         finally:
@@ -390,7 +390,7 @@ def test_the_journal_ends_at_a_synchronising_line_after_a_reset(tmp_path, job):
     server, fw = serve_marlin(MARLIN, faults=MarlinFaults(reset_at_line=at_line))
     try:
         with pytest.raises(MachineFault):
-            print_job([d], MARLIN.name, port=server.path, yes=True, quiet=True)
+            print_job([d], MARLIN.name, port=server.path)
     finally:
         server.close()
     st = read_journal(tmp_path / "d.gcode.journal.jsonl")
@@ -506,7 +506,7 @@ def test_host_killed_with_a_print_move_queued_resume_reports_it_and_misses_nothi
 
             time.sleep(0.02)
         before = _plate(fw.plate)
-        res = print_job([], None, resume=journal, yes=True, quiet=True)
+        res = print_job([], None, resume=journal)
         got = _plate(fw.plate)
     finally:
         server.close()

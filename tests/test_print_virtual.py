@@ -9,13 +9,12 @@ from pathlib import Path
 import pytest
 import yaml
 
-from fab.cli.print import print_job
 from fab.decode import decode_filaments
-from fab.journal import read_journal
+from fab.job.session import print_job
+from fab.journal import beams_from_json, read_journal
 from fab.profiles import PROFILE_DIR, load_profile
 from fab.virtual import a3200, ultimus
 from fab.virtual.marlin import serve_marlin
-from fab.workflow import beams_from_json
 
 DESIGN = """name: qc
 beam: {length_mm: 20, voxel_length_mm: 5, layers: 3}
@@ -39,7 +38,7 @@ def test_aerotech_dialect_through_virtual_a3200_and_ultimus(tmp_path, transport)
     disp = [ultimus.serve(transport="pty") for _ in range(2)]
     try:
         ports = ",".join(f"ultimus{i}={addr}" for i, (_, addr, _) in enumerate(disp))
-        res = print_job([d], profile.name, port=address, dispenser_port=ports, yes=True, quiet=True)
+        res = print_job([d], profile.name, port=address, dispenser_port=ports)
         assert res["status"] == "done"
         assert _decoded(res["journal"], controller.machine, profile) == [(3, -2, 0, 1)]
         assert controller.machine.is_safe()
@@ -65,7 +64,7 @@ def test_gcode_dialect_through_virtual_marlin(tmp_path):
     d.write_text(DESIGN)
     server, fw = serve_marlin(profile)
     try:
-        res = print_job([d], str(prof_path), port=server.path, yes=True, quiet=True)
+        res = print_job([d], str(prof_path), port=server.path)
         assert res["status"] == "done"
         assert _decoded(res["journal"], fw.machine, profile) == [(3, -2, 0, 1)]
         assert fw.machine.is_safe() or not fw.machine.open_valves
@@ -82,7 +81,7 @@ def test_one_nozzle_manual_swap_through_virtual_marlin(tmp_path):
     d.write_text(DESIGN)
     server, fw = serve_marlin(profile)
     try:
-        res = print_job([d], profile.name, port=server.path, yes=True, quiet=True)
+        res = print_job([d], profile.name, port=server.path)
         assert res["status"] == "done"
         inks = {dep.ink for dep in fw.machine.deposits}
         assert inks == {"magnetic", "inactive"}

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from fab.cli import main
+from fab.job.platelog import read_plate
 from fab.journal import read_journal
-from fab.workflow import read_plate
 
 DESIGN = """name: qc
 beam: {length_mm: 20, voxel_length_mm: 5, layers: 3}

@@ -5,7 +5,7 @@ outlives the host: `voxfab print` runs as a subprocess and is SIGKILLed, either 
 (the controller paced with time_scale, so the kill lands mid-print) or exactly inside the window
 the journal cannot see (the controller kills the host after executing a line, before answering it).
 `voxfab print --resume` must then leave the plate as an uninterrupted print does. The rule itself
-(fab.workflow.reconcile_resume) is checked on hand-made programs and, as a property, on a compiled one.
+(fab.job.resume.reconcile_resume) is checked on hand-made programs and, as a property, on a compiled one.
 """
 
 from __future__ import annotations
@@ -27,12 +27,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fab.cli import main
+from fab.job.resume import reconcile_resume
 from fab.journal import read_journal
 from fab.printers.aerotech import AerotechPrinter
 from fab.printers.machine import Machine
 from fab.profiles import load_profile
 from fab.virtual import a3200
-from fab.workflow import prepare, reconcile_resume
+from fab.workflow import prepare
 
 PROFILE = load_profile("aerotech-a3200-dual")
 DESIGN = """name: qc
@@ -502,7 +503,7 @@ def test_print_move_aborted_partway_then_resumed_prints_the_rest_once(tmp_path, 
 
 def test_resume_preamble_closes_every_valve_before_the_start_lines_home_the_machine():
     """A host killed mid-filament leaves a valve open: homing with it open would draw a filament."""
-    from fab.workflow import MachineState, resume_preamble
+    from fab.job.resume import MachineState, resume_preamble
 
     state = MachineState(
         position_mm=(40.0, 21.68, 0.3), tool=0, open_valves=(0,), tool_inks=("magnetic", "inactive")

@@ -122,9 +122,10 @@ def _events(journal) -> list[str]:
 
 
 def test_ctrl_c_at_an_operator_prompt_is_a_safe_stop_exit_130(tmp_path, monkeypatch):
-    from fab.cli.print import print_job
     from fab.errors import EXIT_INTERRUPTED, VoxfabError
+    from fab.job.session import print_job
     from fab.profiles import load_profile
+    from fab.terminal import TerminalUI
 
     profile = load_profile("marlin-pneumatic")  # one nozzle: M0 pauses for the syringe swap
     d = tmp_path / "d.yaml"
@@ -133,7 +134,7 @@ def test_ctrl_c_at_an_operator_prompt_is_a_safe_stop_exit_130(tmp_path, monkeypa
     _ctrl_c_at_prompts(monkeypatch)
     try:
         with pytest.raises(VoxfabError) as ei:
-            print_job([d], profile.name, port=server.path, quiet=True)
+            print_job([d], profile.name, port=server.path, ui=TerminalUI(quiet=True))
     finally:
         server.close()
     assert ei.value.exit_code == EXIT_INTERRUPTED and "--resume" in str(ei.value)
@@ -267,8 +268,8 @@ def _capture_printer(monkeypatch) -> list:
 
 
 def test_journal_disk_full_mid_print_stops_safely_with_one_line_naming_the_journal(tmp_path, monkeypatch):
-    from fab.cli.print import print_job
     from fab.errors import VoxfabError
+    from fab.job.session import print_job
     from fab.journal import Journal
 
     d = tmp_path / "d.yaml"
@@ -284,7 +285,7 @@ def test_journal_disk_full_mid_print_stops_safely_with_one_line_naming_the_journ
 
     monkeypatch.setattr(Journal, "confirmed", confirmed)
     with pytest.raises(VoxfabError) as ei:
-        print_job([d], "simulated", yes=True, quiet=True)
+        print_job([d], "simulated")
     msg = str(ei.value)
     assert ei.value.exit_code == 2 and "\n" not in msg
     assert "d.gcode.journal.jsonl" in msg and "No space left" in msg and "stopped safely" in msg
@@ -295,8 +296,8 @@ def test_journal_disk_full_mid_print_stops_safely_with_one_line_naming_the_journ
 
 
 def test_a_driver_raising_inside_abort_still_records_the_safe_stop(tmp_path, monkeypatch):
-    from fab.cli.print import print_job
     from fab.errors import EXIT_INTERRUPTED, VoxfabError
+    from fab.job.session import print_job
     from fab.printers.simulated import SimulatedPrinter
 
     d = tmp_path / "d.yaml"
@@ -309,7 +310,7 @@ def test_a_driver_raising_inside_abort_still_records_the_safe_stop(tmp_path, mon
 
     monkeypatch.setattr(SimulatedPrinter, "abort", abort)
     with _ctrl_c_at_line(monkeypatch, 60), pytest.raises(VoxfabError) as ei:
-        print_job([d], "simulated", yes=True, quiet=True)
+        print_job([d], "simulated")
     assert ei.value.exit_code == EXIT_INTERRUPTED
     journal = tmp_path / "d.gcode.journal.jsonl"
     assert _events(journal)[-2:] == ["safe_stop", "abort"]
@@ -387,61 +388,61 @@ def test_a_new_job_on_a_journal_that_already_holds_one_is_refused(tmp_path):
 # ---- resume: a program that was moved or edited --------------------------------------------------
 def _interrupted_print(tmp_path, monkeypatch, at_line: int = 60):
     """A simulated print stopped by Ctrl-C after ``at_line``; returns (program, journal)."""
-    from fab.cli.print import print_job
     from fab.errors import VoxfabError
+    from fab.job.session import print_job
 
     d = tmp_path / "d.yaml"
     d.write_text(DESIGN)
     with _ctrl_c_at_line(monkeypatch, at_line), pytest.raises(VoxfabError):
-        print_job([d], "simulated", yes=True, quiet=True)
+        print_job([d], "simulated")
     return tmp_path / "d.gcode", tmp_path / "d.gcode.journal.jsonl"
 
 
 def test_resume_with_the_program_moved_names_it_and_takes_it_as_argument(tmp_path, monkeypatch):
-    from fab.cli.print import print_job
+    from fab.job.session import print_job
 
     prog, journal = _interrupted_print(tmp_path, monkeypatch)
     moved = tmp_path / "elsewhere" / "beam.gcode"
     moved.parent.mkdir()
     prog.rename(moved)
     with pytest.raises(BadInput, match=r"d\.gcode.*(moved|not there).*voxfab print PROGRAM --resume"):
-        print_job([], None, resume=journal, yes=True, quiet=True)
-    res = print_job([moved], None, resume=journal, yes=True, quiet=True)
+        print_job([], None, resume=journal)
+    res = print_job([moved], None, resume=journal)
     assert res["status"] == "done" and res["matches_design"] is True, res
 
 
 def test_resume_with_an_edited_program_is_refused_before_anything_moves(tmp_path, monkeypatch):
-    from fab.cli.print import print_job
+    from fab.job.session import print_job
 
     prog, journal = _interrupted_print(tmp_path, monkeypatch)
     edited = tmp_path / "edited.gcode"
     edited.write_text(prog.read_text().replace("G1 ", "G1  ", 1))
     before = journal.read_bytes()
     with pytest.raises(BadInput, match="another job|edited or corrupted"):
-        print_job([edited], None, resume=journal, yes=True, quiet=True)
+        print_job([edited], None, resume=journal)
     prog.write_text(prog.read_text().replace("G1 ", "G1  ", 1))  # edited in place
     with pytest.raises(BadInput, match="another job|edited or corrupted"):
-        print_job([], None, resume=journal, yes=True, quiet=True)
+        print_job([], None, resume=journal)
     assert journal.read_bytes() == before
 
 
 def test_a_resume_after_a_resume_deposits_exactly_the_uninterrupted_print(tmp_path, monkeypatch):
-    from fab import workflow
-    from fab.cli.print import print_job
     from fab.errors import VoxfabError
+    from fab.job import platelog
+    from fab.job.session import print_job
 
     ref_dir = tmp_path / "ref"
     ref_dir.mkdir()
     (ref_dir / "d.yaml").write_text(DESIGN)
-    ref = print_job([ref_dir / "d.yaml"], "simulated", yes=True, quiet=True)
-    _, want = workflow.read_plate(ref["journal"] + ".plate")
+    ref = print_job([ref_dir / "d.yaml"], "simulated")
+    _, want = platelog.read_plate(ref["journal"] + ".plate")
 
     _, journal = _interrupted_print(tmp_path, monkeypatch, at_line=60)
     with _ctrl_c_at_line(monkeypatch, 150), pytest.raises(VoxfabError):
-        print_job([], None, resume=journal, yes=True, quiet=True)  # the first resume, stopped again
-    res = print_job([], None, resume=journal, yes=True, quiet=True)
+        print_job([], None, resume=journal)  # the first resume, stopped again
+    res = print_job([], None, resume=journal)
     assert res["status"] == "done" and res["matches_design"] is True
-    _, got = workflow.read_plate(str(journal) + ".plate")
+    _, got = platelog.read_plate(str(journal) + ".plate")
 
     def rounded(deps):
         return sorted(
@@ -503,8 +504,8 @@ def test_ctrl_c_during_the_a3200_probe_leaves_no_half_open_printer():
 def test_a_second_resume_on_a_busy_journal_never_talks_to_the_printer(tmp_path, monkeypatch):
     """Two `voxfab print --resume J` at once: the second must be refused before it opens the port
     (its handshake and resume preamble -- homing! -- would land in the middle of the first print)."""
-    from fab.cli.print import print_job
     from fab.errors import VoxfabError
+    from fab.job.session import print_job
     from fab.profiles import load_profile
 
     profile = load_profile("marlin-pneumatic")
@@ -513,7 +514,7 @@ def test_a_second_resume_on_a_busy_journal_never_talks_to_the_printer(tmp_path, 
     server, fw = serve_marlin(profile)
     try:
         with _ctrl_c_at_line(monkeypatch, 60), pytest.raises(VoxfabError):
-            print_job([d], profile.name, port=server.path, yes=True, quiet=True)
+            print_job([d], profile.name, port=server.path)
         journal = tmp_path / "d.gcode.journal.jsonl"
         proc = _hold_journal(journal, "resume")  # the first resume is running
         try:
@@ -521,7 +522,7 @@ def test_a_second_resume_on_a_busy_journal_never_talks_to_the_printer(tmp_path, 
             executed = list(fw.executed)
             resets = fw.resets
             with pytest.raises(BadInput, match="in use by another voxfab print"):
-                print_job([], None, resume=journal, yes=True, quiet=True)
+                print_job([], None, resume=journal)
             assert fw.resets == resets  # the port was never opened (opening it resets the board)
             assert fw.executed == executed  # not one line reached the firmware
             if heard is not None:
@@ -559,9 +560,9 @@ def test_simulated_callback_raising_with_a_valve_open_still_stops_safely(kind, t
 
 
 def test_log_disk_full_mid_print_on_marlin_stops_safely_naming_the_log(tmp_path, monkeypatch):
-    import fab.cli.print as cli_print
-    from fab.cli.print import print_job
     from fab.errors import VoxfabError
+    from fab.job import printlog
+    from fab.job.session import print_job
     from fab.journal import read_journal
     from fab.profiles import load_profile
 
@@ -581,20 +582,20 @@ def test_log_disk_full_mid_print_on_marlin_stops_safely_naming_the_log(tmp_path,
         def close(self):
             self.fh.close()
 
-    real_init = cli_print._Log.__init__
+    real_init = printlog.PrintLog.__init__
 
     def init(self, path, journal):
         real_init(self, path, journal)
         self._fh = FullDisk(self._fh, after=300)
 
-    monkeypatch.setattr(cli_print._Log, "__init__", init)
+    monkeypatch.setattr(printlog.PrintLog, "__init__", init)
     profile = load_profile("marlin-pneumatic")
     d = tmp_path / "d.yaml"
     d.write_text(DESIGN)
     server, fw = serve_marlin(profile)
     try:
         with pytest.raises(VoxfabError) as ei:
-            print_job([d], profile.name, port=server.path, yes=True, quiet=True)
+            print_job([d], profile.name, port=server.path)
     finally:
         server.close()
     msg = str(ei.value)

@@ -40,9 +40,9 @@ def _root(
 
 
 def _register_all() -> None:
-    from fab.cli import check, compile, design, print, profiles, simulator
+    from fab.cli import check, compile, design, print, profiles, run, simulator
 
-    for mod in (design, compile, profiles, check, simulator, print):
+    for mod in (design, compile, profiles, check, simulator, print, run):
         mod.register(app)
 
 

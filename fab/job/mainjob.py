@@ -1,0 +1,142 @@
+"""The main job, ``voxfab run``: design -> compile -> check -> estimate -> print, all left in one folder."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from pathlib import Path
+
+from fab.errors import EXIT_FAILED, BadInput, VoxfabError
+from fab.job.session import PrintOptions, PrintSession, check_writable
+from fab.job.ui import HeadlessUI, JobUI
+from fab.profiles import load_profile
+
+
+def run_job(
+    target: str,
+    out: Path,
+    *,
+    profile_name: str = "simulated",
+    port: str | None = None,
+    dispenser_port: str | None = None,
+    design_options: dict | None = None,
+    policy: str = "auto",
+    force: bool = False,
+    ui: JobUI | None = None,
+) -> dict:
+    """The main job: design -> compile -> check -> estimate -> print, everything left in ``out``."""
+    ui = ui or HeadlessUI()
+    from fab import workflow
+    from fab.cli.check import Job as CheckJob
+    from fab.cli.check import build_report
+    from fab.cli.design import design_cmd
+    from fab.compiler import compile_job, summary
+    from fab.plot_toolpath import render_png
+    from fab.report import Chart, Table, Text, write_report
+    from fab.voxel import POLICIES
+
+    if policy not in POLICIES:  # before the design step, so a typo costs nothing and writes nothing
+        raise BadInput(f"--policy: must be one of {', '.join(POLICIES)}, got {policy!r}")
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--out {out}: exists and is not a directory")
+    try:
+        check_writable(out / "design.yaml", "--out")
+    except BadInput:
+        raise BadInput(f"--out {out}: cannot write there") from None
+    if out.exists() and any(out.glob("*.journal.jsonl")):
+        raise BadInput(
+            f"--out {out}: holds an earlier job's journal; resume it with voxfab print --resume, or pick a new --out"
+        )
+    profile = load_profile(profile_name)  # files are written atomically, folders made as needed
+    opts = {
+        "voxels": None, "voxel_length_mm": None, "layers": None, "field_mT": None, "field_angle_deg": None,
+        "length_mm": None, "boundary": None, "method": "auto", "seed": "0", "generations": None,
+        "population": None, "co_design_field": False, "field_min_mT": None, "field_max_mT": None,
+        "nodes": "101",
+    }  # fmt: skip
+    opts.update({k: v for k, v in (design_options or {}).items() if v is not None})
+    design_path, shape_png, history_png = out / "design.yaml", out / "shape.png", out / "fitness.png"
+    ui.note(f"1/5 design {target}")
+    with contextlib.redirect_stdout(sys.stderr):  # stdout stays for run's own result (--json)
+        design_cmd(
+            target=target,
+            output=design_path,
+            plot=shape_png,
+            history_plot=history_png,
+            json_out=False,
+            **opts,
+        )
+    designs = workflow.load_designs([design_path])
+    ui.note("2/5 compile")
+    ext = ".pgm" if profile.dialect.name == "aerobasic" else ".gcode"
+    program = out / f"beam{ext}"
+    job = workflow.prepare([design_path], profile, policy=policy, program_out=None)
+    naive = compile_job(designs, profile, policy=policy, naive=True)
+    comp, comp_naive = summary(job.toolpath, profile), summary(naive, profile)
+    toolpath_png = render_png(job.toolpath, profile, title=f"{designs[0].name} on {profile.name}")
+    ui.note("3/5 check")
+    errors = [f for f in job.findings if f.severity == "error"]
+    if errors and not force:
+        raise VoxfabError(
+            f"checks found {len(errors)} error(s), first: {errors[0].kind}: {errors[0].message}; "
+            f"see voxfab check {design_path} --profile {profile.name}",
+            exit_code=EXIT_FAILED,
+        )
+    from design.schema import write_atomic
+
+    write_atomic(out / "toolpath.png", toolpath_png)
+    ui.note("4/5 estimate")
+    est = job.estimate
+    rep = build_report(CheckJob(job.toolpath, designs, "design", str(design_path)), profile, est, None)
+    d = designs[0]
+    rep.title = f"voxfab run: {target} on {profile.name}"
+    intro = [
+        Text(
+            f"Design {d.name}: {d.beam.voxels} voxels of {d.beam.voxel_length_mm:g} mm x {d.beam.layers} layers, "
+            f"{d.beam.length_mm:g} x {d.beam.width_mm:g} mm, field {d.field.magnitude_mT:g} mT at "
+            f"{d.field.angle_deg:g} deg. Levels (root first): {list(d.levels)}. Fitness (RMS distance / L): "
+            f"{d.fitness:.5f}; method {d.method}, seed {d.seed}."
+        ),
+        Chart("Predicted shape against the target", shape_png.read_bytes(), "shape"),
+        Chart("Search history", history_png.read_bytes(), "fitness"),
+        Chart("Toolpath: filaments per layer", toolpath_png, "toolpath"),
+        Table(
+            "Compiled layout against the naive one-voxel-at-a-time layout",
+            ["", "voxfab", "naive"],
+            [[k, comp[k], comp_naive[k]] for k in ("filaments", "lifts", "tool_changes", "operator_pauses",
+                                                    "print_length_mm", "travel_length_mm", "ops")],
+        ),
+        Table(
+            "Checks",
+            ["severity", "kind", "message"],
+            [[f.severity, f.kind, f.message] for f in job.findings] or [["-", "-", "no findings"]],
+        ),
+    ]  # fmt: skip
+    rep.sections[:0] = intro
+    ui.note(f"5/5 print on {'the simulated printer' if port is None else port}")
+    options = PrintOptions(port=port, dispenser_port=dispenser_port, force=force, program=program,
+                           journal_path=out / "print.journal.jsonl", log_path=out / "print.log")  # fmt: skip
+    printed = PrintSession(ui, options).run([design_path], profile.name, prepared=job)
+    rep.add(
+        Table(
+            "Print",
+            ["", ""],
+            [[k, v] for k, v in printed.items() if k not in ("program", "journal", "log")],
+        )
+    )
+    report = out / "report.html"
+    write_report(rep, report)
+    return {
+        "out": str(out),
+        "design": str(design_path),
+        "program": str(program),
+        "report": str(report),
+        "log": str(out / "print.log"),
+        "levels": list(d.levels),
+        "fitness": d.fitness,
+        "estimated_time_s": round(est.total_s, 2),
+        "compiled": comp,
+        "naive": comp_naive,
+        "check_errors": len(errors),
+        "print": printed,
+    }

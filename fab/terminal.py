@@ -1,0 +1,79 @@
+"""The operator's terminal as a ``JobUI``: a rich progress bar on stderr, prompts, coloured notes.
+
+Questions are asked only with a person at a terminal (not ``--yes``, stdin a tty); Ctrl-C or EOF at
+a prompt is "no" (click turns Ctrl-C into Abort, which no driver or safe-stop path expects).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from fab.job.ui import Level, ProgressEvent
+
+_STYLE = {"info": None, "warning": "yellow", "error": "bold red"}
+
+
+class TerminalUI:
+    """Progress bar, prompts and notes on the terminal. ``quiet``: no bar (``--json``)."""
+
+    def __init__(self, *, yes: bool = False, quiet: bool = False, console: Console | None = None):
+        self.yes, self.quiet = yes, quiet
+        self.console = console or Console(stderr=True)
+        self._bar: Progress | None = None
+        self._task = None
+
+    @property
+    def interactive(self) -> bool:
+        return not self.yes and sys.stdin.isatty()
+
+    def progress(self, event: ProgressEvent) -> None:
+        if self.quiet:
+            return
+        if event.phase == "start":
+            self._bar = Progress(
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                TextColumn("{task.completed}/{task.total} lines"),
+                TextColumn("layer {task.fields[layer]} voxel {task.fields[voxel]}"),
+                TimeElapsedColumn(),
+                TextColumn("ETA {task.fields[eta]}"),
+                console=self.console,
+                transient=False,
+            )
+            self._bar.start()
+            self._task = self._bar.add_task(event.description, total=event.total, completed=event.completed,
+                                            layer="-", voxel="-", eta="-")  # fmt: skip
+        elif event.phase == "update" and self._bar is not None:
+            eta = f"{event.eta_s:,.0f} s" if event.eta_s is not None else "-"
+            self._bar.update(self._task, completed=event.completed, layer=event.layer, voxel=event.voxel, eta=eta)
+        elif event.phase == "end" and self._bar is not None:
+            if self._bar.live.is_started:
+                self._bar.stop()
+            self._bar = None
+
+    def _paused(self, prompt):
+        """Run a prompt with the bar stopped; Ctrl-C or EOF at it gives None."""
+        live = self._bar is not None and self._bar.live.is_started
+        if live:
+            self._bar.stop()
+        try:
+            return prompt()
+        except (KeyboardInterrupt, EOFError, typer.Abort):
+            return None
+        finally:
+            if live:
+                self._bar.start()
+
+    def ask(self, question: str, default: bool) -> bool:
+        return bool(self._paused(lambda: typer.confirm(question, default=default)))
+
+    def choose(self, question: str, choices: tuple[str, ...], default: str) -> str:
+        answer = self._paused(lambda: typer.prompt(f"{question} [{'/'.join(choices)}]", default=default))
+        return default if answer is None else str(answer).strip().lower()[:1]
+
+    def note(self, text: str, level: Level = "info") -> None:
+        self.console.print(text, style=_STYLE[level], markup=False, highlight=False)
