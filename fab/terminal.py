@@ -14,7 +14,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from fab.job.ui import Level, ProgressEvent
 
-_STYLE = {"info": None, "warning": "yellow", "error": "bold red"}
+_STYLE = {"info": None, "step": "bold", "warning": "yellow", "error": "bold red"}
 
 
 class TerminalUI:

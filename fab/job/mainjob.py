@@ -56,7 +56,7 @@ def run_job(
     }  # fmt: skip
     opts.update({k: v for k, v in (design_options or {}).items() if v is not None})
     design_path, shape_png, history_png = out / "design.yaml", out / "shape.png", out / "fitness.png"
-    ui.note(f"1/5 design {target}")
+    ui.note(f"1/5 design {target}", "step")
     with contextlib.redirect_stdout(sys.stderr):  # stdout stays for run's own result (--json)
         design_cmd(
             target=target,
@@ -67,14 +67,14 @@ def run_job(
             **opts,
         )
     designs = workflow.load_designs([design_path])
-    ui.note("2/5 compile")
+    ui.note("2/5 compile", "step")
     ext = ".pgm" if profile.dialect.name == "aerobasic" else ".gcode"
     program = out / f"beam{ext}"
     job = workflow.prepare([design_path], profile, policy=policy, program_out=None)
     naive = compile_job(designs, profile, policy=policy, naive=True)
     comp, comp_naive = summary(job.toolpath, profile), summary(naive, profile)
     toolpath_png = render_png(job.toolpath, profile, title=f"{designs[0].name} on {profile.name}")
-    ui.note("3/5 check")
+    ui.note("3/5 check", "step")
     errors = [f for f in job.findings if f.severity == "error"]
     if errors and not force:
         raise VoxfabError(
@@ -85,7 +85,7 @@ def run_job(
     from design.schema import write_atomic
 
     write_atomic(out / "toolpath.png", toolpath_png)
-    ui.note("4/5 estimate")
+    ui.note("4/5 estimate", "step")
     est = job.estimate
     rep = build_report(CheckJob(job.toolpath, designs, "design", str(design_path)), profile, est, None)
     d = designs[0]
@@ -113,7 +113,7 @@ def run_job(
         ),
     ]  # fmt: skip
     rep.sections[:0] = intro
-    ui.note(f"5/5 print on {'the simulated printer' if port is None else port}")
+    ui.note(f"5/5 print on {'the simulated printer' if port is None else port}", "step")
     options = PrintOptions(port=port, dispenser_port=dispenser_port, force=force, program=program,
                            journal_path=out / "print.journal.jsonl", log_path=out / "print.log")  # fmt: skip
     printed = PrintSession(ui, options).run([design_path], profile.name, prepared=job)

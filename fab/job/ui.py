@@ -11,7 +11,7 @@ import sys
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
-Level = Literal["info", "warning", "error"]
+Level = Literal["info", "step", "warning", "error"]  # step: a stage of a job (design, compile, ...)
 
 
 @dataclass(frozen=True)
