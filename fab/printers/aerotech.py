@@ -24,6 +24,7 @@ feed, dwell, homing), so long moves are not mistaken for a dead link. While a mo
 
 from __future__ import annotations
 
+import inspect
 import math
 import re
 import threading
@@ -34,9 +35,9 @@ from collections.abc import Callable, Mapping
 import serial
 
 from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
-from fab.printers.base import Printer, Progress, ProgressCallback, Status
+from fab.printers.base import LogHook, Printer, Progress, ProgressCallback, Status
 from fab.printers.dispensers import LINK_ERRORS, UltimusDispenser, close_quietly, no_delay
-from fab.printers.safety import ctrl_c_deferred
+from fab.printers.safety import ctrl_c_deferred, safe_z_mm
 from fab.profiles import Profile
 
 CODES = "%!#$"
@@ -55,10 +56,15 @@ class AerotechPrinter(Printer):
     ``port``: pyserial URL (``socket://host:8000``) or device; default ``profile.connection.port``.
     ``dispenser_port``: a port (one dispenser), ``name=port,name=port`` or a mapping per dispenser
     name, ``"none"`` to skip pressures; default: the ports in ``profile.dispensers``.
-    ``on_operator_pause(message)``: called for a pause line instead of sending it (returns when the
-    operator has confirmed); without it the pause goes to the controller, which waits for its OK.
-    ``log(text)``: every line sent (``> ...``) and received (``< ...``).
+    ``operator(message)`` (the Printer hook) answers a pause line instead of sending it: True goes
+    on, False stops as Ctrl-C does; ``on_operator_pause(message)`` (returns once the operator has
+    confirmed, raises to stop) is the older form of it. With neither the pause goes to the
+    controller, which waits for its OK. ``log``: every line sent (``>``) and received (``<``), as
+    ``log(direction, text)`` or, the older form, ``log("> text")``.
     """
+
+    logs_lines = True
+    acknowledges_faults = True  # a fault latches until ACKNOWLEDGEALL
 
     def __init__(
         self,
@@ -82,8 +88,9 @@ class AerotechPrinter(Printer):
         self.timeout_s = float(timeout_s if timeout_s is not None else profile.connection.timeout_s)
         self.dispenser_ports = self._dispenser_ports(dispenser_port)
         self.on_operator_pause = on_operator_pause
+        self.operator: Callable[[str], bool] | None = None
         self.log = log
-        self.require_header = require_header
+        self.verify_header = require_header
         self._ser: serial.SerialBase | None = None
         self._io = threading.RLock()
         self._abort = threading.Event()
@@ -105,10 +112,40 @@ class AerotechPrinter(Printer):
             t.valve.output: i for i, t in enumerate(profile.tools) if t.valve.kind == "digital_output"
         }
         self._open: set[int] = set()
-        z_off = max(0.0, max(t.offset_mm[2] for t in profile.tools))
-        self.safe_z_mm = min(profile.motion.z.max_mm, profile.process.safe_z_mm + z_off)
+        self.safe_z_mm = safe_z_mm(profile)
         self.settle_timeout_s = 4.0 * self.timeout_s  # machine_position: how long to wait for rest
         self._pause_re = _pause_regex(profile.dialect.pause)
+
+    @property
+    def log(self) -> LogHook | None:
+        """The wire log hook (direction, text); set it to a (direction, text) or a ("> text") hook."""
+        return self._log_hook
+
+    @log.setter
+    def log(self, hook: LogHook | Callable[[str], None] | None) -> None:
+        self._log_hook = hook
+        self._line_log = _line_hook(hook)
+
+    @property
+    def require_header(self) -> bool:
+        """The older name of ``verify_header`` (a program without a header is refused)."""
+        return self.verify_header
+
+    @require_header.setter
+    def require_header(self, value: bool) -> None:
+        self.verify_header = value
+
+    def _pause_hook(self) -> Callable[[str], None] | None:
+        """What answers a pause line: the operator (False stops as Ctrl-C does), or the older hook."""
+        operator = self.operator
+        if operator is None:
+            return self.on_operator_pause
+
+        def ask(message: str) -> None:
+            if not operator(message):
+                raise KeyboardInterrupt
+
+        return ask
 
     # ---- configuration ------------------------------------------------------------------------------
     def _dispenser_ports(self, given: str | Mapping[str, str] | None) -> dict[str, str]:
@@ -253,15 +290,15 @@ class AerotechPrinter(Printer):
                 ser.write(text.encode("ascii") + b"\n")
                 ser.flush()
                 self.sent.append(text)
-                if self.log:
-                    self.log(f"> {text}")
+                if self._line_log:
+                    self._line_log(f"> {text}")
                 raw = ser.read_until(b"\n")
             except LINK_ERRORS as exc:
                 raise _LinkLost(f"link to A3200 at {self.port} lost: {exc}") from None
             except UnicodeEncodeError:
                 raise BadInput(f"line {text!r} is not ASCII") from None
-        if self.log and raw:
-            self.log(f"< {raw.decode('ascii', 'replace').rstrip()}")
+        if self._line_log and raw:
+            self._line_log(f"< {raw.decode('ascii', 'replace').rstrip()}")
         if not raw.endswith(b"\n"):
             if raw:
                 raise _Garbled(f"incomplete reply {raw!r} to {text!r}")
@@ -296,7 +333,7 @@ class AerotechPrinter(Printer):
     def _safe_stop(self) -> list[str]:
         """Valves off for every tool, ABORT, lift straight up to the safe Z; returns what failed.
         A second Ctrl-C meanwhile is deferred (fab/printers/safety.py) so the stop runs to its end."""
-        with ctrl_c_deferred(lambda text: self.log(f"! {text}") if self.log else None):
+        with ctrl_c_deferred(lambda text: self._line_log(f"! {text}") if self._line_log else None):
             return self._safe_stop_now()
 
     def _safe_stop_now(self) -> list[str]:
@@ -412,9 +449,10 @@ class AerotechPrinter(Printer):
                 if self._abort.is_set():
                     raise self._aborted()
                 pause = self._pause_re.match(text) if self._pause_re else None
-                if pause is not None and self.on_operator_pause is not None:
+                ask = self._pause_hook()
+                if pause is not None and ask is not None:
                     self._state = "paused"
-                    self.on_operator_pause(pause.group(1))
+                    ask(pause.group(1))
                     self._state = "running"
                 else:
                     self._line(i, text, _LONG_WAIT_S if pause is not None else self._expected_s(text))
@@ -454,7 +492,7 @@ class AerotechPrinter(Printer):
 
             verify_program(lines, self.profile)
             return HEADER_LINES
-        if self.require_header:
+        if self.verify_header:
             raise BadInput("program: no voxfab header (first line must be '// voxfab program 1')")
         return 0
 
@@ -648,8 +686,8 @@ class AerotechPrinter(Printer):
             for cmd in [f"$DO[{bit}].X = 0" for bit in sorted(self._valve_bits)] + ["ABORT X Y Z"]:
                 side.write(cmd.encode("ascii") + b"\n")
                 side.read_until(b"\n")
-                if self.log:
-                    self.log(f"> {cmd} (second link)")
+                if self._line_log:
+                    self._line_log(f"> {cmd} (second link)")
         except LINK_ERRORS:
             pass
         finally:
@@ -750,3 +788,18 @@ def _pause_regex(template: str | None) -> re.Pattern[str] | None:
         return None
     before, after = template.split("{message}", 1)
     return re.compile(re.escape(before.strip()) + r"\s*(.*?)" + re.escape(after.strip()) + r"\Z")
+
+
+def _line_hook(hook: Callable | None) -> Callable[[str], None] | None:
+    """The driver logs ``"> text"`` lines; a (direction, text) hook gets them split."""
+    if hook is None:
+        return None
+    try:
+        params = inspect.signature(hook).parameters.values()
+        positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+        one = len(positional) == 1 and not any(p.kind == p.VAR_POSITIONAL for p in params)
+    except (TypeError, ValueError):  # no signature to read: the Printer form
+        one = False
+    if one:
+        return hook
+    return lambda text: hook(text[:1], text[2:])

@@ -37,6 +37,9 @@ How it streams (the reasoning, so the rules can be checked):
 - ``ok N<n> P.. B..`` (Marlin's ADVANCED_OK) settles every line up to ``n`` at once, so a lost
   ``ok`` costs nothing there.
 - Reply lines with bytes outside printable ASCII are treated as garbled and ignored (logged).
+
+The protocol itself (numbering, window, resends, probes, replies) is the sans-I/O ``MarlinLink``
+(fab/printers/marlin_link.py); this module is the port I/O, the handshake and the safe stop around it.
 """
 
 from __future__ import annotations
@@ -45,70 +48,37 @@ import os
 import re
 import threading
 import time
-from collections import deque
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable
 
 import serial
 
-from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
-from fab.printers.base import Printer, Progress, ProgressCallback, Status
-from fab.printers.safety import ctrl_c_deferred
+from fab.errors import EXIT_INTERRUPTED, MachineFault, PrinterIOError, VoxfabError
+from fab.printers.base import LogHook, Printer, Progress, ProgressCallback, Status
+from fab.printers.marlin_link import (  # noqa: F401  (SYNC_WORDS, frame, ...: importable from here too)
+    _RESEND,
+    MAX_LINE_BYTES,
+    SYNC_WORDS,
+    Execution,
+    Fault,
+    LinkError,
+    MarlinLink,
+    Note,
+    Probing,
+    Reset,
+    Silent,
+    StillPaused,
+    frame,
+    is_sync,
+    line_name,
+    program_commands,
+    sync_words,
+    xor_checksum,
+)
+from fab.printers.safety import ctrl_c_deferred, safe_z_mm
 from fab.profiles import Profile
 
-LogHook = Callable[[str, str], None]  # (direction ">" sent | "<" received | "!" note, text)
-
-_RESEND = re.compile(r"(?:Resend|rs)[: ]\s*N?:?(\d+)\s*\Z", re.IGNORECASE)
-MAX_LINE_BYTES = 96  # Marlin's MAX_CMD_SIZE: a longer line loses its tail (and checksum)
-_HISTORY_KEEP = 256  # confirmed lines kept for the log/status; resends only ever ask for unconfirmed ones
-_PAUSE_WORDS = ("M0", "M1")  # operator pause: Marlin waits for the LCD button or M108
-# Commands Marlin runs only once its planner is empty (planner.synchronize(): G4.cpp, G28.cpp,
-# M0_M1.cpp, M400.cpp; M18/M84 without S: finish_and_disable()). Their ok means every line before
-# them has been EXECUTED; a G0/G1's ok only means it was queued (MarlinFirmware/Marlin #3214).
-SYNC_WORDS = frozenset({"G4", "G28", "M0", "M1", "M400", "M18", "M84"})
-_MESSAGE_WORDS = ("M0", "M1", "M117")  # commands whose text may be shortened to fit a line
-_ADVANCED_OK = re.compile(r"ok n(\d+)\b")
+_is_sync = is_sync  # the name fab/workflow.py imports
 _MOVE_WORD = re.compile(r"([XYZ])([-+]?\d*\.?\d+)")
-_PRINTABLE = re.compile(r"[\x20-\x7e]*\Z")
-_PROTOCOL_ERRORS = {
-    "line number is not last line number+1": "linenumber",
-    "expected line": "linenumber",
-    "checksum mismatch": "checksum",
-    "no checksum with line number": "checksum",
-    "no line number with checksum": "checksum",
-}
-_KNOWN_PREFIXES = ("ok", "start", "echo:", "error:", "resend", "rs ", "busy:", "wait", "//", "x:", "t:")
-
-
-def xor_checksum(payload: str) -> int:
-    """8-bit XOR of every byte of the payload (``N<n> <cmd>``), as the firmware checks it."""
-    cs = 0
-    for b in payload.encode("ascii"):
-        cs ^= b
-    return cs
-
-
-def frame(n: int, command: str) -> bytes:
-    """The wire form of one line: ``N<n> <cmd>*<cs>\\n``."""
-    payload = f"N{n} {command}"
-    return f"{payload}*{xor_checksum(payload)}\n".encode("ascii")
-
-
-def program_commands(lines: list[str], start_at: int = 0) -> list[tuple[str, int]]:
-    """(command, program index) for every line that goes on the wire: comments and blanks stay home."""
-    out = []
-    for i in range(start_at, len(lines)):
-        cmd = lines[i].split(";", 1)[0].strip()
-        if cmd:
-            out.append((cmd, i))
-    return out
-
-
-@dataclass
-class _InFlight:
-    n: int
-    nbytes: int
-    probe: bool = False
 
 
 class _Reset(Exception):
@@ -123,13 +93,11 @@ class _Aborted(Exception):
     """The operator asked for an abort."""
 
 
-def _line_name(index: int | None) -> str:
-    """A program line as the operator counts it (1-based, as the CLI and the A3200 driver say it)."""
-    return f"program line {index + 1}" if index is not None else "a driver command"
-
-
 class GcodeSerialPrinter(Printer):
     """A Marlin-like printer on a serial port or any pyserial URL (``/dev/ttyUSB0``, a pty, ``loop://``)."""
+
+    reports_execution = True  # an ok means queued (Marlin's planner): on_executed says what has run
+    logs_lines = True  # every line on the wire goes to ``log``
 
     def __init__(
         self,
@@ -168,15 +136,27 @@ class GcodeSerialPrinter(Printer):
         self._absolute = True
         self._valves_open: set[int] = set()
         self._tool = 0
-        self.stats = {"sent": 0, "resends": 0, "ignored_resends": 0, "probes": 0, "garbled": 0}
-        self.max_in_flight = 0
         # on_executed(program index, latest "; @" comment): each line once it is known EXECUTED,
         # i.e. once the ok of a later (or its own) synchronising command has come (SYNC_WORDS);
         # on_progress reports each ok (queued). The journal follows on_executed.
         self.on_executed: Callable[[int, str | None], None] | None = None
-        self._ok_after_resend: bool | None = None
-        self._advanced_ok = False  # the firmware numbers its oks (Marlin's ADVANCED_OK)
-        self._reset_line_state(0)
+        self._link = MarlinLink(
+            self.rx_buffer_bytes,
+            self.resend_limit,
+            timeout_s=self.timeout_s,
+            max_probes=max_probes,
+            resend_grace_s=resend_grace_s,
+        )
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Lines sent, resends, ignored resends, probes, garbled replies (since the driver was made)."""
+        return self._link.stats
+
+    @property
+    def max_in_flight(self) -> int:
+        """The most bytes ever in flight (never more than the firmware's receive buffer)."""
+        return self._link.max_in_flight
 
     # ---- connection ----------------------------------------------------------------------------
     def connect(self) -> None:
@@ -223,7 +203,7 @@ class GcodeSerialPrinter(Printer):
         """``N0 M110 N0`` until an ``ok`` (M110 is accepted whatever the firmware's line number)."""
         heard = [] if heard is None else heard
         for _attempt in range(self.max_probes):
-            self._reset_line_state(0)
+            self._link.restart(0)
             self._write(frame(0, "M110 N0"))
             deadline = time.monotonic() + self.timeout_s
             restart = False
@@ -254,9 +234,9 @@ class GcodeSerialPrinter(Printer):
         still in flight come first; the ``ok T:`` of the M105 marks the point where all are
         done (from a firmware without temperatures: a quiet spell after two oks)."""
         # earlier M105 probes still unanswered answer first, in order: ours is the last "ok T:"
-        expect = 1 + sum(e.probe for e in (*self._ledger, *self._stale))
+        expect = 1 + self._link.probes_in_flight()
         for _attempt in range(self.max_probes + 3):
-            self._reset_line_state(1)
+            self._link.restart(1)
             self._write(frame(0, "M110 N0") + frame(1, "M105"))
             deadline = time.monotonic() + self.timeout_s
             oks, refused, quiet_from, heard = 0, False, time.monotonic(), False
@@ -346,369 +326,96 @@ class GcodeSerialPrinter(Printer):
             out.append(text)
         return out
 
-    # ---- line bookkeeping ----------------------------------------------------------------------
-    def _reset_line_state(self, last_n: int) -> None:
-        self._wire: dict[int, bytes] = {}
-        self._index: dict[int, int | None] = {}
-        self._last_assigned = last_n
-        self._send_n = last_n + 1
-        self._acked = last_n
-        self._reported = last_n
-        self._pruned = last_n
-        self._ledger: deque[_InFlight] = deque()
-        self._stale: deque[_InFlight] = deque()
-        self._in_flight = 0
-        self._resend_n: int | None = None
-        self._resend_delta = 0
-        self._resend_count = 0
-        self._resend_tries: dict[int, int] = {}
-        self._last_comm_error: str | None = None
-        self._swallow_ok = False
-        self._await_mode_until: float | None = None
-        self._quiet_since_resend = False  # nothing written since the last Resend was read
-        self._probe_wanted = False
-        self._probes_unanswered = 0
-        self._probes: set[int] = set()  # line numbers that are M105 probes
-        self._op_pause: tuple[int, str] | None = None  # (line number, message) of a pending M0
-        self._op_asked = False
-        self._release_wanted = False  # send M108: the operator has answered
-        self._release_n = 0  # line number of the last M108 sent
-        self._rereleases = 0
-
-    def _assign(self, command: str, index: int | None) -> None:
-        n = self._last_assigned + 1
-        limit = min(self.rx_buffer_bytes, MAX_LINE_BYTES)
-        word = command.split(" ", 1)[0].upper()
-        if not command.isascii() or not _PRINTABLE.match(command):
-            if word not in _MESSAGE_WORDS:
-                raise BadInput(f"{_line_name(index)}: {command!r} has characters a firmware cannot take")
-            command = "".join(c if " " <= c <= "~" else "?" for c in command)  # a display message
-        wire = frame(n, command)
-        while len(wire) > limit and word in _MESSAGE_WORDS and " " in command:
-            command = command[:-1].rstrip()  # a shorter message on the printer's display
-            wire = frame(n, command)
-        if len(wire) > limit:
-            what = "the firmware's receive buffer (connection.rx_buffer_bytes)"
-            if limit == MAX_LINE_BYTES:
-                what = "Marlin's line buffer (MAX_CMD_SIZE)"
-            raise PrinterIOError(
-                f"{_line_name(index)}: {len(wire)} bytes on the wire, more than {limit}, {what}"
-            )
-        self._wire[n] = wire
-        self._index[n] = index
-        self._last_assigned = n
-
-    def _check_program(self, commands: list[tuple[str, int]]) -> None:
-        """Refuse, before a byte is sent, a line no Marlin can take: BadInput naming the line."""
-        limit = min(self.rx_buffer_bytes, MAX_LINE_BYTES)
-        n_max = self._last_assigned + 2 * len(commands) + 10_000  # room for resends' probes
-        for command, index in commands:
-            word = command.split(" ", 1)[0].upper()
-            if word in _MESSAGE_WORDS:
-                continue  # shortened and cleaned to fit, a display text
-            if not command.isascii() or not _PRINTABLE.match(command):
-                raise BadInput(f"{_line_name(index)}: {command!r} has characters a firmware cannot take")
-            size = len(frame(n_max, command))
-            if size > limit:
-                what = (
-                    "Marlin's line buffer (MAX_CMD_SIZE)"
-                    if limit == MAX_LINE_BYTES
-                    else ("the firmware's receive buffer (connection.rx_buffer_bytes)")
-                )
-                raise BadInput(f"{_line_name(index)}: {size} bytes on the wire, more than {limit}, {what}")
-
-    def _settle(self, entry: _InFlight) -> None:
-        self._in_flight -= entry.nbytes
-        self._acked = max(self._acked, entry.n)
-
-    def _drop_stale(self) -> None:
-        while self._stale:
-            self._in_flight -= self._stale.popleft().nbytes
-
     # ---- the streaming loop --------------------------------------------------------------------
     def _stream(
         self,
         commands: Iterable[tuple[str, int | None]],
-        on_confirm: Callable[[int, int | None], None] | None = None,
+        on_confirm: Callable[[int, int | None, str], None] | None = None,
         tolerant: bool = False,
     ) -> list[str]:
         """Send every command numbered and windowed; return when all are confirmed.
 
-        ``on_confirm(n, program_index)`` runs for each confirmed line in order. With ``tolerant``
-        (the safe-stop sequence) firmware refusals are collected and returned instead of raised.
+        ``on_confirm(n, program_index, command)`` runs for each confirmed line in order. With
+        ``tolerant`` (the safe-stop sequence) firmware refusals are collected and returned.
         """
-        source: Iterator[tuple[str, int | None]] = iter(commands)
-
-        def report() -> None:
-            if on_confirm is not None:
-                while self._reported < self._acked:
-                    self._reported += 1
-                    on_confirm(self._reported, self._index.get(self._reported))
-            else:
-                self._reported = self._acked
-
-        exhausted = False
+        link = self._link
+        link.start(commands, time.monotonic())
         refusals: list[str] = []
-        last_heard = time.monotonic()
         while True:
             if self._abort.is_set() and not tolerant:
                 raise _Aborted()
-            now = time.monotonic()
-            if self._await_mode_until is not None and now >= self._await_mode_until:
-                self._await_mode_until = None
-                self._ok_after_resend = False
-                last_heard = now  # the wait was ours, not the firmware's silence
+            link.expire(time.monotonic())
             # 1. fill the window -- once every answer read so far is reported (journaled): a host
             # that dies after sending has then recorded all but the bytes in flight
-            report()
-            if self._await_mode_until is None and (tolerant or not self._pause.is_set()):
-                batch: list[bytes] = []
-                while True:
-                    if self._send_n > self._last_assigned:
-                        if self._probe_wanted:
-                            self._probe_wanted = False
-                            self._assign("M105", None)
-                            self._probes.add(self._last_assigned)
-                        elif self._release_wanted:
-                            self._release_wanted = False
-                            self._assign("M108", None)
-                            self._release_n = self._last_assigned
-                        elif exhausted or self._op_pause is not None:
-                            break  # nothing more, or nothing until the operator pause is over
-                        else:
-                            item = next(source, None)
-                            if item is None:
-                                exhausted = True
-                                break
-                            self._assign(*item)
-                            if (
-                                self._wire_command(self._last_assigned).split(" ", 1)[0].upper()
-                                in _PAUSE_WORDS
-                            ):
-                                text = self._wire_command(self._last_assigned)
-                                self._op_pause = (self._last_assigned, text.partition(" ")[2])
-                                self._op_asked = False
-                    probe = self._send_n in self._probes  # a resent probe is still a probe
-                    wire = self._wire[self._send_n]
-                    if self._in_flight and self._in_flight + len(wire) > self.rx_buffer_bytes:
-                        break
-                    self._ledger.append(_InFlight(self._send_n, len(wire), probe))
-                    self._in_flight += len(wire)
-                    self.max_in_flight = max(self.max_in_flight, self._in_flight)
-                    batch.append(wire)
-                    self._send_n += 1
-                if batch:
-                    self._quiet_since_resend = False
-                    self._write(b"".join(batch))
-                    self.stats["sent"] += len(batch)
+            self._report(on_confirm)
+            if tolerant or not self._pause.is_set():
+                data = link.next_bytes()
+                if data:
+                    self._write(data)
             # 2. report what is confirmed
-            report()
-            while self._pruned < self._reported - _HISTORY_KEEP:  # a confirmed line is never resent
-                self._pruned += 1
-                self._wire.pop(self._pruned, None)
-                self._index.pop(self._pruned, None)
-            if exhausted and self._send_n > self._last_assigned and self._acked >= self._last_assigned:
+            self._report(on_confirm)
+            link.prune()
+            if link.done:
                 return refusals
             # 3. read and handle replies
-            busy = self._ledger or self._stale or self._pause.is_set() or self._await_mode_until
-            lines = self._read_lines(0.05 if busy else 0.0)
+            lines = self._read_lines(0.05 if link.busy or self._pause.is_set() else 0.0)
+            now = time.monotonic()
             if lines:
-                last_heard = time.monotonic()
+                link.heard(now)
             for line in lines:
-                try:
-                    self._handle(line)
-                except _Fault as exc:
-                    if not tolerant:
-                        report()
-                        raise
-                    refusals.append(str(exc))
-                except _Reset:
-                    report()  # the oks read with the "start": they tell what was queued and run
-                    raise
+                self._on_event(link.receive(line, now), on_confirm, tolerant, refusals)
             # 4. an operator pause the firmware has reached: ask, then release it with M108
-            if self._op_pause is not None:
-                pause_n, message = self._op_pause
-                if self._acked >= pause_n:
-                    self._op_pause = None  # the M0 finished
-                    self._rereleases = 0
-                elif not self._op_asked and self._acked >= pause_n - 1 and self._send_n > pause_n:
-                    self._op_asked = True
-                    if self.operator is not None:
-                        self._note("!", f"operator pause: {message}")
-                        if not self.operator(message):
-                            raise _Aborted()
-                        self._release_wanted = True
-                    last_heard = time.monotonic()
+            message = link.pause_to_ask(time.monotonic())
+            if message is not None and self.operator is not None:
+                self._note("!", f"operator pause: {message}")
+                if not self.operator(message):
+                    raise _Aborted()
+                link.release()
+                link.heard(time.monotonic())
             # 5. silence with lines in flight: probe, then give up
-            on_operator = self._op_pause is not None and self._acked >= self._op_pause[0] - 1
-            waiting = (self._ledger or self._stale) and not (on_operator and self.operator is None)
-            silent = time.monotonic() - last_heard > self.timeout_s
-            if waiting and on_operator and self._release_n > self._op_pause[0] and silent:
-                # released, yet the M0 still holds: our M108 may have overtaken it (the
-                # emergency parser acts on arrival). Release again rather than probe.
-                self._rereleases += 1
-                if self._rereleases > self.max_probes:
-                    raise PrinterIOError(
-                        f"printer on {self.port!r} stays paused after {self._rereleases} x M108 "
-                        "(is Marlin's EMERGENCY_PARSER enabled?)"
-                    )
-                self._release_wanted = True
-                last_heard = time.monotonic()
-                continue
-            if waiting and self._await_mode_until is None and silent:
-                if self._probes_unanswered >= self.max_probes:
-                    raise PrinterIOError(
-                        f"printer on {self.port!r} stopped answering: no reply for "
-                        f"{self._probes_unanswered + 1} x {self.timeout_s:g} s (line {self._acked + 1})"
-                    )
-                self._probes_unanswered += 1
-                self.stats["probes"] += 1
-                self._note("!", f"timeout: probing with M105 (probe {self._probes_unanswered})")
-                self._probe_wanted = True
-                # Silent, not busy (busy: would have been heard): the firmware has consumed every
-                # byte it got, so the lines still booked as in flight no longer fill its buffer.
-                # Lines sent before the last rewind have been drained or answered by now.
-                for e in self._ledger:
-                    e.nbytes = 0
-                self._stale.clear()
-                self._in_flight = 0
-                last_heard = time.monotonic()
-
-    def _handle(self, line: str) -> None:
-        """One reply line from the firmware."""
-        text = line.strip()
-        if not text:
-            return
-        if not _PRINTABLE.match(text):
-            self.stats["garbled"] += 1
-            self._note("!", "garbled reply ignored")
-            # it may have been an Error:/Resend: line whose ok comes next: do not count that ok
-            # as a confirmation (at worst a real ok is missed, which a probe later makes up)
-            if self._ok_after_resend is not False:
-                self._swallow_ok = True
-            if self._await_mode_until is not None:  # it may have been the ok we wait for: learn later
-                self._await_mode_until = None
-            return
-        lower = text.lower()
-        if self._await_mode_until is not None:  # the line after the first Resend tells the habit
-            self._await_mode_until = None
-            self._ok_after_resend = lower == "ok"
-            if self._ok_after_resend:
-                return  # that Resend's own ok
-        if lower == "ok" and self._quiet_since_resend and self._ok_after_resend is False:
-            # nothing was resent yet, so this ok can only be the Resend's own: the firmware does
-            # send one after all (the grace period was too short on a loaded host)
-            self._ok_after_resend = True
-            self._quiet_since_resend = False
-            return
-        self._quiet_since_resend = False
-        if lower == "ok" or lower.startswith("ok "):
-            self._probes_unanswered = 0
-            numbered = _ADVANCED_OK.match(lower)
-            if numbered:  # ADVANCED_OK names the line: every line up to it was executed
-                n = int(numbered.group(1))
-                self._advanced_ok = True
-                while self._ledger and self._ledger[0].n <= n:
-                    self._settle(self._ledger.popleft())
-                self._acked = max(self._acked, min(n, self._send_n - 1))
-                self._drop_stale()
-                return
-            if self._swallow_ok:
-                self._swallow_ok = False
-                return
-            if " t:" in f" {lower[3:]}" and any(e.probe for e in self._ledger):
-                while self._ledger:  # the probe's answer: everything before it was executed
-                    e = self._ledger.popleft()
-                    self._settle(e)
-                    if e.probe:
-                        break
-                self._drop_stale()
-                return
-            if self._ledger and not self._advanced_ok:  # with ADVANCED_OK a bare ok is an error's
-                self._settle(self._ledger.popleft())
-                self._drop_stale()  # the firmware answered a line sent after the stale ones
-            return
-        m = _RESEND.match(text)
-        if not m:
-            self._swallow_ok = False
-        if m:
-            self._probes_unanswered = 0
-            self._on_resend(int(m.group(1)))
-            return
-        if lower == "start":
-            raise _Reset()
-        if lower.startswith("error:"):
-            body = text[6:].strip()
-            low = body.lower()
-            for key, kind in _PROTOCOL_ERRORS.items():
-                if low.startswith(key):
-                    self._last_comm_error = kind
-                    # A bare ok right after a protocol error can only be that error's own ok
-                    # (Marlin <= 2.0.x), even if the Resend line between them arrives garbled:
-                    # nothing is resent before a Resend is understood.
-                    self._swallow_ok = self._ok_after_resend is not False
-                    return
-            raise _Fault(body)
-        if lower.startswith("echo:unknown command"):
-            raise _Fault(text[5:])
-        if lower.startswith("echo:busy") or lower.startswith("busy:"):
-            self._probes_unanswered = 0
-            if "paused for user" in lower and self._op_pause is not None:
-                if self._release_n > self._op_pause[0]:
-                    self._release_wanted = True  # our M108 came before the M0 took effect: again
-            return
-        if not lower.startswith(_KNOWN_PREFIXES):
-            self._note("!", "unrecognised reply ignored")
-
-    def _on_resend(self, n: int) -> None:
-        """A resend request (OctoPrint's rules, plus bytes-in-flight bookkeeping)."""
-        last_error, self._last_comm_error = self._last_comm_error, None
-        if self._ok_after_resend is None:
-            self._await_mode_until = time.monotonic() + self.resend_grace_s
-        self._swallow_ok = bool(self._ok_after_resend)
-        if n == self._send_n and self._resend_n is None and n > self._last_assigned:
-            return  # it got N-1 twice (a probe raced an answer): nothing to resend
-        if (
-            n == self._resend_n
-            and self._stale
-            and self._resend_count < self._resend_delta
-            and last_error in ("linenumber", None)
-        ):
-            # an echo of a line that was on the wire before the first request: ignore it
-            self._resend_count += 1
-            self.stats["ignored_resends"] += 1
-            if self._stale:
-                self._in_flight -= self._stale.popleft().nbytes
-            return
-        if n <= self._acked:
-            raise _Reset(f"printer asked again for line {n}, which it had confirmed: it lost its state")
-        if n > self._send_n or n not in self._wire:
-            raise PrinterIOError(
-                f"printer requested line {n}, which was never sent (sent up to {self._send_n - 1})"
+            self._on_event(
+                link.check_silence(time.monotonic(), self.operator is not None),
+                on_confirm,
+                tolerant,
+                refusals,
             )
-        tries = self._resend_tries.get(n, 0) + 1
-        self._resend_tries[n] = tries
-        if tries > self.resend_limit:
+
+    def _report(self, on_confirm: Callable[[int, int | None, str], None] | None) -> None:
+        if on_confirm is None:
+            self._link.skip_confirmed()
+            return
+        for c in self._link.confirmed():
+            on_confirm(c.n, c.index, c.command)
+
+    def _on_event(self, event, on_confirm, tolerant: bool, refusals: list[str]) -> None:
+        """Act on what the link said: log, raise, or collect a refusal (safe stop)."""
+        if event is None:
+            return
+        if isinstance(event, Note):
+            self._note("!", event.text)
+        elif isinstance(event, Fault):
+            if tolerant:
+                refusals.append(event.text)
+                return
+            self._report(on_confirm)
+            raise _Fault(event.text)
+        elif isinstance(event, Reset):
+            self._report(on_confirm)  # the oks read with the "start": they tell what was queued and run
+            raise _Reset(event.text)
+        elif isinstance(event, LinkError):
+            raise PrinterIOError(event.text)
+        elif isinstance(event, Probing):
+            self._note("!", f"timeout: probing with M105 (probe {event.count})")
+        elif isinstance(event, Silent):
             raise PrinterIOError(
-                f"line {n} resent {self.resend_limit} times without success "
-                f"(connection.resend_limit); the serial link is too noisy"
+                f"printer on {self.port!r} stopped answering: no reply for "
+                f"{event.count} x {self.timeout_s:g} s (line {event.line})"
             )
-        self.stats["resends"] += 1
-        self._drop_stale()
-        while self._ledger and self._ledger[0].n < n:  # executed; their oks were lost
-            self._settle(self._ledger.popleft())
-        if self._ledger:  # the refused line's answer
-            e = self._ledger.popleft()
-            self._in_flight -= e.nbytes
-        self._stale = self._ledger  # on the wire before the rewind
-        self._ledger = deque()
-        self._acked = max(self._acked, n - 1)
-        self._resend_delta = self._send_n - 1 - n
-        self._resend_count = 0
-        self._resend_n = n
-        self._send_n = n
-        # until we resend, the firmware waits for line n: an ok now can only be this Resend's own
-        self._quiet_since_resend = True
+        elif isinstance(event, StillPaused):
+            raise PrinterIOError(
+                f"printer on {self.port!r} stays paused after {event.count} x M108 "
+                "(is Marlin's EMERGENCY_PARSER enabled?)"
+            )
 
     # ---- the Printer interface -----------------------------------------------------------------
     def run(self, lines: list[str], on_progress: ProgressCallback | None = None, start_at: int = 0) -> None:
@@ -727,48 +434,38 @@ class GcodeSerialPrinter(Printer):
         self._state = "running"
         self._last_error = None
         commands = program_commands(lines, start_at)
-        comments: dict[int, str] = {}
-        latest: str | None = None
-        for i, text in enumerate(lines):
-            if text.lstrip().startswith("; @"):
-                latest = text.strip()
-            if i >= start_at:
-                comments[i] = latest  # type: ignore[assignment]
-        words = sync_words(self.profile)
-
-        def is_sync(command: str) -> bool:
-            return _is_sync(command, words)
-
+        comments = _comments(lines, start_at)
+        execution = Execution(sync_words(self.profile))
         confirmed = 0
-        queued: list[int] = []  # program lines ok'd (queued) since the last synchronising ok
 
-        def on_confirm(n: int, index: int | None) -> None:
+        def on_confirm(n: int, index: int | None, command: str) -> None:
             nonlocal confirmed
-            command = self._wire_command(n)
             if index is not None:
                 confirmed += 1
                 self._track(command)
-                queued.append(index)
-                if on_progress is not None:
-                    on_progress(Progress(index, len(lines), confirmed, comments.get(index)))
-            if is_sync(command):  # everything up to here has run on the machine
-                done = list(queued)
-                queued.clear()
-                if self.on_executed is not None:
-                    for i in done:
-                        self.on_executed(i, comments.get(i))
+            done = execution.confirm(index, command)  # sync: everything up to here has run
+            if index is not None and on_progress is not None:
+                on_progress(Progress(index, len(lines), confirmed, comments.get(index)))
+            if self.on_executed is not None:
+                for i in done:
+                    self.on_executed(i, comments.get(i))
 
-        self._check_program(commands)
-        body: list[tuple[str, int | None]] = [*commands, ("M400", None)]
+        self._link.check(commands)
         try:
-            self._stream(body, on_confirm)
-        except _Aborted:
+            self._stream([*commands, ("M400", None)], on_confirm)
+        except BaseException as exc:
+            self._stopped(exc, execution.queued)
+        self._state = "done"
+
+    def _stopped(self, exc: BaseException, queued: list[int]) -> None:
+        """The stream stopped on ``exc``: stop safely, then raise what the caller should see."""
+        if isinstance(exc, _Aborted):
             self._safe_stop(reset=False)
             self._state = "aborted"
             raise VoxfabError(
                 "print aborted by the operator; valves closed, nozzle lifted", EXIT_INTERRUPTED
             ) from None
-        except _Reset as exc:
+        if isinstance(exc, _Reset):
             where = f"after line {self._index_of_acked()}"
             if queued:  # ok'd but not known run: a reset empties Marlin's planner
                 where += f"; program lines {queued[0] + 1}..{queued[-1] + 1} were queued and may not have run"
@@ -777,32 +474,26 @@ class GcodeSerialPrinter(Printer):
             msg = str(exc) or "printer reset (it printed 'start') mid-print"
             self._last_error = f"{msg} {where}; job stopped, valves closed"
             raise MachineFault(self._last_error) from None
-        except _Fault as exc:
-            self._safe_stop(reset=False)
+        self._safe_stop(reset=False)
+        if isinstance(exc, _Fault):
             self._state = "fault"
             self._last_error = (
                 f"printer refused a line {self._index_of_acked(1)}: {exc}; job stopped, valves closed"
             )
             raise MachineFault(self._last_error) from None
-        except PrinterIOError as exc:
-            self._safe_stop(reset=False)
+        if isinstance(exc, PrinterIOError):
             self._state = "fault"
             self._last_error = str(exc)
-            raise
-        except BaseException as exc:  # a progress callback raised (Ctrl-C, a full journal disk, a prompt)
-            self._safe_stop(reset=False)
-            self._state = "aborted"
-            self._last_error = f"stopped: {type(exc).__name__}: {exc}"
-            raise
-        self._state = "done"
+            raise exc
+        # a progress callback raised (Ctrl-C, a full journal disk, a prompt)
+        self._state = "aborted"
+        self._last_error = f"stopped: {type(exc).__name__}: {exc}"
+        raise exc
 
     def _index_of_acked(self, ahead: int = 0) -> str:
-        idx = self._index.get(self._acked + ahead)
-        return f"({_line_name(idx)})" if idx is not None else f"(wire line N{self._acked + ahead})"
-
-    def _wire_command(self, n: int) -> str:
-        payload = self._wire[n].decode("ascii").rsplit("*", 1)[0]
-        return payload.split(" ", 1)[1] if " " in payload else ""
+        n = self._link.acked + ahead
+        idx = self._link.index_of(n)
+        return f"({line_name(idx)})" if idx is not None else f"(wire line N{n})"
 
     def _safe_commands(self) -> list[str]:
         """Every tool's valve off, the nozzle lifted (only ever upwards), M400."""
@@ -816,9 +507,7 @@ class GcodeSerialPrinter(Printer):
         proc = self.profile.process
         feed = proc.z_speed_mm_s * 60.0
         z = self._position[2]
-        # every nozzle safe_z above the plate (tools may sit lower than tool 0), within the travel
-        zoff = max(0.0, max(t.offset_mm[2] for t in self.profile.tools))
-        safe_z = min(self.profile.motion.z.max_mm, proc.safe_z_mm + zoff)
+        safe_z = safe_z_mm(self.profile)
         if z is not None and self._absolute:
             if z < safe_z:
                 cmds.append(f"G0 Z{safe_z:g} F{feed:g}")
@@ -840,7 +529,7 @@ class GcodeSerialPrinter(Printer):
         try:
             self._pause.clear()
             commands = self._safe_commands()
-            if self._op_pause is not None:  # a pending M0 blocks the queue: release it first
+            if self._link.op_pause is not None:  # a pending M0 blocks the queue: release it first
                 self._write(b"M108\n")
             if not reset:  # M410 (emergency parser: at once): drop the planner's queued moves, so
                 self._write(b"M410\n")  # motion stops now, not after up to 15 more moves
@@ -907,7 +596,7 @@ class GcodeSerialPrinter(Printer):
         self._abort.set()
         offs = [c for c in self._safe_commands() if c in _valve_offs(self.profile) or c.startswith("M42")]
         try:
-            if self._op_pause is not None:
+            if self._link.op_pause is not None:
                 offs.insert(0, "M108")  # a pending M0 would hold the valve lines back
             self._write("".join(f"{c}\n" for c in offs).encode("ascii"))
             time.sleep(valve_grace_s)
@@ -927,29 +616,20 @@ class GcodeSerialPrinter(Printer):
             tool=self._tool,
             valves_open=tuple(sorted(self._valves_open)),
             last_error=self._last_error,
-            extra={**self.stats, "max_in_flight_bytes": self.max_in_flight, "line": self._acked},
+            extra={**self.stats, "max_in_flight_bytes": self.max_in_flight, "line": self._link.acked},
         )
 
 
-def sync_words(profile: Profile) -> frozenset[str]:
-    """SYNC_WORDS plus the profile's valve sync commands (valve.sync_command)."""
-    from fab.profiles import valve_sync_command
-
-    extra = {valve_sync_command(profile, i) for i in range(len(profile.tools))} - {None}
-    return SYNC_WORDS | {c.split(" ", 1)[0].upper() for c in extra if c}
-
-
-def _is_sync(command: str, words: frozenset[str]) -> bool:
-    """True for a command Marlin runs only after every queued move (M84 S<t> only sets a timeout)."""
-    parts = command.upper().split()
-    if not parts:
-        return False
-    head = parts[0]
-    if len(head) > 1 and head[0] in "GM" and head[1:].isdigit():
-        head = f"{head[0]}{int(head[1:])}"
-    if head in ("M18", "M84") and any(p.startswith("S") for p in parts[1:]):
-        return False
-    return head in words
+def _comments(lines: list[str], start_at: int) -> dict[int, str | None]:
+    """Program index -> the latest ``; @`` provenance comment at or before it (from ``start_at``)."""
+    comments: dict[int, str | None] = {}
+    latest: str | None = None
+    for i, text in enumerate(lines):
+        if text.lstrip().startswith("; @"):
+            latest = text.strip()
+        if i >= start_at:
+            comments[i] = latest
+    return comments
 
 
 def _valve_offs(profile: Profile) -> set[str]:

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from fab.emit.marlin_args import pause_timeout_s
+from fab.printers.safety import safe_z_mm
 from fab.profiles import Axis, Motion, Profile, home_position_mm
 
 Vec3 = tuple[float, float, float]
@@ -239,9 +240,7 @@ class Machine:
         self.motion = profile.motion
         self._axes: tuple[Axis, Axis, Axis] = (profile.motion.x, profile.motion.y, profile.motion.z)
         self.home_mm: Vec3 = home_position_mm(profile.motion)
-        zoff = max(0.0, max(t.offset_mm[2] for t in profile.tools))
-        # every nozzle at least safe_z above the plate, within the Z travel
-        self.safe_z_mm: float = min(self._axes[2].max_mm, profile.process.safe_z_mm + zoff)
+        self.safe_z_mm: float = safe_z_mm(profile)  # every nozzle safe_z above the plate
         self.position_mm: Vec3 = self.home_mm
         self.open_valves: set[int] = set()
         self.active_tool: int = 0

@@ -1,4 +1,8 @@
-"""Shield a safe stop from a second Ctrl-C, so valves-off and the lift always run to the end.
+"""Safety helpers every back end shares: the one safe Z, and a safe stop shielded from Ctrl-C.
+
+``safe_z_mm(profile)`` is the height a safe stop (and a resume's preamble) lifts every nozzle to.
+
+Shield a safe stop from a second Ctrl-C, so valves-off and the lift always run to the end.
 
 A first Ctrl-C starts the safe stop; an impatient second one would raise KeyboardInterrupt in the
 middle of it (after the valve lines were queued but before the lift, say) and leave the machine
@@ -13,7 +17,16 @@ import signal
 import threading
 from collections.abc import Callable, Iterator
 
+from fab.profiles import Profile
+
 GIVE_UP_AFTER = 3  # Ctrl-C presses during one stop before the interrupt goes through
+
+
+def safe_z_mm(profile: Profile) -> float:
+    """Machine Z that puts every nozzle at least ``process.safe_z_mm`` above the plate (a tool may
+    sit lower than tool 0: its Z offset counts), capped at the top of the Z travel."""
+    zoff = max(0.0, max(t.offset_mm[2] for t in profile.tools))
+    return min(profile.motion.z.max_mm, profile.process.safe_z_mm + zoff)
 
 
 @contextlib.contextmanager

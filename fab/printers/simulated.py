@@ -149,6 +149,9 @@ class SimulatedPrinter(Printer):
     ``verify_header`` checks the program header against the profile before running (on by default).
     """
 
+    acknowledges_faults = True  # a planned controller fault latches until acknowledge_faults()
+    supports_realtime = True
+
     def __init__(
         self,
         profile: Profile,
