@@ -24,28 +24,37 @@ feed, dwell, homing), so long moves are not mistaken for a dead link. While a mo
 
 from __future__ import annotations
 
-import inspect
-import math
 import re
 import threading
-import time
 from collections import deque
 from collections.abc import Callable, Mapping
 
 import serial
 
 from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
+from fab.printers.aerotech_host import (
+    HostView,
+    _Garbled,
+    _line_hook,
+    _LinkLost,
+    _NoReply,
+    _num,
+    _pause_regex,
+    dispenser_ports,
+    dispenser_pressures,
+    drain_stale,
+    query_faults,
+    query_position,
+    query_valves_open,
+)
 from fab.printers.base import LogHook, Printer, Progress, ProgressCallback, Status
 from fab.printers.dispensers import LINK_ERRORS, UltimusDispenser, close_quietly, no_delay
 from fab.printers.safety import ctrl_c_deferred, safe_z_mm
 from fab.profiles import Profile
 
 CODES = "%!#$"
-TASKSTATE_ERROR = 8  # ~STATUS (task, TaskState): TASKSTATE_Error
+
 PROBE = "~VERSION"
-REST_MM_S = 0.05  # machine_position: an axis slower than this is at rest
-_WORD = re.compile(r"([XYZF])(-?\d+(?:\.\d*)?|-?\.\d+)", re.IGNORECASE)
-_DO = re.compile(r"\$DO\[(\d+)\]\.X\s*=\s*([01])\Z")
 _TOOL = re.compile(r"//\s*tool T(\d+) -> T(\d+)\s*\Z")
 _LONG_WAIT_S = 3600.0  # a pause the operator confirms on the controller's own display
 
@@ -86,7 +95,7 @@ class AerotechPrinter(Printer):
         if not self.port:
             raise BadInput(f"profile {profile.name}: connection.port is not set and no --port was given")
         self.timeout_s = float(timeout_s if timeout_s is not None else profile.connection.timeout_s)
-        self.dispenser_ports = self._dispenser_ports(dispenser_port)
+        self.dispenser_ports = dispenser_ports(profile, dispenser_port)
         self.on_operator_pause = on_operator_pause
         self.operator: Callable[[str], bool] | None = None
         self.log = log
@@ -102,16 +111,7 @@ class AerotechPrinter(Printer):
         self.version: str | None = None
         self.pressures_set: dict[str, float] = {}
         self.sent: deque[str] = deque(maxlen=1000)  # the last commands written, for diagnostics
-        # host-side view of the machine (from the lines confirmed), for status()
-        self._pos: list[float | None] = [None, None, None]
-        self._absolute = True
-        self._feed_per_s = False
-        self._tool: int | None = None
-        self._enabled = False
-        self._valve_bits = {
-            t.valve.output: i for i, t in enumerate(profile.tools) if t.valve.kind == "digital_output"
-        }
-        self._open: set[int] = set()
+        self._host = HostView(profile)  # what the host knows of the machine, for status()
         self.safe_z_mm = safe_z_mm(profile)
         self.settle_timeout_s = 4.0 * self.timeout_s  # machine_position: how long to wait for rest
         self._pause_re = _pause_regex(profile.dialect.pause)
@@ -148,57 +148,13 @@ class AerotechPrinter(Printer):
         return ask
 
     # ---- configuration ------------------------------------------------------------------------------
-    def _dispenser_ports(self, given: str | Mapping[str, str] | None) -> dict[str, str]:
-        """Dispenser name -> port for every dispenser a tool uses (empty: pressures are not set)."""
-        used = [t.dispenser for t in self.profile.tools if t.dispenser is not None]
-        names = list(dict.fromkeys(used))
-        table = self.profile.dispensers or {}
-        if given is None:
-            return {n: table[n].port for n in names if table[n].kind == "ultimus" and table[n].port}
-        if isinstance(given, str):
-            if given.strip().lower() == "none":
-                return {}
-            if "=" not in given:
-                if len(names) != 1:
-                    raise BadInput(
-                        f"dispenser port {given!r}: profile {self.profile.name} has dispensers "
-                        f"{', '.join(names) or '(none)'}; give name=port,name=port"
-                    )
-                return {names[0]: given.strip()}
-            pairs: dict[str, str] = {}
-            for part in given.split(","):
-                name, sep, port = part.partition("=")
-                if not sep or not name.strip() or not port.strip():
-                    raise BadInput(f"dispenser port {given!r}: expected name=port,name=port, got {part!r}")
-                pairs[name.strip()] = port.strip()
-            given = pairs
-        unknown = [n for n in given if n not in names]
-        if unknown:
-            raise BadInput(
-                f"dispenser port: unknown dispenser {unknown[0]!r} (profile {self.profile.name} uses "
-                f"{', '.join(names) or 'none'})"
-            )
-        return dict(given)
-
-    def _pressures(self) -> dict[str, float]:
-        """Dispenser name -> the pressure of the ink its tool carries."""
-        out: dict[str, float] = {}
-        for t in self.profile.tools:
-            if t.dispenser is None or t.dispenser not in self.dispenser_ports:
-                continue
-            p = self.profile.inks[t.ink].pressure_psi
-            if t.dispenser in out and out[t.dispenser] != p:
-                raise BadInput(f"dispenser {t.dispenser}: tools need {out[t.dispenser]:g} and {p:g} psi")
-            out[t.dispenser] = p
-        return out
-
     # ---- connection ---------------------------------------------------------------------------------
     def connect(self) -> None:
         if self._ser is not None:
             return
         self._open_port()
         try:
-            self._drain_stale()
+            drain_stale(self._ser, self.timeout_s)
             code, data = self._transact(PROBE, self.timeout_s)
         except _Garbled as exc:
             self.close()
@@ -223,20 +179,6 @@ class AerotechPrinter(Printer):
         self.version = data
         self._check_faults()
 
-    def _drain_stale(self, quiet_s: float = 0.05) -> None:
-        """Discard replies still arriving from before this connection (a command of an interrupted
-        connect or job on the same serial device), so the probe does not take one as its answer."""
-        ser = self._ser
-        if ser is None:
-            return
-        deadline = time.monotonic() + self.timeout_s
-        ser.reset_input_buffer()
-        while time.monotonic() < deadline:
-            time.sleep(quiet_s)
-            if not ser.in_waiting:
-                return
-            ser.reset_input_buffer()
-
     def _open_port(self) -> None:
         try:
             self._ser = serial.serial_for_url(
@@ -253,25 +195,15 @@ class AerotechPrinter(Printer):
         no_delay(self._ser)
 
     def _check_faults(self) -> None:
-        """A controller that is already faulted is reported (state fault) and refuses to run.
-
-        Faulted = an axis fault bit set, or task 1 in TASKSTATE_Error (8).
-        """
-        query = "~STATUS (X, AxisFault) (Y, AxisFault) (Z, AxisFault) (1, TaskState)"
+        """A controller that is already faulted is reported (state fault) and refuses to run."""
         try:
-            code, data = self._transact(query, self.timeout_s)
-        except PrinterIOError as exc:
+            fault = query_faults(self._transact, self.timeout_s, self.port)
+        except PrinterIOError:
             self.close()
-            raise PrinterIOError(f"{self.port}: no answer to the fault check: {exc}") from None
-        values = data.split()
-        if code != "%" or len(values) != 4 or not all(v.lstrip("-").isdigit() for v in values):
-            self.close()
-            raise PrinterIOError(f"{self.port}: unexpected reply {code + data!r} to {query}")
-        if any(int(v) for v in values[:3]) or int(values[3]) == TASKSTATE_ERROR:
+            raise
+        if fault is not None:
             self._state = "fault"
-            self._last_error = (
-                self._lasterror() or f"axis faults {' '.join(values[:3])}, task state {values[3]}"
-            )
+            self._last_error = self._lasterror() or fault
 
     def close(self) -> None:
         with self._io:
@@ -353,25 +285,25 @@ class AerotechPrinter(Printer):
                 return None
             return data
 
-        for bit, tool in sorted(self._valve_bits.items()):
+        for bit, tool in sorted(self._host.valve_bits.items()):
             if step(f"$DO[{bit}].X = 0", self.timeout_s) is not None:
-                self._open.discard(tool)
+                self._host.open.discard(tool)
         step("ABORT X Y Z", self.timeout_s)
         z_txt = step("~STATUS (Z, ProgramPositionCommand)", self.timeout_s)
         try:
-            z = float(z_txt) if z_txt is not None else self._pos[2]
+            z = float(z_txt) if z_txt is not None else self._host.pos[2]
         except ValueError:
-            z = self._pos[2]
+            z = self._host.pos[2]
         if z is None or z < self.safe_z_mm - 1e-6:
             lift_s = self.timeout_s + 2.0 * self.profile.motion.z.max_mm / self.profile.process.z_speed_mm_s
             for cmd in ("G71", "G76", "G90"):
                 step(cmd, self.timeout_s)
-            self._feed_per_s, self._absolute = True, True
+            self._host.feed_per_s, self._host.absolute = True, True
             if (
                 step(f"G1 Z{_num(self.safe_z_mm)} F{_num(self.profile.process.z_speed_mm_s)}", lift_s)
                 is not None
             ):
-                self._pos[2] = self.safe_z_mm
+                self._host.pos[2] = self.safe_z_mm
         return problems
 
     def _reconnect(self) -> bool:
@@ -441,7 +373,7 @@ class AerotechPrinter(Printer):
                 if not text or text.startswith("//"):
                     m = _TOOL.match(text)
                     if m:
-                        self._tool = int(m.group(2))
+                        self._host.tool = int(m.group(2))
                     elif text.startswith("// @"):
                         comment = text
                     continue
@@ -455,7 +387,11 @@ class AerotechPrinter(Printer):
                     ask(pause.group(1))
                     self._state = "running"
                 else:
-                    self._line(i, text, _LONG_WAIT_S if pause is not None else self._expected_s(text))
+                    self._line(
+                        i,
+                        text,
+                        _LONG_WAIT_S if pause is not None else self._host.expected_s(text, self.timeout_s),
+                    )
                 confirmed += 1
                 if on_progress is not None:
                     on_progress(Progress(i, len(lines), confirmed, comment))
@@ -499,7 +435,7 @@ class AerotechPrinter(Printer):
     def _set_pressures(self) -> None:
         """Each dispenser: units psi, steady mode, its ink's pressure (before any motion)."""
         table = self.profile.dispensers or {}
-        for name, psi in self._pressures().items():
+        for name, psi in dispenser_pressures(self.profile, self.dispenser_ports).items():
             d = table[name]
             with UltimusDispenser(
                 self.dispenser_ports[name], baudrate=d.baudrate, timeout_s=d.timeout_s, name=name
@@ -520,7 +456,7 @@ class AerotechPrinter(Printer):
             except PrinterIOError as exc:
                 raise self._fail_io(where, exc) from None
         if code == "%":
-            self._track(text)
+            self._host.track(text)
             return
         if self._abort.is_set():  # the operator's abort stopped this command: report the abort
             raise self._aborted()
@@ -543,15 +479,15 @@ class AerotechPrinter(Printer):
     def _finish(self) -> list[str]:
         """End of program: make sure every valve is closed and the nozzle is up."""
         problems: list[str] = []
-        for bit, tool in sorted(self._valve_bits.items()):
-            if tool in self._open:
+        for bit, tool in sorted(self._host.valve_bits.items()):
+            if tool in self._host.open:
                 code, data = self._transact(f"$DO[{bit}].X = 0", self.timeout_s)
                 if code == "%":
-                    self._open.discard(tool)
+                    self._host.open.discard(tool)
                 else:
                     problems.append(f"$DO[{bit}].X = 0: {code}{data}")
-        z = self._pos[2]
-        if self._enabled and z is not None and z < self.safe_z_mm - 1e-6:
+        z = self._host.pos[2]
+        if self._host.enabled and z is not None and z < self.safe_z_mm - 1e-6:
             problems += self._safe_stop()
         return problems
 
@@ -563,7 +499,7 @@ class AerotechPrinter(Printer):
 
     def _wait_if_paused(self) -> None:
         """Hold between lines while paused, but only where no valve is open (between filaments)."""
-        if self._resume.is_set() or self._open:
+        if self._resume.is_set() or self._host.open:
             return
         self._state = "paused"
         while not self._resume.wait(0.05):
@@ -571,76 +507,6 @@ class AerotechPrinter(Printer):
                 break
         if not self._abort.is_set():
             self._state = "running"
-
-    # ---- host-side tracking ---------------------------------------------------------------------
-    def _track(self, text: str) -> None:
-        norm = " ".join(text.split())
-        up = norm.upper()
-        m = _DO.match(norm)
-        if m:
-            tool = self._valve_bits.get(int(m.group(1)))
-            if tool is not None:
-                (self._open.add if m.group(2) == "1" else self._open.discard)(tool)
-                if m.group(2) == "1":
-                    self._tool = tool
-            return
-        head = up.split()[0]
-        if head in ("G90", "G91"):
-            self._absolute = head == "G90"
-        elif head in ("G75", "G76"):
-            self._feed_per_s = head == "G76"
-        elif head == "ENABLE":
-            self._enabled = True
-        elif head == "DISABLE":
-            self._enabled = False
-        elif head == "HOME":
-            axes = up.split()[1:]
-            home = (self.profile.motion.x.min_mm, self.profile.motion.y.min_mm, self.profile.motion.z.max_mm)
-            for k, a in enumerate("XYZ"):
-                if a in axes:
-                    self._pos[k] = home[k]
-        elif head in ("G0", "G1", "G00", "G01", "LINEAR"):
-            for letter, value in _WORD.findall(norm):
-                k = "XYZ".find(letter.upper())
-                if k >= 0:
-                    v = float(value)
-                    cur = self._pos[k]
-                    self._pos[k] = v if self._absolute or cur is None else cur + v
-
-    def _expected_s(self, text: str) -> float:
-        """Reply timeout for a line: the link timeout plus how long the machine may take to run it."""
-        up = " ".join(text.split()).upper()
-        head = up.split()[0]
-        if head == "DWELL":
-            try:
-                return self.timeout_s + float(up.split()[1])
-            except (IndexError, ValueError):
-                return self.timeout_s
-        if head == "HOME":
-            # each named axis over its whole travel at a tenth of its top speed, and back off
-            axes = [a for a in up.split()[1:] if a in "XYZ"] or list("XYZ")
-            m = self.profile.motion
-            ax = {"X": m.x, "Y": m.y, "Z": m.z}
-            return self.timeout_s + sum(
-                2.0 * (ax[a].max_mm - ax[a].min_mm) / (0.1 * ax[a].max_speed_mm_s) for a in axes
-            )
-        if head in ("G0", "G1", "G00", "G01", "LINEAR"):
-            words = {a.upper(): float(v) for a, v in _WORD.findall(up)}
-            d2 = 0.0
-            for k, a in enumerate("XYZ"):
-                if a in words:
-                    cur = self._pos[k]
-                    if cur is None:
-                        ax = (self.profile.motion.x, self.profile.motion.y, self.profile.motion.z)[k]
-                        d2 += (ax.max_mm - ax.min_mm) ** 2
-                    else:
-                        target = words[a] if self._absolute else cur + words[a]
-                        d2 += (target - cur) ** 2
-            feed = words.get("F")
-            feed_mm_s = (feed if self._feed_per_s else feed / 60.0) if feed else 1.0
-            # 2x the cruise time for acceleration and the ASCII round trip
-            return self.timeout_s + 2.0 * math.sqrt(d2) / max(feed_mm_s, 1e-3)
-        return self.timeout_s
 
     # ---- interface ---------------------------------------------------------------------------------
     def pause(self) -> None:
@@ -683,7 +549,7 @@ class AerotechPrinter(Printer):
             return
         try:
             no_delay(side)
-            for cmd in [f"$DO[{bit}].X = 0" for bit in sorted(self._valve_bits)] + ["ABORT X Y Z"]:
+            for cmd in [f"$DO[{bit}].X = 0" for bit in sorted(self._host.valve_bits)] + ["ABORT X Y Z"]:
                 side.write(cmd.encode("ascii") + b"\n")
                 side.read_until(b"\n")
                 if self._line_log:
@@ -705,101 +571,30 @@ class AerotechPrinter(Printer):
         self._last_error = None
 
     def status(self) -> Status:
-        pos = tuple(self._pos) if all(p is not None for p in self._pos) else None
+        pos = tuple(self._host.pos) if all(p is not None for p in self._host.pos) else None
         return Status(
             connected=self._ser is not None,
             state=self._state,
             position_mm=pos,  # type: ignore[arg-type]
-            tool=self._tool,
-            valves_open=tuple(sorted(self._open)),
+            tool=self._host.tool,
+            valves_open=tuple(sorted(self._host.open)),
             last_error=self._last_error,
             extra={"port": self.port, "version": self.version, "pressures_psi": dict(self.pressures_set)},
         )
 
     def machine_position(self) -> tuple[float, float, float] | None:
-        """The controller's own position once the axes are at rest, or None if it cannot say.
-
-        ``~STATUS (X, ProgramPositionFeedback) ... (X, ProgramVelocityFeedback) ...``: the status
-        items the EPICS drvA3200Asyn driver polls (program units: mm after G71). A move the dead
-        host sent may still be running on a real controller, so it polls (every 50 ms, at most
-        ``settle_timeout_s``) until every axis is below REST_MM_S (servo dither at rest is far
-        below it, the slowest print move far above). A refused or odd reply,
-        or axes still moving, gives None (resume then goes by the journal). The host-side position
-        is set from the answer, so reply timeouts are right from the first line.
-        """
+        """The controller's own position once the axes are at rest, or None if it cannot say
+        (fab/printers/aerotech_host.query_position). The host-side position is set from it, so
+        reply timeouts are right from the first line."""
         self.connect()
-        query = "~STATUS " + " ".join(
-            f"({a}, {item})" for item in ("ProgramPositionFeedback", "ProgramVelocityFeedback") for a in "XYZ"
-        )
-        deadline = time.monotonic() + self.settle_timeout_s
-        while True:
-            try:
-                code, data = self._transact(query, self.timeout_s)
-            except (_Garbled, _NoReply):
-                return None
-            try:
-                values = [float(v) for v in data.split()]
-            except ValueError:
-                return None
-            if code != "%" or len(values) != 6 or not all(math.isfinite(v) for v in values):
-                return None
-            if all(abs(v) < REST_MM_S for v in values[3:]):
-                break
-            if time.monotonic() >= deadline:
-                return None
-            time.sleep(0.05)
-        self._pos = list(values[:3])
-        return (values[0], values[1], values[2])
+        pos = query_position(self._transact, self.timeout_s, self.settle_timeout_s)
+        if pos is not None:
+            self._host.pos = list(pos)
+        return pos
 
     def machine_valves_open(self) -> tuple[int, ...] | None:
         """Tools whose valve bit is on in ``~STATUS (X, DigitalOutput)`` (None if not answered)."""
-        if not self._valve_bits:
+        if not self._host.valve_bits:
             return None
         self.connect()
-        try:
-            code, data = self._transact("~STATUS (X, DigitalOutput)", self.timeout_s)
-        except (_Garbled, _NoReply):
-            return None
-        if code != "%" or not data.strip().isdigit():
-            return None
-        bits = int(data.strip())
-        return tuple(sorted(t for b, t in self._valve_bits.items() if bits >> b & 1))
-
-
-class _LinkLost(PrinterIOError):
-    """The serial/TCP link failed (closed, EOF, OS error)."""
-
-
-class _NoReply(PrinterIOError):
-    """Nothing came back within the timeout."""
-
-
-class _Garbled(PrinterIOError):
-    """Something came back that is not a reply line."""
-
-
-def _num(v: float) -> str:
-    s = f"{v:.4f}".rstrip("0").rstrip(".")
-    return "0" if s in ("-0", "") else s
-
-
-def _pause_regex(template: str | None) -> re.Pattern[str] | None:
-    if not template or "{message}" not in template:
-        return None
-    before, after = template.split("{message}", 1)
-    return re.compile(re.escape(before.strip()) + r"\s*(.*?)" + re.escape(after.strip()) + r"\Z")
-
-
-def _line_hook(hook: Callable | None) -> Callable[[str], None] | None:
-    """The driver logs ``"> text"`` lines; a (direction, text) hook gets them split."""
-    if hook is None:
-        return None
-    try:
-        params = inspect.signature(hook).parameters.values()
-        positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
-        one = len(positional) == 1 and not any(p.kind == p.VAR_POSITIONAL for p in params)
-    except (TypeError, ValueError):  # no signature to read: the Printer form
-        one = False
-    if one:
-        return hook
-    return lambda text: hook(text[:1], text[2:])
+        return query_valves_open(self._transact, self.timeout_s, self._host.valve_bits)
