@@ -45,7 +45,6 @@ The protocol itself (numbering, window, resends, probes, replies) is the sans-I/
 from __future__ import annotations
 
 import os
-import re
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -54,6 +53,7 @@ import serial
 
 from fab.errors import EXIT_INTERRUPTED, MachineFault, PrinterIOError, VoxfabError
 from fab.printers.base import LogHook, Printer, Progress, ProgressCallback, Status
+from fab.printers.gcode_host import GcodeHostView, valve_offs
 from fab.printers.marlin_link import (  # noqa: F401  (SYNC_WORDS, frame, ...: importable from here too)
     _RESEND,
     MAX_LINE_BYTES,
@@ -74,11 +74,10 @@ from fab.printers.marlin_link import (  # noqa: F401  (SYNC_WORDS, frame, ...: i
     sync_words,
     xor_checksum,
 )
-from fab.printers.safety import ctrl_c_deferred, safe_z_mm
+from fab.printers.safety import ctrl_c_deferred
 from fab.profiles import Profile
 
 _is_sync = is_sync  # the name fab/workflow.py imports
-_MOVE_WORD = re.compile(r"([XYZ])([-+]?\d*\.?\d+)")
 
 
 class _Reset(Exception):
@@ -132,10 +131,7 @@ class GcodeSerialPrinter(Printer):
         self._pause = threading.Event()
         self._abort = threading.Event()
         self._running = threading.Lock()
-        self._position: list[float | None] = [None, None, None]
-        self._absolute = True
-        self._valves_open: set[int] = set()
-        self._tool = 0
+        self._host = GcodeHostView(profile)  # what the host knows of the machine, for status()
         # on_executed(program index, latest "; @" comment): each line once it is known EXECUTED,
         # i.e. once the ok of a later (or its own) synchronising command has come (SYNC_WORDS);
         # on_progress reports each ok (queued). The journal follows on_executed.
@@ -442,7 +438,7 @@ class GcodeSerialPrinter(Printer):
             nonlocal confirmed
             if index is not None:
                 confirmed += 1
-                self._track(command)
+                self._host.track(command)
             done = execution.confirm(index, command)  # sync: everything up to here has run
             if index is not None and on_progress is not None:
                 on_progress(Progress(index, len(lines), confirmed, comments.get(index)))
@@ -495,27 +491,6 @@ class GcodeSerialPrinter(Printer):
         idx = self._link.index_of(n)
         return f"({line_name(idx)})" if idx is not None else f"(wire line N{n})"
 
-    def _safe_commands(self) -> list[str]:
-        """Every tool's valve off, the nozzle lifted (only ever upwards), M400."""
-        cmds: list[str] = []
-        for tool in self.profile.tools:
-            v = tool.valve
-            if v.kind == "mcode" and v.off_command:
-                cmds.append(v.off_command)
-            elif v.kind == "digital_output" and v.output is not None:
-                cmds.append(f"M42 P{v.output} S0")
-        proc = self.profile.process
-        feed = proc.z_speed_mm_s * 60.0
-        z = self._position[2]
-        safe_z = safe_z_mm(self.profile)
-        if z is not None and self._absolute:
-            if z < safe_z:
-                cmds.append(f"G0 Z{safe_z:g} F{feed:g}")
-        else:
-            cmds += ["G91", f"G0 Z{proc.lift_height_mm:g} F{feed:g}", "G90"]
-        cmds.append("M400")
-        return cmds
-
     def _safe_stop(self, reset: bool) -> list[str]:
         """Best effort: quickstop (M410), valves off, lift, M400. Records (not raises) what goes wrong; a second
         Ctrl-C meanwhile is deferred (fab/printers/safety.py) so the stop runs to its end."""
@@ -528,7 +503,7 @@ class GcodeSerialPrinter(Printer):
         problems: list[str] = []
         try:
             self._pause.clear()
-            commands = self._safe_commands()
+            commands = self._host.safe_commands()
             if self._link.op_pause is not None:  # a pending M0 blocks the queue: release it first
                 self._write(b"M108\n")
             if not reset:  # M410 (emergency parser: at once): drop the planner's queued moves, so
@@ -536,36 +511,12 @@ class GcodeSerialPrinter(Printer):
             self._resync()
             problems = self._stream(((c, None) for c in commands), None, tolerant=True)
             self._resync()  # its answer comes after every safe line has been executed
-            self._valves_open.clear()
+            self._host.valves_open.clear()
         except (VoxfabError, _Reset, _Fault) as exc:
             problems.append(str(exc) or type(exc).__name__)
         for p in problems:
             self._note("!", f"safe stop: {p}")
         return problems
-
-    def _track(self, command: str) -> None:
-        """Follow position and valves from confirmed lines (for status())."""
-        word = command.split(" ", 1)[0].upper()
-        if word in ("G0", "G1"):
-            for axis, value in _MOVE_WORD.findall(command):
-                i = "XYZ".index(axis)
-                if self._absolute:
-                    self._position[i] = float(value)
-                elif self._position[i] is not None:
-                    self._position[i] = self._position[i] + float(value)  # type: ignore[operator]
-        elif word == "G90":
-            self._absolute = True
-        elif word == "G91":
-            self._absolute = False
-        elif word == "G28":
-            m = self.profile.motion
-            self._position = [m.x.min_mm, m.y.min_mm, m.z.max_mm]
-        for i, tool in enumerate(self.profile.tools):
-            if command == tool.valve.on_command:
-                self._valves_open.add(i)
-                self._tool = i
-            elif command == tool.valve.off_command:
-                self._valves_open.discard(i)
 
     def pause(self) -> None:
         """Stop sending new lines (lines already sent finish)."""
@@ -594,7 +545,7 @@ class GcodeSerialPrinter(Printer):
         if self._ser is None:
             return
         self._abort.set()
-        offs = [c for c in self._safe_commands() if c in _valve_offs(self.profile) or c.startswith("M42")]
+        offs = [c for c in self._host.safe_commands() if c in valve_offs(self.profile) or c.startswith("M42")]
         try:
             if self._link.op_pause is not None:
                 offs.insert(0, "M108")  # a pending M0 would hold the valve lines back
@@ -603,18 +554,18 @@ class GcodeSerialPrinter(Printer):
             self._write(b"M112\n")
         except PrinterIOError as exc:
             self._last_error = str(exc)
-        self._valves_open.clear()
+        self._host.valves_open.clear()
         self._state = "aborted"
 
     def status(self) -> Status:
-        pos = self._position
+        pos = self._host.position
         known = all(p is not None for p in pos)
         return Status(
             connected=self._ser is not None,
             state="paused" if self._state == "running" and self._pause.is_set() else self._state,
             position_mm=(pos[0], pos[1], pos[2]) if known else None,  # type: ignore[arg-type]
-            tool=self._tool,
-            valves_open=tuple(sorted(self._valves_open)),
+            tool=self._host.tool,
+            valves_open=tuple(sorted(self._host.valves_open)),
             last_error=self._last_error,
             extra={**self.stats, "max_in_flight_bytes": self.max_in_flight, "line": self._link.acked},
         )
@@ -630,7 +581,3 @@ def _comments(lines: list[str], start_at: int) -> dict[int, str | None]:
         if i >= start_at:
             comments[i] = latest
     return comments
-
-
-def _valve_offs(profile: Profile) -> set[str]:
-    return {t.valve.off_command for t in profile.tools if t.valve.off_command}
