@@ -393,6 +393,33 @@ def test_operator_pause_callback_replaces_the_controller_pause(rig):
     assert any(ln.startswith("MSGPAUSE") for ln in rig.ctl.state.received)
 
 
+def test_the_printer_operator_hook_answers_the_pause_and_false_stops_safely(rig):
+    """``operator`` (the Printer interface's hook) as ``on_operator_pause``: True goes on, False is
+    an interrupt (exit 130) after a safe stop."""
+    body = BODY[:12] + ['MSGPAUSE 0, "swap to the inactive ink"'] + BODY[12:]
+    asked = []
+    pr = rig.printer()
+    pr.operator = lambda message: asked.append(message) or True
+    pr.run(program(body))
+    pr.close()
+    assert asked == ["swap to the inactive ink"] and pr.status().state == "done"
+    assert not any(ln.startswith("MSGPAUSE") for ln in rig.ctl.state.received)
+    no = rig.printer()
+    no.operator = lambda message: False
+    with pytest.raises(VoxfabError) as ei:
+        no.run(program(body))
+    assert ei.value.exit_code == EXIT_INTERRUPTED and rig.ctl.is_safe()
+
+
+def test_the_log_hook_takes_the_printer_form_direction_and_text(rig):
+    log = []
+    pr = rig.printer(dispenser_port="none")
+    pr.log = lambda direction, text: log.append((direction, text))
+    pr.run(program())
+    assert [t for d, t in log if d == ">"] == rig.ctl.state.received
+    assert [t for d, t in log if d == "<"] == rig.ctl.state.replies
+
+
 def test_program_left_open_is_closed_and_lifted_at_the_end(rig):
     body = BODY[:9]  # ends printing: valve 0 open, nozzle at Z0.3
     pr = rig.printer(dispenser_port="none")
