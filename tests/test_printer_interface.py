@@ -88,9 +88,8 @@ def test_aerotech_answers():
     p = AerotechPrinter(A3200, "socket://127.0.0.1:9", dispenser_port="none")
     assert p.kind == "AerotechPrinter"
     assert not p.reports_execution and p.logs_lines and p.acknowledges_faults
-    assert p.verify_header and p.require_header  # the older name of the same policy
-    p.verify_header = False
-    assert not p.require_header
+    assert p.verify_header  # a program without a header is refused
+    assert not AerotechPrinter(A3200, "socket://127.0.0.1:9", "none", verify_header=False).verify_header
     assert not p.supports_realtime and not hasattr(p, "on_executed")
 
 

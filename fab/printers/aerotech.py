@@ -84,7 +84,7 @@ class AerotechPrinter(Printer):
         timeout_s: float | None = None,
         on_operator_pause: Callable[[str], None] | None = None,
         log: Callable[[str], None] | None = None,
-        require_header: bool = True,
+        verify_header: bool = True,
     ):
         if profile.dialect.name != "aerobasic":
             raise BadInput(
@@ -99,7 +99,7 @@ class AerotechPrinter(Printer):
         self.on_operator_pause = on_operator_pause
         self.operator: Callable[[str], bool] | None = None
         self.log = log
-        self.verify_header = require_header
+        self.verify_header = verify_header
         self._ser: serial.SerialBase | None = None
         self._io = threading.RLock()
         self._abort = threading.Event()
@@ -125,15 +125,6 @@ class AerotechPrinter(Printer):
     def log(self, hook: LogHook | Callable[[str], None] | None) -> None:
         self._log_hook = hook
         self._line_log = _line_hook(hook)
-
-    @property
-    def require_header(self) -> bool:
-        """The older name of ``verify_header`` (a program without a header is refused)."""
-        return self.verify_header
-
-    @require_header.setter
-    def require_header(self, value: bool) -> None:
-        self.verify_header = value
 
     def _pause_hook(self) -> Callable[[str], None] | None:
         """What answers a pause line: the operator (False stops as Ctrl-C does), or the older hook."""
@@ -366,35 +357,7 @@ class AerotechPrinter(Printer):
         try:
             self._set_pressures()
             started = True
-            confirmed = 0
-            comment: str | None = None
-            for i in range(max(start_at, first), len(lines)):
-                text = lines[i].strip()
-                if not text or text.startswith("//"):
-                    m = _TOOL.match(text)
-                    if m:
-                        self._host.tool = int(m.group(2))
-                    elif text.startswith("// @"):
-                        comment = text
-                    continue
-                self._wait_if_paused()
-                if self._abort.is_set():
-                    raise self._aborted()
-                pause = self._pause_re.match(text) if self._pause_re else None
-                ask = self._pause_hook()
-                if pause is not None and ask is not None:
-                    self._state = "paused"
-                    ask(pause.group(1))
-                    self._state = "running"
-                else:
-                    self._line(
-                        i,
-                        text,
-                        _LONG_WAIT_S if pause is not None else self._host.expected_s(text, self.timeout_s),
-                    )
-                confirmed += 1
-                if on_progress is not None:
-                    on_progress(Progress(i, len(lines), confirmed, comment))
+            self._run_lines(lines, max(start_at, first), on_progress)
             if self._abort.is_set():
                 raise self._aborted()
             problems = self._finish()
@@ -420,6 +383,40 @@ class AerotechPrinter(Printer):
             raise
         finally:
             self._running.clear()
+
+    def _run_lines(self, lines: list[str], start: int, on_progress: ProgressCallback | None) -> None:
+        """Send every program line from ``start``, one at a time; comments stay home."""
+        confirmed = 0
+        comment: str | None = None
+        for i in range(start, len(lines)):
+            text = lines[i].strip()
+            if not text or text.startswith("//"):
+                m = _TOOL.match(text)
+                if m:
+                    self._host.tool = int(m.group(2))
+                elif text.startswith("// @"):
+                    comment = text
+                continue
+            self._wait_if_paused()
+            if self._abort.is_set():
+                raise self._aborted()
+            self._program_line(i, text)
+            confirmed += 1
+            if on_progress is not None:
+                on_progress(Progress(i, len(lines), confirmed, comment))
+
+    def _program_line(self, i: int, text: str) -> None:
+        """One program line: a pause the operator answers here, or a command for the controller."""
+        pause = self._pause_re.match(text) if self._pause_re else None
+        ask = self._pause_hook()
+        if pause is not None and ask is not None:
+            self._state = "paused"
+            ask(pause.group(1))
+            self._state = "running"
+        elif pause is not None:
+            self._line(i, text, _LONG_WAIT_S)
+        else:
+            self._line(i, text, self._host.expected_s(text, self.timeout_s))
 
     def _body_start(self, lines: list[str]) -> int:
         """Verify the header (profile, hashes) and return the index of the first body line."""

@@ -361,13 +361,7 @@ class GcodeSerialPrinter(Printer):
             for line in lines:
                 self._on_event(link.receive(line, now), on_confirm, tolerant, refusals)
             # 4. an operator pause the firmware has reached: ask, then release it with M108
-            message = link.pause_to_ask(time.monotonic())
-            if message is not None and self.operator is not None:
-                self._note("!", f"operator pause: {message}")
-                if not self.operator(message):
-                    raise _Aborted()
-                link.release()
-                link.heard(time.monotonic())
+            self._ask_operator()
             # 5. silence with lines in flight: probe, then give up
             self._on_event(
                 link.check_silence(time.monotonic(), self.operator is not None),
@@ -375,6 +369,17 @@ class GcodeSerialPrinter(Printer):
                 tolerant,
                 refusals,
             )
+
+    def _ask_operator(self) -> None:
+        """An M0 the firmware has reached: the operator answers (no: abort), M108 releases it."""
+        message = self._link.pause_to_ask(time.monotonic())
+        if message is None or self.operator is None:
+            return
+        self._note("!", f"operator pause: {message}")
+        if not self.operator(message):
+            raise _Aborted()
+        self._link.release()
+        self._link.heard(time.monotonic())
 
     def _report(self, on_confirm: Callable[[int, int | None, str], None] | None) -> None:
         if on_confirm is None:
