@@ -15,6 +15,7 @@ import re
 from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from fab.errors import BadInput, PrinterIOError
 from fab.profiles import Profile
@@ -144,8 +145,7 @@ class StillPaused:
 Event = Note | Fault | Reset | LinkError | Probing | Silent | StillPaused
 
 
-@dataclass(frozen=True)
-class Confirmed:
+class Confirmed(NamedTuple):
     """A wire line the firmware answered: its number, program index (None: a driver command), text."""
 
     n: int
