@@ -26,7 +26,8 @@ from rich.console import Console  # noqa: E402
 from rich.progress import Progress  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from fab.printers.gcode_serial import GcodeSerialPrinter, frame, program_commands  # noqa: E402
+from fab.printers.gcode_serial import GcodeSerialPrinter  # noqa: E402
+from fab.printers.marlin_link import frame, program_commands  # noqa: E402
 from fab.profiles import load_profile  # noqa: E402
 from fab.virtual.marlin import MarlinFaults, VirtualMarlin  # noqa: E402
 from fab.virtual.pty import PtyServer  # noqa: E402
@@ -158,7 +159,7 @@ def windowed(path: str, profile, lines: list[str], advance) -> tuple[float, dict
     return dt, stats
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lines", type=int, default=10_000)
     ap.add_argument("--profile", default="simulated")
@@ -172,21 +173,16 @@ def main(argv: list[str] | None = None) -> int:
         help="one-way link delay, e.g. 1 for USB (in-process firmware)",
     )
     ap.add_argument("--json", action="store_true")
-    args = ap.parse_args(argv)
+    return ap
 
-    profile = load_profile(args.profile)
-    profile = dataclasses.replace(
-        profile, connection=dataclasses.replace(profile.connection, kind="gcode-serial", timeout_s=0.5)
-    )
-    lines = make_program(args.lines)
+
+def _measure(args, profile, lines: list[str]) -> list[dict]:
+    """Both senders, each against a fresh firmware: one row each (seconds, and the driver's stats)."""
     commands = [c for c, _ in program_commands(lines)]
     rows = []
-    console = Console(stderr=True)
-    with Progress(console=console, transient=True) as bar:
+    latency_s = args.latency_ms / 1000.0
+    with Progress(console=Console(stderr=True), transient=True) as bar:
         task = bar.add_task("stop-and-wait", total=len(commands))
-        if args.latency_ms and args.firmware != "inprocess":
-            ap.error("--latency-ms needs --firmware inprocess")
-        latency_s = args.latency_ms / 1000.0
         fw = Firmware(args.profile, args.firmware, None, latency_s=latency_s)
         try:
             saw = stop_and_wait(fw.path, commands, lambda k: bar.advance(task, k))
@@ -203,6 +199,50 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         r["lines_per_s"] = r["lines"] / r["seconds"]
         r["ratio_vs_stop_and_wait"] = r["lines_per_s"] / rows[0]["lines_per_s"]
+    return rows
+
+
+def _print_table(args, profile, rows: list[dict], meets: bool) -> None:
+    table = Table(
+        title=f"G-code streaming over a pty ({args.firmware} firmware, rx buffer "
+        f"{profile.connection.rx_buffer_bytes} B, link delay {args.latency_ms:g} ms, "
+        f"faults: {args.faults or 'none'})"
+    )
+    for col in ("sender", "lines", "seconds", "lines/s", "ratio", "resends", "probes"):
+        table.add_column(col, justify="left" if col == "sender" else "right")
+    for r in rows:
+        table.add_row(
+            r["sender"],
+            str(r["lines"]),
+            f"{r['seconds']:.2f}",
+            f"{r['lines_per_s']:.0f}",
+            f"{r['ratio_vs_stop_and_wait']:.2f}",
+            str(r.get("resends", "-")),
+            str(r.get("probes", "-")),
+        )
+    Console().print(table)
+    if args.latency_ms or args.faults:
+        print(
+            "(the 2,000 lines/s target is for the plain pty without faults; with a link delay the "
+            "window's bound is rx_buffer_bytes per round trip)"
+        )
+    else:
+        verdict = "meets" if meets else "MISSES"
+        print(
+            f"windowed {rows[1]['lines_per_s']:.0f} lines/s {verdict} the {TARGET_LINES_S:.0f} lines/s target"
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _parser()
+    args = ap.parse_args(argv)
+    if args.latency_ms and args.firmware != "inprocess":
+        ap.error("--latency-ms needs --firmware inprocess")
+    profile = load_profile(args.profile)
+    profile = dataclasses.replace(
+        profile, connection=dataclasses.replace(profile.connection, kind="gcode-serial", timeout_s=0.5)
+    )
+    rows = _measure(args, profile, make_program(args.lines))
     result = {
         "firmware": args.firmware,
         "rx_buffer_bytes": profile.connection.rx_buffer_bytes,
@@ -216,34 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        table = Table(
-            title=f"G-code streaming over a pty ({args.firmware} firmware, rx buffer "
-            f"{profile.connection.rx_buffer_bytes} B, link delay {args.latency_ms:g} ms, "
-            f"faults: {args.faults or 'none'})"
-        )
-        for col in ("sender", "lines", "seconds", "lines/s", "ratio", "resends", "probes"):
-            table.add_column(col, justify="left" if col == "sender" else "right")
-        for r in rows:
-            table.add_row(
-                r["sender"],
-                str(r["lines"]),
-                f"{r['seconds']:.2f}",
-                f"{r['lines_per_s']:.0f}",
-                f"{r['ratio_vs_stop_and_wait']:.2f}",
-                str(r.get("resends", "-")),
-                str(r.get("probes", "-")),
-            )
-        Console().print(table)
-        if args.latency_ms or args.faults:
-            print(
-                "(the 2,000 lines/s target is for the plain pty without faults; with a link delay the "
-                "window's bound is rx_buffer_bytes per round trip)"
-            )
-        else:
-            verdict = "meets" if result["meets_target"] else "MISSES"
-            print(
-                f"windowed {rows[1]['lines_per_s']:.0f} lines/s {verdict} the {TARGET_LINES_S:.0f} lines/s target"
-            )
+        _print_table(args, profile, rows, result["meets_target"])
     return 0
 
 
