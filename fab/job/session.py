@@ -239,20 +239,21 @@ class PrintSession:
         if simulated and job.resuming:  # the machine's own record may be one line ahead of the journal
             job.at = max(job.at, read_plate(plate_path)[0] + 1)
         printer = open_printer(job.profile, job.port, dispenser_port=job.dispenser_port, faults=plan)
-        _set_realtime(printer, self.options.realtime)
+        if self.options.realtime and printer.supports_realtime:
+            printer.realtime = self.options.realtime
         self.job, self.printer = job, printer
         self.log = PrintLog(job.log_path, job.journal_path)
         self.journal: Journal | None = None  # locked before connecting; a failed connect leaves none
         self.plate = PlateLog(plate_path) if simulated else None
         self.clock = rs.line_clock(job.lines, job.profile)
-        _attach_io(printer, log=self.log, operator=self._operator)
+        printer.log, printer.operator = self.log, self._operator
         self.result = {"program": str(job.program), "journal": str(job.journal_path), "log": str(job.log_path),
                        "profile": job.profile.name}  # fmt: skip
         self.r = _Run(last=job.at - 1, queued=job.at - 1, start=job.at, t0=time.monotonic())
         try:
             self._open_journal()
             with printer:
-                self.log.note(f"connected: {type(printer).__name__} port={job.port or 'simulated'}")
+                self.log.note(f"connected: {printer.kind} port={job.port or 'simulated'}")
                 self.journal.begin()
                 self.ui.progress(ProgressEvent("start", job.at, len(job.lines),
                                                "printing" if not job.resuming else "resuming"))  # fmt: skip
@@ -371,7 +372,7 @@ class PrintSession:
             self.journal.confirmed(i)
         except OSError as exc:  # resume needs the record
             raise file_error(self.job.journal_path, "the journal", exc, self.job.journal_path) from None
-        if _caller_logs_wire(self.printer):
+        if not self.printer.logs_lines:  # the simulated printer: no wire, the session logs the lines
             self.log(">", self.job.lines[i])
             self.log("<", "ok")
         r = self.r
@@ -463,7 +464,7 @@ class PrintSession:
 
     def _offer_acknowledge(self, exc: BaseException) -> None:
         """After a controller fault: the operator may clear it (ACKNOWLEDGEALL) once the machine is checked."""
-        if not isinstance(exc, MachineFault) or not hasattr(self.printer, "acknowledge_faults"):
+        if not isinstance(exc, MachineFault) or not self.printer.acknowledges_faults:
             return
         if not self.ui.interactive:
             self.log.note("controller fault left latched (no operator at a terminal)")
@@ -509,46 +510,6 @@ def print_job(
     return session.run([Path(p) for p in inputs], profile, prepared=prepared)
 
 
-def _set_realtime(printer, realtime: float) -> None:
-    from fab.printers.simulated import SimulatedPrinter
-
-    if isinstance(printer, SimulatedPrinter) and realtime:
-        printer.realtime = realtime
-
-
-def _caller_logs_wire(printer) -> bool:
-    from fab.printers.simulated import SimulatedPrinter
-
-    return isinstance(printer, SimulatedPrinter)  # real drivers log through their own hook
-
-
-def _attach_io(
-    printer, *, log, operator
-) -> None:
-    """Give a printer back end the log hook and operator prompt in the form it takes."""
-    from fab.printers.simulated import SimulatedPrinter
-
-    if isinstance(printer, SimulatedPrinter):
-        printer.operator = operator
-        return
-    kind = type(printer).__name__
-    if kind == "AerotechPrinter":
-        if log is not None:
-            printer.log = lambda text: log(text[:1], text[2:])
-        if operator is not None:
-
-            def _pause(message: str) -> None:
-                if not operator(message):
-                    raise KeyboardInterrupt
-
-            printer.on_operator_pause = _pause
-        return
-    if log is not None and hasattr(printer, "log"):
-        printer.log = log
-    if operator is not None and hasattr(printer, "operator"):
-        printer.operator = operator
-
-
 def send_program(
     printer,
     lines: Sequence[str],
@@ -564,20 +525,18 @@ def send_program(
     A fresh job (at == 0, no preamble) goes to the printer whole, header included, so a back end that
     verifies the header does; a resumed one goes as preamble + rest with header checks done by us.
     A back end that executes later than it answers (gcode-serial: Marlin's planner; it has
-    ``on_executed``) calls ``on_line`` only for lines known executed, and ``on_queued`` per ``ok``.
+    ``reports_execution``) calls ``on_line`` only for lines known executed, and ``on_queued`` per ``ok``.
     """
     from fab.printers.base import Progress
 
     if at == 0 and not preamble:
         send, offset, skip = list(lines), 0, 0
     else:
-        for attr in ("verify_header", "require_header"):  # the header was verified by prepare/resume
-            if hasattr(printer, attr):
-                setattr(printer, attr, False)
+        printer.verify_header = False  # the header was verified by prepare/resume
         send = list(preamble) + list(lines[at:])
         offset, skip = at - len(preamble), len(preamble)
 
-    deferred = hasattr(printer, "on_executed")
+    deferred = printer.reports_execution
 
     def cb(p: Progress) -> None:
         if p.line_index < skip:
