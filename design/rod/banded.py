@@ -118,6 +118,62 @@ def _tri_pd(diag: np.ndarray, off: np.ndarray) -> np.ndarray:
     return ok
 
 
+def _kkt_band(
+    diag: np.ndarray,
+    off: np.ndarray,
+    seg: _Segments,
+    g: np.ndarray,
+    cy: np.ndarray,
+    cv: np.ndarray,
+    ry: np.ndarray,
+    foot: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The band storage (transposed: Fortran order for LAPACK) and right-hand side of the contact
+    Newton step interleaved per node as (dy_k, V_k, dth_{k+1}), k < n: the roller's whole system, the
+    ground's but for its last row (``foot``: one more unknown, the foot's height, after them, which
+    the last segment's rise moves too). Rows: theta_j: T dth + Fa_j V_j + Fb_{j-1} V_{j-1} = -g_j
+    (T tridiagonal: diag, off); node i: cy_i dy_i + cv_i (V_i - V_{i-1}) = ry_i; segment k:
+    dy_k - dy_{k+1} + Fa_k dth_k + Fb_k dth_{k+1} = 0 (the linearised rise)."""
+    p, n = g.shape
+    m = 3 * n + (1 if foot else 0)
+    abt = np.zeros((p, m, 3 * _KL + 1))
+    rhs = np.zeros((p, m))
+
+    def put(r0: int, c0: int, k0: int, k1: int, val) -> None:
+        """A[r0 + 3k, c0 + 3k] = val[:, k - k0] for k in k0..k1-1 (one band, strided)."""
+        abt[:, c0 + 3 * k0 : c0 + 3 * k1 : 3, 2 * _KL + r0 - c0] = val
+
+    # node rows (dy_k): cy dy_k + cv V_k - cv V_{k-1}
+    put(0, 0, 0, n, cy)
+    put(0, 1, 0, n, cv)
+    put(0, -2, 1, n, -cv[:, 1:])
+    rhs[:, 0 : 3 * n : 3] = ry
+    # segment rows (V_k): dy_k - dy_{k+1} + Fa_k dth_k + Fb_k dth_{k+1}
+    put(1, 0, 0, n, 1.0)
+    put(1, 3, 0, n if foot else n - 1, -1.0)
+    put(1, -1, 1, n, seg.Fa[:, 1:])
+    put(1, 2, 0, n, seg.Fb)
+    # theta rows (dth_{k+1}): tridiagonal T plus Fa_{k+1} V_{k+1} + Fb_k V_k
+    put(2, 2, 0, n, diag)
+    put(2, -1, 1, n, off)
+    put(2, 5, 0, n - 1, off)
+    put(2, 1, 0, n, seg.Fb)
+    put(2, 4, 0, n - 1, seg.Fa[:, 1:])
+    rhs[:, 2 : 3 * n : 3] = -g
+    return abt, rhs
+
+
+def _band_solve(abt: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """The whole batch of banded systems in one LAPACK dgbsv; (P, m) solutions (NaN if singular)."""
+    p, m = rhs.shape
+    _lu, _piv, x, info = lapack.dgbsv(
+        _KL, _KL, abt.reshape(p * m, 3 * _KL + 1).T, rhs.reshape(-1, 1), overwrite_ab=1, overwrite_b=1
+    )
+    if info != 0:  # pragma: no cover - singular only for degenerate active sets (dependent rows)
+        x = np.full((p * m, 1), np.nan)
+    return x.reshape(p, m)
+
+
 def _kkt_step(
     diag: np.ndarray,
     off: np.ndarray,
@@ -127,46 +183,13 @@ def _kkt_step(
     cv: np.ndarray,
     ry: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Newton step of the contact problem for all rows at once, in O(N) per design: the heights'
-    increments dy_k and the shear multipliers V_k (of dy_k - dy_{k+1} + Fa_k dth_k + Fb_k dth_{k+1}
-    = 0, the linearised rise of segment k) join dtheta, interleaved per node as (dy_k, V_k, dth_{k+1}),
-    so the symmetric indefinite KKT matrix is banded (3 + 3) and the whole batch is one LAPACK dgbsv.
-    Rows: theta_j: T dth + Fa_j V_j + Fb_{j-1} V_{j-1} = -g_j (T tridiagonal: diag, off);
-    node i: cy_i dy_i + cv_i (V_i - V_{i-1}) = ry_i (penalty: cy = 1, cv = 1/rho, ry = 0 on the
-    penalised nodes; exact contact: cy = 1, cv = 0, ry = -y_i; free: cy = 0, cv = 1, ry = 0).
-    Returns (dtheta (P, n), V (P, n)); V is the change of the shear Lam (so of the forces, by jumps)."""
-    p, n = g.shape
-    m = 3 * n
-    abt = np.zeros((p, m, 3 * _KL + 1))  # the band storage, transposed: Fortran order for LAPACK
-    rhs = np.zeros((p, m))
-
-    def put(r0: int, c0: int, k0: int, k1: int, val: np.ndarray) -> None:
-        """A[r0 + 3k, c0 + 3k] = val[:, k - k0] for k in k0..k1-1 (one band, strided)."""
-        abt[:, c0 + 3 * k0 : c0 + 3 * k1 : 3, 2 * _KL + r0 - c0] = val
-
-    # node rows (dy_k): cy dy_k + cv V_k - cv V_{k-1}
-    put(0, 0, 0, n, cy)
-    put(0, 1, 0, n, cv)
-    put(0, -2, 1, n, -cv[:, 1:])
-    rhs[:, 0::3] = ry
-    # segment rows (V_k): dy_k - dy_{k+1} + Fa_k dth_k + Fb_k dth_{k+1}
-    put(1, 0, 0, n, 1.0)
-    put(1, 3, 0, n - 1, -1.0)
-    put(1, -1, 1, n, seg.Fa[:, 1:])
-    put(1, 2, 0, n, seg.Fb)
-    # theta rows (dth_{k+1}): tridiagonal T plus Fa_{k+1} V_{k+1} + Fb_k V_k
-    put(2, 2, 0, n, diag)
-    put(2, -1, 1, n, off)
-    put(2, 5, 0, n - 1, off)
-    put(2, 1, 0, n, seg.Fb)
-    put(2, 4, 0, n - 1, seg.Fa[:, 1:])
-    rhs[:, 2::3] = -g
-    _lu, _piv, x, info = lapack.dgbsv(
-        _KL, _KL, abt.reshape(p * m, 3 * _KL + 1).T, rhs.reshape(-1, 1), overwrite_ab=1, overwrite_b=1
-    )
-    if info != 0:  # pragma: no cover - singular only for degenerate active sets (dependent rows)
-        x = np.full((p * m, 1), np.nan)
-    x = x.reshape(p, m)
+    """Newton step of the roller's contact problem for all rows at once, in O(N) per design: the
+    heights' increments dy_k and the shear multipliers V_k join dtheta, so the symmetric indefinite
+    KKT matrix is banded (3 + 3) and the whole batch is one LAPACK dgbsv (``_kkt_band``). Node rows:
+    penalty: cy = 1, cv = 1/rho, ry = 0 on the penalised nodes; exact contact: cy = 1, cv = 0,
+    ry = -y_i; free: cy = 0, cv = 1, ry = 0. Returns (dtheta (P, n), V (P, n)); V is the change of
+    the shear Lam (so of the forces, by jumps)."""
+    x = _band_solve(*_kkt_band(diag, off, seg, g, cy, cv, ry, foot=False))
     return x[:, 2::3], x[:, 1::3]
 
 
@@ -180,44 +203,18 @@ def _kkt_step_ground(
     rY: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The active-set Newton step of the ground model, all rows at once: ``_kkt_step``'s banded system
-    with one more unknown, the foot's height increment dy_n (after (dy_k, V_k, dth_{k+1}), k < n), tied
-    to the last segment's rise. Its row: loaded foot, dy_n = -Y_n; lifted foot, the balance of the
-    free height, -V_{n-1} = -rY (rY = q_g - sum lam: total ground force = weight). act (P, N) loaded
-    nodes, Y (P, N) heights above the ground. Returns (dtheta (P, n), dY_foot (P,), dlam (P, N))."""
+    with one more unknown, the foot's height increment dy_n. Its row: loaded foot, dy_n = -Y_n; lifted
+    foot, the balance of the free height, -V_{n-1} = -rY (rY = q_g - sum lam: total ground force =
+    weight). act (P, N) loaded nodes, Y (P, N) heights above the ground. Returns (dtheta (P, n),
+    dY_foot (P,), dlam (P, N))."""
     p, n = g.shape
-    m = 3 * n + 1
-    abt = np.zeros((p, m, 3 * _KL + 1))
-    rhs = np.zeros((p, m))
-
-    def put(r0: int, c0: int, k0: int, k1: int, val) -> None:
-        abt[:, c0 + 3 * k0 : c0 + 3 * k1 : 3, 2 * _KL + r0 - c0] = val
-
     cy = act[:, :n].astype(float)
-    cv = 1.0 - cy
-    put(0, 0, 0, n, cy)
-    put(0, 1, 0, n, cv)
-    put(0, -2, 1, n, -cv[:, 1:])
-    rhs[:, 0 : 3 * n : 3] = np.where(act[:, :n], -Y[:, :n], 0.0)
-    put(1, 0, 0, n, 1.0)
-    put(1, 3, 0, n, -1.0)  # the last segment's rise moves the foot too
-    put(1, -1, 1, n, seg.Fa[:, 1:])
-    put(1, 2, 0, n, seg.Fb)
-    put(2, 2, 0, n, diag)
-    put(2, -1, 1, n, off)
-    put(2, 5, 0, n - 1, off)
-    put(2, 1, 0, n, seg.Fb)
-    put(2, 4, 0, n - 1, seg.Fa[:, 1:])
-    rhs[:, 2 : 3 * n : 3] = -g
+    abt, rhs = _kkt_band(diag, off, seg, g, cy, 1.0 - cy, np.where(act[:, :n], -Y[:, :n], 0.0), foot=True)
     foot = act[:, n]
     abt[:, 3 * n, 2 * _KL] = foot.astype(float)  # A[3n, 3n]
     abt[:, 3 * n - 2, 2 * _KL + 2] = np.where(foot, 0.0, -1.0)  # A[3n, 3n - 2]
     rhs[:, 3 * n] = np.where(foot, -Y[:, n], -rY)
-    _lu, _piv, x, info = lapack.dgbsv(
-        _KL, _KL, abt.reshape(p * m, 3 * _KL + 1).T, rhs.reshape(-1, 1), overwrite_ab=1, overwrite_b=1
-    )
-    if info != 0:  # pragma: no cover - singular only for degenerate active sets
-        x = np.full((p * m, 1), np.nan)
-    x = x.reshape(p, m)
+    x = _band_solve(abt, rhs)
     v = x[:, 1 : 3 * n : 3]
     dlam = np.zeros((p, n + 1))
     dlam[:, :n] = np.where(act[:, :n], np.diff(v, axis=1, prepend=0.0), 0.0)

@@ -6,14 +6,12 @@ The model, its numerics and measured figures: docs/rod-model.md.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
+from scipy.linalg import lapack
 
+from design.rod.banded import _stack_offv, _tri_pd
+from design.rod.free import _TRUST_RAD, _Mesh
 from design.rod.problem import RodProblem, RodSolution
-
-if TYPE_CHECKING:  # pragma: no cover
-    from design.rod.free import _Mesh
 
 CONTACT_TOL = 1e-9  # penetration, and height of a loaded node, allowed at a contact solution (/ L)
 _RHO = 1e6  # augmented-Lagrangian penalty (dimensionless: EI/L^3 per unit of y/L)
@@ -152,3 +150,103 @@ def _seg_rows(seg: _Segments, rows: np.ndarray) -> _Segments:
     for name in ("F", "Fa", "Fb", "Faa", "Fbb", "Fab"):
         setattr(out, name, getattr(seg, name)[rows])
     return out
+
+
+def _schur_columns(
+    diag: np.ndarray, off: np.ndarray, seg: _Segments, g: np.ndarray, act: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The shared half of the Schur-complement steps (roller and ground): the loaded nodes of ``act``
+    (P, n) or, with the foot, (P, n + 1), first and padded to k (order, use); U (P, n, k) their height
+    gradients d y_i / d theta (the foot's column is zero); and T^{-1} [-g, U] in one multi-right-hand-side
+    dptsv, as (T^{-1} (-g) (P, n), T^{-1} U (P, n, k)). None when T is not positive definite."""
+    p, n = g.shape
+    order = np.argsort(~act, axis=1, kind="stable")[:, :k]  # the loaded nodes first, padded
+    use = np.take_along_axis(act, order, axis=1)
+    gj = seg.Fb.copy()  # d(sum of rises from node i on)/d theta_j for j > i: Fa_j + Fb_{j-1}
+    gj[:, :-1] += seg.Fa[:, 1:]
+    j = np.arange(1, n + 1)[None, :, None]
+    i = order[:, None, :]
+    U = np.where(j > i, -gj[:, :, None], 0.0)  # (P, n, k): columns d y_i / d theta
+    fa = seg.Fa if act.shape[1] == n else np.concatenate([seg.Fa, np.zeros((p, 1))], axis=1)
+    fa_i = np.take_along_axis(fa, order, axis=1)  # the foot (node n) has no segment after it
+    U = np.where((j == i) & (i > 0), -fa_i[:, None, :], U)
+    U *= use[:, None, :]
+    rhs = np.concatenate([-g[:, :, None], U], axis=2)
+    _d, _e, x, info = lapack.dptsv(diag.ravel(), _stack_offv(off), rhs.reshape(p * n, k + 1))
+    if info != 0:
+        return None
+    x = x.reshape(p, n, k + 1)
+    return order, use, U, x[:, :, 0], x[:, :, 1:]
+
+
+def _dip_bottoms(y: np.ndarray, foot_height: float = 0.0) -> np.ndarray:
+    """(P, K) bool: nodes below the ground (by more than CONTACT_TOL) that are the lowest of their dip
+    (a local minimum of y). The roller's y (P, N-1) stops before the foot, at 0 on the roller
+    (``foot_height`` 0); the ground's (P, N) includes the foot (``foot_height`` inf: nothing beyond)."""
+    ext = np.concatenate([np.full((y.shape[0], 1), np.inf), y, np.full((y.shape[0], 1), foot_height)], axis=1)
+    return (y < -CONTACT_TOL) & (y <= ext[:, :-2]) & (y <= ext[:, 2:])
+
+
+def _trust_scale(dth: np.ndarray) -> np.ndarray:
+    """(P,) factors <= 1 that cap each design's step at max |dtheta| = _TRUST_RAD."""
+    smax = np.max(np.abs(dth), axis=1)
+    return np.minimum(1.0, _TRUST_RAD / np.maximum(smax, 1e-300))
+
+
+def _active_set_step(
+    diag, off, seg: _Segments, act: np.ndarray, args: tuple, like: tuple, schur, banded
+) -> tuple:
+    """The active-set Newton step of every design, as arrays shaped like ``like``: by the Schur
+    complement, ``schur(diag, off, segments, *args)`` on those rows (None: not applicable), where the
+    tridiagonal T is positive definite and the loaded set small, else by the banded KKT solve,
+    ``banded(...)`` with the same arguments on the other rows (``args``: per-design arrays)."""
+    sc = _tri_pd(diag, off) & (act.sum(axis=1) <= _SCHUR_MAX)
+    out = tuple(np.zeros_like(a) for a in like)
+    step = schur(diag[sc], off[sc], _seg_rows(seg, sc), *(a[sc] for a in args)) if sc.any() else None
+    if step is None:
+        sc[:] = False
+    else:
+        for o, s in zip(out, step):
+            o[sc] = s
+    bd = ~sc
+    if bd.any():
+        for o, s in zip(out, banded(diag[bd], off[bd], _seg_rows(seg, bd), *(a[bd] for a in args))):
+            o[bd] = s
+    return out
+
+
+def _stable(seg: _Segments, loaded: np.ndarray, diag, off, ok: np.ndarray, foot: bool) -> np.ndarray:
+    """``ok`` where the Hessian of the Lagrangian is positive definite on the tangent space of the
+    loaded constraints: the tridiagonal Hessian being positive definite suffices; where it is not,
+    the reduced Hessian is tested densely (``_reduced_hessian_pd``)."""
+    pd = _tri_pd(diag, off)
+    for r in np.flatnonzero(ok & ~pd):
+        pd[r] = _reduced_hessian_pd(seg, loaded[r], diag[r], off[r], r, foot)
+    return ok & pd
+
+
+def _reduced_hessian_pd(seg: _Segments, loaded: np.ndarray, diag, off, r: int, foot: bool) -> bool:
+    """Dense second-order test for design r: Z^T H Z positive definite, Z an orthonormal basis of the
+    null space of the loaded nodes' constraint gradients. Roller: the unknowns theta_1..n, the
+    constraints y_i(theta) = 0; ground (``foot``): the foot height one more unknown (no curvature),
+    the constraints Y_i = y_foot + y_i(theta) = 0."""
+    n = diag.size
+    size = n + 1 if foot else n
+    H = np.zeros((size, size))
+    H[:n, :n] = np.diag(diag) + np.diag(off, 1) + np.diag(off, -1)
+    nodes = np.flatnonzero(loaded)
+    if nodes.size == 0:  # the roller's unloaded design: the whole space
+        return bool(np.linalg.eigvalsh(H)[0] > 0.0)
+    g = seg.Fb[r].copy()
+    g[:-1] += seg.Fa[r, 1:]
+    j = np.arange(1, n + 1)[None, :]
+    J = np.zeros((nodes.size, size))
+    J[:, :n] = np.where(j > nodes[:, None], -g[None, :], 0.0)
+    inner = (nodes > 0) & (nodes < n)
+    J[np.flatnonzero(inner), nodes[inner] - 1] = -seg.Fa[r, nodes[inner]]
+    if foot:
+        J[:, n] = 1.0
+    _u, sv, vt = np.linalg.svd(J, full_matrices=True)
+    rank = int(np.sum(sv > 1e-12 * max(1.0, sv[0])))
+    Z = vt[rank:].T
+    return Z.shape[1] == 0 or bool(np.linalg.eigvalsh(Z.T @ H @ Z)[0] > 0.0)

@@ -9,22 +9,26 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lapack
 
-from design.rod.banded import _kkt_step_ground, _stack_offv, _tri_pd
+from design.rod.banded import _kkt_step_ground
 from design.rod.contact import (
     _AS_LOOSE,
     _CONTACT_CHUNK,
     _SCHUR_MAX,
     CONTACT_TOL,
+    _active_set_step,
     _contact_solution,
     _ContactProblem,
+    _dip_bottoms,
     _full,
     _release_worst,
+    _schur_columns,
     _seg_rows,
     _Segments,
+    _stable,
+    _trust_scale,
 )
-from design.rod.free import _TRUST_RAD, _centreline, _Mesh
+from design.rod.free import _centreline, _Mesh
 from design.rod.problem import RodProblem, RodSolution
 
 _GROUND_STEPS = 1  # weight steps of the ground solve (each from the previous equilibrium)
@@ -126,23 +130,10 @@ def _schur_step_ground(
     k = int(act.sum(axis=1).max())
     if k > _SCHUR_MAX or k == 0:
         return None
-    order = np.argsort(~act, axis=1, kind="stable")[:, :k]  # loaded nodes first, padded
-    use = np.take_along_axis(act, order, axis=1)
-    gj = seg.Fb.copy()
-    gj[:, :-1] += seg.Fa[:, 1:]
-    j = np.arange(1, n + 1)[None, :, None]
-    i = order[:, None, :]
-    U = np.where(j > i, -gj[:, :, None], 0.0)  # (P, n, k): d Y_i / d theta_j
-    fa = np.concatenate([seg.Fa, np.zeros((p, 1))], axis=1)  # the foot (node n) has no segment after it
-    fa_i = np.take_along_axis(fa, order, axis=1)
-    U = np.where((j == i) & (i > 0), -fa_i[:, None, :], U)
-    U *= use[:, None, :]
-    rhs = np.concatenate([-g[:, :, None], U], axis=2)
-    _d, _e, x, info = lapack.dptsv(diag.ravel(), _stack_offv(off), rhs.reshape(p * n, k + 1))
-    if info != 0:
+    cols = _schur_columns(diag, off, seg, g, act, k)
+    if cols is None:
         return None
-    x = x.reshape(p, n, k + 1)
-    yv, z = x[:, :, 0], x[:, :, 1:]
+    order, use, U, yv, z = cols
     S = np.zeros((p, k + 1, k + 1))
     S[:, :k, :k] = np.einsum("pnk,pnl->pkl", U, z)
     S[:, :k, k] = use  # d Y_i / d y_foot = 1
@@ -166,13 +157,6 @@ def _schur_step_ground(
     return dth, sol[:, k], dlam
 
 
-def _ground_bottoms(Y: np.ndarray) -> np.ndarray:
-    """(P, N) bool: nodes below the ground (by more than CONTACT_TOL) lowest in their dip."""
-    inf = np.full((Y.shape[0], 1), np.inf)
-    ext = np.concatenate([inf, Y, inf], axis=1)
-    return (Y < -CONTACT_TOL) & (Y <= ext[:, :-2]) & (Y <= ext[:, 2:])
-
-
 def _ground_active_set(cp, w, th, yf, lam, act, wt, q_g, tol, iters, every_node=False, maxit=_GROUND_MAXIT):
     """Primal-dual active-set Newton of the ground model (as ``_active_set_phase``, the foot one more
     node, the free height one more unknown). Returns (th, yf, lam, act); rows whose set cycles are
@@ -191,7 +175,9 @@ def _ground_active_set(cp, w, th, yf, lam, act, wt, q_g, tol, iters, every_node=
         settled = (r <= _AS_LOOSE) & (yerr <= _AS_LOOSE) & (rys <= _AS_LOOSE)
         neg = AA & (L < -ftol) & settled[:, None] & (AA.sum(axis=1) > 1)[:, None]
         has_neg = neg.any(axis=1)
-        below = (Y < -CONTACT_TOL) & ~AA if every_node else _ground_bottoms(np.where(AA, 0.0, Y))
+        below = (
+            (Y < -CONTACT_TOL) & ~AA if every_node else _dip_bottoms(np.where(AA, 0.0, Y), foot_height=np.inf)
+        )
         gap = ~AA & ~DROP & (Y <= CONTACT_TOL)  # on the ground between two loaded nodes: a flat stretch
         gap[:, 1:-1] &= AA[:, :-2] & AA[:, 2:]
         gap[:, [0, -1]] = False
@@ -214,25 +200,10 @@ def _ground_active_set(cp, w, th, yf, lam, act, wt, q_g, tol, iters, every_node=
         if rows.size or add.any():  # the forces changed (the heights did not)
             G, diag, off, rY = _ground_lagrangian(cp, W, T, seg, L, AA, wt, q_g)
         iters[idx] += 1
-        # the Schur-complement step where T is positive definite and the set small, else the banded one
-        sc = _tri_pd(diag, off) & (AA.sum(axis=1) <= _SCHUR_MAX)
-        dth, dyf, dl = np.zeros_like(T), np.zeros_like(YF), np.zeros_like(L)
-        step = (
-            _schur_step_ground(diag[sc], off[sc], _seg_rows(seg, sc), G[sc], AA[sc], Y[sc], rY[sc])
-            if sc.any()
-            else None
+        dth, dyf, dl = _active_set_step(
+            diag, off, seg, AA, (G, AA, Y, rY), (T, YF, L), _schur_step_ground, _kkt_step_ground
         )
-        if step is None:
-            sc[:] = False
-        else:
-            dth[sc], dyf[sc], dl[sc] = step
-        bd = ~sc
-        if bd.any():
-            dth[bd], dyf[bd], dl[bd] = _kkt_step_ground(
-                diag[bd], off[bd], _seg_rows(seg, bd), G[bd], AA[bd], Y[bd], rY[bd]
-            )
-        smax = np.max(np.abs(dth), axis=1)
-        a = np.minimum(1.0, _TRUST_RAD / np.maximum(smax, 1e-300))
+        a = _trust_scale(dth)
         T = T + np.nan_to_num(a[:, None] * dth)
         YF = YF + np.nan_to_num(a * dyf)
         L = L + np.nan_to_num(a[:, None] * dl)
@@ -308,28 +279,5 @@ def _ground_kkt(cp, w, th, yf, lam, act, wt, q_g, tol) -> _Ground:
     lifted = np.max(np.where(loaded, np.abs(Y), 0.0), axis=1)
     ok = (res <= tol) & (pen <= CONTACT_TOL) & (lifted <= CONTACT_TOL) & force_ok
     ok &= np.all(np.isfinite(th), axis=1) & loaded.any(axis=1)
-    pd = _tri_pd(diag, off)
-    for rr in np.flatnonzero(ok & ~pd):
-        pd[rr] = _reduced_hessian_pd_ground(seg, loaded[rr], diag[rr], off[rr], rr)
-    return _Ground(theta=_full(th), y_foot=yf, lam=np.where(act, lam, 0.0), converged=ok & pd, residual=res)
-
-
-def _reduced_hessian_pd_ground(seg: _Segments, loaded: np.ndarray, diag, off, r: int) -> bool:
-    """Dense second-order test for one design of the ground model: the unknowns are theta_1..theta_n
-    and the foot height (no curvature), the loaded constraints Y_i = y_foot + y_i(theta) = 0."""
-    n = diag.size
-    H = np.zeros((n + 1, n + 1))
-    H[:n, :n] = np.diag(diag) + np.diag(off, 1) + np.diag(off, -1)
-    nodes = np.flatnonzero(loaded)
-    g = seg.Fb[r].copy()
-    g[:-1] += seg.Fa[r, 1:]
-    j = np.arange(1, n + 1)[None, :]
-    J = np.zeros((nodes.size, n + 1))
-    J[:, :n] = np.where(j > nodes[:, None], -g[None, :], 0.0)
-    inner = (nodes > 0) & (nodes < n)
-    J[np.flatnonzero(inner), nodes[inner] - 1] = -seg.Fa[r, nodes[inner]]
-    J[:, n] = 1.0
-    _u, sv, vt = np.linalg.svd(J, full_matrices=True)
-    rank = int(np.sum(sv > 1e-12 * max(1.0, sv[0])))
-    Z = vt[rank:].T
-    return Z.shape[1] == 0 or bool(np.linalg.eigvalsh(Z.T @ H @ Z)[0] > 0.0)
+    ok = _stable(seg, loaded, diag, off, ok, foot=True)
+    return _Ground(theta=_full(th), y_foot=yf, lam=np.where(act, lam, 0.0), converged=ok, residual=res)

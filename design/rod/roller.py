@@ -9,21 +9,25 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lapack
 
-from design.rod.banded import _kkt_step, _stack_offv, _tri_pd
+from design.rod.banded import _kkt_step, _tri_pd
 from design.rod.contact import (
     _AS_LOOSE,
     _CONTACT_CHUNK,
     _RHO,
     _SCHUR_MAX,
     CONTACT_TOL,
+    _active_set_step,
     _contact_solution,
     _ContactProblem,
+    _dip_bottoms,
     _full,
     _release_worst,
+    _schur_columns,
     _seg_rows,
     _Segments,
+    _stable,
+    _trust_scale,
 )
 from design.rod.free import _ARMIJO, _TRUST_RAD, _centreline, _Mesh
 from design.rod.problem import RodProblem, RodSolution
@@ -164,27 +168,19 @@ def _active_set_phase(
         if rows.size:  # the released force changes the gradient and the Hessian
             G, diag, off, r = cp.lagrangian(T, W, seg, L)
         iters[idx] += 1
-        # the Schur-complement step where T is positive definite and A small, else the banded one
-        sc = _tri_pd(diag, off) & (AA.sum(axis=1) <= _SCHUR_MAX)
-        dth, dlam = np.zeros_like(T), np.zeros_like(L)
-        step = _schur_step(diag[sc], off[sc], _seg_rows(seg, sc), G[sc], AA[sc], y[sc]) if sc.any() else None
-        if step is None:
-            sc[:] = False
-        else:
-            dth[sc], dlam[sc] = step
-        bd = ~sc
-        if bd.any():
-            d_, v = _kkt_step(
-                diag[bd], off[bd], _seg_rows(seg, bd), G[bd], AA[bd].astype(float),
-                np.where(AA[bd], 0.0, 1.0), np.where(AA[bd], -y[bd], 0.0),
-            )  # fmt: skip
-            dth[bd], dlam[bd] = d_, np.diff(v, axis=1, prepend=0.0)
-        smax = np.max(np.abs(dth), axis=1)
-        a = np.minimum(1.0, _TRUST_RAD / np.maximum(smax, 1e-300))[:, None]
+        dth, dlam = _active_set_step(diag, off, seg, AA, (G, AA, y), (T, L), _schur_step, _kkt_step_roller)
+        a = _trust_scale(dth)[:, None]
         T = T + np.nan_to_num(a * dth)
         L = L + np.nan_to_num(a * dlam)
     th[idx], lam[idx] = T, L
     return th, lam
+
+
+def _kkt_step_roller(diag, off, seg: _Segments, g, act, y) -> tuple[np.ndarray, np.ndarray]:
+    """The active-set step by the banded KKT solve: loaded nodes exact (y_i + dy_i = 0), the others
+    free; returns (dtheta, dlam)."""
+    d_, v = _kkt_step(diag, off, seg, g, act.astype(float), np.where(act, 0.0, 1.0), np.where(act, -y, 0.0))
+    return d_, np.diff(v, axis=1, prepend=0.0)
 
 
 def _schur_step(
@@ -199,22 +195,10 @@ def _schur_step(
     k = int(act.sum(axis=1).max())
     if k > _SCHUR_MAX:
         return None
-    order = np.argsort(~act, axis=1, kind="stable")[:, :k]  # the active nodes first, padded
-    use = np.take_along_axis(act, order, axis=1)
-    gj = seg.Fb.copy()  # d(sum of rises from node i on)/d theta_j for j > i: Fa_j + Fb_{j-1}
-    gj[:, :-1] += seg.Fa[:, 1:]
-    j = np.arange(1, n + 1)[None, :, None]
-    i = order[:, None, :]
-    U = np.where(j > i, -gj[:, :, None], 0.0)  # (P, n, k): columns d y_i / d theta
-    fa_i = np.take_along_axis(seg.Fa, order, axis=1)
-    U = np.where((j == i) & (i > 0), -fa_i[:, None, :], U)
-    U *= use[:, None, :]
-    rhs = np.concatenate([-g[:, :, None], U], axis=2)
-    _d, _e, x, info = lapack.dptsv(diag.ravel(), _stack_offv(off), rhs.reshape(p * n, k + 1))
-    if info != 0:
+    cols = _schur_columns(diag, off, seg, g, act, k)
+    if cols is None:
         return None
-    x = x.reshape(p, n, k + 1)
-    yv, z = x[:, :, 0], x[:, :, 1:]
+    order, use, U, yv, z = cols
     s = np.einsum("pnk,pnl->pkl", U, z)
     s[~use] = 0.0
     diag_k = np.arange(k)
@@ -229,13 +213,6 @@ def _schur_step(
     dlam = np.zeros_like(y)
     np.put_along_axis(dlam, order, np.where(use, dl, 0.0), axis=1)
     return dth, dlam
-
-
-def _dip_bottoms(y: np.ndarray) -> np.ndarray:
-    """(P, N-1) bool: nodes below the ground (by more than CONTACT_TOL) that are the lowest of their
-    dip (a local minimum of y; node N-1, the foot, is at 0)."""
-    ext = np.concatenate([np.full((y.shape[0], 1), np.inf), y, np.zeros((y.shape[0], 1))], axis=1)
-    return (y < -CONTACT_TOL) & (y <= ext[:, :-2]) & (y <= ext[:, 2:])
 
 
 @dataclass(frozen=True)
@@ -284,32 +261,9 @@ def _contact_kkt(cp: _ContactProblem, w: np.ndarray, th: np.ndarray, lam: np.nda
     lifted = np.max(np.where(lam > 0.0, np.abs(y), 0.0), axis=1)
     ok = (res <= tol) & (pen <= CONTACT_TOL) & (lifted <= CONTACT_TOL) & np.all(lam >= 0.0, axis=1)
     ok &= np.all(np.isfinite(th), axis=1)
-    pd = _tri_pd(diag, off)
-    for r in np.flatnonzero(ok & ~pd):
-        pd[r] = _reduced_hessian_pd(seg, lam[r], diag[r], off[r], r)
+    ok = _stable(seg, lam > 0.0, diag, off, ok, foot=False)
     lam_n = np.concatenate([np.maximum(lam, 0.0), np.zeros((lam.shape[0], 1))], axis=1)
-    return _Contact(theta=_full(th), lam=lam_n, converged=ok & pd, residual=res)
-
-
-def _reduced_hessian_pd(seg: _Segments, lam: np.ndarray, diag: np.ndarray, off: np.ndarray, r: int) -> bool:
-    """Dense second-order test for one design: Z^T H Z positive definite, Z an orthonormal basis of
-    the null space of the loaded nodes' height gradients d y_i / d theta (i with lam_i > 0)."""
-    H = np.diag(diag) + np.diag(off, 1) + np.diag(off, -1)
-    nodes = np.flatnonzero(lam > 0.0)
-    n = diag.size
-    if nodes.size:
-        g = seg.Fb[r].copy()
-        g[:-1] += seg.Fa[r, 1:]
-        j = np.arange(1, n + 1)[None, :]
-        J = np.where(j > nodes[:, None], -g[None, :], 0.0)
-        inner = nodes[nodes > 0]
-        J[np.flatnonzero(nodes > 0), inner - 1] = -seg.Fa[r, inner]
-        _u, s, vt = np.linalg.svd(J, full_matrices=True)
-        rank = int(np.sum(s > 1e-12 * max(1.0, s[0])))
-        Z = vt[rank:].T
-    else:
-        Z = np.eye(n)
-    return Z.shape[1] == 0 or bool(np.linalg.eigvalsh(Z.T @ H @ Z)[0] > 0.0)
+    return _Contact(theta=_full(th), lam=lam_n, converged=ok, residual=res)
 
 
 def on_the_roller(
