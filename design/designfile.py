@@ -19,7 +19,8 @@ from typing import Any, Literal
 import yaml
 
 from design import __version__
-from design.schema import DuplicateKeyError, SchemaError, StrictLoader, from_dict, to_dict, write_atomic
+from design.fileio import write_atomic
+from design.validate import DuplicateKeyError, SchemaError, StrictLoader, from_dict, to_dict
 
 SCHEMA_VERSION = 1
 

@@ -23,7 +23,7 @@ from matplotlib import colormaps  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import FancyArrowPatch, Polygon, Rectangle  # noqa: E402
 
-from design.schema import write_atomic  # noqa: E402
+from design.fileio import write_atomic  # noqa: E402
 
 ZERO_COLOUR = "#e4e4e4"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

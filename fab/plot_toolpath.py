@@ -194,6 +194,6 @@ def _levels_strip(ax, beams: Sequence, rows: Sequence[int], x_lo: float, x_hi: f
 
 def plot_toolpath(toolpath: Toolpath, profile: Profile, path, **kw) -> None:
     """Render and write the PNG atomically."""
-    from design.schema import write_atomic
+    from design.fileio import write_atomic
 
     write_atomic(path, render_png(toolpath, profile, **kw))

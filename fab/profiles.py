@@ -14,11 +14,11 @@ from typing import Literal
 
 import yaml
 
-from design.schema import DuplicateKeyError, SchemaError, StrictLoader, from_dict, to_dict
+from design.validate import DuplicateKeyError, SchemaError, StrictLoader, from_dict, to_dict
 from fab.errors import BadInput
 
 PROFILE_DIR = Path(__file__).resolve().parent.parent / "printer_profiles"
-# the strict loader is shared with the design file (design/schema.py)
+# the strict loader is shared with the design file (design/validate.py)
 _YAML_LOADER = StrictLoader
 
 # Plausibility limits for profile numbers: far beyond any DIW machine, but small enough that the

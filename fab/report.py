@@ -20,7 +20,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from design.schema import write_atomic  # noqa: E402
+from design.fileio import write_atomic  # noqa: E402
 from fab.errors import BadInput  # noqa: E402
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -402,7 +402,7 @@ def read_plate(path: str | os.PathLike) -> tuple[int, list[tuple]]:
 
 
 def beams_to_json(beams: Sequence[BeamPlacement]) -> list[dict]:
-    from design.schema import to_dict
+    from design.validate import to_dict
 
     return [to_dict(b) for b in beams]
 

@@ -8,7 +8,7 @@ import stat
 import pytest
 
 from design.designfile import DesignFileError, load_design
-from design.schema import write_atomic
+from design.fileio import write_atomic
 from fab.cli import main
 
 GOOD = (

@@ -405,7 +405,7 @@ def _dual_marlin():
     data = yaml.safe_load((PROFILE_DIR / "simulated.yaml").read_text())
     data["name"] = "dual-marlin"
     data["connection"] = {"kind": "gcode-serial", "baudrate": 115200, "rx_buffer_bytes": 127}
-    from design.schema import from_dict
+    from design.validate import from_dict
     from fab.profiles import Profile
 
     return from_dict(Profile, data, "dual-marlin")

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from design.schema import from_dict
+from design.validate import from_dict
 from fab.cli import main
 from fab.emit import check_profile
 from fab.errors import BadInput

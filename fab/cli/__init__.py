@@ -8,7 +8,7 @@ import sys
 
 import typer
 
-from design.schema import SchemaError
+from design.validate import SchemaError
 from fab import __version__
 from fab.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_PRINTER, VoxfabError
 

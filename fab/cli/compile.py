@@ -87,7 +87,7 @@ def _check_paths(out: Path, plot: Path | None, dialect: str) -> None:
 
 def _write_outputs(out: Path, lines: list[str], plot: Path | None, png: bytes | None) -> None:
     """Write the plot, then the program, each atomically; on failure remove what this call wrote."""
-    from design.schema import write_atomic
+    from design.fileio import write_atomic
     from fab.emit import write_program
 
     wrote_plot = False

@@ -31,9 +31,10 @@ from design.designfile import (
     save_design,
     support_of,
 )
+from design.fileio import check_writable, write_atomic
 from design.fitness import fitness as centreline_fitness
-from design.schema import SchemaError, check_writable, write_atomic
 from design.targets import PAPER_CASES, PAPER_TARGETS, Target, TargetError, TargetWarning, resolve_target
+from design.validate import SchemaError
 from fab.errors import BadInput, VoxfabError
 
 DESIGN_HELP = (

@@ -31,7 +31,8 @@ def _out_paths(job_program: Path | None, first_input: Path, profile: Profile, pr
 
 def _check_writable(path: Path, opt: str) -> None:
     """BadInput naming the option unless ``path`` can be created or appended to."""
-    from design.schema import SchemaError, check_writable
+    from design.fileio import check_writable
+    from design.validate import SchemaError
 
     try:
         check_writable(path, opt)
@@ -812,7 +813,7 @@ def run_job(
             f"see voxfab check {design_path} --profile {profile.name}",
             exit_code=EXIT_FAILED,
         )
-    from design.schema import write_atomic
+    from design.fileio import write_atomic
 
     write_atomic(out / "toolpath.png", toolpath_png)
     err.print("[bold]4/5 estimate[/]")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 
-from design.schema import write_atomic
+from design.fileio import write_atomic
 from fab.errors import BadInput
 from fab.profiles import Profile
 from fab.toolpath import Toolpath
