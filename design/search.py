@@ -491,6 +491,44 @@ def space_size(beam: Beam) -> int:
     return (2 * beam.layers + 1) ** beam.voxels
 
 
+@dataclass(frozen=True)
+class SearchSettings:
+    """How to search (``search``): the method and seed, the EA's budget and operators, the rod mesh and
+    the exhaustive search's batch. ``generations``/``population`` (mu) default to 60/80; ``offspring``
+    (lambda) to mu; ``indpb`` (per-gene mutation probability) to 1.5/m clipped to [0.05, 0.5];
+    ``field_range_mT`` (co-design) to [0.5 B, 1.5 B]. The EA stops early when the best fitness reaches
+    ``stop_fitness`` or has not improved for ``stall_generations`` generations."""
+
+    method: str = "auto"
+    seed: int = 0
+    generations: int | None = None
+    population: int | None = None
+    co_design_field: bool = False
+    nodes: int = 101
+    offspring: int | None = None
+    cxpb: float = 0.5
+    mutpb: float = 0.4
+    indpb: float | None = None
+    tournament_size: int = 3
+    elite: int = 2
+    field_range_mT: tuple[float, float] | None = None
+    exhaustive_limit: int = EXHAUSTIVE_LIMIT
+    batch_size: int = DEFAULT_BATCH
+    hall_of_fame_size: int = 5
+    stop_fitness: float = 0.0
+    stall_generations: int | None = None
+    fitness_mode: str = "auto"
+    local_search: int = 5
+
+    def chosen_method(self, beam: Beam) -> str:
+        """The method ``auto`` resolves to for this beam: exhaustive when the space is small and no
+        continuous gene is searched, else ea."""
+        if self.method != "auto":
+            return self.method
+        small = space_size(beam) <= self.exhaustive_limit and not self.co_design_field
+        return "exhaustive" if small else "ea"
+
+
 def run_search(
     target: Target | str | dict[str, Any],
     beam: Beam,
@@ -504,64 +542,68 @@ def run_search(
     co_design_field: bool = False,
     progress: ProgressCallback | None = None,
     *,
-    nodes: int = 101,
-    offspring: int | None = None,
-    cxpb: float = 0.5,
-    mutpb: float = 0.4,
-    indpb: float | None = None,
-    tournament_size: int = 3,
-    elite: int = 2,
-    field_range_mT: tuple[float, float] | None = None,
-    exhaustive_limit: int = EXHAUSTIVE_LIMIT,
-    batch_size: int = DEFAULT_BATCH,
-    hall_of_fame_size: int = 5,
-    stop_fitness: float = 0.0,
-    stall_generations: int | None = None,
-    fitness_mode: str = "auto",
-    local_search: int = 5,
+    support: str | None = None,
+    **settings: Any,
+) -> SearchResult:
+    """``search`` with the settings as keyword arguments (SearchSettings' fields), as before."""
+    st = SearchSettings(
+        method=method, seed=seed, generations=generations, population=population,
+        co_design_field=co_design_field, **settings,
+    )  # fmt: skip
+    return search(target, beam, material, field, boundary, st, progress, support=support)
+
+
+def search(
+    target: Target | str | dict[str, Any],
+    beam: Beam,
+    material: Material,
+    field: Field,
+    boundary: str = "cantilever",
+    settings: SearchSettings | None = None,
+    progress: ProgressCallback | None = None,
+    *,
     support: str | None = None,
 ) -> SearchResult:
-    """Find the voxel levels that best reach ``target`` under ``field``; see the module docstring.
-
-    ``generations``/``population`` (mu) default to 60/80; ``offspring`` (lambda) defaults to mu;
-    ``indpb`` (per-gene mutation probability) to 1.5/m clipped to [0.05, 0.5]; ``field_range_mT`` (co-design)
-    to [0.5 B, 1.5 B]. The EA stops early when the best fitness reaches ``stop_fitness`` or has not
-    improved for ``stall_generations`` generations. ``support``: the inchworm's foot (``ground`` or
-    ``roller``; None: design.designfile.DEFAULT_INCHWORM_SUPPORT), for boundary inchworm_half only.
-    """
-    if method not in METHODS:
-        raise SearchError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-    if not isinstance(seed, int) or isinstance(seed, bool):
-        raise SearchError(f"seed must be an integer, got {seed!r}")
-    gens = DEFAULT_GENERATIONS if generations is None else generations
-    mu = DEFAULT_POPULATION if population is None else population
+    """Find the voxel levels that best reach ``target`` under ``field``; see the module docstring and
+    SearchSettings. ``support``: the inchworm's foot (``ground`` or ``roller``; None:
+    design.designfile.DEFAULT_INCHWORM_SUPPORT), for boundary inchworm_half only. ``progress`` is
+    called after each generation (EA) or batch (exhaustive) with (stats, total)."""
+    st = SearchSettings() if settings is None else settings
+    if st.method not in METHODS:
+        raise SearchError(f"method must be one of {', '.join(METHODS)}, got {st.method!r}")
+    if not isinstance(st.seed, int) or isinstance(st.seed, bool):
+        raise SearchError(f"seed must be an integer, got {st.seed!r}")
+    gens = DEFAULT_GENERATIONS if st.generations is None else st.generations
+    mu = DEFAULT_POPULATION if st.population is None else st.population
     if not isinstance(gens, int) or gens < 0:
-        raise SearchError(f"generations must be a non-negative integer, got {generations!r}")
+        raise SearchError(f"generations must be a non-negative integer, got {st.generations!r}")
     if not isinstance(mu, int) or mu < 2:
-        raise SearchError(f"population must be an integer >= 2, got {population!r}")
-    lam = mu if offspring is None else offspring
+        raise SearchError(f"population must be an integer >= 2, got {st.population!r}")
+    lam = mu if st.offspring is None else st.offspring
     if not isinstance(lam, int) or lam < 1:
-        raise SearchError(f"offspring must be a positive integer, got {offspring!r}")
-    if not (0 <= cxpb and 0 <= mutpb and cxpb + mutpb <= 1):
-        raise SearchError(f"cxpb and mutpb must be >= 0 with cxpb + mutpb <= 1, got {cxpb}, {mutpb}")
-    if not (isinstance(batch_size, int) and batch_size >= 1):
-        raise SearchError(f"batch_size must be a positive integer, got {batch_size!r}")
-    _check_ea_settings(mu, tournament_size, elite, hall_of_fame_size, local_search, stall_generations)
+        raise SearchError(f"offspring must be a positive integer, got {st.offspring!r}")
+    if not (0 <= st.cxpb and 0 <= st.mutpb and st.cxpb + st.mutpb <= 1):
+        raise SearchError(f"cxpb and mutpb must be >= 0 with cxpb + mutpb <= 1, got {st.cxpb}, {st.mutpb}")
+    if not (isinstance(st.batch_size, int) and st.batch_size >= 1):
+        raise SearchError(f"batch_size must be a positive integer, got {st.batch_size!r}")
+    _check_ea_settings(
+        mu, st.tournament_size, st.elite, st.hall_of_fame_size, st.local_search, st.stall_generations
+    )
     m = beam.voxels
-    pm = min(0.5, max(0.05, 1.5 / m)) if indpb is None else indpb
+    pm = min(0.5, max(0.05, 1.5 / m)) if st.indpb is None else st.indpb
     if not 0 < pm <= 1:
-        raise SearchError(f"indpb must be in (0, 1], got {indpb!r}")
+        raise SearchError(f"indpb must be in (0, 1], got {st.indpb!r}")
     size = space_size(beam)
-    if co_design_field:
-        if method == "exhaustive":
+    if st.co_design_field:
+        if st.method == "exhaustive":
             raise SearchError("method exhaustive cannot search a continuous field gene (use ea or auto)")
         if material.gravity:
             raise SearchError(
                 "co-design of the field needs gravity off (it solves B as a scaled magnetization)"
             )
         lo, hi = (
-            field_range_mT
-            if field_range_mT is not None
+            st.field_range_mT
+            if st.field_range_mT is not None
             else (0.5 * field.magnitude_mT, 1.5 * field.magnitude_mT)
         )
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo < hi):
@@ -569,14 +611,14 @@ def run_search(
         field_range: tuple[float, float] | None = (float(lo), float(hi))
     else:
         field_range = None
-    if method == "exhaustive" and size > max(exhaustive_limit, EXHAUSTIVE_MAX):
+    if st.method == "exhaustive" and size > max(st.exhaustive_limit, EXHAUSTIVE_MAX):
         raise SearchError(
             f"exhaustive search over {size:,} designs ((2*{beam.layers}+1)^{m}) is too large "
-            f"(at most {max(exhaustive_limit, EXHAUSTIVE_MAX):,}); use method ea"
+            f"(at most {max(st.exhaustive_limit, EXHAUSTIVE_MAX):,}); use method ea"
         )
-    use = method
-    if method == "auto":
-        use = "exhaustive" if (size <= exhaustive_limit and not co_design_field) else "ea"
+    use = st.method
+    if st.method == "auto":
+        use = "exhaustive" if (size <= st.exhaustive_limit and not st.co_design_field) else "ea"
     if isinstance(target, Target):
         tgt = target
     else:
@@ -585,39 +627,39 @@ def run_search(
         raise SearchError(f"support must be ground or roller, got {support!r}")
     try:
         ev = Evaluator(
-            tgt, beam, material, field, boundary, nodes, field_range[1] if field_range else None, fitness_mode,
+            tgt, beam, material, field, boundary, st.nodes, field_range[1] if field_range else None, st.fitness_mode,
             support,
         )  # fmt: skip
     except ValueError as exc:
         raise SearchError(str(exc)) from None
     t0 = time.perf_counter()
-    settings: dict[str, Any] = {"nodes": nodes}
+    used: dict[str, Any] = {"nodes": st.nodes}
     if use == "exhaustive":
-        lv, f, conv, hist, fame = exhaustive_search(ev, batch_size, progress, hall_of_fame_size)
+        lv, f, conv, hist, fame = exhaustive_search(ev, st.batch_size, progress, st.hall_of_fame_size)
         field_mT, g_run, pop_out = field.magnitude_mT, None, None
-        settings["batch_size"] = batch_size
+        used["batch_size"] = st.batch_size
     else:
         state = random.getstate()
-        random.seed(seed)
+        random.seed(st.seed)
         try:
             lv, f, conv, field_mT, hist, fame, g_run = ea_search(
-                ev, gens, mu, lam, cxpb, mutpb, pm, tournament_size, elite, field_range, progress,
-                hall_of_fame_size, stop_fitness, stall_generations, local_search,
+                ev, gens, mu, lam, st.cxpb, st.mutpb, pm, st.tournament_size, st.elite, field_range, progress,
+                st.hall_of_fame_size, st.stop_fitness, st.stall_generations, st.local_search,
             )  # fmt: skip
         finally:
             random.setstate(state)
         pop_out = mu
-        settings.update(
+        used.update(
             offspring=lam,
-            local_search=local_search,
-            cxpb=cxpb,
-            mutpb=mutpb,
+            local_search=st.local_search,
+            cxpb=st.cxpb,
+            mutpb=st.mutpb,
             indpb=pm,
-            tournament_size=tournament_size,
-            elite=elite,
+            tournament_size=st.tournament_size,
+            elite=st.elite,
         )
         if field_range is not None:
-            settings["field_range_mT"] = list(field_range)
+            used["field_range_mT"] = list(field_range)
     wall = time.perf_counter() - t0
     return SearchResult(
         levels=lv,
@@ -628,13 +670,13 @@ def run_search(
         evaluations=ev.solves,
         wall_s=wall,
         method=use,
-        seed=seed,
+        seed=st.seed,
         space_size=size,
         fitness_mode=ev.mode,
         generations=g_run,
         population=pop_out,
         hall_of_fame=tuple(fame),
-        settings=settings,
+        settings=used,
     )
 
 
@@ -646,6 +688,8 @@ __all__ = [
     "GenerationStats",
     "SearchError",
     "SearchResult",
+    "SearchSettings",
     "run_search",
+    "search",
     "space_size",
 ]

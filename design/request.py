@@ -1,0 +1,368 @@
+"""The library entry for a design: options -> DesignRequest (the paper case's defaults filled in) ->
+``design(request)`` -> DesignResult (the design file object, its predicted shape, the search record).
+
+This is what `voxfab design` and `voxfab run` call. A bad value raises RequestError whose message names
+the command-line option (``--voxels: must be >= 1, got 0``), the same line the CLI prints.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import warnings
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from design.designfile import MAX_FIELD_MT, Beam, Design, Field, Material, save_design, support_of
+from design.search import METHODS, ProgressCallback, SearchError, SearchResult, SearchSettings, search
+from design.targets import PAPER_CASES, Target, TargetError, TargetWarning, resolve_target
+
+BOUNDARY_CHOICES = ("cantilever", "inchworm_half")
+SUPPORT_CHOICES = ("ground", "roller")
+
+
+class RequestError(ValueError):
+    """A bad design or evaluate option; the message names it (one line, as the CLI prints it)."""
+
+
+class NotConvergedError(RuntimeError):
+    """No design (or the evaluated one) reached a stable equilibrium in the rod model."""
+
+
+# ------------------------------------------------------------------------------------------------
+# option values: typed, or strings from a command line; one clear line per bad value
+
+
+def parse_number(value: Any, option: str, *, positive: bool = False, nonneg: bool = False) -> float | None:
+    """A finite float (None stays None); ``positive``/``nonneg`` bound it."""
+    if value is None:
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise RequestError(f"{option}: expected a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise RequestError(f"{option}: expected a finite number, got {value!r}")
+    if positive and v <= 0:
+        raise RequestError(f"{option}: must be positive, got {v}")
+    if nonneg and v < 0:
+        raise RequestError(f"{option}: must be >= 0, got {v}")
+    return v
+
+
+def parse_int(value: Any, option: str, *, minimum: int | None = None) -> int | None:
+    """An integer (None stays None; a string must spell one: "1.5" is refused), >= ``minimum``."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+        raise RequestError(f"{option}: expected an integer, got {value!r}")
+    try:
+        v = int(value)
+    except (TypeError, ValueError):
+        raise RequestError(f"{option}: expected an integer, got {value!r}") from None
+    if minimum is not None and v < minimum:
+        raise RequestError(f"{option}: must be >= {minimum}, got {v}")
+    return v
+
+
+def parse_field_mT(value: Any) -> float | None:
+    """--field-mT: a number in 0..MAX_FIELD_MT (a typo such as 1e308 would overflow the model)."""
+    b = parse_number(value, "--field-mT", nonneg=True)
+    if b is not None and b > MAX_FIELD_MT:
+        raise RequestError(f"--field-mT: {b:g} mT is beyond {MAX_FIELD_MT:g} mT (10 T)")
+    return b
+
+
+def parse_choice(value: Any, option: str, choices: tuple[str, ...]) -> str | None:
+    """One of ``choices`` (None stays None)."""
+    if value is None or value in choices:
+        return value
+    listed = " or ".join(choices) if len(choices) == 2 else f"one of {', '.join(choices)}"
+    raise RequestError(f"{option}: must be {listed}, got {value!r}")
+
+
+def check_support(value: str | None, boundary: str) -> str | None:
+    """--support: ground | roller, for the inchworm half model only (None: the design's / default)."""
+    if value is None:
+        return None
+    parse_choice(value, "--support", SUPPORT_CHOICES)
+    if boundary != "inchworm_half":
+        raise RequestError(
+            f"--support: only the inchworm half model (target inchworm_half) stands on a support; "
+            f"this beam is a {boundary} (clamped root, free tip)"
+        )
+    return value
+
+
+@dataclass(frozen=True)
+class DesignOptions:
+    """The options of `voxfab design`, checked (strings from a command line are parsed). None: the
+    paper case's value (or the curve's length), else the default noted."""
+
+    voxels: int | None = None
+    voxel_length_mm: float | None = None
+    layers: int | None = None
+    field_mT: float | None = None
+    field_angle_deg: float | None = None  # default: the paper case's, else 90 (up)
+    length_mm: float | None = None
+    boundary: str | None = None  # default: the paper case's, else cantilever
+    method: str = "auto"
+    seed: int = 0
+    generations: int | None = None  # EA; default 60
+    population: int | None = None  # EA mu; default 80
+    co_design_field: bool = False
+    field_min_mT: float | None = None  # co-design; default 0.5 B
+    field_max_mT: float | None = None  # co-design; default 1.5 B
+    nodes: int = 101
+    support: str | None = None  # inchworm_half only; default ground
+
+    def __post_init__(self) -> None:
+        checked = {
+            "voxels": parse_int(self.voxels, "--voxels", minimum=1),
+            "voxel_length_mm": parse_number(self.voxel_length_mm, "--voxel-length-mm", positive=True),
+            "layers": parse_int(self.layers, "--layers", minimum=1),
+            "field_mT": parse_field_mT(self.field_mT),
+            "field_angle_deg": parse_number(self.field_angle_deg, "--field-angle-deg"),
+            "length_mm": parse_number(self.length_mm, "--length-mm", positive=True),
+            "seed": parse_int(self.seed, "--seed"),
+            "generations": parse_int(self.generations, "--generations", minimum=0),
+            "population": parse_int(self.population, "--population", minimum=2),
+            "nodes": parse_int(self.nodes, "--nodes", minimum=3),
+            "field_min_mT": parse_number(self.field_min_mT, "--field-min-mT", nonneg=True),
+            "field_max_mT": parse_number(self.field_max_mT, "--field-max-mT", positive=True),
+            "method": parse_choice(self.method, "--method", METHODS),
+            "boundary": parse_choice(self.boundary, "--boundary", BOUNDARY_CHOICES),
+        }
+        for name, value in checked.items():
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def of(cls, **options: Any) -> DesignOptions:
+        """From keyword options where None means "not given" (as `voxfab run` passes them)."""
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in options.items() if k in known and v is not None})
+
+
+def resolve_quietly(
+    spec: Any, length_mm: float | None, base_dir: Path | None = None
+) -> tuple[Target, list[str]]:
+    """resolve_target, its TargetWarnings collected as messages, a TargetError as RequestError."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TargetWarning)
+        try:
+            tgt = resolve_target(spec, length_mm, base_dir=base_dir)
+        except TargetError as exc:
+            raise RequestError(str(exc)) from None
+    return tgt, [str(w.message) for w in caught if issubclass(w.category, TargetWarning)]
+
+
+def _safe_name(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "-", Path(text).stem if ("/" in text or "." in text) else text).strip(
+        "-"
+    )
+
+
+@dataclass(frozen=True)
+class DesignRequest:
+    """A resolved design job: the target, the beam, material, field, boundary and support, and how to
+    search; built by ``resolve`` from a target name or curve file and DesignOptions."""
+
+    target_spec: str  # as given: a paper target name or a curve file
+    target: Target
+    beam: Beam
+    field: Field
+    boundary: str
+    support: str | None
+    settings: SearchSettings
+    material: Material = field(default_factory=Material)
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        """The design's name: the target's and the voxel length (``quarter_circle-5mm``)."""
+        return f"{_safe_name(self.target_spec)}-{self.beam.voxel_length_mm:g}mm"
+
+    @property
+    def progress_unit(self) -> str:
+        """What one progress step is: an EA generation or an exhaustive batch."""
+        return "generation" if self.settings.chosen_method(self.beam) == "ea" else "batch"
+
+    @classmethod
+    def resolve(cls, target: str, options: DesignOptions | None = None, **kw: Any) -> DesignRequest:
+        """The paper case's beam, layers, field and boundary for a paper target (a curve file: its
+        length; layers, field and voxels must be given), each overridden by ``options`` (or the same
+        as keywords). Raises RequestError naming the option."""
+        o = options if options is not None else DesignOptions(**kw)
+        case = PAPER_CASES.get(target)
+        length = o.length_mm
+        if case is None and length is None:  # a curve file's length is the default beam length
+            length = resolve_quietly(target, None)[0].length_mm
+        if length is None:
+            length = case.length_mm
+        tgt, notes = resolve_quietly(target, length)
+        beam = _beam(o, case, length)
+        b_mT = o.field_mT if o.field_mT is not None else _paper(case, "field_mT", "--field-mT")
+        ang = o.field_angle_deg if o.field_angle_deg is not None else (case.field_angle_deg if case else 90.0)
+        bnd = o.boundary or (case.boundary if case is not None else "cantilever")
+        sup = check_support(o.support, bnd)
+        if bnd == "inchworm_half" and sup is None:
+            sup = support_of(Design(beam=beam, levels=(0,) * beam.voxels, field=Field(b_mT), boundary=bnd))
+        frange = None
+        if o.co_design_field:
+            lo, hi = o.field_min_mT, o.field_max_mT
+            frange = (0.5 * b_mT if lo is None else lo, 1.5 * b_mT if hi is None else hi)
+        elif o.field_min_mT is not None or o.field_max_mT is not None:
+            raise RequestError("--field-min-mT/--field-max-mT: only with --co-design-field")
+        settings = SearchSettings(
+            method=o.method, seed=o.seed, generations=o.generations, population=o.population,
+            co_design_field=o.co_design_field, nodes=o.nodes, field_range_mT=frange,
+        )  # fmt: skip
+        fld = Field(magnitude_mT=b_mT, angle_deg=ang)
+        return cls(target, tgt, beam, fld, bnd, sup, settings, warnings=tuple(notes))
+
+
+def _paper(case: Any, attr: str, option: str) -> Any:
+    if case is None:
+        raise RequestError(f"{option}: required for a curve target (no paper default)")
+    return getattr(case, attr)
+
+
+def _beam(o: DesignOptions, case: Any, length: float) -> Beam:
+    """The beam: length, voxel length (from --voxels, the paper case's, or its voxel count) and layers."""
+    n = o.layers if o.layers is not None else _paper(case, "layers", "--layers")
+    if o.field_mT is None:
+        _paper(case, "field_mT", "--field-mT")  # reported before the voxels, as the CLI always did
+    m, vl = o.voxels, o.voxel_length_mm
+    if m is not None and vl is not None and abs(m * vl - length) > 1e-6 * length:
+        raise RequestError(
+            f"--voxels {m} x --voxel-length-mm {vl} = {m * vl:g} mm, but the beam is {length:g} mm"
+        )
+    if vl is None:
+        if m is not None:
+            vl = length / m
+        elif case is not None and abs(length - case.length_mm) < 1e-9:
+            vl = case.voxel_length_mm
+        elif case is not None:
+            vl = length / case.voxels
+        else:
+            raise RequestError("--voxels or --voxel-length-mm: one is required for a curve target")
+    try:
+        return Beam(length_mm=length, voxel_length_mm=vl, layers=n)
+    except ValueError as exc:
+        raise RequestError(f"beam: {exc}") from None
+
+
+# ------------------------------------------------------------------------------------------------
+# design(request)
+
+
+@dataclass(frozen=True)
+class DesignResult:
+    """A found design and what a caller reports and plots: the search record (history, evaluations,
+    timing), the predicted shape (ShapePrediction), the warnings."""
+
+    request: DesignRequest
+    design: Design
+    search: SearchResult
+    shape: Any  # design.evaluate.ShapePrediction of the design at its field
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        return self.request.warnings
+
+    @property
+    def wall_s(self) -> float:
+        """Search time (s)."""
+        return self.search.wall_s
+
+    def shape_png(self) -> bytes:
+        """The predicted against the target shape (PNG)."""
+        from design.plots import figure_png_bytes, shape_figure
+
+        d, r, sh = self.design, self.search, self.shape
+        fig = shape_figure(
+            sh.x_mm, sh.y_mm, d.levels, d.beam.layers, self.request.target.points_mm(),
+            title=f"{d.name}: {r.method}, {d.beam.voxels} voxels x {d.beam.layers} layers",
+            field_mT=d.field.magnitude_mT, field_angle_deg=d.field.angle_deg, thickness_mm=d.beam.thickness_mm,
+            subtitle=f"fitness {r.fitness:.4f} (RMS/L), B = {d.field.magnitude_mT:.4g} mT" + sh.support_note(),
+            root_label=sh.root_label(), ground=sh.ground_nodes,
+        )  # fmt: skip
+        return figure_png_bytes(fig)
+
+    def history_png(self) -> bytes:
+        """The best and mean fitness per generation or batch (PNG)."""
+        from design.plots import figure_png_bytes, history_figure
+
+        h, d = self.search.search_stats()["history"], self.design
+        fig = history_figure(
+            h["gen"], h["best"], h["mean"], h["evals"], title=f"{d.name}: {self.search.method} seed {d.seed}",
+            xlabel="generation" if self.search.method == "ea" else "batch",
+        )  # fmt: skip
+        return figure_png_bytes(fig)
+
+    def write(self, output: Path, plot: Path | None = None, history_plot: Path | None = None) -> list[Path]:
+        """Render the pictures first, then write the design file and them, each atomically (nothing
+        is written if a picture fails); returns the pictures written."""
+        from design.fileio import write_atomic
+
+        images = [
+            (p, f()) for p, f in ((plot, self.shape_png), (history_plot, self.history_png)) if p is not None
+        ]
+        save_design(self.design, output)
+        for path, data in images:
+            write_atomic(path, data)
+        return [p for p, _ in images]
+
+    def summary(self, output: Path | str, plots: list[Path]) -> dict[str, Any]:
+        """`voxfab design --json`."""
+        d, r, b, sh = self.design, self.search, self.design.beam, self.shape
+        tgt = self.request.target.spec
+        return {
+            "output": str(output), "target": tgt.get("name") or tgt.get("file"), "levels": list(d.levels),
+            "fitness": d.fitness, "converged": True, "method": r.method, "seed": d.seed,
+            "evaluations": r.evaluations, "space_size": r.space_size, "wall_s": round(r.wall_s, 3),
+            "field_mT": d.field.magnitude_mT, "field_angle_deg": d.field.angle_deg, "length_mm": b.length_mm,
+            "voxels": b.voxels, "voxel_length_mm": b.voxel_length_mm, "layers": b.layers,
+            "boundary": d.boundary, "support": d.support, "q": sh.problem.q_full,
+            "tip_x_mm": float(sh.x_mm[-1]), "tip_y_mm": float(sh.y_mm[-1]),
+            **({} if sh.contact is None else {"contact": sh.contact}),
+            "plots": [str(p) for p in plots], "warnings": list(self.warnings),
+        }  # fmt: skip
+
+
+def design(request: DesignRequest, progress: ProgressCallback | None = None) -> DesignResult:
+    """Search the design, build its design file object and predict its shape. Raises RequestError
+    (a setting the search or the rod model refuses) or NotConvergedError (nothing converged)."""
+    from design.evaluate import predict
+
+    rq = request
+    try:
+        result = search(
+            rq.target, rq.beam, rq.material, rq.field, rq.boundary, rq.settings, progress, support=rq.support
+        )
+    except (SearchError, ValueError) as exc:
+        raise RequestError(str(exc)) from None
+    if not result.converged:
+        raise NotConvergedError(
+            f"no design converged in the rod model ({result.evaluations} evaluated); nothing written"
+        )
+    d = Design(
+        beam=rq.beam, levels=result.levels, field=result.field, material=rq.material,
+        boundary=rq.boundary,  # type: ignore[arg-type]
+        support=rq.support,  # type: ignore[arg-type]
+        name=rq.name, target=rq.target.spec, fitness=float(result.fitness), converged=True,
+        method=result.method, seed=rq.settings.seed, search=result.search_stats(),
+    )  # fmt: skip
+    shape = predict(d, rq.settings.nodes)
+    return DesignResult(rq, d, result, shape)
+
+
+__all__ = [
+    "DesignOptions",
+    "DesignRequest",
+    "DesignResult",
+    "NotConvergedError",
+    "RequestError",
+    "design",
+]
