@@ -163,13 +163,13 @@ def _safe_name(text: str) -> str:
     )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class DesignRequest:
     """A resolved design job: the target, the beam, material, field, boundary and support, and how to
     search; built by ``resolve`` from a target name or curve file and DesignOptions."""
 
     target_spec: str  # as given: a paper target name or a curve file
-    target: Target
+    target: Target = field(compare=False)  # resolved from target_spec (holds arrays: not compared)
     beam: Beam
     field: Field
     boundary: str
@@ -219,7 +219,10 @@ class DesignRequest:
             co_design_field=o.co_design_field, nodes=o.nodes, field_range_mT=frange,
         )  # fmt: skip
         fld = Field(magnitude_mT=b_mT, angle_deg=ang)
-        return cls(target, tgt, beam, fld, bnd, sup, settings, warnings=tuple(notes))
+        return cls(
+            target_spec=target, target=tgt, beam=beam, field=fld, boundary=bnd, support=sup,
+            settings=settings, warnings=tuple(notes),
+        )  # fmt: skip
 
 
 def _paper(case: Any, attr: str, option: str) -> Any:

@@ -1,6 +1,6 @@
 """Independent reference solutions of the hard-magnetic elastica, for tests and benchmarks only.
 
-Nothing here shares code with design/rod.py: different formulation (first-order ODE boundary value
+Nothing here shares code with design/rod/: different formulation (first-order ODE boundary value
 problem or closed form instead of discrete energy minimisation), different library routines.
 
 - ``solve_bvp_design``: scipy.integrate.solve_bvp on one design, each voxel its own sub-interval

@@ -315,7 +315,7 @@ def hessian_tridiagonal(
     """Main (P, N-1) and off (N-2,) diagonal of the dimensionless discrete Hessian at nodal angles
     theta (P, N), full field and gravity, free nodes only: a shape is stable iff it is positive definite.
     (Of the energy alone: for an inchworm design in ground contact stability is the reduced Hessian
-    of the Lagrangian, which ``solve`` tests; see the module docstring.)"""
+    of the Lagrangian, which ``solve`` tests; see docs/rod-model.md.)"""
     m = _as_batch(magnetization)
     nn = problem.nodes
     w = (m @ voxel_load_weights(m.shape[1], nn))[:, 1:]

@@ -19,7 +19,7 @@ if TYPE_CHECKING:  # pragma: no cover
 Boundary = Literal["cantilever", "inchworm_half"]
 BOUNDARIES = ("cantilever", "inchworm_half")
 Support = Literal["ground", "roller"]
-SUPPORTS = ("ground", "roller")  # the inchworm half model's foot (module docstring)
+SUPPORTS = ("ground", "roller")  # the inchworm half model's foot (docs/rod-model.md)
 
 
 def _positive(name: str, value: float) -> None:
@@ -159,14 +159,14 @@ class RodProblem:
 class RodSolution:
     """Equilibrium shapes of P designs on N nodes; rows with ``converged`` False are not shapes."""
 
-    x_m: np.ndarray  # (P, N) centreline x; root at (0, 0) (inchworm_half: foot on y = 0, y >= 0; module doc)
+    x_m: np.ndarray  # (P, N) centreline x; root at (0, 0) (inchworm_half: foot on y = 0, y >= 0)
     y_m: np.ndarray  # (P, N)
     theta_rad: np.ndarray  # (P, N) tangent angle at the nodes
     tip_angle_rad: np.ndarray  # (P,)
     converged: np.ndarray  # (P,) bool: gradient <= tol and Hessian positive definite (stable)
     iterations: np.ndarray  # (P,) int: Newton iterations summed over all continuation steps
     residual: np.ndarray  # (P,) final scaled gradient max_i |g_i / l_i| / (1 + q_full + q_gravity)
-    # inchworm_half only (None for the cantilever): the ground contact, see the module docstring
+    # inchworm_half only (None for the cantilever): the ground contact, see docs/rod-model.md
     ground_nodes: np.ndarray | None = None  # (P, N) bool: node on the ground line (y <= CONTACT_TOL L)
     contact_force_N: np.ndarray | None = None  # (P, N) upward ground force on each node (N), >= 0
     contact_length_m: np.ndarray | None = None  # (P,) length of the segments lying on the ground
