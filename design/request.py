@@ -317,6 +317,16 @@ class DesignResult:
             write_atomic(path, data)
         return [p for p, _ in images]
 
+    def text(self, output: Path | str, plots: list[Path]) -> str:
+        """`voxfab design`'s report without --json: the result line, then a line per picture written."""
+        d, r = self.design, self.search
+        line = (
+            f"{output}: levels {list(d.levels)}  fitness {d.fitness:.5f} (RMS/L)  "
+            f"{r.method}, {r.evaluations:,} evaluations in {r.wall_s:.1f} s  "
+            f"B = {d.field.magnitude_mT:.4g} mT at {d.field.angle_deg:g} deg"
+        )
+        return "\n".join([line, *(f"wrote {p}" for p in plots)])
+
     def summary(self, output: Path | str, plots: list[Path]) -> dict[str, Any]:
         """`voxfab design --json`."""
         d, r, b, sh = self.design, self.search, self.design.beam, self.shape

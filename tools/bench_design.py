@@ -12,7 +12,7 @@ with its own load continuation) on the first --bvp-designs of the same designs; 
 per-design times is measured in the same run, so it holds on a loaded machine, where the absolute
 evaluations/s do not. The scipy baseline keeps its default ramp (4 + 2 sqrt(q) steps, ~26 here):
 measured, coarser ramps (1, 2 or 4 steps) put solve_bvp on other branches (tips up to 1.2 L away)
-and were not faster. Then the quarter-circle search through design.search.run_search (B's API).
+and were not faster. Then the quarter-circle search through design.search.search (SearchSettings).
 Then the inchworm half model (the paper's 25 mm, 5 x 3, 70 mT case) on random designs, on the roller
 and on the ground under its weight, as evaluations/s and as time ratios to the cantilever solve of
 the same designs in the same run (``inchworm`` in --json).
@@ -136,13 +136,13 @@ def time_inchworm(nodes: int, designs: int, repeats: int, seed: int) -> dict:
 
 def run_quarter_circle(beam: Beam, mat: Material, fld: Field, seeds: list[int], nodes: int) -> dict | None:
     try:
-        from design.search import run_search
+        from design.search import SearchSettings, search
     except ImportError:  # B's search not in this tree yet
         return None
     runs = []
     for seed in seeds:
         t0 = time.perf_counter()
-        res = run_search("quarter_circle", beam, mat, fld, seed=seed, nodes=nodes)
+        res = search("quarter_circle", beam, mat, fld, settings=SearchSettings(seed=seed, nodes=nodes))
         wall = time.perf_counter() - t0
         runs.append(
             {
@@ -303,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         con.print(it)
     if search:
-        s = Table(title="quarter circle (m = 10, n = 3, 40 mT) via design.search.run_search")
+        s = Table(title="quarter circle (m = 10, n = 3, 40 mT) via design.search.search")
         for col in ("seed", "method", "wall s", "RMS error / L", "evaluations", "levels"):
             s.add_column(col, justify="right")
         for r in search["runs"]:

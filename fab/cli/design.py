@@ -159,17 +159,9 @@ def _search_with_bar(request: DesignRequest) -> DesignResult:
 
 
 def _print_design(result: DesignResult, output: Path, plots: list[Path], json_out: bool) -> None:
-    if json_out:
-        typer.echo(json.dumps(result.summary(output, plots), indent=2))
-        return
-    d, r = result.design, result.search
     typer.echo(
-        f"{output}: levels {list(d.levels)}  fitness {d.fitness:.5f} (RMS/L)  "
-        f"{r.method}, {r.evaluations:,} evaluations in {r.wall_s:.1f} s  "
-        f"B = {d.field.magnitude_mT:.4g} mT at {d.field.angle_deg:g} deg"
+        json.dumps(result.summary(output, plots), indent=2) if json_out else result.text(output, plots)
     )
-    for p in plots:
-        typer.echo(f"wrote {p}")
 
 
 def _opt(*decls: str, **kw: Any) -> Any:
