@@ -235,7 +235,7 @@ def read_journal(path: str | os.PathLike) -> JournalState:
 
 def beams_to_json(beams: Sequence[BeamPlacement]) -> list[dict]:
     """The job record's beams (for decoding the deposits after the print)."""
-    from design.schema import to_dict
+    from design.validate import to_dict
 
     return [to_dict(b) for b in beams]
 

@@ -82,7 +82,7 @@ def run_job(
             f"see voxfab check {design_path} --profile {profile.name}",
             exit_code=EXIT_FAILED,
         )
-    from design.schema import write_atomic
+    from design.fileio import write_atomic
 
     write_atomic(out / "toolpath.png", toolpath_png)
     ui.note("4/5 estimate", "step")

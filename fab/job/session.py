@@ -84,8 +84,8 @@ def _out_paths(program: Path) -> tuple[Path, Path, Path]:
 
 def check_writable(path: Path, opt: str) -> None:
     """BadInput naming the option unless ``path`` can be created or appended to."""
-    from design.schema import SchemaError
-    from design.schema import check_writable as _check
+    from design.validate import SchemaError
+    from design.fileio import check_writable as _check
 
     try:
         _check(path, opt)
