@@ -37,19 +37,21 @@ class TerminalUI:
             self._bar = Progress(
                 TextColumn("[bold]{task.description}"),
                 BarColumn(),
-                TextColumn("{task.completed}/{task.total} lines"),
-                TextColumn("layer {task.fields[layer]} voxel {task.fields[voxel]}"),
+                TextColumn("{task.completed}/{task.total} {task.fields[unit]}"),
+                TextColumn("{task.fields[detail]}"),
                 TimeElapsedColumn(),
-                TextColumn("ETA {task.fields[eta]}"),
+                TextColumn("{task.fields[eta]}"),
                 console=self.console,
                 transient=False,
             )
             self._bar.start()
             self._task = self._bar.add_task(event.description, total=event.total, completed=event.completed,
-                                            layer="-", voxel="-", eta="-")  # fmt: skip
+                                            unit=event.unit, detail=event.detail or "-", eta="")  # fmt: skip
         elif event.phase == "update" and self._bar is not None:
-            eta = f"{event.eta_s:,.0f} s" if event.eta_s is not None else "-"
-            self._bar.update(self._task, completed=event.completed, layer=event.layer, voxel=event.voxel, eta=eta)
+            eta = f"ETA {event.eta_s:,.0f} s" if event.eta_s is not None else ""
+            fields = {"description": event.description} if event.description else {}
+            self._bar.update(self._task, completed=event.completed, total=event.total, unit=event.unit,
+                             detail=event.detail, eta=eta, **fields)  # fmt: skip
         elif event.phase == "end" and self._bar is not None:
             if self._bar.live.is_started:
                 self._bar.stop()
@@ -76,4 +78,4 @@ class TerminalUI:
         return default if answer is None else str(answer).strip().lower()[:1]
 
     def note(self, text: str, level: Level = "info") -> None:
-        self.console.print(text, style=_STYLE[level], markup=False, highlight=False)
+        self.console.print(text, style=_STYLE[level], markup=False, highlight=False, soft_wrap=True)

@@ -2,14 +2,42 @@
 
 from __future__ import annotations
 
-import contextlib
-import sys
+import time
 from pathlib import Path
 
 from fab.errors import EXIT_FAILED, BadInput, VoxfabError
 from fab.job.session import PrintOptions, PrintSession, check_writable
-from fab.job.ui import HeadlessUI, JobUI
+from fab.job.ui import HeadlessUI, JobUI, ProgressEvent
 from fab.profiles import load_profile
+
+
+def design_step(target: str, options: dict, ui: JobUI):
+    """The design library on ``target`` with ``options`` (DesignOptions' names; None = not given),
+    its search shown as progress; bad options are BadInput (exit 2), no convergence exit 1."""
+    from design.request import DesignOptions, DesignRequest, NotConvergedError, RequestError, design
+
+    try:
+        request = DesignRequest.resolve(target, DesignOptions.of(**options))
+    except RequestError as exc:
+        raise BadInput(str(exc)) from None
+    for m in request.warnings:  # before the search, as voxfab design says them
+        ui.note(f"voxfab: warning: {m}", "warning")
+    t0 = time.perf_counter()
+
+    def progress(st, total: int) -> None:
+        rate = st.evals / max(time.perf_counter() - t0, 1e-9)
+        ui.progress(ProgressEvent("update", st.gen, total, request.progress_unit,
+                                  detail=f"best {st.best:.5f}  {rate:,.0f} evals/s"))  # fmt: skip
+
+    ui.progress(ProgressEvent("start", 0, None, "searching"))
+    try:
+        return design(request, progress)
+    except RequestError as exc:
+        raise BadInput(str(exc)) from None
+    except NotConvergedError as exc:
+        raise VoxfabError(str(exc)) from None
+    finally:
+        ui.progress(ProgressEvent("end"))
 
 
 def run_job(
@@ -29,7 +57,6 @@ def run_job(
     from fab import workflow
     from fab.cli.check import Job as CheckJob
     from fab.cli.check import build_report
-    from fab.cli.design import design_cmd
     from fab.compiler import compile_job, summary
     from fab.plot_toolpath import render_png
     from fab.report import Chart, Table, Text, write_report
@@ -48,24 +75,11 @@ def run_job(
             f"--out {out}: holds an earlier job's journal; resume it with voxfab print --resume, or pick a new --out"
         )
     profile = load_profile(profile_name)  # files are written atomically, folders made as needed
-    opts = {
-        "voxels": None, "voxel_length_mm": None, "layers": None, "field_mT": None, "field_angle_deg": None,
-        "length_mm": None, "boundary": None, "method": "auto", "seed": "0", "generations": None,
-        "population": None, "co_design_field": False, "field_min_mT": None, "field_max_mT": None,
-        "nodes": "101",
-    }  # fmt: skip
-    opts.update({k: v for k, v in (design_options or {}).items() if v is not None})
     design_path, shape_png, history_png = out / "design.yaml", out / "shape.png", out / "fitness.png"
     ui.note(f"1/5 design {target}", "step")
-    with contextlib.redirect_stdout(sys.stderr):  # stdout stays for run's own result (--json)
-        design_cmd(
-            target=target,
-            output=design_path,
-            plot=shape_png,
-            history_plot=history_png,
-            json_out=False,
-            **opts,
-        )
+    result = design_step(target, design_options or {}, ui)
+    plots = result.write(design_path, plot=shape_png, history_plot=history_png)
+    ui.note(result.text(design_path, plots))
     designs = workflow.load_designs([design_path])
     ui.note("2/5 compile", "step")
     ext = ".pgm" if profile.dialect.name == "aerobasic" else ".gcode"

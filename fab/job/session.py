@@ -84,8 +84,8 @@ def _out_paths(program: Path) -> tuple[Path, Path, Path]:
 
 def check_writable(path: Path, opt: str) -> None:
     """BadInput naming the option unless ``path`` can be created or appended to."""
-    from design.validate import SchemaError
     from design.fileio import check_writable as _check
+    from design.validate import SchemaError
 
     try:
         _check(path, opt)
@@ -256,7 +256,7 @@ class PrintSession:
                 self.log.note(f"connected: {printer.kind} port={job.port or 'simulated'}")
                 self.journal.begin()
                 self.ui.progress(ProgressEvent("start", job.at, len(job.lines),
-                                               "printing" if not job.resuming else "resuming"))  # fmt: skip
+                                               "printing" if not job.resuming else "resuming", "lines"))  # fmt: skip
                 self._print_until_done()
                 self.journal.event("done", line=self.r.last)
                 st = printer.status()
@@ -384,8 +384,8 @@ class PrintSession:
         done_est = clock[i] - (clock[r.start - 1] if r.start > 0 else 0.0)
         rate = (time.monotonic() - r.t0) / done_est if done_est > 0 else 0.0
         eta_s = (total_est - clock[i]) * rate if rate else total_est - clock[i]
-        self.ui.progress(ProgressEvent("update", i + 1, len(self.job.lines), layer=r.layer, voxel=r.voxel,
-                                       eta_s=eta_s))  # fmt: skip
+        self.ui.progress(ProgressEvent("update", i + 1, len(self.job.lines), unit="lines",
+                                       detail=f"layer {r.layer} voxel {r.voxel}", eta_s=eta_s))  # fmt: skip
 
     def _operator(self, message: str) -> bool:
         """An operator pause in the program (an ink swap): confirmed by the operator, or by --yes."""

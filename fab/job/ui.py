@@ -16,14 +16,14 @@ Level = Literal["info", "step", "warning", "error"]  # step: a stage of a job (d
 
 @dataclass(frozen=True)
 class ProgressEvent:
-    """One step of the print's progress: ``start`` (a bar appears), ``update``, ``end``."""
+    """One step of a job's progress: ``start`` (a bar appears), ``update``, ``end`` (it goes)."""
 
     phase: Literal["start", "update", "end"]
-    completed: int = 0  # program lines the machine has run
-    total: int = 0
-    description: str = ""  # "printing" | "resuming"
-    layer: str = "-"
-    voxel: str = "-"
+    completed: int = 0  # e.g. program lines the machine has run, generations searched
+    total: int | None = None  # None: not known yet
+    description: str = ""  # "printing" | "resuming" | "generations" ...
+    unit: str = ""  # "lines"
+    detail: str = ""  # e.g. "layer 2 voxel 0-9", "best 0.00472"
     eta_s: float | None = None
 
 
