@@ -3,13 +3,16 @@
     python tools/bench_dynamics.py                 # table
     python tools/bench_dynamics.py --json          # JSON for machines
     python tools/bench_dynamics.py --elements 40 --design examples/quarter_circle_5mm/design.yaml
+    python tools/bench_dynamics.py --inchworm 3    # also: 3 inchworm cycles on the ground (150 mT, 2 s)
 
 Case: by default the uniform 50 mm, 10 x 3 beam at q = 20, field at 90 deg (--q, --angle), or a design
 file (--design). Reported: the import of pyelastica, the first run (includes numba's compile of the
 magnetic-torque kernel; pyelastica's own kernels are cached on disk after the first ever run), then
 the median of --repeats warm runs as wall and CPU time of this process (on a shared machine the wall
 time mostly measures the others), steps, microseconds per step and the tip error / L against the
-static model (design.rod at 401 nodes).
+static model (design.rod at 401 nodes). With --inchworm N: N cycles of the examples/inchworm body on
+the ground (design.dynamics.ground, triangle 0 -> 150 mT -> 0, period 2 s): wall and CPU time,
+delta per cycle and h.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--q", type=float, default=20.0, help="dimensionless load of the uniform beam")
     ap.add_argument("--angle", type=float, default=90.0, help="field angle (deg) of the uniform beam")
     ap.add_argument("--design", type=Path, default=None, help="a cantilever design file instead")
+    ap.add_argument("--inchworm", type=int, default=0, metavar="CYCLES", help="also time the inchworm")
     args = ap.parse_args(argv)
 
     t0 = time.perf_counter()
@@ -79,6 +83,8 @@ def main(argv: list[str] | None = None) -> int:
         "cpu_s": statistics.median(cpus),
         "us_per_step_cpu": statistics.median(cpus) / res.steps * 1e6,
     }
+    if args.inchworm > 0:
+        out["inchworm"] = inchworm(args.inchworm)
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
@@ -98,7 +104,37 @@ def main(argv: list[str] | None = None) -> int:
         ("us_per_step_cpu", "{:.0f} us"),
     ):
         print(f"  {key:<18} {fmt.format(out[key])}")
+    if "inchworm" in out:
+        iw = out["inchworm"]
+        print(
+            f"Inchworm on the ground: {iw['cycles']} cycles at {iw['field_mT']:g} mT, period {iw['period_s']:g} s"
+        )
+        for key in ("elements", "steps", "wall_s", "cpu_s", "delta_per_cycle_mm", "peak_height_mm"):
+            v = iw[key]
+            print(f"  {key:<18} {v:.3f}" if isinstance(v, float) else f"  {key:<18} {v}")
     return 0
+
+
+def inchworm(cycles: int, field_mT: float = 150.0, period_s: float = 2.0) -> dict:
+    from design.dynamics.ground import GroundSettings, full_body_beam, simulate_ground
+    from design.fieldprogram import triangle
+
+    root = Path(__file__).resolve().parents[1]
+    beam = full_body_beam(load_design(root / "examples" / "inchworm" / "design.yaml"))
+    settings = GroundSettings()
+    w, c = time.perf_counter(), time.process_time()
+    res = simulate_ground(beam, triangle(field_mT, period_s, cycles), settings)
+    return {
+        "cycles": cycles,
+        "field_mT": field_mT,
+        "period_s": period_s,
+        "elements": settings.elements,
+        "steps": res.steps,
+        "wall_s": time.perf_counter() - w,
+        "cpu_s": time.process_time() - c,
+        "delta_per_cycle_mm": res.delta_per_cycle_mm,
+        "peak_height_mm": res.peak_height_mm,
+    }
 
 
 if __name__ == "__main__":
