@@ -75,8 +75,12 @@ def test_small_field_is_linear_beam_theory():
 
 def test_zero_field_stays_straight_and_steady():
     settings = CosseratSettings(elements=10, ramp_s=0.05, hold_s=0.0, max_settle_s=0.0)
-    res = steady_state(uniform(5.0, 90.0), settings, field_mT=0.0)
+    seen: list[tuple[float, float]] = []
+    res = steady_state(
+        uniform(5.0, 90.0), settings, field_mT=0.0, progress=lambda t, end: seen.append((t, end))
+    )
     assert res.steady and res.tip_mm == pytest.approx((50.0, 0.0), abs=1e-9)
+    assert seen and seen[-1][0] == pytest.approx(res.time_s) and seen[-1][1] == pytest.approx(0.05)
 
 
 def test_moments_integrate_the_voxels_exactly():
