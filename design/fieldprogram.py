@@ -21,7 +21,7 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
-from design.schema import write_atomic
+from design.fileio import write_atomic
 
 FORMAT = "voxfab-field-program"
 FORMAT_VERSION = 1
