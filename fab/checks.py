@@ -40,10 +40,9 @@ import numpy as np
 import shapely
 
 from fab.profiles import Profile
+from fab.replay import Replay, Violation
 from fab.toolpath import (
     BeamPlacement,
-    DispenseOff,
-    DispenseOn,
     Print,
     ToolChange,
     Toolpath,
@@ -109,128 +108,80 @@ class _Walk:
     findings: list
 
 
+# the replay's violations as findings: code -> (kind, message of (violation, profile), where)
+_FINDINGS = {
+    "start_tool": ("state", lambda v, p: f"toolpath start_tool {v.tool} is not in the profile", None),
+    "travel_valve_open": (
+        "state",
+        lambda v, p: f"travel with the valve of T{v.other} open (deposits off-path)",
+        lambda op: op.to,
+    ),
+    "print_start": (
+        "state",
+        lambda v, p: f"print starts at {_fmt(v.op.start)} but the nozzle is at {_fmt(v.pos)}",
+        lambda op: op.start,
+    ),
+    "print_tool_inactive": ("state", lambda v, p: f"print with T{v.op.tool} while T{v.tool} is active", None),
+    "print_valve_closed": ("state", lambda v, p: f"print with the valve of T{v.tool} closed", None),
+    "ink_not_tool": (
+        "state",
+        lambda v, p: f"print marked {v.op.ink} ink but T{v.op.tool} carries the other",
+        None,
+    ),
+    "valve_tool_inactive": (
+        "state",
+        lambda v, p: f"valve of T{v.op.tool} opened while T{v.tool} is active",
+        None,
+    ),
+    "change_valve_open": ("state", lambda v, p: "tool change with a valve open", None),
+    "change_from_inactive": (
+        "tool_offset",
+        lambda v, p: f"tool change from T{v.op.from_tool} but T{v.tool} is active",
+        None,
+    ),
+    "change_offset": (
+        "tool_offset",
+        lambda v, p: f"tool change to T{v.op.to_tool} carries offset {_fmt(v.op.offset_mm)} but the "
+        f"profile {p.name} says {_fmt(v.want)}",
+        None,
+    ),
+    "end_valve_open": ("state", lambda v, p: f"the toolpath ends with the valve of T{v.other} open", None),
+}
+
+
+def _state_finding(v: Violation, profile: Profile) -> Finding | None:
+    """The finding for a replay violation (None for the rules only the emitter enforces)."""
+    if v.code == "tool_unknown" and isinstance(v.op, ToolChange):
+        return _f("tool_offset", "error", v.op_index, v.op, f"tool change to unknown tool T{v.op.to_tool}")
+    entry = _FINDINGS.get(v.code)
+    if entry is None:
+        return None
+    kind, message, at = entry
+    return _f(kind, "error", v.op_index, v.op, message(v, profile), at(v.op) if at else None)
+
+
 def _walk(tp: Toolpath, profile: Profile) -> _Walk:
-    ops = tp.ops
-    nt = len(profile.tools)
-    offs = [tuple(float(c) for c in t.offset_mm) for t in profile.tools]
-    findings: list[Finding] = []
-    tool = tp.start_tool
-    if not 0 <= tool < nt:
-        findings.append(_f("state", "error", None, None, f"toolpath start_tool {tool} is not in the profile"))
-        tool = 0
-    pos = tuple(float(c) for c in tp.start)
-    open_valves: set[int] = set()
+    """One replay of the ops (fab/replay.py): its violations as findings, and the move arrays."""
+    r = Replay(profile, tp.start_tool, tp.start, start_tol_mm=1e-4)
+    violations = list(r.violations)
     op_i, p0, p1, tl, isp, clr, lay, bm = [], [], [], [], [], [], [], []
-    for i, op in enumerate(ops):
-        if isinstance(op, Travel):
-            if open_valves:
-                findings.append(
-                    _f(
-                        "state",
-                        "error",
-                        i,
-                        op,
-                        f"travel with the valve of T{sorted(open_valves)[0]} open (deposits off-path)",
-                        op.to,
-                    )
-                )
+    for i, op in enumerate(tp.ops):
+        pos = r.pos
+        found = r.step(i, op)
+        if found:
+            violations.extend(found)
+        is_travel = isinstance(op, Travel)
+        if is_travel or isinstance(op, Print):
             op_i.append(i)
             p0.append(pos)
-            p1.append(op.to)
-            tl.append(tool)
-            isp.append(False)
-            clr.append(op.kind not in _NO_LEAD)
+            p1.append(op.to if is_travel else op.end)
+            tl.append(r.tool)
+            isp.append(not is_travel)
+            clr.append(is_travel and op.kind not in _NO_LEAD)
             lay.append(op.prov.layer)
             bm.append(op.prov.beam)
-            pos = tuple(op.to)
-        elif isinstance(op, Print):
-            if max(abs(a - b) for a, b in zip(op.start, pos)) > 1e-4:
-                findings.append(
-                    _f(
-                        "state",
-                        "error",
-                        i,
-                        op,
-                        f"print starts at {_fmt(op.start)} but the nozzle is at {_fmt(pos)}",
-                        op.start,
-                    )
-                )
-            if op.tool != tool:
-                findings.append(_f("state", "error", i, op, f"print with T{op.tool} while T{tool} is active"))
-            elif tool not in open_valves:
-                findings.append(_f("state", "error", i, op, f"print with the valve of T{tool} closed"))
-            if 0 <= op.tool < nt:
-                tool_mag = profile.inks[profile.tools[op.tool].ink].magnetised
-                if (op.ink == "magnetic") != tool_mag and not profile.manual_swap:
-                    findings.append(
-                        _f(
-                            "state",
-                            "error",
-                            i,
-                            op,
-                            f"print marked {op.ink} ink but T{op.tool} carries the other",
-                        )
-                    )
-            op_i.append(i)
-            p0.append(pos)
-            p1.append(op.end)
-            tl.append(tool)
-            isp.append(True)
-            clr.append(False)
-            lay.append(op.prov.layer)
-            bm.append(op.prov.beam)
-            pos = tuple(op.end)
-        elif isinstance(op, DispenseOn):
-            if op.tool != tool:
-                findings.append(
-                    _f("state", "error", i, op, f"valve of T{op.tool} opened while T{tool} is active")
-                )
-            open_valves.add(op.tool)
-        elif isinstance(op, DispenseOff):
-            open_valves.discard(op.tool)
-        elif isinstance(op, ToolChange):
-            if open_valves:
-                findings.append(_f("state", "error", i, op, "tool change with a valve open"))
-            if op.from_tool != tool:
-                findings.append(
-                    _f(
-                        "tool_offset",
-                        "error",
-                        i,
-                        op,
-                        f"tool change from T{op.from_tool} but T{tool} is active",
-                    )
-                )
-            if not 0 <= op.to_tool < nt:
-                findings.append(
-                    _f("tool_offset", "error", i, op, f"tool change to unknown tool T{op.to_tool}")
-                )
-                continue
-            want = offs[op.to_tool]
-            if max(abs(a - b) for a, b in zip(op.offset_mm, want)) > 1e-6:
-                findings.append(
-                    _f(
-                        "tool_offset",
-                        "error",
-                        i,
-                        op,
-                        f"tool change to T{op.to_tool} carries offset {_fmt(op.offset_mm)} but the profile "
-                        f"{profile.name} says {_fmt(want)}",
-                    )
-                )
-            old = offs[tool] if 0 <= tool < nt else (0.0, 0.0, 0.0)
-            pos = tuple(pos[j] + old[j] - want[j] for j in range(3))
-            tool = op.to_tool
-    if open_valves:
-        findings.append(
-            _f(
-                "state",
-                "error",
-                None,
-                None,
-                f"the toolpath ends with the valve of T{sorted(open_valves)[0]} open",
-            )
-        )
+    violations.extend(r.finish())
+    findings = [f for f in (_state_finding(v, profile) for v in violations) if f is not None]
     k = len(op_i)
     return _Walk(
         op=np.asarray(op_i, dtype=np.int64),

@@ -14,7 +14,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from fab.emit import check_profile, emit_program, write_program
-from fab.emit._walk import fmt_num
+from fab.emit.dialect import fmt_num
 from fab.errors import BadInput
 from fab.profiles import load_profile, profile_sha256
 from fab.toolpath import (

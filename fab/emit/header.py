@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from fab import __version__
+from fab.emit.dialect import DIALECTS, get_dialect
 from fab.errors import BadInput
 from fab.profiles import Profile, profile_sha256
 
@@ -27,7 +28,7 @@ KEYS = (
     "content_sha256",
 )
 HEADER_LINES = 1 + len(KEYS)
-MARKERS = {"gcode": ";", "aerobasic": "//"}
+MARKERS = {d.name: d.marker for d in DIALECTS.values()}  # dialect name -> comment marker
 _HEX64 = re.compile(r"[0-9a-f]{64}")
 _SECONDS = re.compile(r"[0-9]+(?:\.[0-9]+)?")
 _COUNT = re.compile(r"0|[1-9][0-9]*")
@@ -49,10 +50,7 @@ class ProgramHeader:
 
 def comment_marker(dialect: str) -> str:
     """The comment marker of a dialect (';' for G-code, '//' for AeroBasic)."""
-    try:
-        return MARKERS[dialect]
-    except KeyError:
-        raise BadInput(f"unknown dialect {dialect!r} (known: {', '.join(MARKERS)})") from None
+    return get_dialect(dialect).marker
 
 
 def body_sha256(body: Sequence[str]) -> str:
