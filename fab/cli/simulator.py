@@ -127,9 +127,11 @@ def serve(
     Rehearse a print on it from another terminal:
     voxfab print design.yaml --profile marlin-pneumatic --port /dev/pts/N
     """
+    from fab.emit.dialect import dialect_of
+
     prof = load_profile(profile)
     if kind is None:
-        kind = "marlin" if prof.dialect.name == "gcode" else "a3200"
+        kind = dialect_of(prof).firmware
     if kind not in KINDS:
         raise BadInput(f"--kind: {kind!r} is not one of {', '.join(KINDS)}")
     wants = {"marlin": "gcode", "a3200": "aerobasic"}.get(kind)

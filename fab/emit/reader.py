@@ -19,9 +19,10 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 
+from fab.emit.dialect import dialect_of
 from fab.emit.header import HEADER_LINES, verify_program
 from fab.errors import BadInput
-from fab.profiles import Profile, home_position_mm, valve_sync_command
+from fab.profiles import Profile, home_position_mm
 from fab.toolpath import (
     NO_PROV,
     Comment,
@@ -44,10 +45,6 @@ _PROV = re.compile(
 )
 _TOOL = re.compile(rf"tool T({_INT}) -> T({_INT})")
 _INK = re.compile(rf"ink T({_INT}) (magnetic|inactive)")
-_G4 = re.compile(rf"G4 P({_INT})")
-_DWELL = re.compile(rf"DWELL ({_NUM})")
-_DO = re.compile(rf"\$DO\[({_INT})\]\.X = ([01])")
-_MARKERS = {"gcode": ";", "aerobasic": "//"}
 
 
 class _Reader:
@@ -57,7 +54,8 @@ class _Reader:
         self.p = profile
         self.source = source
         self.dialect = profile.dialect.name
-        self.m = _MARKERS[self.dialect]
+        self.d = dialect_of(profile)  # its words, and how its dwell / output / display lines read
+        self.m = self.d.marker
         self.dec = profile.dialect.decimals
         self.offsets = [tuple(float(v) for v in t.offset_mm) for t in profile.tools]
         self.valves: dict[str, tuple[int, bool]] = {}
@@ -71,7 +69,7 @@ class _Reader:
         # valve line -> the sync command that must stand on the line right before it (M400)
         self.syncs: dict[str, str] = {}
         for i, t in enumerate(profile.tools):
-            sync = valve_sync_command(profile, i) if self.dialect == "gcode" else None
+            sync = self.d.valve_sync(profile, i)
             if sync is not None and t.valve.on_command and t.valve.off_command:
                 self.syncs[t.valve.on_command] = self.syncs[t.valve.off_command] = sync
         self.sync_values = set(self.syncs.values())
@@ -155,8 +153,8 @@ class _Reader:
 
     def move(self, mt: re.Match) -> None:
         word = mt.group(1)
-        if self.dialect == "aerobasic" and word != "G1":
-            raise self.fail(f"unknown command {word} (AeroBasic programs move with G1)")
+        if word not in self.d.move_words:
+            raise self.fail(f"unknown command {word} ({self.d.title} programs move with {self.d.print_word})")
         axes = [None if g is None else self.num(g, "XYZ"[k]) for k, g in enumerate(mt.groups()[1:4])]
         feed = self.num(mt.group(5), "F")
         if feed <= 0:
@@ -177,12 +175,12 @@ class _Reader:
         plate = (machine[0] - off[0], machine[1] - off[1], machine[2] - off[2])
         prev = self.plate_pos
         assert prev is not None
-        feed_mm_s = feed / 60.0 if self.dialect == "gcode" else feed
+        feed_mm_s = feed / self.d.feed_scale
         depositing = self.active in self.open
-        if self.dialect == "gcode" and word == "G0" and depositing:
-            raise self.fail(f"G0 travel with the valve of T{self.active} open")
-        if self.dialect == "gcode" and word == "G1" and not depositing:
-            raise self.fail(f"G1 print move with the valve of T{self.active} closed")
+        if self.d.move_word_says_valve and word == self.d.travel_word and depositing:
+            raise self.fail(f"{word} travel with the valve of T{self.active} open")
+        if self.d.move_word_says_valve and word == self.d.print_word and not depositing:
+            raise self.fail(f"{word} print move with the valve of T{self.active} closed")
         if depositing:
             ink = self.inks[self.active]
             dx = plate[0] - prev[0]
@@ -256,28 +254,23 @@ class _Reader:
         if mt:
             self.move(mt)
             return
-        if self.dialect == "gcode":
-            mt = _G4.fullmatch(line)
-            if mt:
-                self.dwell(int(mt.group(1)) / 1000.0)
-                return
-            if line.startswith("M117 ") and _INK.fullmatch(line[5:]):  # the ink note on the display
-                if self.open:
-                    raise self.fail("ink change with a valve open")
-                self.comment(line[5:])
-                return
-        else:
-            mt = _DWELL.fullmatch(line)
-            if mt:
-                self.dwell(self.num(mt.group(1), "DWELL"))
-                return
-            mt = _DO.fullmatch(line)
-            if mt:
-                bit = int(mt.group(1))
-                if bit not in self.bits:
-                    raise self.fail(f"digital output {bit} is no tool's valve in profile {self.p.name!r}")
-                self.valve(self.bits[bit], mt.group(2) == "1")
-                return
+        seconds = self.d.read_dwell(line, self.num)
+        if seconds is not None:
+            self.dwell(seconds)
+            return
+        note = self.d.read_display_note(line)
+        if note is not None and _INK.fullmatch(note):  # the ink note on the display
+            if self.open:
+                raise self.fail("ink change with a valve open")
+            self.comment(note)
+            return
+        output = self.d.read_output(line)
+        if output is not None:
+            bit, on = output
+            if bit not in self.bits:
+                raise self.fail(f"digital output {bit} is no tool's valve in profile {self.p.name!r}")
+            self.valve(self.bits[bit], on)
+            return
         if self.pause is not None:
             pre, post = self.pause
             if line.startswith(pre) and line.endswith(post) and len(line) >= len(pre) + len(post):
@@ -300,9 +293,9 @@ def _start_tool(body: Sequence[str], reader: _Reader) -> int:
             return min(int(mt.group(1)), len(reader.p.tools) - 1)
         if line in reader.valves and reader.valves[line][1]:
             return reader.valves[line][0]
-        mt = _DO.fullmatch(line) if reader.dialect == "aerobasic" else None
-        if mt and mt.group(2) == "1" and int(mt.group(1)) in reader.bits:
-            return reader.bits[int(mt.group(1))]
+        output = reader.d.read_output(line)
+        if output is not None and output[1] and output[0] in reader.bits:
+            return reader.bits[output[0]]
     return 0
 
 

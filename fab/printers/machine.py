@@ -34,7 +34,7 @@ import re
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from fab.emit.marlin_args import pause_timeout_s
+from fab.emit.dialect import dialect_of
 from fab.profiles import Axis, Motion, Profile, home_position_mm
 
 Vec3 = tuple[float, float, float]
@@ -45,7 +45,7 @@ _EPS_MM = 1e-6  # tolerance on travel limits and heights (program numbers are ro
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)\Z")
 _TOOL_COMMENT = re.compile(r"tool T(\d+) -> T(\d+)\Z")
 _INK_COMMENT = re.compile(r"ink T(\d+) (\S+)\Z")
-_DO = re.compile(r"\$DO\[(\d+)\]\.X = ([01])\Z")
+_DO = re.compile(r"\$DO\[(\d+)\]\.X = ([01])\Z")  # an A3200 digital output, set by hand or by a valve
 _AXES = "XYZ"
 
 
@@ -236,6 +236,7 @@ class Machine:
     def __init__(self, profile: Profile, *, require_homing: bool = True, strict_moves: bool = False):
         self.profile = profile
         self.dialect = profile.dialect.name
+        self.spec = spec = dialect_of(profile)  # the dialect's words and its firmware's habits
         self.motion = profile.motion
         self._axes: tuple[Axis, Axis, Axis] = (profile.motion.x, profile.motion.y, profile.motion.z)
         self.home_mm: Vec3 = home_position_mm(profile.motion)
@@ -251,13 +252,13 @@ class Machine:
         self.timed_out_pauses: list[str] = []  # M0/M1 lines Marlin ended by their timeout, not the user
         self.halted: bool = False
         self.executed: list[int] = []  # line indices accepted, in order
-        self.homed: set[str] = set() if require_homing and self.dialect == "gcode" else set(_AXES)
-        self.enabled: set[str] = set(_AXES) if self.dialect == "gcode" else set()
+        self.homed: set[str] = set() if require_homing and spec.homes_before_moving else set(_AXES)
+        self.enabled: set[str] = set(_AXES) if spec.axes_enabled_at_power_on else set()
         self.absolute = True
         self.unit_mm = 1.0  # G21/G71 mm; G20/G70 inch
         self.feed_per_s = False  # AeroBasic time base: G75 minutes (the A3200 default) or G76 seconds
         self.feed_mm_s: float = profile.process.travel_speed_mm_s
-        self.velocity_blending = self.dialect == "gcode"  # AeroBasic VELOCITY ON blends moves
+        self.velocity_blending = spec.blends_moves  # AeroBasic VELOCITY ON blends moves
         self.pins: dict[int, int] = {}  # M42 pin / $DO bit states
         self._committed_s = 0.0
         self._pending: list[_Seg] = []  # the planner window
@@ -267,7 +268,8 @@ class Machine:
         self._next_index = 0
         self._line = 0  # index of the line being executed
         self._homing_required = require_homing
-        self._strict_moves = strict_moves and self.dialect == "gcode"
+        self._strict_moves = strict_moves and spec.move_word_says_valve
+        self._commands = {"marlin": self._gcode, "a3200": self._aerobasic}[spec.firmware]
         self._valves = self._valve_table()
         self._pause_re = self._pause_regex()
 
@@ -358,10 +360,8 @@ class Machine:
         if pause is not None:
             self._operator_pause(pause.group(1) if pause.groups() else "", text)
             reply = None
-        elif self.dialect == "gcode":
-            reply = self._gcode(text)
         else:
-            reply = self._aerobasic(text)
+            reply = self._commands(text)
         self._accept(idx)
         if self.motion.command_overhead_s:
             self._committed_s += self.motion.command_overhead_s
@@ -372,7 +372,7 @@ class Machine:
         self._next_index = idx + 1
 
     def _strip_comment(self, text: str, idx: int) -> str:
-        marker = ";" if self.dialect == "gcode" else "//"
+        marker = self.spec.marker
         pos = text.find(marker)
         if pos < 0:
             return text
@@ -413,31 +413,16 @@ class Machine:
     def _valve_table(self) -> dict[str, tuple[str, int]]:
         """Normalised valve command text -> ("on"|"off", tool)."""
         table: dict[str, tuple[str, int]] = {}
+        d = self.spec
         for i, t in enumerate(self.profile.tools):
             v = t.valve
-            if self.dialect == "aerobasic":
-                if v.kind == "digital_output" and v.output is not None:
-                    table[f"$DO[{v.output}].X = 1"] = ("on", i)
-                    table[f"$DO[{v.output}].X = 0"] = ("off", i)
-                elif v.kind == "mcode" and v.on_command and v.off_command:
-                    table[" ".join(v.on_command.split())] = ("on", i)
-                    table[" ".join(v.off_command.split())] = ("off", i)
-            else:
-                if v.kind == "mcode" and v.on_command and v.off_command:
-                    table[self._norm_gcode(v.on_command)] = ("on", i)
-                    table[self._norm_gcode(v.off_command)] = ("off", i)
-                elif v.kind == "digital_output" and v.output is not None:
-                    table[f"M42 P{v.output} S255"] = ("on", i)
-                    table[f"M42 P{v.output} S0"] = ("off", i)
+            if v.kind == "mcode" and v.on_command and v.off_command:
+                table[d.normalise(v.on_command)] = ("on", i)
+                table[d.normalise(v.off_command)] = ("off", i)
+            elif v.kind == "digital_output" and v.output is not None:
+                table[d.output_line(v.output, True)] = ("on", i)
+                table[d.output_line(v.output, False)] = ("off", i)
         return table
-
-    @staticmethod
-    def _norm_gcode(text: str) -> str:
-        words = text.split()
-        head = words[0].upper()
-        if len(head) > 1 and head[0] in "GM" and head[1:].isdigit():
-            head = f"{head[0]}{int(head[1:])}"
-        return " ".join([head, *(w.upper() for w in words[1:])])
 
     def _pause_regex(self) -> re.Pattern[str] | None:
         tpl = self.profile.dialect.pause
@@ -459,7 +444,7 @@ class Machine:
     def _operator_pause(self, message: str, line: str = "") -> None:
         """M0/M1 (MSGPAUSE): wait for the operator, unless Marlin reads a timeout in the line."""
         self._flush()
-        timeout_s = pause_timeout_s(line) if self.dialect == "gcode" else None
+        timeout_s = self.spec.pause_timeout_s(line)
         if timeout_s is not None:  # "M0 ... S3": Marlin goes on after 3 s, operator or not
             self.timed_out_pauses.append(line)
             self._committed_s += timeout_s
@@ -550,12 +535,7 @@ class Machine:
 
     def _limit_text(self, axis: str, value: float, ax: Axis) -> str:
         lim = f"{_fmt(ax.min_mm)}..{_fmt(ax.max_mm)} mm"
-        if self.dialect == "aerobasic":
-            side = "CW" if value > ax.max_mm else "CCW"
-            return (
-                f"{axis} axis: {side} software limit fault (target {_fmt(round(value, 6))} mm, travel {lim})"
-            )
-        return f"Move outside travel: {axis}{_fmt(round(value, 6))} (limits {lim})"
+        return self.spec.limit_fault(axis, value > ax.max_mm, _fmt(round(value, 6)), lim)
 
     def _home(self, axes: str) -> None:
         """Home the named axes: Z up first, then X and Y, at each axis' top speed."""
@@ -611,7 +591,7 @@ class Machine:
         return out
 
     def _gcode(self, text: str) -> str | None:
-        norm = self._norm_gcode(text)
+        norm = self.spec.normalise(text)
         if norm in self._valves:
             action, tool = self._valves[norm]
             self._valve(action, tool)
@@ -702,7 +682,7 @@ class Machine:
         return axes
 
     def _aerobasic(self, text: str) -> str | None:
-        norm = " ".join(text.split())
+        norm = self.spec.normalise(text)
         if norm in self._valves:
             action, tool = self._valves[norm]
             self._valve(action, tool)
