@@ -43,10 +43,8 @@ from fab.profiles import Profile
 from fab.replay import Replay, Violation
 from fab.toolpath import (
     BeamPlacement,
-    Print,
     ToolChange,
     Toolpath,
-    Travel,
 )
 
 Severity = Literal["error", "warning", "info"]
@@ -141,8 +139,10 @@ _FINDINGS = {
     ),
     "change_offset": (
         "tool_offset",
-        lambda v, p: f"tool change to T{v.op.to_tool} carries offset {_fmt(v.op.offset_mm)} but the "
-        f"profile {p.name} says {_fmt(v.want)}",
+        lambda v, p: (
+            f"tool change to T{v.op.to_tool} carries offset {_fmt(v.op.offset_mm)} but the "
+            f"profile {p.name} says {_fmt(v.want)}"
+        ),
         None,
     ),
     "end_valve_open": ("state", lambda v, p: f"the toolpath ends with the valve of T{v.other} open", None),
@@ -162,36 +162,29 @@ def _state_finding(v: Violation, profile: Profile) -> Finding | None:
 
 def _walk(tp: Toolpath, profile: Profile) -> _Walk:
     """One replay of the ops (fab/replay.py): its violations as findings, and the move arrays."""
-    r = Replay(profile, tp.start_tool, tp.start, start_tol_mm=1e-4)
+    r = Replay(profile, tp.start_tool, tp.start, start_tol_mm=1e-4, record_moves=True)
     violations = list(r.violations)
-    op_i, p0, p1, tl, isp, clr, lay, bm = [], [], [], [], [], [], [], []
+    steps = r.steps  # one dispatch per op, here rather than in Replay.step (checks walk many ops)
     for i, op in enumerate(tp.ops):
-        pos = r.pos
-        found = r.step(i, op)
+        step = steps.get(type(op))
+        found = step(i, op) if step is not None else r.step(i, op)
         if found:
             violations.extend(found)
-        is_travel = isinstance(op, Travel)
-        if is_travel or isinstance(op, Print):
-            op_i.append(i)
-            p0.append(pos)
-            p1.append(op.to if is_travel else op.end)
-            tl.append(r.tool)
-            isp.append(not is_travel)
-            clr.append(is_travel and op.kind not in _NO_LEAD)
-            lay.append(op.prov.layer)
-            bm.append(op.prov.beam)
     violations.extend(r.finish())
     findings = [f for f in (_state_finding(v, profile) for v in violations) if f is not None]
-    k = len(op_i)
+    moves = r.moves or []
+    k = len(moves)
+    op_i, p0, p1, tl, isp = zip(*moves) if moves else ((), (), (), (), ())
+    ops = [tp.ops[i] for i in op_i]
     return _Walk(
         op=np.asarray(op_i, dtype=np.int64),
         p0=np.asarray(p0, dtype=float).reshape(k, 3),
         p1=np.asarray(p1, dtype=float).reshape(k, 3),
         tool=np.asarray(tl, dtype=np.int64),
         is_print=np.asarray(isp, dtype=bool),
-        needs_clearance=np.asarray(clr, dtype=bool),
-        layer=lay,
-        beam=bm,
+        needs_clearance=np.asarray([not pr and op.kind not in _NO_LEAD for op, pr in zip(ops, isp)], dtype=bool),
+        layer=[op.prov.layer for op in ops],
+        beam=[op.prov.beam for op in ops],
         findings=findings,
     )
 

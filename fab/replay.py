@@ -54,7 +54,7 @@ class Violation:
     op_index: int | None
     op: Op | None
     tool: int  # the active tool before the op
-    pos: Vec3  # the nozzle before the op (plate frame of the active tool)
+    pos: Vec3  # the nozzle before the op (plate frame of the active tool; as the op gave it)
     other: int | None = None  # the tool whose valve is open (travel, tool change, end)
     want: Vec3 | None = None  # the profile's offset of a tool change's target tool
 
@@ -65,6 +65,8 @@ def ink_name(profile: Profile, tool: int) -> str:
 
 
 def _known(tool: object, n: int) -> bool:
+    if type(tool) is int:  # the common case, fast
+        return 0 <= tool < n
     try:
         return 0 <= tool < n  # type: ignore[operator]
     except TypeError:
@@ -76,9 +78,19 @@ class Replay:
 
     ``start_tol_mm``: how far a print may start from the nozzle (the emitter allows half its last
     decimal, the checks 1e-4 mm). ``violations`` holds the ones found before the first op.
+    ``record_moves``: keep ``moves``, one (op index, start, end, active tool, is a print) per travel or
+    print, start and end in the plate frame of that tool.
     """
 
-    def __init__(self, profile: Profile, start_tool: int, start: Vec3, *, start_tol_mm: float):
+    def __init__(
+        self,
+        profile: Profile,
+        start_tool: int,
+        start: Vec3,
+        *,
+        start_tol_mm: float,
+        record_moves: bool = False,
+    ):
         self.profile = profile
         self.ntools = len(profile.tools)
         self.offsets: list[Vec3] = [tuple(float(c) for c in t.offset_mm) for t in profile.tools]  # type: ignore[misc]
@@ -90,8 +102,11 @@ class Replay:
             self.violations.append(Violation("start_tool", None, None, start_tool, self.pos))
             self.tool = 0
         self.open_valves: set[int] = set()
+        self.moves: list[tuple[int, Vec3, Vec3, int, bool]] | None = [] if record_moves else None
         self.inks = [ink_name(profile, i) for i in range(self.ntools)]
-        self._steps: dict[type, Callable[[int, Op], tuple]] = {
+        self._magnetised = [profile.inks[t.ink].magnetised for t in profile.tools]
+        self._manual_swap = profile.manual_swap
+        self.steps: dict[type, Callable[[int, Op], tuple]] = {
             Travel: self._travel,
             Print: self._print,
             DispenseOn: self._dispense_on,
@@ -104,9 +119,9 @@ class Replay:
 
     def step(self, i: int, op: Op) -> tuple[Violation, ...]:
         """Judge op ``i`` against the current state, apply it; the violations (usually none)."""
-        fn = self._steps.get(type(op))
+        fn = self.steps.get(type(op))  # op type -> its step (callers may dispatch themselves)
         if fn is None:
-            fn = next((f for t, f in self._steps.items() if isinstance(op, t)), self._unknown)
+            fn = next((f for t, f in self.steps.items() if isinstance(op, t)), self._unknown)
         return fn(i, op)
 
     def finish(self) -> tuple[Violation, ...]:
@@ -125,41 +140,56 @@ class Replay:
     # -- one method per op type -----------------------------------------------------------------
     def _travel(self, i: int, op: Travel) -> tuple:
         out = (self._v("travel_valve_open", i, op, other=self._first_open()),) if self.open_valves else _NONE
-        self.pos = (float(op.to[0]), float(op.to[1]), float(op.to[2]))
+        to = op.to
+        if self.moves is not None:
+            self.moves.append((i, self.pos, to, self.tool, False))
+        self.pos = to if type(to) is tuple else tuple(to)
         return out
 
     def _print(self, i: int, op: Print) -> tuple:
-        out = []
-        if not _known(op.tool, self.ntools):
-            out.append(self._v("tool_unknown", i, op))
-        if max(abs(a - b) for a, b in zip(op.start, self.pos)) > self.start_tol_mm:
-            out.append(self._v("print_start", i, op))
-        if op.tool != self.tool:
-            out.append(self._v("print_tool_inactive", i, op))
-        elif self.tool not in self.open_valves:
-            out.append(self._v("print_valve_closed", i, op))
-        if _known(op.tool, self.ntools) and not self.profile.manual_swap:
-            if (op.ink == "magnetic") != self.profile.inks[self.profile.tools[op.tool].ink].magnetised:
-                out.append(self._v("ink_not_tool", i, op))
-        if op.ink not in INKS:
-            out.append(self._v("ink_unknown", i, op))
-        self.inks[self.tool] = op.ink
-        self.pos = (float(op.end[0]), float(op.end[1]), float(op.end[2]))
-        return tuple(out) if out else _NONE
+        tool, t, s, p, ink = self.tool, op.tool, op.start, self.pos, op.ink
+        off = max(abs(s[0] - p[0]), abs(s[1] - p[1]), abs(s[2] - p[2])) > self.start_tol_mm
+        out = _NONE
+        if off or t != tool or tool not in self.open_valves or ink not in INKS or not self._ink_fits(t, ink):
+            known = _known(t, self.ntools)
+            inactive = t != tool
+            closed = not inactive and tool not in self.open_valves
+            wrong_ink = known and not self._ink_fits(t, ink)
+            out = self._print_violations(i, op, known, off, inactive, closed, wrong_ink)
+        self.inks[tool] = ink
+        end = op.end
+        if self.moves is not None:
+            self.moves.append((i, p, end, tool, True))
+        self.pos = end if type(end) is tuple else tuple(end)
+        return out
+
+    def _ink_fits(self, t: int, ink: str) -> bool:
+        """Whether a print of ``ink`` suits tool ``t`` (any ink does on a manual-swap machine)."""
+        return self._manual_swap or (ink == "magnetic") == self._magnetised[t]
+
+    def _print_violations(self, i, op, known, off, inactive, closed, wrong_ink) -> tuple:
+        flags = (
+            ("tool_unknown", not known),
+            ("print_start", off),
+            ("print_tool_inactive", inactive),
+            ("print_valve_closed", closed),
+            ("ink_not_tool", wrong_ink),
+            ("ink_unknown", op.ink not in INKS),
+        )
+        return tuple(self._v(code, i, op) for code, bad in flags if bad)
 
     def _dispense_on(self, i: int, op: DispenseOn) -> tuple:
-        out = []
-        if not _known(op.tool, self.ntools):
-            out.append(self._v("tool_unknown", i, op))
-        if op.tool != self.tool:
-            out.append(self._v("valve_tool_inactive", i, op))
-        self.open_valves.add(op.tool)
-        return tuple(out) if out else _NONE
+        t = op.tool
+        known = _known(t, self.ntools)
+        self.open_valves.add(t)
+        if known and t == self.tool:
+            return _NONE
+        out = (("tool_unknown", not known), ("valve_tool_inactive", t != self.tool))
+        return tuple(self._v(code, i, op) for code, bad in out if bad)
 
     def _dispense_off(self, i: int, op: DispenseOff) -> tuple:
-        out = (self._v("tool_unknown", i, op),) if not _known(op.tool, self.ntools) else _NONE
         self.open_valves.discard(op.tool)
-        return out
+        return _NONE if _known(op.tool, self.ntools) else (self._v("tool_unknown", i, op),)
 
     def _dwell(self, i: int, op: Dwell) -> tuple:
         if not (op.seconds >= 0 and math.isfinite(op.seconds)):

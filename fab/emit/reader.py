@@ -56,6 +56,9 @@ class _Reader:
         self.dialect = profile.dialect.name
         self.d = dialect_of(profile)  # its words, and how its dwell / output / display lines read
         self.m = self.d.marker
+        self.move_words = self.d.move_words
+        self.feed_scale = self.d.feed_scale
+        self.word_says_valve = self.d.move_word_says_valve  # G0 travels, G1 prints
         self.dec = profile.dialect.decimals
         self.offsets = [tuple(float(v) for v in t.offset_mm) for t in profile.tools]
         self.valves: dict[str, tuple[int, bool]] = {}
@@ -153,7 +156,7 @@ class _Reader:
 
     def move(self, mt: re.Match) -> None:
         word = mt.group(1)
-        if word not in self.d.move_words:
+        if word not in self.move_words:
             raise self.fail(f"unknown command {word} ({self.d.title} programs move with {self.d.print_word})")
         axes = [None if g is None else self.num(g, "XYZ"[k]) for k, g in enumerate(mt.groups()[1:4])]
         feed = self.num(mt.group(5), "F")
@@ -175,11 +178,11 @@ class _Reader:
         plate = (machine[0] - off[0], machine[1] - off[1], machine[2] - off[2])
         prev = self.plate_pos
         assert prev is not None
-        feed_mm_s = feed / self.d.feed_scale
+        feed_mm_s = feed / self.feed_scale
         depositing = self.active in self.open
-        if self.d.move_word_says_valve and word == self.d.travel_word and depositing:
+        if self.word_says_valve and word == self.d.travel_word and depositing:
             raise self.fail(f"{word} travel with the valve of T{self.active} open")
-        if self.d.move_word_says_valve and word == self.d.print_word and not depositing:
+        if self.word_says_valve and word == self.d.print_word and not depositing:
             raise self.fail(f"{word} print move with the valve of T{self.active} closed")
         if depositing:
             ink = self.inks[self.active]

@@ -92,6 +92,15 @@ def check_emittable(profile: Profile, dialect: Dialect) -> None:
             seen[line] = f"tools[{i}] valve {'on' if on else 'off'}"
 
 
+def _floats(p) -> tuple[float, ...]:
+    return tuple(float(c) for c in p)
+
+
+def _where(i: int | None, op: object) -> str:
+    """How messages name op ``i``."""
+    return f"toolpath op {i} ({type(op).__name__})"
+
+
 def _refusal(v: Violation, profile: Profile, toolpath: Toolpath) -> str:
     """The writer's message for a violation (as the emitters have always worded it)."""
     op, t = v.op, v.tool
@@ -99,22 +108,25 @@ def _refusal(v: Violation, profile: Profile, toolpath: Toolpath) -> str:
         return f"toolpath start_tool {toolpath.start_tool} is not a tool of {profile.name!r}"
     if v.code == "end_valve_open":
         return f"toolpath ends with the valve of T{v.other} open"
-    where = f"toolpath op {v.op_index} ({type(op).__name__})"
+    where = _where(v.op_index, op)
     tool = getattr(op, "to_tool", getattr(op, "tool", None))
     texts = {
-        "tool_unknown": lambda: f"tool {tool!r} is not a tool of profile {profile.name!r} "
-        f"({len(profile.tools)} tools)",
+        "tool_unknown": lambda: (
+            f"tool {tool!r} is not a tool of profile {profile.name!r} ({len(profile.tools)} tools)"
+        ),
         "travel_valve_open": lambda: f"travel with the valve of T{t} open",
         "print_tool_inactive": lambda: f"print with tool T{op.tool} while T{t} is active",
         "print_valve_closed": lambda: f"print with the valve of T{op.tool} closed",
-        "print_start": lambda: f"print starts at {op.start}, but the nozzle is at {v.pos}",
+        "print_start": lambda: f"print starts at {op.start}, but the nozzle is at {_floats(v.pos)}",
         "ink_unknown": lambda: f"unknown ink {op.ink!r}",
         "valve_tool_inactive": lambda: f"opening the valve of T{op.tool} while T{t} is active",
         "dwell_negative": lambda: f"dwell seconds must be >= 0, got {op.seconds!r}",
         "change_from_inactive": lambda: f"change from T{op.from_tool}, but T{t} is active",
         "change_valve_open": lambda: f"tool change with a valve open (T{v.other})",
-        "change_offset": lambda: f"offset {op.offset_mm} differs from the profile's T{op.to_tool} "
-        f"offset {profile.tools[op.to_tool].offset_mm}",
+        "change_offset": lambda: (
+            f"offset {op.offset_mm} differs from the profile's T{op.to_tool} "
+            f"offset {profile.tools[op.to_tool].offset_mm}"
+        ),
         "pause_valve_open": lambda: "operator pause with a valve open",
         "unknown_op": lambda: "unknown op type",
     }
@@ -148,6 +160,8 @@ class _Writer:
 
     def refuse(self, violations: Sequence[Violation]) -> None:
         """BadInput for the first (in the writer's order) of the ``violations`` it refuses, if any."""
+        if not violations:
+            return
         named = [v for v in violations if v.code in _RANK]  # ink_not_tool is for the checks only
         if named:
             first = min(named, key=lambda v: _RANK[v.code])
@@ -155,24 +169,28 @@ class _Writer:
 
     def step(self, i: int, op: Op) -> None:
         """Check op ``i`` (its text first, then the replay's rules) and write its lines."""
-        where = f"toolpath op {i} ({type(op).__name__})"
         if op.prov != self.last_prov:
             self.body.append(prov_line(self.c, op.prov))
             self.last_prov = op.prov
-        tool = getattr(op, "to_tool", getattr(op, "tool", 0))
-        if not isinstance(tool, int):  # program text names tools by integer
-            raise BadInput(
-                f"{where}: tool {tool!r} is not a tool of profile {self.p.name!r} ({len(self.p.tools)} tools)"
-            )
         write = self.write.get(type(op))
         if write is None:
             write = next((w for t, w in self.write.items() if isinstance(op, t)), self.unknown)
-        write(i, op, where)
+        write(i, op)
 
-    def move(self, word: str, pos: Sequence[float], to: Sequence[float], feed_mm_s: float, where: str) -> str:
+    def int_tool(self, i: int, op: Op, tool: object) -> None:
+        """BadInput unless ``tool`` is an int: program text names tools by integer."""
+        if not isinstance(tool, int):
+            raise BadInput(
+                f"{_where(i, op)}: tool {tool!r} is not a tool of profile {self.p.name!r} "
+                f"({len(self.p.tools)} tools)"
+            )
+
+    def move(
+        self, word: str, pos: Sequence[float], to: Sequence[float], feed_mm_s: float, i: int, op: Op
+    ) -> str:
         """A move line from ``pos``: only the axes whose written value changes (all after a tool change)."""
         if not (feed_mm_s > 0 and math.isfinite(feed_mm_s)):
-            raise BadInput(f"{where}: feed_mm_s must be positive, got {feed_mm_s!r}")
+            raise BadInput(f"{_where(i, op)}: feed_mm_s must be positive, got {feed_mm_s!r}")
         dec, off, last = self.dec, self.offsets[self.replay.tool], self.last_axes
         vals = [fmt_num(to[k] + off[k], dec) for k in range(3)]
         changed = [k for k in range(3) if vals[k] != last[k]] or [0, 1, 2]
@@ -182,38 +200,42 @@ class _Writer:
         words = [word] + [f"{'XYZ'[k]}{vals[k]}" for k in changed]
         feed = fmt_num(feed_mm_s * self.d.feed_scale, dec)
         if feed == "0":
-            raise BadInput(f"{where}: feed {feed_mm_s!r} mm/s rounds to F0 at {dec} decimals")
+            raise BadInput(f"{_where(i, op)}: feed {feed_mm_s!r} mm/s rounds to F0 at {dec} decimals")
         words.append(f"F{feed}")
         last[:] = vals
         return " ".join(words)
 
-    def travel(self, i: int, op: Travel, where: str) -> None:
+    def travel(self, i: int, op: Travel) -> None:
         pos = self.replay.pos
         self.refuse(self.replay.step(i, op))
-        self.body.append(self.move(self.d.travel_word, pos, op.to, op.feed_mm_s, where))
+        self.body.append(self.move(self.d.travel_word, pos, op.to, op.feed_mm_s, i, op))
 
-    def print_(self, i: int, op: Print, where: str) -> None:
+    def print_(self, i: int, op: Print) -> None:
+        self.int_tool(i, op, op.tool)
         r = self.replay
         ink_before, pos = r.inks[r.tool], r.pos
         self.refuse(r.step(i, op))
         if op.ink != ink_before:
             self.body.append(f"{self.c} ink T{r.tool} {op.ink}")
-        self.body.append(self.move(self.d.print_word, pos, op.end, op.feed_mm_s, where))
+        self.body.append(self.move(self.d.print_word, pos, op.end, op.feed_mm_s, i, op))
 
-    def valve(self, i: int, op: DispenseOn | DispenseOff, where: str) -> None:
+    def valve(self, i: int, op: DispenseOn | DispenseOff) -> None:
+        self.int_tool(i, op, op.tool)
         self.refuse(self.replay.step(i, op))
         self.body.append(self.d.valve(self.p, op.tool, isinstance(op, DispenseOn)))
 
-    def dwell(self, i: int, op: Dwell, where: str) -> None:
+    def dwell(self, i: int, op: Dwell) -> None:
         self.refuse(self.replay.step(i, op))
         self.body.append(self.d.dwell(op.seconds, self.dec))
 
-    def tool_change(self, i: int, op: ToolChange, where: str) -> None:
+    def tool_change(self, i: int, op: ToolChange) -> None:
+        self.int_tool(i, op, op.to_tool)
         self.refuse(self.replay.step(i, op))
         self.body.append(f"{self.c} tool T{op.from_tool} -> T{op.to_tool}")
         self.last_axes[:] = [None, None, None]
 
-    def pause(self, i: int, op: OperatorPause, where: str) -> None:
+    def pause(self, i: int, op: OperatorPause) -> None:
+        where = _where(i, op)
         template = self.p.dialect.pause
         if template is None:
             raise BadInput(f"{where}: profile {self.p.name!r} has no dialect.pause for an operator pause")
@@ -223,7 +245,9 @@ class _Writer:
                 f"{where}: message {op.message!r} contains {bad[0]!r}, which the program cannot carry"
             )
         if not op.message or op.message != op.message.strip():
-            raise BadInput(f"{where}: message {op.message!r} must be non-empty text without surrounding spaces")
+            raise BadInput(
+                f"{where}: message {op.message!r} must be non-empty text without surrounding spaces"
+            )
         tool = self.replay.tool
         self.refuse(self.replay.step(i, op))
         if op.ink is not None:
@@ -238,13 +262,16 @@ class _Writer:
             )
         self.body.append(line)
 
-    def comment(self, i: int, op: Comment, where: str) -> None:
+    def comment(self, i: int, op: Comment) -> None:
+        where = _where(i, op)
         text = op.text
         if "\n" in text or "\r" in text or text.startswith(("@", "tool ", "ink ")) or text != text.strip():
-            raise BadInput(f"{where}: comment {text!r} cannot be written (line break, reserved start or padding)")
+            raise BadInput(
+                f"{where}: comment {text!r} cannot be written (line break, reserved start or padding)"
+            )
         self.body.append(self.d.comment(text))
 
-    def unknown(self, i: int, op: Op, where: str) -> None:
+    def unknown(self, i: int, op: Op) -> None:
         self.refuse(self.replay.step(i, op))
 
     def finish(self) -> list[str]:
