@@ -127,13 +127,15 @@ def serve(
     Rehearse a print on it from another terminal:
     voxfab print design.yaml --profile marlin-pneumatic --port /dev/pts/N
     """
+    from fab.emit.dialect import DIALECTS, dialect_of
+
     prof = load_profile(profile)
     if kind is None:
-        kind = "marlin" if prof.dialect.name == "gcode" else "a3200"
+        kind = dialect_of(prof).firmware
     if kind not in KINDS:
         raise BadInput(f"--kind: {kind!r} is not one of {', '.join(KINDS)}")
-    wants = {"marlin": "gcode", "a3200": "aerobasic"}.get(kind)
-    if wants is not None and prof.dialect.name != wants:
+    wants = next((d.name for d in DIALECTS.values() if d.firmware == kind), None)
+    if wants is not None and dialect_of(prof).firmware != kind:
         raise BadInput(
             f"--kind {kind}: profile {prof.name!r} is written in the {prof.dialect.name} dialect; "
             f"the virtual {kind} runs {wants} programs"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from fab.emit.dialect import dialect_of
 from fab.errors import EXIT_FAILED, BadInput, VoxfabError
 from fab.job.session import PrintOptions, PrintSession, check_writable
 from fab.job.ui import HeadlessUI, JobUI, ProgressEvent
@@ -82,8 +83,7 @@ def run_job(
     ui.note(result.text(design_path, plots))
     designs = workflow.load_designs([design_path])
     ui.note("2/5 compile", "step")
-    ext = ".pgm" if profile.dialect.name == "aerobasic" else ".gcode"
-    program = out / f"beam{ext}"
+    program = out / f"beam{dialect_of(profile).suffix}"
     job = workflow.prepare([design_path], profile, policy=policy, program_out=None)
     naive = compile_job(designs, profile, policy=policy, naive=True)
     comp, comp_naive = summary(job.toolpath, profile), summary(naive, profile)

@@ -16,10 +16,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from fab.emit.header import MARKERS, parse_header
+from fab.emit.dialect import dialect_of
+from fab.emit.header import parse_header
 from fab.errors import BadInput
 from fab.printers.machine import CommandError, Machine
-from fab.profiles import Profile, profile_sha256, valve_sync_command
+from fab.profiles import Profile, profile_sha256
 
 
 def _replay_line(m: Machine, lines: Sequence[str], i: int, swap_s: float) -> None:
@@ -129,7 +130,7 @@ def reconcile_resume(
     before = tuple(m.position_mm)
     if at_state(before):
         return Reconciled(at, None, f"the machine is where line {at} left it: resume at line {at + 1}")
-    marker = MARKERS[profile.dialect.name]
+    marker = dialect_of(profile).marker
     prev, first_move, n, k = before, True, 0, at
     while k < len(lines) and n < lookahead:
         absolute = m.absolute
@@ -183,56 +184,14 @@ def line_clock(lines: Sequence[str], profile: Profile) -> list[float]:
     return replay(lines, profile, len(lines))[1]
 
 
-def _spec(profile: Profile):
-    from fab.emit import aerobasic, gcode
-
-    return {"gcode": gcode.SPEC, "aerobasic": aerobasic.SPEC}[profile.dialect.name]
-
-
 def resume_preamble(profile: Profile, state: MachineState) -> list[str]:
     """Lines that bring a freshly started machine to ``state``: lift, move over, lower, open."""
-    from fab.emit._walk import fmt_num
-
-    spec = _spec(profile)
-    c = MARKERS[profile.dialect.name]
-    dec = profile.dialect.decimals
-    z_axis = profile.motion.z
-    zoff = max(0.0, max(t.offset_mm[2] for t in profile.tools))
-    safe_z = min(z_axis.max_mm, profile.process.safe_z_mm + zoff)
-    x, y, z = state.position_mm
-    travel = profile.process.travel_speed_mm_s * spec.feed_scale
-    zfeed = profile.process.z_speed_mm_s * spec.feed_scale
-    out = [f"{c} voxfab resume: re-establish position, tool and valves"]
-    # every valve closed first: a machine left with a valve open (host killed mid-filament) would
-    # otherwise deposit while the start lines home it
-    out += [spec.valve(profile, t, False) for t in range(len(profile.tools))]
-    out += list(profile.dialect.start)
-    out.append(f"{spec.travel_word} Z{fmt_num(safe_z, dec)} F{fmt_num(zfeed, dec)}")
-    if state.tool != 0:
-        out.append(f"{c} tool T0 -> T{state.tool}")
-    for t, ink in enumerate(state.tool_inks):
-        if ink != profile.tools[t].ink:
-            out.append(f"{c} ink T{t} {ink}")
-    out.append(f"{spec.travel_word} X{fmt_num(x, dec)} Y{fmt_num(y, dec)} F{fmt_num(travel, dec)}")
-    out.append(f"{spec.travel_word} Z{fmt_num(z, dec)} F{fmt_num(zfeed, dec)}")
-    for t in state.open_valves:
-        sync = valve_sync_command(profile, t) if profile.dialect.name == "gcode" else None
-        if sync is not None:  # the lowering must have run before the valve opens (Marlin's planner)
-            out.append(sync)
-        out.append(spec.valve(profile, t, True))
-    if state.open_valves and profile.process.start_dwell_s > 0:
-        out.append(spec.dwell(profile.process.start_dwell_s, dec))
-    syncs = {valve_sync_command(profile, t) for t in range(len(profile.tools))} - {None}
-    if profile.dialect.name == "gcode" and syncs and out[-1].startswith(spec.travel_word + " "):
-        # the program may go on with a valve line whose sync (before the resume point) already ran:
-        # the moves above must have run before it switches (Marlin's planner)
-        out.append(sorted(syncs)[0])
-    return out
+    return dialect_of(profile).resume_preamble(profile, state)
 
 
 def is_print_move(line: str, profile: Profile) -> bool:
     """True for a program line that is a print move (G1 in G-code: the valve is open)."""
-    return line.strip().split(" ", 1)[0] == _spec(profile).print_word
+    return line.strip().split(" ", 1)[0] == dialect_of(profile).print_word
 
 
 def maybe_deposited(
@@ -249,10 +208,10 @@ def maybe_deposited(
     (the driver never has more than ``rx_buffer_bytes`` in flight; a framed line is at least its
     command plus 6 bytes). One dict per move: program line index and its ``@`` provenance.
     """
-    from fab.printers.gcode_serial import _is_sync, sync_words
+    from fab.printers.marlin_link import is_sync, sync_words
 
-    marker = MARKERS[profile.dialect.name]
-    word = _spec(profile).print_word
+    marker = dialect_of(profile).marker
+    word = dialect_of(profile).print_word
     words = sync_words(profile)
     out = []
     at = None
@@ -263,7 +222,7 @@ def maybe_deposited(
     while i < len(lines):
         text = lines[i].strip()
         if i > last and text and not text.startswith(marker):
-            free = free and not _is_sync(text, words)
+            free = free and not is_sync(text, words)
             if free:
                 pass
             elif budget >= len(text) + 6:

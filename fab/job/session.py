@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from fab.emit.dialect import dialect_of
 from fab.emit.header import ProgramHeader
 from fab.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, BadInput, MachineFault, VoxfabError
 from fab.job import resume as rs
@@ -71,10 +72,6 @@ class _Run:
     t0: float
     layer: str = "-"
     voxel: str = "-"
-
-
-def program_suffix(profile: Profile) -> str:
-    return ".pgm" if profile.dialect.name == "aerobasic" else ".gcode"
 
 
 def _out_paths(program: Path) -> tuple[Path, Path, Path]:
@@ -201,7 +198,7 @@ class PrintSession:
         o = self.options
         first = Path(inputs[0])
         is_prog = is_program_file(first)
-        prog0, j0, l0 = _out_paths(first if is_prog else o.program or first.with_suffix(program_suffix(profile)))
+        prog0, j0, l0 = _out_paths(first if is_prog else o.program or first.with_suffix(dialect_of(profile).suffix))
         journal_path = o.journal_path or j0
         if journal_path.exists() and journal_path.stat().st_size > 0:  # before anything is written
             raise BadInput(

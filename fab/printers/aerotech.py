@@ -31,6 +31,7 @@ from collections.abc import Callable, Mapping
 
 import serial
 
+from fab.emit.dialect import AEROBASIC, dialect_of
 from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
 from fab.printers.aerotech_host import (
     HostView,
@@ -86,7 +87,7 @@ class AerotechPrinter(Printer):
         log: Callable[[str], None] | None = None,
         verify_header: bool = True,
     ):
-        if profile.dialect.name != "aerobasic":
+        if dialect_of(profile) is not AEROBASIC:
             raise BadInput(
                 f"profile {profile.name}: dialect is {profile.dialect.name!r}, the A3200 needs aerobasic"
             )

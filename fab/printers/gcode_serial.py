@@ -77,8 +77,6 @@ from fab.printers.marlin_link import (  # noqa: F401  (SYNC_WORDS, frame, ...: i
 from fab.printers.safety import ctrl_c_deferred
 from fab.profiles import Profile
 
-_is_sync = is_sync  # the name fab/workflow.py imports
-
 
 class _Reset(Exception):
     """The firmware printed ``start``: it was reset."""

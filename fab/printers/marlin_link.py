@@ -17,6 +17,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from fab.emit.dialect import GCODE
 from fab.errors import BadInput, PrinterIOError
 from fab.profiles import Profile
 
@@ -27,7 +28,7 @@ PAUSE_WORDS = ("M0", "M1")  # operator pause: Marlin waits for the LCD button or
 # Commands Marlin runs only once its planner is empty (planner.synchronize(): G4.cpp, G28.cpp,
 # M0_M1.cpp, M400.cpp; M18/M84 without S: finish_and_disable()). Their ok means every line before
 # them has been EXECUTED; a G0/G1's ok only means it was queued (MarlinFirmware/Marlin #3214).
-SYNC_WORDS = frozenset({"G4", "G28", "M0", "M1", "M400", "M18", "M84"})
+SYNC_WORDS = GCODE.sync_words  # G4 G28 M0 M1 M400 M18 M84: the dialect's set
 MESSAGE_WORDS = ("M0", "M1", "M117")  # commands whose text may be shortened to fit a line
 _ADVANCED_OK = re.compile(r"ok n(\d+)\b")
 _PRINTABLE = re.compile(r"[\x20-\x7e]*\Z")
