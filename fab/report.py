@@ -14,6 +14,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -22,6 +23,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from design.schema import write_atomic  # noqa: E402
 from fab.errors import BadInput  # noqa: E402
+
+if TYPE_CHECKING:
+    from fab.profiles import Profile
+    from fab.sweep import SweepPoint
+    from fab.timing import TimeEstimate
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -220,3 +226,118 @@ def write_report(report: Report, path: str | Path) -> list[Path]:
         for p in written:  # no charts left behind without their report
             p.unlink(missing_ok=True)
         raise BadInput(f"--report {path}: cannot write: {exc.strerror or exc}") from None
+
+
+# --------------------------------------------------------------------------- the print-time report
+
+LABELS = {
+    "printing_s": "printing",
+    "travel_s": "travel",
+    "lifts_s": "lifts (lift/lower)",
+    "dwells_s": "dwells",
+    "tool_changes_s": "tool changes",
+    "operator_s": "operator (ink swaps)",
+    "valve_s": "valve switching",
+    "overhead_s": "command overhead",
+}
+
+
+def breakdown_rows(est: TimeEstimate) -> list[list]:
+    """Rows (category, seconds, share) of the time breakdown, the categories that take time, then the total."""
+    from fab.timing import format_duration
+
+    total = est.total_s or 1.0
+    rows = [[LABELS[k], round(v, 2), f"{100 * v / total:.1f} %"] for k, v in est.breakdown().items() if v > 0]
+    rows.append(["total", round(est.total_s, 2), format_duration(est.total_s)])
+    return rows
+
+
+def build_report(job, profile: Profile, est: TimeEstimate, points: list[SweepPoint] | None) -> Report:
+    """The print-time report of `voxfab estimate` (and `voxfab run`): breakdown, per layer, the sweep.
+
+    ``job``: anything with ``source`` (shown in the title) and ``designs`` (the first is the sweep's
+    beam), e.g. a fab.job.prepare.PreparedJob.
+    """
+    from fab.sweep import ratio_note
+    from fab.timing import format_duration
+
+    rep = Report(f"voxfab print-time estimate: {job.source}")
+    rep.add(
+        Text(
+            f"Profile {profile.name} ({profile.description}). Estimated print time "
+            f"{format_duration(est.total_s)} ({est.total_s:.1f} s) over {est.moves} moves; the machine "
+            f"comes to rest {est.stops} times for valve, dwell, tool-change and pause ops. Model: trapezoidal "
+            f"velocity profiles, junction speeds by {profile.motion.junction} with lookahead, per-axis limits, "
+            f"plus dwells, valve switching, tool changes and operator swaps from the profile."
+        ),
+        Table("Breakdown", ["category", "seconds", "share"], breakdown_rows(est)),
+    )
+    layers = list(est.by_layer_s)
+    stacked = {
+        LABELS[c]: [est.by_layer_breakdown_s[k][c] for k in layers]
+        for c in est.CATEGORIES
+        if any(est.by_layer_breakdown_s[k][c] > 0 for k in layers)
+    }
+    rep.add(
+        Chart(
+            "Time per layer",
+            bar_chart(
+                [("layer " + k) if k != "other" else "other" for k in layers],
+                [est.by_layer_s[k] for k in layers],
+                title="Estimated time per layer, by category",
+                xlabel="layer (provenance); other = start, primes, tool changes, park",
+                ylabel="time (s)",
+                stacked=stacked,
+            ),
+            "per_layer",
+            "Ops without a layer (start, prime lines, parking) are counted under 'other'.",
+        ),
+        Table("Per layer", ["layer", "seconds"], [[k, round(v, 2)] for k, v in est.by_layer_s.items()]),
+    )
+    if points:
+        xs = [p.voxel_length_mm for p in points]
+        rep.add(
+            Chart(
+                "Print time against voxel length",
+                line_chart(
+                    xs,
+                    {
+                        "voxfab layout (merged runs)": [p.estimate.total_s for p in points],
+                        "voxel by voxel (naive)": [p.naive.total_s for p in points],
+                    },
+                    title="Estimated print time against voxel length",
+                    xlabel="voxel length (mm)",
+                    ylabel="print time (s)",
+                ),
+                "sweep",
+                "Levels resampled to each voxel count by nearest sampling (a new voxel takes the level of the "
+                "old voxel holding its centre).",
+            ),
+            Table(
+                "Voxel-length sweep",
+                [
+                    "voxel length (mm)",
+                    "voxels",
+                    "time (s)",
+                    "naive time (s)",
+                    "filaments",
+                    "naive filaments",
+                    "lifts",
+                ],
+                [
+                    [
+                        p.voxel_length_mm,
+                        p.voxels,
+                        round(p.estimate.total_s, 1),
+                        round(p.naive.total_s, 1),
+                        p.filaments,
+                        p.naive_filaments,
+                        p.lifts,
+                    ]
+                    for p in points
+                ],
+            ),
+        )
+        if len(points) > 1:
+            rep.add(Text(ratio_note(points, job.designs[0], profile)[1]))
+    return rep

@@ -12,7 +12,7 @@ import pytest
 
 from design.designfile import Beam, Design, Field, save_design
 from fab.cli import main
-from fab.cli.check import resample_levels
+from fab.sweep import resample_levels
 from fab.compiler import compile_job
 from fab.emit import emit_program, write_program
 from fab.profiles import load_profile

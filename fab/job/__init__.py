@@ -1,0 +1,1 @@
+"""The job layer: prepare a checked program; run, stop and resume a print session."""
