@@ -93,11 +93,45 @@ def _serve_other(kind: str, profile, faults_spec, transport: str, tcp_port: int,
     return server, address
 
 
+def _kind(value: str | None) -> str | None:
+    """--kind: one of KINDS (None: from the profile's dialect)."""
+    if value is not None and value not in KINDS:
+        raise BadInput(f"--kind: {value!r} is not one of {', '.join(KINDS)}")
+    return value
+
+
+def _transport(value: str) -> str:
+    if value not in ("pty", "tcp"):
+        raise BadInput(f"--transport: {value!r} is not pty or tcp")
+    return value
+
+
+def _time_scale(value: float) -> float:
+    if not (math.isfinite(value) and value >= 0):
+        raise BadInput(f"--time-scale: must be >= 0 and finite, got {value:g}")
+    return value
+
+
+def _resolve_kind(prof, kind: str | None, transport: str) -> str:
+    """The virtual firmware for ``prof``: --kind, or the one its dialect runs; BadInput on a mismatch."""
+    if kind is None:
+        kind = "marlin" if prof.dialect.name == "gcode" else "a3200"
+    wants = {"marlin": "gcode", "a3200": "aerobasic"}.get(kind)
+    if wants is not None and prof.dialect.name != wants:
+        raise BadInput(
+            f"--kind {kind}: profile {prof.name!r} is written in the {prof.dialect.name} dialect; "
+            f"the virtual {kind} runs {wants} programs"
+        )
+    if kind == "marlin" and transport != "pty":
+        raise BadInput("--transport: the virtual Marlin is served on a pty only")
+    return kind
+
+
 @simulator_app.command("serve")
 def serve(
     profile: str = typer.Option(..., "--profile", "-p", help="Printer profile (shipped name or YAML path)."),
     kind: str = typer.Option(
-        None, "--kind", help="marlin | a3200 | ultimus (default: from the profile's dialect)."
+        None, "--kind", callback=_kind, help="marlin | a3200 | ultimus (default: from the profile's dialect)."
     ),
     faults: str = typer.Option(
         None,
@@ -114,9 +148,12 @@ def serve(
     time_scale: float = typer.Option(
         0.0,
         "--time-scale",
+        callback=_time_scale,
         help="marlin/a3200: real seconds per machine second (0 = instant, 1 = real time).",
     ),
-    transport: str = typer.Option("pty", "--transport", help="a3200/ultimus: pty or tcp."),
+    transport: str = typer.Option(
+        "pty", "--transport", callback=_transport, help="a3200/ultimus: pty or tcp."
+    ),
     tcp_port: int = typer.Option(0, "--tcp-port", help="a3200/ultimus with --transport tcp (0 = any)."),
     json_out: bool = typer.Option(False, "--json", help="Print the address as JSON."),
 ) -> None:
@@ -128,22 +165,7 @@ def serve(
     voxfab print design.yaml --profile marlin-pneumatic --port /dev/pts/N
     """
     prof = load_profile(profile)
-    if kind is None:
-        kind = "marlin" if prof.dialect.name == "gcode" else "a3200"
-    if kind not in KINDS:
-        raise BadInput(f"--kind: {kind!r} is not one of {', '.join(KINDS)}")
-    wants = {"marlin": "gcode", "a3200": "aerobasic"}.get(kind)
-    if wants is not None and prof.dialect.name != wants:
-        raise BadInput(
-            f"--kind {kind}: profile {prof.name!r} is written in the {prof.dialect.name} dialect; "
-            f"the virtual {kind} runs {wants} programs"
-        )
-    if transport not in ("pty", "tcp"):
-        raise BadInput(f"--transport: {transport!r} is not pty or tcp")
-    if kind == "marlin" and transport != "pty":
-        raise BadInput("--transport: the virtual Marlin is served on a pty only")
-    if not (math.isfinite(time_scale) and time_scale >= 0):
-        raise BadInput(f"--time-scale: must be >= 0 and finite, got {time_scale:g}")
+    kind = _resolve_kind(prof, kind, transport)
     if kind == "marlin":
         server, address = _serve_marlin(prof, faults, resend_without_ok, time_scale, advanced_ok)
     else:
