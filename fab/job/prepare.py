@@ -264,6 +264,10 @@ def write_outputs(
             write_atomic(plot, png)
             wrote_plot = True
         write_program(out, list(lines))
+    except BadInput:  # write_program's own refusal (its folder is a file, ...): the plot goes too
+        if wrote_plot:
+            plot.unlink(missing_ok=True)
+        raise
     except OSError as exc:
         if wrote_plot:
             plot.unlink(missing_ok=True)
