@@ -258,7 +258,6 @@ def build_report(job, profile: Profile, est: TimeEstimate, points: list[SweepPoi
     ``job``: anything with ``source`` (shown in the title) and ``designs`` (the first is the sweep's
     beam), e.g. a fab.job.prepare.PreparedJob.
     """
-    from fab.sweep import ratio_note
     from fab.timing import format_duration
 
     rep = Report(f"voxfab print-time estimate: {job.source}")
@@ -295,49 +294,56 @@ def build_report(job, profile: Profile, est: TimeEstimate, points: list[SweepPoi
         Table("Per layer", ["layer", "seconds"], [[k, round(v, 2)] for k, v in est.by_layer_s.items()]),
     )
     if points:
-        xs = [p.voxel_length_mm for p in points]
-        rep.add(
-            Chart(
-                "Print time against voxel length",
-                line_chart(
-                    xs,
-                    {
-                        "voxfab layout (merged runs)": [p.estimate.total_s for p in points],
-                        "voxel by voxel (naive)": [p.naive.total_s for p in points],
-                    },
-                    title="Estimated print time against voxel length",
-                    xlabel="voxel length (mm)",
-                    ylabel="print time (s)",
-                ),
-                "sweep",
-                "Levels resampled to each voxel count by nearest sampling (a new voxel takes the level of the "
-                "old voxel holding its centre).",
-            ),
-            Table(
-                "Voxel-length sweep",
-                [
-                    "voxel length (mm)",
-                    "voxels",
-                    "time (s)",
-                    "naive time (s)",
-                    "filaments",
-                    "naive filaments",
-                    "lifts",
-                ],
-                [
-                    [
-                        p.voxel_length_mm,
-                        p.voxels,
-                        round(p.estimate.total_s, 1),
-                        round(p.naive.total_s, 1),
-                        p.filaments,
-                        p.naive_filaments,
-                        p.lifts,
-                    ]
-                    for p in points
-                ],
-            ),
-        )
-        if len(points) > 1:
-            rep.add(Text(ratio_note(points, job.designs[0], profile)[1]))
+        _sweep_sections(rep, job, profile, points)
     return rep
+
+
+def _sweep_sections(rep: Report, job, profile: Profile, points: list[SweepPoint]) -> None:
+    """The sweep's chart and table, and the time-ratio note when there are two lengths or more."""
+    from fab.sweep import ratio_note
+
+    xs = [p.voxel_length_mm for p in points]
+    rep.add(
+        Chart(
+            "Print time against voxel length",
+            line_chart(
+                xs,
+                {
+                    "voxfab layout (merged runs)": [p.estimate.total_s for p in points],
+                    "voxel by voxel (naive)": [p.naive.total_s for p in points],
+                },
+                title="Estimated print time against voxel length",
+                xlabel="voxel length (mm)",
+                ylabel="print time (s)",
+            ),
+            "sweep",
+            "Levels resampled to each voxel count by nearest sampling (a new voxel takes the level of the "
+            "old voxel holding its centre).",
+        ),
+        Table(
+            "Voxel-length sweep",
+            [
+                "voxel length (mm)",
+                "voxels",
+                "time (s)",
+                "naive time (s)",
+                "filaments",
+                "naive filaments",
+                "lifts",
+            ],
+            [
+                [
+                    p.voxel_length_mm,
+                    p.voxels,
+                    round(p.estimate.total_s, 1),
+                    round(p.naive.total_s, 1),
+                    p.filaments,
+                    p.naive_filaments,
+                    p.lifts,
+                ]
+                for p in points
+            ],
+        ),
+    )
+    if len(points) > 1:
+        rep.add(Text(ratio_note(points, job.designs[0], profile)[1]))

@@ -104,6 +104,42 @@ def _kv_table(title: str, items: dict) -> Table:
     return t
 
 
+def _tools_table(profile: Profile) -> Table:
+    tools = Table(title="tools", title_justify="left")
+    for col in ("#", "name", "ink", "offset_mm", "valve", "nozzle ID/OD mm", "dispenser"):
+        tools.add_column(col, overflow="fold")
+    for i, t in enumerate(profile.tools):
+        v = t.valve
+        valve = (
+            f"$DO[{v.output}]"
+            if v.kind == "digital_output"
+            else f"{v.on_command} / {v.off_command}"
+            if v.kind == "mcode"
+            else v.kind
+        )
+        tools.add_row(
+            str(i),
+            t.name,
+            t.ink,
+            json.dumps(list(t.offset_mm)),
+            valve,
+            f"{t.nozzle.inner_diameter_mm}/{t.nozzle.outer_diameter_mm}",
+            t.dispenser or "-",
+        )
+    return tools
+
+
+def _inks_table(profile: Profile) -> Table:
+    inks = Table(title="inks", title_justify="left")
+    for col in ("ink", "magnetised", "pressure_psi", "direction_sign", "m_density_kA_m"):
+        inks.add_column(col)
+    for k, ink in profile.inks.items():
+        inks.add_row(
+            k, str(ink.magnetised), str(ink.pressure_psi), str(ink.direction_sign), str(ink.m_density_kA_m)
+        )
+    return inks
+
+
 @profiles_app.command("show")
 def show(
     name: str = typer.Argument(..., help="A shipped profile name or a path to a profile YAML."),
@@ -135,36 +171,8 @@ def show(
     con.print(axes)
     con.print(_kv_table("motion", {k: v for k, v in data["motion"].items() if k not in ("x", "y", "z")}))
     con.print(_kv_table("process", data["process"]))
-    tools = Table(title="tools", title_justify="left")
-    for col in ("#", "name", "ink", "offset_mm", "valve", "nozzle ID/OD mm", "dispenser"):
-        tools.add_column(col, overflow="fold")
-    for i, t in enumerate(profile.tools):
-        v = t.valve
-        valve = (
-            f"$DO[{v.output}]"
-            if v.kind == "digital_output"
-            else f"{v.on_command} / {v.off_command}"
-            if v.kind == "mcode"
-            else v.kind
-        )
-        tools.add_row(
-            str(i),
-            t.name,
-            t.ink,
-            json.dumps(list(t.offset_mm)),
-            valve,
-            f"{t.nozzle.inner_diameter_mm}/{t.nozzle.outer_diameter_mm}",
-            t.dispenser or "-",
-        )
-    con.print(tools)
-    inks = Table(title="inks", title_justify="left")
-    for col in ("ink", "magnetised", "pressure_psi", "direction_sign", "m_density_kA_m"):
-        inks.add_column(col)
-    for k, ink in profile.inks.items():
-        inks.add_row(
-            k, str(ink.magnetised), str(ink.pressure_psi), str(ink.direction_sign), str(ink.m_density_kA_m)
-        )
-    con.print(inks)
+    con.print(_tools_table(profile))
+    con.print(_inks_table(profile))
     for k, d in (data.get("dispensers") or {}).items():
         con.print(_kv_table(f"dispenser {k}", d))
     con.print(_kv_table("connection", data["connection"]))
