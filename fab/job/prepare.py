@@ -13,12 +13,17 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from design.designfile import Design, DesignFileError, load_design
 from fab.emit.header import MARKERS, ProgramHeader, parse_header
 from fab.errors import BadInput
 from fab.profiles import Profile
 from fab.toolpath import BeamPlacement, Toolpath
+
+if TYPE_CHECKING:
+    from fab.checks import Finding
+    from fab.timing import TimeEstimate
 
 DESIGN_SUFFIXES = (".yaml", ".yml")
 PROGRAM_MAGIC_PREFIXES = tuple(f"{m} voxfab program" for m in MARKERS.values())
@@ -41,15 +46,15 @@ class PreparedJob:
     profile: Profile
     toolpath: Toolpath
     designs: list[Design] = field(default_factory=list)
-    findings: list = field(default_factory=list)  # fab.checks.Finding
+    findings: list[Finding] = field(default_factory=list)
     estimated_time_s: float = 0.0
     program_path: Path | None = None
-    estimate: object | None = None  # fab.timing.TimeEstimate
+    estimate: TimeEstimate | None = None
     kind: str = "design"
     source: str = ""
     policy: str = "auto"
     naive: Toolpath | None = None
-    naive_estimate: object | None = None  # fab.timing.TimeEstimate of ``naive``
+    naive_estimate: TimeEstimate | None = None  # of ``naive``
 
     @property
     def beams(self) -> tuple[BeamPlacement, ...]:
