@@ -12,11 +12,11 @@ import pytest
 
 from design.designfile import Beam, Design, Field, save_design
 from fab.cli import main
-from fab.sweep import resample_levels
 from fab.compiler import compile_job
 from fab.emit import emit_program, write_program
 from fab.profiles import load_profile
 from fab.report import PNG_MAGIC
+from fab.sweep import resample_levels
 from fab.timing import estimate
 
 LEVELS = tuple(int(round(3 * math.cos(math.pi * i / 49))) for i in range(50))

@@ -11,8 +11,8 @@ import sys
 
 import pytest
 import serial
-from fab.cli.simulator import parse_faults
 
+from fab.cli.simulator import parse_faults
 from fab.errors import BadInput
 from fab.printers.gcode_serial import GcodeSerialPrinter, frame
 from fab.profiles import load_profile
