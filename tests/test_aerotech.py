@@ -148,8 +148,8 @@ def test_pressures_are_set_before_any_motion(rig):
 
 
 def test_compiled_job_through_the_driver_decodes_to_the_design_levels(rig):
-    compiler = pytest.importorskip("fab.compiler")
-    decode = pytest.importorskip("fab.decode")
+    import fab.compiler as compiler
+    import fab.decode as decode
     from design.designfile import Beam, Design, Field
     from fab.emit import emit_program
 

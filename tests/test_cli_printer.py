@@ -12,10 +12,10 @@ import sys
 import pytest
 import serial
 
-from fab.cli.simulator import parse_faults
 from fab.errors import BadInput
 from fab.printers.gcode_serial import GcodeSerialPrinter, frame
 from fab.profiles import load_profile
+from fab.virtual.faultspec import parse_faults
 from fab.virtual.marlin import MarlinFaults
 
 VOXFAB = [sys.executable, "-m", "fab.cli"]

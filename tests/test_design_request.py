@@ -155,21 +155,16 @@ def test_evaluate_reports_what_the_cli_prints(tmp_path, capsys, extra):
     assert json.dumps(ev.report, indent=2) == stdout.strip()
 
 
-def test_design_cmd_called_as_run_calls_it(tmp_path, capsys):
-    """`voxfab run` calls the typer command as a function with string options (until it calls the
-    library); it writes what the CLI writes."""
-    from fab.cli.design import design_cmd
+def test_the_main_jobs_design_step_writes_what_the_cli_writes(tmp_path, capsys):
+    """`voxfab run` designs through fab.job.mainjob.design_step (the library, options by name)."""
+    from fab.job.mainjob import design_step
+    from fab.job.ui import HeadlessUI
 
     ref, mine = tmp_path / "cli.yaml", tmp_path / "fn.yaml"
     assert cli(capsys, "design", "dog_front", "--voxels", "2", *FAST, "-o", str(ref))[0] == 0
-    opts = {
-        "voxels": "2", "voxel_length_mm": None, "layers": None, "field_mT": None, "field_angle_deg": None,
-        "length_mm": None, "boundary": None, "method": "auto", "seed": "0", "generations": None,
-        "population": None, "co_design_field": False, "field_min_mT": None, "field_max_mT": None, "nodes": "41",
-    }  # fmt: skip
+    result = design_step("dog_front", {"voxels": 2, "nodes": 41, "layers": None}, HeadlessUI())
     shape, hist = tmp_path / "shape.png", tmp_path / "fitness.png"
-    design_cmd(target="dog_front", output=mine, plot=shape, history_plot=hist, json_out=False, **opts)
-    capsys.readouterr()
+    assert result.write(mine, plot=shape, history_plot=hist) == [shape, hist]
     assert _without_timing(mine.read_text()) == _without_timing(ref.read_text())
     assert shape.stat().st_size > 5000 and hist.stat().st_size > 5000
 

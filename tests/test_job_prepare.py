@@ -1,5 +1,5 @@
 """fab.job.prepare: the one "design(s) or program -> checked program" pipeline, on real files and the
-shipped profiles; and, while fab/workflow.py still exists, the same results as workflow.prepare."""
+shipped profiles."""
 
 from __future__ import annotations
 

@@ -297,7 +297,7 @@ def test_dwell_valve_and_overhead_add_to_the_clock():
 )
 def test_planner_agrees_with_the_independent_estimator(pts, feeds, junction):
     """Two implementations of the lookahead model (this planner, fab.timing's vectorised one)."""
-    timing = pytest.importorskip("fab.timing")
+    import fab.timing as timing
     motion = dataclasses.replace(SIM.motion, junction=junction)
     moves = [_Move(a, b, f) for a, b, f in zip(pts[:-1], pts[1:], feeds)]
     mine = plan_segment(moves, motion)

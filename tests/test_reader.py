@@ -13,6 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import fab.compiler as compiler
 from fab.emit import emit_program
 from fab.emit.header import verify_program
 from fab.emit.reader import read_program
@@ -444,7 +445,6 @@ def test_round_trip_random_toolpaths(seed, which, decimals):
     assert emit_program(read, profile, design_name=f"random {seed}") == lines
 
 
-compiler = pytest.importorskip("fab.compiler")
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -474,7 +474,7 @@ def test_round_trip_compiled_beams(data, which, policy):
 @pytest.mark.parametrize("which", ["simulated", "aerotech-a3200-dual", "marlin-pneumatic"])
 def test_program_time_estimate_equals_the_toolpaths(which):
     """E's estimator gives the same time for the compiled toolpath and for the program read back."""
-    timing = pytest.importorskip("fab.timing")
+    import fab.timing as timing
     from design.designfile import Beam, Design, Field
 
     profile = load_profile(which)

@@ -27,13 +27,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fab.cli import main
+from fab.job.prepare import prepare
 from fab.job.resume import reconcile_resume
 from fab.journal import read_journal
 from fab.printers.aerotech import AerotechPrinter
 from fab.printers.machine import Machine
 from fab.profiles import load_profile
 from fab.virtual import a3200
-from fab.workflow import prepare
 
 PROFILE = load_profile("aerotech-a3200-dual")
 DESIGN = """name: qc

@@ -22,7 +22,7 @@ from fab.toolpath import Print, ToolChange
 sys.path.insert(0, str(Path(__file__).parent / "golden"))
 from handbuilt_toolpaths import handbuilt  # noqa: E402  (D's hand-built toolpath, no compiler)
 
-emit = pytest.importorskip("fab.emit")
+import fab.emit as emit
 
 SIM = load_profile("simulated")
 AERO = load_profile("aerotech-a3200-dual")
@@ -104,7 +104,7 @@ DESIGNS = [
 
 @pytest.mark.parametrize("name", ["simulated", "aerotech-a3200-dual", "marlin-pneumatic"])
 def test_compiled_job_prints_and_decodes_to_the_design_levels(name):
-    compiler = pytest.importorskip("fab.compiler")
+    import fab.compiler as compiler
     profile = load_profile(name)
     tp = compiler.compile_job(DESIGNS, profile)
     lines = emit.emit_program(tp, profile, design_name="ab")
@@ -124,7 +124,7 @@ def test_compiled_job_prints_and_decodes_to_the_design_levels(name):
     dialect=st.sampled_from(["gcode", "aerobasic"]),
 )
 def test_random_levels_round_trip_through_the_printer(levels, dialect):
-    compiler = pytest.importorskip("fab.compiler")
+    import fab.compiler as compiler
     profile = PROFILES[dialect]
     d = Design(
         beam=Beam(2.0 * len(levels), 2, 2, width_mm=0.96), levels=tuple(levels), field=Field(40.0, 90.0)
@@ -140,8 +140,8 @@ def test_random_levels_round_trip_through_the_printer(levels, dialect):
 
 @pytest.mark.parametrize("name", ["simulated", "aerotech-a3200-dual", "marlin-pneumatic"])
 def test_clock_within_one_percent_of_the_estimator_and_faster_than_real_time(name):
-    timing = pytest.importorskip("fab.timing")
-    compiler = pytest.importorskip("fab.compiler")
+    import fab.compiler as compiler
+    import fab.timing as timing
     profile = load_profile(name)
     tp = compiler.compile_job(DESIGNS, profile)
     lines = emit.emit_program(tp, profile, design_name="ab")
@@ -424,14 +424,13 @@ def test_factory_picks_the_back_end():
     assert open_printer(SWAP, faults=plan).faults == plan
     with pytest.raises(BadInput, match="fault injection"):
         open_printer(SWAP, "/dev/ttyUSB0", faults=plan)
-    gs = pytest.importorskip("fab.printers.gcode_serial")
+    import fab.printers.gcode_serial as gs
     assert isinstance(open_printer(SWAP, "loop://"), gs.GcodeSerialPrinter)
 
 
 def test_factory_aerotech_back_end():
+    import fab.printers.aerotech as aero
     from fab.printers.factory import open_printer
-
-    aero = pytest.importorskip("fab.printers.aerotech")
     assert isinstance(open_printer(AERO, "socket://127.0.0.1:9", dispenser_port=None), aero.AerotechPrinter)
 
 

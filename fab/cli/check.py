@@ -9,7 +9,6 @@ magnetization audit). The sweep is fab.sweep, the report fab.report.build_report
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import typer
@@ -17,7 +16,6 @@ from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table as RichTable
 
-from design.designfile import Design
 from fab.cli.common import (
     design_option,
     inputs_argument,
@@ -28,18 +26,7 @@ from fab.cli.common import (
 )
 from fab.errors import EXIT_FAILED, BadInput
 from fab.profiles import load_profile
-from fab.report import breakdown_rows, build_report  # noqa: F401 - build_report: re-exported for fab/cli/print.py
-from fab.toolpath import Toolpath
-
-
-@dataclass
-class Job:
-    """Deprecated (fab/cli/print.py's `run` builds one for build_report until it uses fab.job.prepare)."""
-
-    toolpath: Toolpath
-    designs: list[Design] | None
-    kind: str  # "design" | "program"
-    source: str
+from fab.report import breakdown_rows, build_report
 
 
 def _lengths(value: str | None) -> list[float] | None:

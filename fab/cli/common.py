@@ -5,14 +5,25 @@ checks (folder writable, not an input, suffix for the dialect), tables and progr
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from design.request import (
+    BOUNDARY_CHOICES,
+    SUPPORT_CHOICES,
+    RequestError,
+    parse_choice,
+    parse_field_mT,
+    parse_int,
+    parse_number,
+)
+from design.search import METHODS
 from fab.emit.dialect import DIALECTS
 from fab.errors import BadInput
 
@@ -134,3 +145,125 @@ def step_progress(console: Console, disable: bool) -> Progress:
         transient=True,
         disable=disable or not console.is_terminal,
     )
+
+
+# --------------------------------------------------------------------------- design options (design, run)
+SUPPORT_HELP = (
+    "inchworm_half only: ground (the body on the ground under its weight, foot one-sided; default) "
+    "or roller (the paper's FEM: foot pinned to the ground line, no weight)."
+)
+
+
+
+
+def typed_parser(parse: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """A typer ``parser`` from a library parser (RequestError -> BadInput: today's one line)."""
+
+    def parser(value: Any) -> Any:
+        try:
+            return parse(value)
+        except RequestError as exc:
+            raise BadInput(str(exc)) from None
+
+    return parser
+
+
+def number_parser(option: str, **bounds: bool) -> Callable[[Any], Any]:
+    return typed_parser(lambda v: parse_number(v, option, **bounds))
+
+
+def int_parser(option: str, minimum: int | None = None) -> Callable[[Any], Any]:
+    return typed_parser(lambda v: parse_int(v, option, minimum=minimum))
+
+
+def choice_parser(option: str, choices: tuple[str, ...]) -> Callable[[Any], Any]:
+    return typed_parser(lambda v: parse_choice(v, option, choices))
+
+
+FIELD_PARSER = typed_parser(parse_field_mT)
+ANGLE_PARSER = number_parser("--field-angle-deg")
+NODES_PARSER = int_parser("--nodes", minimum=3)
+SUPPORT_PARSER = choice_parser("--support", SUPPORT_CHOICES)
+
+
+def _opt(*decls: str, **kw: Any) -> Any:
+    return typer.Option(*decls, **kw)
+
+
+# the options of `voxfab design` (typed; parsed by the library's parsers)
+Voxels = Annotated[
+    int | None, _opt("--voxels", "-m", metavar="M", parser=int_parser("--voxels"), help="Number of voxels m.")
+]
+VoxelLength = Annotated[
+    float | None,
+    _opt("--voxel-length-mm", metavar="MM", parser=number_parser("--voxel-length-mm"), help="Voxel length (mm)."),
+]
+Layers = Annotated[
+    int | None,
+    _opt("--layers", "-n", metavar="N", parser=int_parser("--layers"), help="Layers per voxel n (levels -n..n)."),
+]
+FieldMT = Annotated[
+    float | None, _opt("--field-mT", metavar="MT", parser=number_parser("--field-mT"), help="Field magnitude (mT).")
+]
+FieldAngle = Annotated[
+    float | None,
+    _opt(
+        "--field-angle-deg",
+        metavar="DEG",
+        parser=ANGLE_PARSER,
+        help="Field angle from +X, counter-clockwise (deg; 90 = up).",
+    ),
+]
+LengthMM = Annotated[
+    float | None,
+    _opt(
+        "--length-mm",
+        metavar="MM",
+        parser=number_parser("--length-mm"),
+        help="Beam length (mm); default: paper case or curve length.",
+    ),
+]
+BoundaryOpt = Annotated[
+    str | None,
+    _opt(
+        "--boundary",
+        parser=choice_parser("--boundary", BOUNDARY_CHOICES),
+        help="cantilever or inchworm_half (default: paper case).",
+    ),
+]
+Method = Annotated[
+    str,
+    _opt(
+        "--method",
+        parser=choice_parser("--method", METHODS),
+        help="auto | ea | exhaustive (auto: exhaustive when small).",
+    ),
+]
+Seed = Annotated[
+    int, _opt("--seed", metavar="S", parser=int_parser("--seed"), help="Random seed (same seed, same result).")
+]
+Generations = Annotated[
+    int | None,
+    _opt("--generations", metavar="G", parser=int_parser("--generations"), help="EA generations (default 60)."),
+]
+Population = Annotated[
+    int | None,
+    _opt("--population", metavar="P", parser=int_parser("--population"), help="EA population mu (default 80)."),
+]
+CoDesign = Annotated[
+    bool, _opt("--co-design-field", help="Also search the field magnitude (a continuous gene).")
+]
+FieldMin = Annotated[
+    float | None,
+    _opt("--field-min-mT", metavar="MT", parser=number_parser("--field-min-mT"), help="Co-design: lowest field."),
+]
+FieldMax = Annotated[
+    float | None,
+    _opt("--field-max-mT", metavar="MT", parser=number_parser("--field-max-mT"), help="Co-design: highest field."),
+]
+Nodes = Annotated[int, _opt("--nodes", metavar="N", parser=NODES_PARSER, help="Rod-model nodes along the beam.")]
+Output = Annotated[Path, _opt("-o", "--output", help="Design file to write (YAML).")]
+Plot = Annotated[Path | None, _opt("--plot", help="Write the predicted vs target shape (PNG).")]
+HistoryPlot = Annotated[Path | None, _opt("--history-plot", help="Write the fitness history (PNG).")]
+JsonOut = Annotated[bool, _opt("--json", help="Print the result as JSON.")]
+SupportOpt = Annotated[str | None, _opt("--support", parser=SUPPORT_PARSER, help=SUPPORT_HELP)]

@@ -23,22 +23,42 @@ from design.designfile import load_design
 from design.evaluate import Evaluation, evaluate
 from design.fileio import check_writable, write_atomic
 from design.request import (
-    BOUNDARY_CHOICES,
-    SUPPORT_CHOICES,
     DesignOptions,
     DesignRequest,
     DesignResult,
     NotConvergedError,
     RequestError,
     design,
-    parse_choice,
-    parse_field_mT,
-    parse_int,
-    parse_number,
 )
-from design.search import METHODS
 from design.targets import PAPER_TARGETS
 from design.validate import SchemaError
+from fab.cli.common import (
+    ANGLE_PARSER,
+    FIELD_PARSER,
+    NODES_PARSER,
+    SUPPORT_HELP,
+    SUPPORT_PARSER,
+    BoundaryOpt,
+    CoDesign,
+    FieldAngle,
+    FieldMax,
+    FieldMin,
+    FieldMT,
+    Generations,
+    HistoryPlot,
+    JsonOut,
+    Layers,
+    LengthMM,
+    Method,
+    Nodes,
+    Output,
+    Plot,
+    Population,
+    Seed,
+    SupportOpt,
+    VoxelLength,
+    Voxels,
+)
 from fab.errors import BadInput, VoxfabError
 
 DESIGN_HELP = (
@@ -51,10 +71,6 @@ DESIGN_HELP = (
     "Example: voxfab design inchworm_half --support roller -o iw.yaml   # the paper's FEM foot"
 )
 
-SUPPORT_HELP = (
-    "inchworm_half only: ground (the body on the ground under its weight, foot one-sided; default) "
-    "or roller (the paper's FEM: foot pinned to the ground line, no weight)."
-)
 
 EVALUATE_HELP = (
     "Predict the shape of a design file under its field (or another one) with the rod model.\n\n"
@@ -63,40 +79,6 @@ EVALUATE_HELP = (
     "Example: voxfab evaluate d.yaml --field-mT 30 --json --plot shape.png\n\n"
     "Example: voxfab evaluate iw.yaml --support roller --json   # the inchworm on the paper's roller"
 )
-
-
-# ------------------------------------------------------------------------------------------------
-# option types: the library's parsers, a bad value as one line (BadInput, exit 2)
-
-
-def _typed(parse: Callable[[Any], Any]) -> Callable[[Any], Any]:
-    """A typer ``parser`` from a library parser (RequestError -> BadInput: today's one line)."""
-
-    def parser(value: Any) -> Any:
-        try:
-            return parse(value)
-        except RequestError as exc:
-            raise BadInput(str(exc)) from None
-
-    return parser
-
-
-def _num(option: str, **bounds: bool) -> Callable[[Any], Any]:
-    return _typed(lambda v: parse_number(v, option, **bounds))
-
-
-def _int(option: str, minimum: int | None = None) -> Callable[[Any], Any]:
-    return _typed(lambda v: parse_int(v, option, minimum=minimum))
-
-
-def _choice(option: str, choices: tuple[str, ...]) -> Callable[[Any], Any]:
-    return _typed(lambda v: parse_choice(v, option, choices))
-
-
-_FIELD = _typed(parse_field_mT)
-_ANGLE = _num("--field-angle-deg")
-_NODES = _int("--nodes", minimum=3)
-_SUPPORT = _choice("--support", SUPPORT_CHOICES)
 
 
 def _check_output(path: Path | None, option: str) -> None:
@@ -164,89 +146,6 @@ def _print_design(result: DesignResult, output: Path, plots: list[Path], json_ou
     )
 
 
-def _opt(*decls: str, **kw: Any) -> Any:
-    return typer.Option(*decls, **kw)
-
-
-# the options of `voxfab design` (typed; parsed by the library's parsers)
-Voxels = Annotated[
-    int | None, _opt("--voxels", "-m", metavar="M", parser=_int("--voxels"), help="Number of voxels m.")
-]
-VoxelLength = Annotated[
-    float | None,
-    _opt("--voxel-length-mm", metavar="MM", parser=_num("--voxel-length-mm"), help="Voxel length (mm)."),
-]
-Layers = Annotated[
-    int | None,
-    _opt("--layers", "-n", metavar="N", parser=_int("--layers"), help="Layers per voxel n (levels -n..n)."),
-]
-FieldMT = Annotated[
-    float | None, _opt("--field-mT", metavar="MT", parser=_num("--field-mT"), help="Field magnitude (mT).")
-]
-FieldAngle = Annotated[
-    float | None,
-    _opt(
-        "--field-angle-deg",
-        metavar="DEG",
-        parser=_ANGLE,
-        help="Field angle from +X, counter-clockwise (deg; 90 = up).",
-    ),
-]
-LengthMM = Annotated[
-    float | None,
-    _opt(
-        "--length-mm",
-        metavar="MM",
-        parser=_num("--length-mm"),
-        help="Beam length (mm); default: paper case or curve length.",
-    ),
-]
-BoundaryOpt = Annotated[
-    str | None,
-    _opt(
-        "--boundary",
-        parser=_choice("--boundary", BOUNDARY_CHOICES),
-        help="cantilever or inchworm_half (default: paper case).",
-    ),
-]
-Method = Annotated[
-    str,
-    _opt(
-        "--method",
-        parser=_choice("--method", METHODS),
-        help="auto | ea | exhaustive (auto: exhaustive when small).",
-    ),
-]
-Seed = Annotated[
-    int, _opt("--seed", metavar="S", parser=_int("--seed"), help="Random seed (same seed, same result).")
-]
-Generations = Annotated[
-    int | None,
-    _opt("--generations", metavar="G", parser=_int("--generations"), help="EA generations (default 60)."),
-]
-Population = Annotated[
-    int | None,
-    _opt("--population", metavar="P", parser=_int("--population"), help="EA population mu (default 80)."),
-]
-CoDesign = Annotated[
-    bool, _opt("--co-design-field", help="Also search the field magnitude (a continuous gene).")
-]
-FieldMin = Annotated[
-    float | None,
-    _opt("--field-min-mT", metavar="MT", parser=_num("--field-min-mT"), help="Co-design: lowest field."),
-]
-FieldMax = Annotated[
-    float | None,
-    _opt("--field-max-mT", metavar="MT", parser=_num("--field-max-mT"), help="Co-design: highest field."),
-]
-Nodes = Annotated[int, _opt("--nodes", metavar="N", parser=_NODES, help="Rod-model nodes along the beam.")]
-Output = Annotated[Path, _opt("-o", "--output", help="Design file to write (YAML).")]
-Plot = Annotated[Path | None, _opt("--plot", help="Write the predicted vs target shape (PNG).")]
-HistoryPlot = Annotated[Path | None, _opt("--history-plot", help="Write the fitness history (PNG).")]
-JsonOut = Annotated[bool, _opt("--json", help="Print the result as JSON.")]
-SupportOpt = Annotated[str | None, _opt("--support", parser=_SUPPORT, help=SUPPORT_HELP)]
-
-
 def design_cmd(
     target: Annotated[str, typer.Argument(help="Paper target name or a .csv/.yaml curve file (x_mm, y_mm).")],
     *,
@@ -310,17 +209,17 @@ def _print_evaluation(ev: Evaluation, design_file: Path, json_out: bool) -> None
 def evaluate_cmd(
     design_file: Path = typer.Argument(..., help="A design file (YAML)."),
     field_mT: float = typer.Option(
-        None, "--field-mT", metavar="MT", parser=_FIELD, help="Field magnitude (default: the design's)."
+        None, "--field-mT", metavar="MT", parser=FIELD_PARSER, help="Field magnitude (default: the design's)."
     ),
     field_angle_deg: float = typer.Option(
         None,
         "--field-angle-deg",
         metavar="DEG",
-        parser=_ANGLE,
+        parser=ANGLE_PARSER,
         help="Field angle (deg; default: the design's).",
     ),
     nodes: int = typer.Option(
-        101, "--nodes", metavar="N", parser=_NODES, help="Rod-model nodes along the beam."
+        101, "--nodes", metavar="N", parser=NODES_PARSER, help="Rod-model nodes along the beam."
     ),
     plot: Path = typer.Option(None, "--plot", help="Write the predicted (and target) shape (PNG)."),
     json_out: bool = typer.Option(
@@ -329,12 +228,12 @@ def evaluate_cmd(
     support: Annotated[
         str | None,
         typer.Option(
-            "--support", parser=_SUPPORT, help=SUPPORT_HELP.replace("default", "default: the design's")
+            "--support", parser=SUPPORT_PARSER, help=SUPPORT_HELP.replace("default", "default: the design's")
         ),
     ] = None,
 ) -> None:
     """voxfab evaluate: a design file -> evaluate() -> a line or JSON, and the picture."""
-    field_mT, field_angle_deg, nodes = _FIELD(field_mT), _ANGLE(field_angle_deg), _NODES(nodes)
+    field_mT, field_angle_deg, nodes = FIELD_PARSER(field_mT), ANGLE_PARSER(field_angle_deg), NODES_PARSER(nodes)
     _check_output(plot, "--plot")
     d = load_design(design_file)  # DesignFileError -> exit 2 (fab.cli)
     sup = support if isinstance(support, str) else None

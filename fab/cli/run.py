@@ -9,6 +9,19 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from fab.cli.common import (
+    FieldAngle,
+    FieldMT,
+    Generations,
+    Layers,
+    Method,
+    Population,
+    Seed,
+    VoxelLength,
+    Voxels,
+    json_option,
+    policy_option,
+)
 from fab.errors import EXIT_FAILED
 from fab.job.mainjob import run_job
 from fab.terminal import TerminalUI
@@ -31,23 +44,21 @@ def run_cmd(
     ),
     port: str = typer.Option(None, "--port", help="Printer port or URL; none: the simulated printer."),
     dispenser_port: str = typer.Option(None, "--dispenser-port", help="Ultimus dispenser port(s)."),
-    voxels: str = typer.Option(
-        None, "--voxels", "-m", help="Number of voxels (default: the paper case)."
-    ),
-    voxel_length_mm: str = typer.Option(None, "--voxel-length-mm", help="Voxel length (mm)."),
-    layers: str = typer.Option(None, "--layers", "-n", help="Layers per voxel."),
-    field_mT: str = typer.Option(None, "--field-mT", help="Field magnitude (mT)."),
-    field_angle_deg: str = typer.Option(None, "--field-angle-deg", help="Field angle from +X (deg)."),
-    method: str = typer.Option("auto", "--method", help="auto | ea | exhaustive."),
-    seed: str = typer.Option("0", "--seed", help="Random seed."),
-    generations: str = typer.Option(None, "--generations", help="EA generations."),
-    population: str = typer.Option(None, "--population", help="EA population."),
-    policy: str = typer.Option("auto", "--policy", help="Layer-stack policy: inactive, cancel or auto."),
+    voxels: Voxels = None,
+    voxel_length_mm: VoxelLength = None,
+    layers: Layers = None,
+    field_mT: FieldMT = None,
+    field_angle_deg: FieldAngle = None,
+    method: Method = "auto",
+    seed: Seed = 0,
+    generations: Generations = None,
+    population: Population = None,
+    policy: str = policy_option(),
     ask: bool = typer.Option(
         False, "--ask", help="Ask at operator pauses and on Ctrl-C (default: --yes)."
     ),
     force: bool = typer.Option(False, "--force", help="Print even if the checks find errors."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    as_json: bool = json_option(),
 ) -> None:
     """The main job in one command: design, compile, check, estimate and print.
 
@@ -70,6 +81,11 @@ def run_cmd(
     if as_json:
         typer.echo(json.dumps(result, indent=2))
         return
+    _show(target, result)
+
+
+def _show(target: str, result: dict) -> None:
+    """The main job's result as a table; exit 1 when the deposits do not decode to the design."""
     t = Table(title=f"voxfab run {target}", show_header=False)
     for k in ("out", "design", "program", "report", "log", "levels"):
         t.add_row(k, str(result[k]))

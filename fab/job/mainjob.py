@@ -55,12 +55,10 @@ def run_job(
 ) -> dict:
     """The main job: design -> compile -> check -> estimate -> print, everything left in ``out``."""
     ui = ui or HeadlessUI()
-    from fab import workflow
-    from fab.cli.check import Job as CheckJob
-    from fab.cli.check import build_report
-    from fab.compiler import compile_job, summary
+    from fab.compiler import summary
+    from fab.job.prepare import prepare
     from fab.plot_toolpath import render_png
-    from fab.report import Chart, Table, Text, write_report
+    from fab.report import Chart, Table, Text, build_report, write_report
     from fab.voxel import POLICIES
 
     if policy not in POLICIES:  # before the design step, so a typo costs nothing and writes nothing
@@ -81,12 +79,11 @@ def run_job(
     result = design_step(target, design_options or {}, ui)
     plots = result.write(design_path, plot=shape_png, history_plot=history_png)
     ui.note(result.text(design_path, plots))
-    designs = workflow.load_designs([design_path])
     ui.note("2/5 compile", "step")
     program = out / f"beam{dialect_of(profile).suffix}"
-    job = workflow.prepare([design_path], profile, policy=policy, program_out=None)
-    naive = compile_job(designs, profile, policy=policy, naive=True)
-    comp, comp_naive = summary(job.toolpath, profile), summary(naive, profile)
+    job = prepare([design_path], profile, policy, naive=True)
+    designs = job.designs
+    comp, comp_naive = summary(job.toolpath, profile), summary(job.naive, profile)
     toolpath_png = render_png(job.toolpath, profile, title=f"{designs[0].name} on {profile.name}")
     ui.note("3/5 check", "step")
     errors = [f for f in job.findings if f.severity == "error"]
@@ -101,7 +98,7 @@ def run_job(
     write_atomic(out / "toolpath.png", toolpath_png)
     ui.note("4/5 estimate", "step")
     est = job.estimate
-    rep = build_report(CheckJob(job.toolpath, designs, "design", str(design_path)), profile, est, None)
+    rep = build_report(job, profile, est, None)
     d = designs[0]
     rep.title = f"voxfab run: {target} on {profile.name}"
     intro = [

@@ -260,8 +260,7 @@ def write_outputs(
 ) -> None:
     """Write the plot, then the program, each atomically (temp file + rename); on failure remove what
     this call wrote, so a failed compile leaves no plot without its program."""
-    from design.schema import write_atomic
-
+    from design.fileio import write_atomic
     from fab.emit import write_program
 
     wrote_plot = False

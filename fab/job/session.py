@@ -154,7 +154,7 @@ class PrintSession:
 
     @staticmethod
     def _journal_program(journal: Path, st, program: Path | None) -> Path:
-        from fab.workflow import is_program_file
+        from fab.job.prepare import is_program_file
 
         prog = Path(st.job.program)
         if program is not None:  # the program was moved: the operator names it; its hash must match
@@ -174,7 +174,7 @@ class PrintSession:
 
     def _from_journal(self, journal: Path, st, profile: Profile, program: Path | None) -> PrintJob | None:
         from fab.emit.header import verify_program
-        from fab.workflow import read_program_lines
+        from fab.job.prepare import read_program_lines
 
         prog = self._journal_program(journal, st, program)
         lines = read_program_lines(prog)
@@ -193,7 +193,7 @@ class PrintSession:
 
     def _fresh(self, inputs: list[Path], profile: Profile, prepared) -> PrintJob:
         from fab.checks import has_errors
-        from fab.workflow import is_program_file, prepare
+        from fab.job.prepare import is_program_file, prepare
 
         o = self.options
         first = Path(inputs[0])
@@ -205,7 +205,7 @@ class PrintSession:
                 f"{journal_path}: a journal for an earlier job is there: resume it with "
                 f"--resume {journal_path}, or give --journal NEW"
             )
-        job = prepared or prepare(inputs, profile, policy=o.policy, program_out=None)
+        job = prepared or prepare(inputs, profile, o.policy)
         errors = [f for f in job.findings if f.severity == "error"]
         if has_errors(job.findings):
             if not o.force:

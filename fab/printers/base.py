@@ -137,7 +137,7 @@ class Printer(abc.ABC):
         """Where the machine itself says it is (machine coordinates, mm), asked after (re)connecting.
 
         Resume uses it to tell whether the line in flight when the host died was executed
-        (fab.workflow.reconcile_resume). None (the default) = the back end cannot know: the
+        (fab.job.resume.reconcile_resume). None (the default) = the back end cannot know: the
         journal alone decides. gcode-serial answers None on purpose: Marlin resets when the port
         opens (DTR), so after a reconnect M114 reports the power-on position, not the job's.
         """
