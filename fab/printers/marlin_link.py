@@ -490,16 +490,19 @@ class MarlinLink:
             self.acked = max(self.acked, min(n, self.send_n - 1))
             self._drop_stale()
             return
-        if self._swallow_ok:
-            self._swallow_ok = False
-            return
         if " t:" in f" {lower[3:]}" and any(e.probe for e in self._ledger):
-            while self._ledger:  # the probe's answer: everything before it was executed
+            # the probe's answer (never an error's bare ok): everything before it was executed, and
+            # an ok still expected after a garbled Error line would have come before it
+            self._swallow_ok = False
+            while self._ledger:
                 e = self._ledger.popleft()
                 self._settle(e)
                 if e.probe:
                     break
             self._drop_stale()
+            return
+        if self._swallow_ok:
+            self._swallow_ok = False
             return
         if self._ledger and not self.advanced_ok:  # with ADVANCED_OK a bare ok is an error's
             self._settle(self._ledger.popleft())
