@@ -250,6 +250,7 @@ def test_time_scale_holds_the_reply_for_the_machine_time():
         VirtualA3200(PROFILE, time_scale=-1)
 
 
+@pytest.mark.slow
 def test_each_tcp_client_has_its_own_line_buffer():
     server, address, c = serve(PROFILE, transport="tcp")
     try:

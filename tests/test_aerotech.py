@@ -103,6 +103,7 @@ def rig():
 
 
 # ---- a job ----------------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("transport", ["pty", "tcp"])
 def test_job_runs_sets_pressures_and_deposits(transport):
     r = Rig(transport)
@@ -246,6 +247,7 @@ def test_garbled_or_timed_out_reply_is_an_io_error_and_stops_safely(faults, matc
         r.close()
 
 
+@pytest.mark.slow
 def test_controller_going_silent_mid_program(rig):
     rig.ctl.faults.silent_from = 6  # "$DO[0].X = 1" is never answered, nor is the probe
     t0 = time.monotonic()
@@ -254,6 +256,7 @@ def test_controller_going_silent_mid_program(rig):
     assert time.monotonic() - t0 < 10 * T
 
 
+@pytest.mark.slow
 def test_dropped_tcp_link_reconnects_to_stop_safely():
     r = Rig("tcp", faults=A3200Faults(drop_at=8))
     try:
@@ -275,6 +278,7 @@ def test_dropped_pty_link_reports_unknown_valve_state():
 
 
 # ---- bad ports ----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_silent_controller_wrong_port_and_not_a_printer():
     r = Rig(faults=A3200Faults(silent=True))
     try:
@@ -299,6 +303,7 @@ def test_silent_controller_wrong_port_and_not_a_printer():
             srv.close()
 
 
+@pytest.mark.slow
 def test_silent_dispenser_fails_the_job_before_any_motion():
     r = Rig(unit_faults={"ultimus1": UltimusFaults(silent=True)})
     try:
@@ -310,6 +315,7 @@ def test_silent_dispenser_fails_the_job_before_any_motion():
 
 
 # ---- abort, pause, operator --------------------------------------------------------------------------
+@pytest.mark.slow
 def test_abort_at_every_line_leaves_the_controller_safe():
     lines = program()
     indices = [i for i, ln in enumerate(lines) if ln in COMMANDS]
@@ -470,6 +476,7 @@ FAULT_KINDS = {
 }
 
 
+@pytest.mark.slow
 @settings(max_examples=15, deadline=None)
 @given(k=st.integers(0, len(COMMANDS) - 1), kind=st.sampled_from(sorted(FAULT_KINDS)))
 def test_any_fault_at_any_line_ends_safe_with_the_documented_exit_code(k, kind):
@@ -487,6 +494,7 @@ def test_any_fault_at_any_line_ends_safe_with_the_documented_exit_code(k, kind):
         r.close()
 
 
+@pytest.mark.slow
 def test_abort_during_a_long_move_uses_a_second_tcp_link():
     # the controller answers a move when it is done: G1 X300 F5 takes 56 s, here x0.25 = 14 s
     server, address, ctl = a3200.serve(PROFILE, transport="tcp", time_scale=0.25)

@@ -67,6 +67,7 @@ def _printer_questions(tree: ast.Module) -> list[str]:
     return out
 
 
+@pytest.mark.slow
 def test_nothing_outside_the_printers_asks_which_printer_it_has():
     found = {
         _rel(p): q
@@ -76,6 +77,7 @@ def test_nothing_outside_the_printers_asks_which_printer_it_has():
     assert found == {}
 
 
+@pytest.mark.slow
 def test_no_branch_on_a_dialect_name_outside_the_dialect_module():
     found = []
     for p in SOURCES:
@@ -100,6 +102,7 @@ def test_design_never_imports_fab():
     assert found == []
 
 
+@pytest.mark.slow
 def test_no_test_drives_a_job_through_the_cli_nor_skips_a_project_module():
     found = []
     for p in sorted((ROOT / "tests").glob("*.py")):

@@ -366,6 +366,7 @@ LEVELS_50 = tuple(int(round(3 * math.cos(math.pi * i / 49))) for i in range(50))
 RANDOM_50 = tuple(int(v) for v in np.random.default_rng(0).integers(-3, 4, 50))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", shipped_profiles())
 @pytest.mark.parametrize("policy", ["auto", "inactive", "cancel"])
 @pytest.mark.parametrize("levels", [LEVELS_50, RANDOM_50], ids=["smooth", "random"])
@@ -424,6 +425,7 @@ def test_checking_the_1mm_beam_is_clean():
     assert counts(f)["error"] == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["aerotech-a3200-dual", "simulated"])
 def test_compiled_swapped_tool_offset_is_caught(name):
     prof = load_profile(name)

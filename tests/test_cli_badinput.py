@@ -191,6 +191,7 @@ def _assert_one_line(code, err, out, new, want_code, want_text):
 # --------------------------------------------------------------------------- positive controls
 
 
+@pytest.mark.slow
 def test_good_input_succeeds_for_every_command(work, capsys, monkeypatch):
     """The same commands on good input exit 0 (so the failures below are the bad input's doing)."""
     ok = [
@@ -434,6 +435,7 @@ CASES += [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("argv,code,text", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
 def test_bad_input_is_one_line_with_its_exit_code(work, capsys, monkeypatch, argv, code, text):
     got, out, err, new = _run(work, argv, capsys, monkeypatch)
@@ -566,6 +568,7 @@ def test_a_port_that_is_no_printer_is_printer_io(work, capsys, monkeypatch, prof
     assert new <= {prog, f"{prog}.log", f"{prog}.journal.jsonl", f"{prog}.journal.jsonl.plate"}
 
 
+@pytest.mark.slow
 def test_a_pty_that_answers_garbage_is_not_a_printer(work, capsys, monkeypatch, garbage_pty):
     for profile, prog, text in [
         ("marlin-fast.yaml", "pm.gcode", "not as a Marlin"),
@@ -576,6 +579,7 @@ def test_a_pty_that_answers_garbage_is_not_a_printer(work, capsys, monkeypatch, 
         assert garbage_pty in err
 
 
+@pytest.mark.slow
 def test_a_pty_that_echoes_every_command_is_not_a_printer(work, capsys, monkeypatch, echo_pty):
     """A loopback cable or a terminal with echo on: the driver hears its own line, not an answer."""
     for profile, prog, text in [
@@ -586,6 +590,7 @@ def test_a_pty_that_echoes_every_command_is_not_a_printer(work, capsys, monkeypa
         _assert_one_line(got, err, out, set(), 3, text)
 
 
+@pytest.mark.slow
 def test_a_pty_that_never_answers_times_out(work, capsys, monkeypatch, silent_pty):
     got, out, err, _ = _run(
         work, _print_port("marlin-fast.yaml", silent_pty, "pm.gcode"), capsys, monkeypatch
@@ -628,6 +633,7 @@ def test_every_command_in_the_root_help_is_covered(capsys):
     assert listed == shown, listed ^ shown
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cmd", _commands(), ids=lambda c: " ".join(c))
 def test_every_help_has_an_example_and_result_commands_have_json(cmd, capsys):
     assert main([*cmd, "--help"]) == 0
@@ -649,6 +655,7 @@ SUBPROCESS_CASES = [
 ]
 
 
+@pytest.mark.slow
 def test_no_traceback_reaches_the_terminal(work):
     """As the operator runs it: a separate interpreter, stderr as the terminal sees it."""
     here = Path(__file__).resolve().parent.parent

@@ -178,6 +178,7 @@ def _pngs_in_html(text):
     return [base64.b64decode(m) for m in re.findall(r"data:image/png;base64,([A-Za-z0-9+/=]+)", text)]
 
 
+@pytest.mark.slow
 def test_estimate_sweep_html_report(tmp_path, capsys):
     _, path = make_design(tmp_path)
     out_html = tmp_path / "r.html"
@@ -302,6 +303,7 @@ def test_report_writer_rejects_bad_suffix_and_non_png(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_line_chart_is_a_readable_png(tmp_path):
     from fab import report as rp
 

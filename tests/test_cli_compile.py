@@ -66,6 +66,7 @@ def test_compile_other_dialects_and_table(tmp_path, capsys, profile, suffix):
     assert decode_program(out.read_text().splitlines(), prof, d) == [(1, 0, -1, 3)]
 
 
+@pytest.mark.slow
 def test_plate_of_two_and_plot(tmp_path, capsys):
     a = write_design(
         tmp_path / "a.yaml", [2, -1, 0, 1, -2, 2], 2, voxel_mm=20 / 6, width_mm=1.5, name="front"
@@ -143,6 +144,7 @@ def _bad_cases(tmp_path):
     ]
 
 
+@pytest.mark.slow
 def test_bad_input_exit_2_one_line_nothing_written(tmp_path, capsys):
     for args, needle in _bad_cases(tmp_path):
         out = tmp_path / "out.gcode"
@@ -182,6 +184,7 @@ def _colour_pixels(png: bytes, hex_colour: str, tol: float = 0.04) -> int:
     return int((np.abs(img - np.array(to_rgb(hex_colour))).max(axis=2) < tol).sum())
 
 
+@pytest.mark.slow
 def test_plot_colours_follow_magnetization():
     from fab.compiler import compile_job
     from fab.plot_toolpath import INACTIVE, MINUS_X, PLUS_X, render_png

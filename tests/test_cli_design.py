@@ -30,6 +30,7 @@ def _png(path) -> bool:
     return data.startswith(PNG_SIGNATURE) and len(data) > 5000
 
 
+@pytest.mark.slow
 def test_design_small_paper_case_end_to_end(tmp_path, capsys):
     out = tmp_path / "d.yaml"
     shape, hist = tmp_path / "shape.png", tmp_path / "hist.png"
@@ -103,6 +104,7 @@ def test_evaluate_small_load_matches_linear_beam_theory(tmp_path, capsys):
     assert ev["tip_angle_deg"] == pytest.approx(math.degrees(q / 2), rel=1e-3)
 
 
+@pytest.mark.slow
 def test_evaluate_plot_and_field_override(tmp_path, capsys):
     t = paper_target("quarter_circle", 50.0)
     d = Design(
@@ -177,6 +179,7 @@ def test_default_length_of_a_curve_is_its_own(tmp_path, capsys):
         (["design", "dog_front", "--field-max-mT", "30"], "only with --co-design-field"),
     ],
 )
+@pytest.mark.slow
 def test_design_bad_input_one_line_exit_2_nothing_written(tmp_path, capsys, monkeypatch, argv, needle):
     out = tmp_path / "d.yaml"
     monkeypatch.chdir(tmp_path)
@@ -239,6 +242,7 @@ def _good_design_dict() -> dict:
         ({}, ["--nodes", "2"], "--nodes: must be >= 3"),
     ],
 )
+@pytest.mark.slow
 def test_evaluate_bad_input_one_line_exit_2(tmp_path, capsys, content, extra, needle):
     p = tmp_path / "d.yaml"
     if isinstance(content, str):
@@ -261,6 +265,7 @@ def test_help_has_examples(capsys):
         assert code == 0 and f"Example: voxfab {cmd}" in out
 
 
+@pytest.mark.slow
 def test_real_console_script_quarter_circle_defaults(tmp_path):
     # the installed entry point, as an operator runs it: paper defaults, EA (7^10 designs)
     exe = [sys.executable, "-m", "fab.cli"]
@@ -343,6 +348,7 @@ def test_voxel_colours_follow_the_paper_legend():
     assert level_colour(0, 3) == ZERO_COLOUR
 
 
+@pytest.mark.slow
 def test_plots_are_real_pngs_for_many_voxels(tmp_path):
     from design.plots import history_figure, save_png, shape_figure
 

@@ -46,6 +46,7 @@ def _stop(proc: subprocess.Popen) -> tuple[int, str]:
     return proc.returncode, err
 
 
+@pytest.mark.slow
 def test_serve_prints_a_path_pyserial_can_open_and_talk_to():
     proc, path = _serve("--profile", "simulated")
     try:
@@ -63,6 +64,7 @@ def test_serve_prints_a_path_pyserial_can_open_and_talk_to():
     assert code == 0 and "stopped" in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_driver_prints_through_a_separate_simulator_process():
     proc, path = _serve("--profile", "simulated", "--faults", "resend=0.03,checksum=0.03,seed=4")
     try:
@@ -81,6 +83,7 @@ def test_driver_prints_through_a_separate_simulator_process():
     assert code == 0
 
 
+@pytest.mark.slow
 def test_serve_json_and_resend_without_ok():
     proc, line = _serve("--profile", "simulated", "--json", "--resend-without-ok")
     try:
@@ -140,6 +143,7 @@ def test_parse_faults_types():
         parse_faults(MarlinFaults, "seed=x")
 
 
+@pytest.mark.slow
 def test_serve_a3200_over_tcp_answers_the_ascii_interface():
     proc, address = _serve("--profile", "aerotech-a3200-dual", "--transport", "tcp")
     try:

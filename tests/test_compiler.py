@@ -248,6 +248,7 @@ def test_manual_swap_profile_pauses_for_the_operator():
     assert decode(tp, marlin) == [d.levels]
 
 
+@pytest.mark.slow
 def test_merging_and_ordering_beat_the_naive_layout():
     rng = random.Random(3)
     for profile in PROFILES.values():

@@ -116,6 +116,7 @@ def genotypes(draw):
     return n, levels, voxel, width
 
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None)
 @given(genotypes(), st.sampled_from(["inactive", "cancel", "auto"]), st.booleans())
 def test_round_trip_decode_compile(g, policy, naive):
@@ -148,6 +149,7 @@ def test_round_trip_plate(beams, policy):
     assert decode(tp, MARLIN) == [tuple(levels) for _, levels in beams]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", ["inactive", "cancel", "auto"])
 def test_round_trip_full_width_50_voxels(policy):
     levels = [(i * 5 + 2) % 7 - 3 for i in range(50)]

@@ -43,6 +43,7 @@ CASES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("target, argv, options", CASES)
 def test_design_request_writes_what_the_cli_writes(tmp_path, capsys, target, argv, options):
     ref = tmp_path / "cli.yaml"
@@ -101,6 +102,7 @@ BAD = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("argv, options", BAD)
 def test_bad_values_raise_the_cli_message(tmp_path, capsys, argv, options):
     code, _, err = cli(capsys, "design", *argv, "-o", str(tmp_path / "d.yaml"))
@@ -140,6 +142,7 @@ def test_nothing_converged_raises(monkeypatch):
 @pytest.mark.parametrize(
     "extra", [[], ["--field-mT", "30", "--field-angle-deg", "45"], ["--support", "roller"]]
 )
+@pytest.mark.slow
 def test_evaluate_reports_what_the_cli_prints(tmp_path, capsys, extra):
     f = tmp_path / "iw.yaml"
     code, _, err = cli(capsys, "design", "inchworm_half", "--voxels", "2", *FAST, "-o", str(f))
@@ -155,6 +158,7 @@ def test_evaluate_reports_what_the_cli_prints(tmp_path, capsys, extra):
     assert json.dumps(ev.report, indent=2) == stdout.strip()
 
 
+@pytest.mark.slow
 def test_the_main_jobs_design_step_writes_what_the_cli_writes(tmp_path, capsys):
     """`voxfab run` designs through fab.job.mainjob.design_step (the library, options by name)."""
     from fab.job.mainjob import design_step
@@ -169,6 +173,7 @@ def test_the_main_jobs_design_step_writes_what_the_cli_writes(tmp_path, capsys):
     assert shape.stat().st_size > 5000 and hist.stat().st_size > 5000
 
 
+@pytest.mark.slow
 def test_result_write_renders_before_writing(tmp_path):
     result = design(DesignRequest.resolve("dog_front", voxels=2, nodes=41))
     out, png = tmp_path / "d.yaml", tmp_path / "s.png"

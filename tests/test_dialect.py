@@ -190,6 +190,7 @@ def _resume_case(draw):
     return profile, state
 
 
+@pytest.mark.slow
 @settings(max_examples=400, deadline=None)
 @given(case=_resume_case())
 def test_the_preamble_brings_a_fresh_machine_to_the_state_depositing_nothing(case):

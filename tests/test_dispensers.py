@@ -71,6 +71,7 @@ def test_checksum_makes_the_byte_sum_zero_mod_256(payload):
     assert d.decode_frame(packet) == payload
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None)
 @given(printable.filter(bool), st.data())
 def test_any_single_character_change_is_detected(payload, data):

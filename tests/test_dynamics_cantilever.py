@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # PyElastica runs (and numba's first compile: ~20 s on a fresh install)
+
 pytest.importorskip("elastica", reason="pyelastica (the 'dynamics' extra) is not installed")
 
 from design.designfile import Beam, Design, Field, load_design  # noqa: E402
@@ -62,6 +64,7 @@ def test_quarter_circle_design_matches_static_model():
     assert tip_error_L(design) < TOL_L
 
 
+@pytest.mark.slow
 def test_small_field_is_linear_beam_theory():
     """q = 0.5 at 90 deg: the tip dead load A M B gives the tip deflection q L / 3 (linear theory),
     and the rod's tip angle ~ q / 2; a coarse mesh and a short ramp suffice at this load."""
@@ -101,6 +104,7 @@ def test_moments_integrate_the_voxels_exactly():
         assert mom[k] == pytest.approx(area * np.trapezoid(m_of_s[sel], s[sel]), rel=1e-3, abs=1e-12)
 
 
+@pytest.mark.slow
 def test_negated_levels_mirror_the_shape():
     """Negating every level, or the field's angle, mirrors the shape about the beam axis (y -> -y)."""
     design = load_design(ROOT / "examples" / "quarter_circle_5mm" / "design.yaml")

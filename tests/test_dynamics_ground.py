@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # PyElastica runs (and numba's first compile: ~20 s on a fresh install)
+
 pytest.importorskip("elastica", reason="pyelastica (the 'dynamics' extra) is not installed")
 
 from design.designfile import load_design  # noqa: E402

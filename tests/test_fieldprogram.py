@@ -109,6 +109,7 @@ programs = st.builds(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None)
 @given(p=programs)
 def test_file_round_trip(tmp_path_factory, p):
@@ -204,6 +205,7 @@ def test_missing_file_and_directory(tmp_path):
         resolve_program(str(tmp_path / "nope.yaml"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("program", [square(75.0, 1.0, 2, rise_s=0.05), square(75.0, 1.0, 2), ramp(40, 2.0)])
 def test_plot_writes_png(tmp_path, program):
     out = tmp_path / "field.png"

@@ -126,6 +126,7 @@ def _random_shape(rng, n: int, length: float = L) -> np.ndarray:
     return np.column_stack([x, y])
 
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 10_000), st.sampled_from(PAPER_TARGETS))
 def test_fitness_is_between_0_and_2_for_any_converged_shape(seed, name):
@@ -137,6 +138,7 @@ def test_fitness_is_between_0_and_2_for_any_converged_shape(seed, name):
         assert np.all((f >= 0) & (f <= 2.0))
 
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 10_000))
 def test_closest_point_never_exceeds_matched_points(seed):

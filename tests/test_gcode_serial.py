@@ -87,6 +87,7 @@ def test_program_commands_strip_comments_and_blanks():
         (False, 3_000, dict(resend=0.01, checksum=0.01, drop_ok=0.01, lose=0.01, garble=0.01)),
     ],
 )
+@pytest.mark.slow
 def test_streaming_under_faults_executes_every_line_once_in_order(marlin, ok_after_resend, n_lines, faults):
     profile = profile_with()
     server, fw = marlin(profile, faults=MarlinFaults(seed=11, **faults), ok_after_resend=ok_after_resend)
@@ -108,6 +109,7 @@ def test_streaming_under_faults_executes_every_line_once_in_order(marlin, ok_aft
     assert stats["resends"] > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [7, 11])
 @pytest.mark.parametrize("ok_after_resend", [True, False])
 @pytest.mark.parametrize("advanced_ok", [True, False])
@@ -124,6 +126,7 @@ def test_a_very_noisy_link_still_executes_every_line_once(marlin, seed, ok_after
     assert fw.overflow_bytes == 0
 
 
+@pytest.mark.slow
 def test_advanced_ok_makes_lost_oks_free(marlin):
     """Marlin's ADVANCED_OK names the line in each ok: lost oks need no timeout probe."""
     profile = profile_with(timeout_s=0.3)
@@ -180,6 +183,7 @@ def test_refused_line_stops_with_the_firmware_text_valves_closed_and_lifted(marl
     assert "G1 X999 F300" not in fw.executed
 
 
+@pytest.mark.slow
 def test_abort_from_another_thread_closes_valves_and_lifts(marlin):
     profile = profile_with()
     server, fw = marlin(profile)
@@ -226,6 +230,7 @@ def test_emergency_stop_closes_valves_then_kills(marlin):
     pr.close()
 
 
+@pytest.mark.slow
 def test_busy_keepalives_extend_the_timeout(marlin):
     profile = profile_with(timeout_s=0.15)
     server, fw = marlin(profile, time_scale=1.0, keepalive_s=0.05, require_homing=False)
@@ -237,6 +242,7 @@ def test_busy_keepalives_extend_the_timeout(marlin):
     assert executed_program(fw) == ["G4 P600", "M400"]
 
 
+@pytest.mark.slow
 def test_without_keepalives_a_timeout_probes_and_recovers(marlin):
     profile = profile_with(timeout_s=0.15)
     server, fw = marlin(profile, time_scale=1.0, keepalive_s=60.0, require_homing=False)
@@ -246,6 +252,7 @@ def test_without_keepalives_a_timeout_probes_and_recovers(marlin):
     assert [c for c in fw.executed if c != "M105"] == ["G4 P400", "M400"]
 
 
+@pytest.mark.slow
 def test_endless_resends_are_capped(marlin):
     profile = profile_with(resend_limit=4)
     server, fw = marlin(profile, faults=MarlinFaults(resend=1.0))
@@ -284,6 +291,7 @@ def test_no_port_configured():
         GcodeSerialPrinter(profile_with(), None).connect()
 
 
+@pytest.mark.slow
 def test_silent_port_is_no_answer(marlin):
     profile = profile_with(timeout_s=0.1)
     server, fw = marlin(profile, faults=MarlinFaults(silent=True))
@@ -306,6 +314,7 @@ class _Garbage:
         return b"READY>\n"
 
 
+@pytest.mark.slow
 def test_not_a_printer_pty():
     server = PtyServer(_Garbage())
     try:
@@ -323,6 +332,7 @@ def test_loop_url_echo_is_not_a_printer():
         pr.connect()
 
 
+@pytest.mark.slow
 def test_pause_holds_new_lines_and_resume_finishes(marlin):
     profile = profile_with()
     server, fw = marlin(profile)
@@ -490,6 +500,7 @@ def test_pause_message_too_long_for_marlin_is_shortened(marlin):
     ok_after_resend=st.booleans(),
     advanced_ok=st.booleans(),
 )
+@pytest.mark.slow
 def test_property_exactly_once_for_any_fault_mix(seed, rates, ok_after_resend, advanced_ok):
     profile = profile_with()
     faults = MarlinFaults(seed, *rates)  # resend, checksum, lose, drop_ok, garble
@@ -509,6 +520,7 @@ def test_property_exactly_once_for_any_fault_mix(seed, rates, ok_after_resend, a
         server.close()
 
 
+@pytest.mark.slow
 def test_a_busy_firmware_fills_its_buffer_but_never_overflows(marlin):
     """Moves take real time: lines queue in the firmware's buffer up to the window, no further."""
     profile = profile_with(timeout_s=0.3)
@@ -522,6 +534,7 @@ def test_a_busy_firmware_fills_its_buffer_but_never_overflows(marlin):
     assert 2 * 30 < fw.max_fill <= profile.connection.rx_buffer_bytes
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("at", [4, 6, 7, 8, 9, 42, 43, 44, 250])
 def test_abort_at_any_line_leaves_valves_closed_and_nozzle_lifted(marlin, at):
     profile = profile_with()

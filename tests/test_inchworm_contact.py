@@ -144,6 +144,7 @@ PENETRATING = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("nodes, field_mT, levels", PENETRATING)
 def test_contact_solution_matches_a_direct_slsqp_minimisation(nodes, field_mT, levels):
     pb = problem(nodes=nodes, field_mT=field_mT)
@@ -246,6 +247,7 @@ def test_cantilever_solutions_carry_no_contact_fields():
     levels=st.lists(st.lists(st.integers(-3, 3), min_size=5, max_size=5), min_size=1, max_size=8),
     field_mT=st.floats(10.0, 150.0),
 )
+@pytest.mark.slow
 def test_property_never_below_ground_and_untouched_designs_unchanged(levels, field_mT):
     pb = problem(nodes=61, field_mT=field_mT)
     lv = np.array(levels)
@@ -270,6 +272,7 @@ def test_property_never_below_ground_and_untouched_designs_unchanged(levels, fie
 # --- CLI and EA ----------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_evaluate_json_and_plot_show_the_contact(tmp_path, capsys):
     png = tmp_path / "shape.png"
     from design.designfile import Design, save_design
@@ -315,6 +318,7 @@ def test_evaluate_cantilever_has_no_contact_block(tmp_path, capsys):
     assert "contact" not in json.loads(out)
 
 
+@pytest.mark.slow
 def test_design_inchworm_runs_the_ea_with_contact(tmp_path, capsys):
     out = tmp_path / "iw.yaml"
     code = main(

@@ -143,6 +143,7 @@ CASES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("nodes, field_mT, levels", CASES)
 def test_ground_solution_matches_slsqp_nodes_forces_energy(nodes, field_mT, levels):
     pb = problem(nodes=nodes, field_mT=field_mT)

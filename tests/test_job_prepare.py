@@ -182,6 +182,7 @@ IDS = [
 ]  # fmt: skip
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", IDS)
 def test_each_refusal_is_one_bad_input(tmp_path, case):
     inputs, kw, message = _refusals(tmp_path)[case]

@@ -91,6 +91,7 @@ def test_a_no_at_a_pause_stops_safely_and_resume_on_the_spot_finishes_the_beam(d
     assert res["matches_design"] is True and res["decoded"] == [[3, -2, 0, 1]]
 
 
+@pytest.mark.slow
 def test_abort_then_a_later_resume_from_the_journal_finishes_the_beam(design):
     with pytest.raises(VoxfabError) as ei:
         PrintSession(ScriptedUI(asks=[False], choices=["a"])).run([design], PROFILE)

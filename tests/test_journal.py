@@ -80,6 +80,7 @@ while True:
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("delay_s", [0.05, 0.13, 0.31])
 def test_killed_writer_leaves_a_readable_journal(tmp_path, delay_s):
     p = tmp_path / "j.jsonl"

@@ -328,6 +328,7 @@ _num = st.one_of(
         max_size=12,
     )
 )
+@pytest.mark.slow
 def test_random_lines_either_apply_exactly_or_change_nothing(cmds):
     m = run(SIM, [*START_G, "G0 X10 Y10 Z5 F600"])
     for code, words in cmds:
@@ -349,6 +350,7 @@ def test_random_lines_either_apply_exactly_or_change_nothing(cmds):
                 assert ax.min_mm - 1e-6 <= m.position_mm[k] <= ax.max_mm + 1e-6
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shape", ["random", "fine_arc"])
 def test_windowed_planner_clock_equals_one_full_lookahead_pass(shape):
     """The machine commits moves in windows as lines arrive; the total must equal planning them all at once."""

@@ -365,6 +365,7 @@ PROFILE = load_profile("marlin-pneumatic")
     rx=st.sampled_from([64, 127, 255]),
     busy=st.lists(st.booleans(), max_size=50),
 )
+@pytest.mark.slow
 def test_every_line_is_executed_exactly_once_in_order_under_any_faults(
     seed, rates, ok_after_resend, advanced_ok, rx, busy
 ):
@@ -438,6 +439,7 @@ class Scripted:
     ok_after_resend=st.booleans(),
     rx=st.sampled_from([48, 127]),
 )
+@pytest.mark.slow
 def test_scripted_faults_never_skip_or_repeat_a_line(script, ok_after_resend, rx):
     fw = Scripted(script, ok_after_resend)
     commands = gcode(40)

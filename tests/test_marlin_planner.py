@@ -263,6 +263,7 @@ def test_a_host_gone_quiet_finds_its_moves_run(fw):
 
 
 # ---- 3. through the real driver and a pty: the old program prints wrong, the new one right -------
+@pytest.mark.slow
 def test_old_program_without_m400_prints_wrong_new_program_decodes_exactly(job):
     _, tp, lines = job
     old = [line for line in lines if line != "M400"]  # what voxfab wrote before valve.sync_command
@@ -286,6 +287,7 @@ def test_old_program_without_m400_prints_wrong_new_program_decodes_exactly(job):
         decode_filaments(_filaments(fw_old.machine.deposits), tp.beams, MARLIN)
 
 
+@pytest.mark.slow
 def test_the_driver_reports_lines_executed_only_once_they_ran(job):
     """on_executed(i) comes only after the firmware really ran line i; an ok (on_progress) does not
     mean that: some print moves are ok'd while still queued (the old rule's mistake)."""
@@ -342,6 +344,7 @@ def _reset_points(lines: list[str]) -> list[tuple[str, int]]:
     return points
 
 
+@pytest.mark.slow
 def test_resume_after_a_reset_anywhere_misses_nothing_and_reports_the_doubt(tmp_path, job, reference):
     _, _, lines = job
     ref_plate, by_line = reference
@@ -430,6 +433,7 @@ def _feed(fw: VirtualMarlin, lines: list[str]) -> None:
     voxel_mm=st.sampled_from([2.0, 5.0]),
     dual=st.booleans(),
 )
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None)
 def test_synced_programs_deposit_on_the_async_planner_what_the_synchronous_machine_does(
     levels, voxel_mm, dual
@@ -476,6 +480,7 @@ class KillingMarlin(VirtualMarlin):
         return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("after", [150, 420])
 def test_host_killed_with_a_print_move_queued_resume_reports_it_and_misses_nothing(
     tmp_path, reference, after

@@ -101,6 +101,7 @@ def assert_primes_clear(tp, profile):
 # --------------------------------------------------------------------------- hand-computed layouts
 
 
+@pytest.mark.slow
 def test_three_beams_two_fit_in_y_the_third_starts_a_column():
     # simulated: Y travel 0..200 (no Y offsets), origin (20, 20), spacing 5, no lead-in/out.
     # beam 0 y 20..100, beam 1 y 105..185; beam 2 would span 190..270 > 200: it wraps to
@@ -116,6 +117,7 @@ def test_three_beams_two_fit_in_y_the_third_starts_a_column():
     assert decode_filaments(fil, beams, SIM) == [d.levels for d in ds]
 
 
+@pytest.mark.slow
 def test_prime_line_goes_after_the_tips_when_below_above_and_before_are_taken():
     # origin y = 2: no room below; two 95 mm beams fill Y to 197: no room above; before the roots
     # (X 10..15) T1 would put the idle T0 (+30 mm) at X 40..45, against column 2 (X 45..65).
@@ -189,6 +191,7 @@ def test_a_beam_wider_than_the_y_travel_names_itself():
         compile_job([block(10.0, 4.8, "a"), block(10.0, 250.0, "wide")], SIM)
 
 
+@pytest.mark.slow
 def test_plot_draws_a_wrapped_plate_as_it_lies(tmp_path):
     # levels strip: one row per place in a column (beam 2 opens column 2: row 0, beside beam 0)
     from fab.plot_toolpath import render_png, strip_rows
@@ -353,6 +356,7 @@ def assert_layout_rules(ds, beams, profile):
             col_start = i
 
 
+@pytest.mark.slow
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(ds=plates(), profile=st.sampled_from(PROFILES))
 def test_random_plates_fit_spaced_column_major_or_refuse_in_one_line(ds, profile):
@@ -361,6 +365,7 @@ def test_random_plates_fit_spaced_column_major_or_refuse_in_one_line(ds, profile
         assert_layout_rules(ds, beams, profile)
 
 
+@pytest.mark.slow
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(ds=plates(), profile=variants())
 def test_random_plates_on_profile_variants_y_offsets_and_leads(ds, profile):
@@ -389,6 +394,7 @@ def small_plates(draw):
     return out
 
 
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(ds=small_plates(), profile=variants(), y_max=st.sampled_from([40.0, 60.0, 200.0]))
 def test_random_wrapped_plates_compile_clean_or_refuse(ds, profile, y_max):
@@ -436,6 +442,7 @@ def test_wrapped_plate_of_mixed_layer_heights_prints_upward_and_checks_clean():
 # --------------------------------------------------------------------------- the paper plate of 20
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("profile", [AERO, MARLIN], ids=lambda p: p.name)
 def test_paper_plate_of_20_checks_clean_on_other_profiles(profile):
     ds = [paper_beam(i, f"p{i}") for i in range(20)]
@@ -456,6 +463,7 @@ def _write_plate(tmp_path, n, voxel_mm=1.0):
     return paths
 
 
+@pytest.mark.slow
 def test_cli_compiles_prints_and_decodes_the_paper_plate_of_20(tmp_path, capsys):
     """The paper's beam with its 5 mm voxels (the 1 mm-voxel plate of 20 is checked through the API
     above and timed in tools/bench_compile.py; its 117k-line print would dominate the suite)."""

@@ -29,6 +29,7 @@ def _decoded(journal: str, machine, profile) -> list[tuple[int, ...]]:
     return decode_filaments(fil, beams, profile)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("transport", ["pty", "tcp"])
 def test_aerotech_dialect_through_virtual_a3200_and_ultimus(tmp_path, transport):
     profile = load_profile("aerotech-a3200-dual")
@@ -52,6 +53,7 @@ def test_aerotech_dialect_through_virtual_a3200_and_ultimus(tmp_path, transport)
             s.close()
 
 
+@pytest.mark.slow
 def test_gcode_dialect_through_virtual_marlin(tmp_path):
     # the shipped two-nozzle G-code machine, reached through the real serial driver
     data = yaml.safe_load((PROFILE_DIR / "simulated.yaml").read_text())
@@ -73,6 +75,7 @@ def test_gcode_dialect_through_virtual_marlin(tmp_path):
         server.close()
 
 
+@pytest.mark.slow
 def test_one_nozzle_manual_swap_through_virtual_marlin(tmp_path):
     """marlin-pneumatic: the operator swaps syringes at M0 pauses; the firmware learns each ink from the
     program's M117 note, so what it deposits decodes to the design, inactive layers included."""

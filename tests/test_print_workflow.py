@@ -51,6 +51,7 @@ def _deposits(journal: Path) -> Counter:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("profile", ["simulated", "aerotech-a3200-dual", "marlin-pneumatic"])
 def test_design_prints_and_decodes_on_the_simulated_printer(tmp_path, capsys, profile):
     d = _design(tmp_path)
@@ -64,6 +65,7 @@ def test_design_prints_and_decodes_on_the_simulated_printer(tmp_path, capsys, pr
     assert "> G" in log or "> $DO" in log  # every line sent is logged
 
 
+@pytest.mark.slow
 def test_program_file_prints_and_foreign_journal_is_refused(tmp_path, capsys):
     d = _design(tmp_path)
     code, res = _run_json(["print", str(d), "--yes"], capsys)
@@ -104,6 +106,7 @@ def test_existing_journal_is_not_overwritten(tmp_path, capsys):
         (["print", "--resume", "missing.jsonl"], "no such journal"),
     ],
 )
+@pytest.mark.slow
 def test_bad_input_one_line_exit_2(tmp_path, capsys, args, needle, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(args) == 2
@@ -128,6 +131,7 @@ def _uninterrupted(tmp_path: Path, capsys, profile: str = "simulated") -> Counte
     return _deposits(Path(res["journal"]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_process_killed_at_random_point_then_resumed_prints_identically(tmp_path, capsys, seed):
     want = _uninterrupted(tmp_path, capsys)
@@ -157,6 +161,7 @@ def test_process_killed_at_random_point_then_resumed_prints_identically(tmp_path
     assert max(got.values()) == 1
 
 
+@pytest.mark.slow
 def test_connection_cut_then_resumed_prints_identically(tmp_path, capsys):
     want = _uninterrupted(tmp_path, capsys)
     run = tmp_path / "run"
@@ -190,6 +195,7 @@ def _read_until(fd: int, needle: bytes, timeout_s: float) -> bytes:
     return buf
 
 
+@pytest.mark.slow
 def test_ctrl_c_in_a_real_terminal_stops_safely_and_journals_where(tmp_path):
     d = _design(tmp_path)
     pid, fd = os.forkpty()
@@ -300,6 +306,7 @@ def test_a_second_fresh_print_on_a_journal_being_started_is_refused_before_it_op
     assert read_journal(journal).job.port == "/dev/ttyA"
 
 
+@pytest.mark.slow
 def test_resume_command_continues_a_cut_print_from_its_journal(tmp_path, capsys):
     """`voxfab resume JOURNAL` (the operator's verb) does what `print --resume` does: nothing missing or doubled."""
     want = _uninterrupted(tmp_path, capsys)

@@ -126,6 +126,7 @@ def _write(tmp_path, data, name="mutated.yaml"):
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_every_key_missing_unknown_or_ill_typed_is_an_error_naming_file_and_key(tmp_path, name):
     base = yaml.safe_load((PROFILE_DIR / f"{name}.yaml").read_text())
@@ -313,6 +314,7 @@ def test_cli_help_has_examples(capsys):
         assert "Example: voxfab profiles" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_cli_exit_codes_in_a_real_process(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\n")

@@ -430,6 +430,7 @@ def random_toolpath(profile, seed: int) -> Toolpath:
     which=st.sampled_from(["simulated", "aerotech-a3200-dual", "marlin-pneumatic"]),
     decimals=st.sampled_from([None, 0, 1, 2, 6]),
 )
+@pytest.mark.slow
 def test_round_trip_random_toolpaths(seed, which, decimals):
     profile = load_profile(which)
     if decimals is not None:  # the precision claim holds for every dialect.decimals
@@ -453,6 +454,7 @@ def test_round_trip_random_toolpaths(seed, which, decimals):
     which=st.sampled_from(["simulated", "aerotech-a3200-dual", "marlin-pneumatic"]),
     policy=st.sampled_from(["inactive", "cancel", "auto"]),
 )
+@pytest.mark.slow
 def test_round_trip_compiled_beams(data, which, policy):
     from design.designfile import Beam, Design, Field
 
@@ -500,6 +502,7 @@ _LINE_ALPHABET = (
     index=st.integers(0, 10_000),
     text=st.text(_LINE_ALPHABET, max_size=40),
 )
+@pytest.mark.slow
 def test_any_edited_line_is_refused_cleanly_or_read(which, index, text):
     """Replace one body line by arbitrary text (and re-hash it): BadInput or a toolpath, never a crash."""
     name = "handbuilt.gcode" if which == "golden-gcode.yaml" else "handbuilt.pgm"
@@ -544,6 +547,7 @@ def test_header_numbers_are_strict(key, value):
         verify_program(bad, profile)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["simulated", "aerotech-a3200-dual", "marlin-pneumatic"])
 @pytest.mark.parametrize("naive", [False, True])
 def test_round_trip_a_plate_of_beams(which, naive):

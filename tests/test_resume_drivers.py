@@ -147,6 +147,7 @@ def _reconcile_event(journal: Path) -> dict:
 @pytest.mark.parametrize(
     ("kind", "after"), [("print", 40), ("print", 260), ("valve_on", 120), ("travel", 300)]
 )
+@pytest.mark.slow
 def test_host_killed_after_the_controller_ran_a_line_resumes_without_doubling(
     tmp_path, capsys, reference, kind, after
 ):
@@ -182,6 +183,7 @@ def test_host_killed_after_the_controller_ran_a_line_resumes_without_doubling(
         server.close()
 
 
+@pytest.mark.slow
 def test_without_the_machine_position_the_same_kill_doubles_a_filament(
     tmp_path, capsys, reference, monkeypatch
 ):
@@ -204,6 +206,7 @@ def test_without_the_machine_position_the_same_kill_doubles_a_filament(
 
 
 # ---- the host killed at random moments, the controller paced ------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_host_killed_at_a_random_moment_then_resumed_prints_identically(tmp_path, capsys, reference, seed):
     d = _design(tmp_path)
@@ -233,6 +236,7 @@ def test_host_killed_at_a_random_moment_then_resumed_prints_identically(tmp_path
     ("fault", "command"),
     [("drop_at", 150), ("timeout_at", 93), ("garble_at", 211)],
 )
+@pytest.mark.slow
 def test_link_fault_exit_3_then_resume_prints_identically(tmp_path, capsys, reference, fault, command):
     """drop_at: link gone before the line ran; timeout_at/garble_at: it ran but its answer was lost."""
     d = _design(tmp_path)
@@ -327,6 +331,7 @@ def _after(lines: list[str], upto: int) -> tuple[tuple[float, float, float], int
     return tuple(m.position_mm), len(m.deposits)
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None)
 @given(frac=st.floats(0.0, 1.0), lifted=st.booleans())
 def test_reconcile_never_doubles_nor_drops_the_line_in_flight(frac, lifted):
@@ -348,6 +353,7 @@ def test_reconcile_never_doubles_nor_drops_the_line_in_flight(frac, lifted):
         assert rec.at == k + 1
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(frac=st.floats(0.0, 1.0), t=st.floats(0.05, 0.95))
 def test_reconcile_mid_move_resumes_from_the_machine(frac, t):
@@ -408,6 +414,7 @@ def test_a3200_reports_the_controllers_position_and_valve_outputs():
         server.close()
 
 
+@pytest.mark.slow
 def test_a3200_waits_for_the_axes_to_stop_and_gives_up_on_a_machine_that_keeps_moving():
     ctl = _Moving(PROFILE, moving_for=3, refuse_outputs=True)
     _drive(ctl, "ENABLE X Y Z\nHOME X Y Z\nG71\nG76\nG90\nG1 X10 Y20 Z30 F40")
@@ -474,6 +481,7 @@ def _length(seg) -> float:
     return math.dist(a, b)
 
 
+@pytest.mark.slow
 def test_print_move_aborted_partway_then_resumed_prints_the_rest_once(tmp_path, capsys, reference):
     d = _design(tmp_path)
     ctl = _AbortMidway(PROFILE, after=180)

@@ -58,6 +58,7 @@ def test_manual_swap_starting_with_inactive_ink_compiles_and_encodes_levels(sign
     st.lists(st.lists(st.sampled_from("ILR"), min_size=3, max_size=3), min_size=1, max_size=8),
     st.booleans(),
 )
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None)
 def test_count_switches_against_a_direct_layer_walk(stacks, start_magnetised):
     # independent count: per layer the inks present; the one in hand goes first, each other costs one
@@ -152,6 +153,7 @@ def _synthetic_deposits(levels, n, lv_mm, width_mm, pitch, h, x0=10.0, y0=5.0):
     return out
 
 
+@pytest.mark.slow
 def test_decode_is_linear_in_the_voxel_count():
     # Defect: decode built a (deposits x voxels) overlap matrix: O(m^2) time and memory in checks
     # (a 2000-voxel beam, the compiler's limit, needed ~1.7 GB). Hand-laid deposits decode to the

@@ -40,6 +40,7 @@ def _valve_open_index(lines: list[str], on: str) -> int:
     return i
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", sorted(CALLBACK_ERRORS))
 def test_gcode_serial_callback_raising_with_a_valve_open_still_stops_safely(kind):
     profile = profile_with()
@@ -121,6 +122,7 @@ def _events(journal) -> list[str]:
     return [e["type"] for e in read_journal(journal).events]
 
 
+@pytest.mark.slow
 def test_ctrl_c_at_an_operator_prompt_is_a_safe_stop_exit_130(tmp_path, monkeypatch):
     from fab.errors import EXIT_INTERRUPTED, VoxfabError
     from fab.job.session import print_job
@@ -501,6 +503,7 @@ def test_ctrl_c_during_the_a3200_probe_leaves_no_half_open_printer():
         r.close()
 
 
+@pytest.mark.slow
 def test_a_second_resume_on_a_busy_journal_never_talks_to_the_printer(tmp_path, monkeypatch):
     """Two `voxfab print --resume J` at once: the second must be refused before it opens the port
     (its handshake and resume preamble -- homing! -- would land in the middle of the first print)."""
@@ -559,6 +562,7 @@ def test_simulated_callback_raising_with_a_valve_open_still_stops_safely(kind, t
     assert pr.machine.is_safe() and not pr.machine.open_valves
 
 
+@pytest.mark.slow
 def test_log_disk_full_mid_print_on_marlin_stops_safely_naming_the_log(tmp_path, monkeypatch):
     from fab.errors import VoxfabError
     from fab.job import printlog

@@ -337,6 +337,7 @@ def test_gravity_small_weight_is_linear_beam_theory():
     assert sol.y_m[0, -1] == pytest.approx(-1e-4 / 8 * 0.05, rel=1e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("field_mT, angle_deg", [(0.0, 90.0), (40.0, 90.0), (20.0, 45.0)])
 def test_gravity_large_deflection_matches_solve_bvp(field_mT, angle_deg):
     from design.rod_reference import solve_bvp_design
@@ -450,6 +451,7 @@ def test_empty_population_and_large_mesh():
 # --- the benchmark tool runs and reports ------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_bench_design_json(capsys):
     import json
     import sys

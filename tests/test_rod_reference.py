@@ -108,6 +108,7 @@ def test_second_order_convergence_uniform():
         (np.array([1.0, -1.0, 0.5]), (40, 160, 640), 16.0),
     ],
 )
+@pytest.mark.slow
 def test_second_order_convergence_piecewise(mag, segments, ratio):
     q, phi = 20.0, math.radians(70)
     ref = solve_bvp_design(q, phi, mag, tol=1e-10)
@@ -131,6 +132,7 @@ def test_second_order_convergence_piecewise(mag, segments, ratio):
     "q, phi_deg, seed",
     [(116.57, 90, 1), (40.0, 135, 2), (60.0, 45, 3)],
 )
+@pytest.mark.slow
 def test_random_piecewise_designs_match_solve_bvp(q, phi_deg, seed):
     rng = np.random.default_rng(seed)
     levels = rng.integers(-3, 4, size=(3, 10))

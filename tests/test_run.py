@@ -6,6 +6,7 @@ import base64
 import json
 import re
 
+import pytest
 import yaml
 
 from fab.cli import main
@@ -13,6 +14,7 @@ from fab.cli import main
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_main_job_quarter_circle(tmp_path, capsys):
     out = tmp_path / "job"
     code = main(["run", "quarter_circle", "--out", str(out), "--json"])
@@ -45,6 +47,7 @@ def test_main_job_quarter_circle(tmp_path, capsys):
     assert len(sent) == res["print"]["lines"]  # every line sent is in the log
 
 
+@pytest.mark.slow
 def test_main_job_on_the_aerotech_profile_dog_leg(tmp_path, capsys):
     out = tmp_path / "leg"
     assert main(["run", "dog_front", "--profile", "aerotech-a3200-dual", "--out", str(out), "--json"]) == 0

@@ -71,6 +71,7 @@ def test_exhaustive_recovers_a_design_from_its_own_shape():
     assert res.method == "exhaustive" and res.levels == truth and res.fitness < 1e-3
 
 
+@pytest.mark.slow
 def test_ea_reaches_the_dog_leg_optimum_on_most_seeds(dog_leg):
     name, beam, fld, ex = dog_leg
     assert ex.space_size == 5**6 and ex.evaluations == 5**6
@@ -86,6 +87,7 @@ def test_ea_reaches_the_dog_leg_optimum_on_most_seeds(dog_leg):
     assert hits >= 4
 
 
+@pytest.mark.slow
 def test_ea_reaches_the_n1_m8_optimum_on_most_seeds(n1m8):
     beam, fld, ex = n1m8
     hits = 0
@@ -152,6 +154,7 @@ def test_auto_method_choice():
     assert co.method == "ea"
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::design.targets.TargetWarning")  # coarse polyline: first chord at 11 deg
 def test_codesign_finds_the_field_of_a_known_shape():
     beam = Beam(40.0, 10.0, 1)  # 81 designs, so the levels are easy: the field is what is searched

@@ -167,6 +167,7 @@ def test_clock_within_one_percent_of_the_estimator_and_faster_than_real_time(nam
     assert wall < clocks[-1] / 20  # far faster than real time
 
 
+@pytest.mark.slow
 def test_realtime_pacing_follows_the_speedup_factor():
     lines = ["G21", "G90", "G28", "G0 X0 Y0 Z50 F600", "G4 P400", "G0 Z60 F600"]
     pr = SimulatedPrinter(SIM, realtime=10.0, verify_header=False)
@@ -192,6 +193,7 @@ def _abort_at(profile, lines, k):
     return pr, ei.value
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dialect", ["gcode", "aerobasic"])
 def test_abort_at_every_line_leaves_the_machine_safe(dialect):
     profile = PROFILES[dialect]
@@ -211,6 +213,7 @@ def test_abort_at_every_line_leaves_the_machine_safe(dialect):
 @given(
     k=st.integers(0, 10_000), name=st.sampled_from(["gcode", "aerobasic", "swap"]), seed=st.integers(0, 99)
 )
+@pytest.mark.slow
 def test_abort_anywhere_under_faults_is_safe(k, name, seed):
     profile = {**PROFILES, "swap": SWAP}[name]
     _, lines = handbuilt_job(profile)

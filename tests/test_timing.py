@@ -223,6 +223,7 @@ def simulate(pts, feeds, m, dt=2e-5):
     return t
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", range(6))
 def test_matches_time_stepped_simulation(seed):
     rng = np.random.default_rng(seed)
@@ -433,6 +434,7 @@ def test_unknown_op_is_bad_input():
         estimate(tp, load_profile("simulated"))
 
 
+@pytest.mark.slow
 def test_benchmark_script_runs_small(capsys):
     import importlib.util
     import json

@@ -37,6 +37,7 @@ def genotypes(draw, max_m=50):
     return n, levels
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(genotypes(), st.sampled_from(POLICIES), st.sampled_from([1, -1]))
 def test_stacks_realise_levels_for_every_policy(g, policy, sign):
