@@ -5,6 +5,7 @@ field: {magnitude_mT: 30.0, angle_deg: 90.0}
 material: {shear_modulus_kPa: 300.5, poisson: 0.495, stiffness: uniaxial, magnetization_kA_m: 70.7,
   m_calibration: null, density_kg_m3: null, gravity: false}
 boundary: cantilever
+support: null
 name: cosine-5mm
 target: {name: cosine}
 fitness: 0.007671278701060123
@@ -15,7 +16,7 @@ search:
   method: ea
   space_size: 282475249
   evaluations: 22742
-  wall_s: 2.228
+  wall_s: 3.149
   generations: 60
   population: 80
   fitness_mode: arc_length

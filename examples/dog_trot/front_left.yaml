@@ -6,6 +6,7 @@ field: {magnitude_mT: 75.0, angle_deg: -90.0}
 material: {shear_modulus_kPa: 300.5, poisson: 0.495, stiffness: uniaxial, magnetization_kA_m: 70.7,
   m_calibration: null, density_kg_m3: null, gravity: false}
 boundary: cantilever
+support: null
 name: dog_front-3.33333mm
 target: {name: dog_front}
 fitness: 0.017573500717838787
@@ -16,7 +17,7 @@ search:
   method: exhaustive
   space_size: 15625
   evaluations: 15625
-  wall_s: 1.151
+  wall_s: 1.438
   generations: null
   population: null
   fitness_mode: arc_length

@@ -5,6 +5,7 @@ field: {magnitude_mT: 35.0, angle_deg: 180.0}
 material: {shear_modulus_kPa: 300.5, poisson: 0.495, stiffness: uniaxial, magnetization_kA_m: 70.7,
   m_calibration: null, density_kg_m3: null, gravity: false}
 boundary: cantilever
+support: null
 name: half_circle-5mm
 target: {name: half_circle}
 fitness: 0.004633656803483242
@@ -15,7 +16,7 @@ search:
   method: ea
   space_size: 282475249
   evaluations: 22689
-  wall_s: 4.773
+  wall_s: 5.992
   generations: 60
   population: 80
   fitness_mode: arc_length

@@ -16,7 +16,7 @@ search:
   method: exhaustive
   space_size: 16807
   evaluations: 16807
-  wall_s: 15.848
+  wall_s: 16.897
   generations: null
   population: null
   fitness_mode: arc_length

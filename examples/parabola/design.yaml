@@ -5,6 +5,7 @@ field: {magnitude_mT: 20.0, angle_deg: 90.0}
 material: {shear_modulus_kPa: 300.5, poisson: 0.495, stiffness: uniaxial, magnetization_kA_m: 70.7,
   m_calibration: null, density_kg_m3: null, gravity: false}
 boundary: cantilever
+support: null
 name: parabola-5mm
 target: {name: parabola}
 fitness: 0.0024483650970229336
@@ -15,7 +16,7 @@ search:
   method: ea
   space_size: 282475249
   evaluations: 23144
-  wall_s: 1.868
+  wall_s: 2.675
   generations: 60
   population: 80
   fitness_mode: arc_length

@@ -5,6 +5,7 @@ field: {magnitude_mT: 40.0, angle_deg: 90.0}
 material: {shear_modulus_kPa: 300.5, poisson: 0.495, stiffness: uniaxial, magnetization_kA_m: 70.7,
   m_calibration: null, density_kg_m3: null, gravity: false}
 boundary: cantilever
+support: null
 name: quarter_circle-10mm
 target: {name: quarter_circle}
 fitness: 0.0027093724720582725
@@ -15,7 +16,7 @@ search:
   method: exhaustive
   space_size: 16807
   evaluations: 16807
-  wall_s: 1.91
+  wall_s: 1.666
   generations: null
   population: null
   fitness_mode: arc_length

@@ -6,6 +6,7 @@ field: {magnitude_mT: 40.0, angle_deg: 90.0}
 material: {shear_modulus_kPa: 300.5, poisson: 0.495, stiffness: uniaxial, magnetization_kA_m: 70.7,
   m_calibration: null, density_kg_m3: null, gravity: false}
 boundary: cantilever
+support: null
 name: quarter_circle-2mm
 target: {name: quarter_circle}
 fitness: 0.0018453049245378626
@@ -16,7 +17,7 @@ search:
   method: ea
   space_size: 1341068619663964900807
   evaluations: 28081
-  wall_s: 2.743
+  wall_s: 3.191
   generations: 60
   population: 80
   fitness_mode: arc_length

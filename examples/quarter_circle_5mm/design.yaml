@@ -5,6 +5,7 @@ field: {magnitude_mT: 40.0, angle_deg: 90.0}
 material: {shear_modulus_kPa: 300.5, poisson: 0.495, stiffness: uniaxial, magnetization_kA_m: 70.7,
   m_calibration: null, density_kg_m3: null, gravity: false}
 boundary: cantilever
+support: null
 name: quarter_circle-5mm
 target: {name: quarter_circle}
 fitness: 0.0047186567470816
@@ -15,7 +16,7 @@ search:
   method: ea
   space_size: 282475249
   evaluations: 23130
-  wall_s: 2.282
+  wall_s: 2.854
   generations: 60
   population: 80
   fitness_mode: arc_length
