@@ -134,3 +134,9 @@ def test_bad_input():
     d = load_design(ROOT / "examples" / "inchworm" / "design.yaml")
     with pytest.raises(ValueError, match="not a cantilever"):
         CosseratBeam.from_design(d)
+
+
+def test_warmup_runs_both_simulations():
+    from design.dynamics.warmup import warm
+
+    assert warm() > 0.0

@@ -1,0 +1,32 @@
+"""Compile PyElastica's and our numba kernels once (``python -m design.dynamics.warmup``).
+
+numba compiles a kernel on its first call and caches it beside the package; on a fresh install
+that costs about a minute, which an install step (.ci/run) pays here instead of the first test or
+the first ``simulate``. One tiny cantilever and one tiny body on the ground, a few steps each, call
+every kernel the simulations use with the same argument types, so later runs load them from cache.
+"""
+
+from __future__ import annotations
+
+import time
+
+from design.dynamics.cantilever import CosseratBeam, CosseratSettings, simulate_cantilever
+from design.dynamics.ground import GroundSettings, simulate_ground
+from design.fieldprogram import ramp, triangle
+
+_BEAM = CosseratBeam(
+    length_m=0.02, width_m=0.004, thickness_m=0.0009, youngs_modulus_Pa=9e5, density_kg_m3=2400.0,
+    magnetization_A_m=(7e4, -7e4, 7e4, -7e4),
+)  # fmt: skip
+
+
+def warm() -> float:
+    """Run both tiny simulations; the wall time in seconds."""
+    t0 = time.perf_counter()
+    simulate_cantilever(_BEAM, ramp(5.0, 0.005), CosseratSettings(elements=4, ramp_s=0.005, max_settle_s=0.0))
+    simulate_ground(_BEAM, triangle(5.0, 0.01, 1), GroundSettings(elements=4), duration_s=0.01)
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":
+    print(f"numba kernels compiled or loaded from cache in {warm():.1f} s")
