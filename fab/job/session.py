@@ -145,11 +145,10 @@ class PrintSession:
             raise BadInput(
                 f"--resume {journal}: give no input, or the job's program (a .gcode/.pgm), not design files"
             )
-        program = Path(inputs[0]) if inputs else None
-        job = self._from_journal(journal, st, prof, program)
+        prog = self._journal_program(journal, st, Path(inputs[0]) if inputs else None)
+        job = self._from_journal(journal, st, prof, prog)
         if job is None:
-            return {"status": "done", "message": "the journal says this job is complete", "program": str(
-                self._journal_program(journal, st, program))}  # fmt: skip
+            return {"status": "done", "message": "the journal says this job is complete", "program": str(prog)}
         return self._print(job, plan)
 
     @staticmethod
@@ -172,11 +171,10 @@ class PrintSession:
             )
         return prog
 
-    def _from_journal(self, journal: Path, st, profile: Profile, program: Path | None) -> PrintJob | None:
+    def _from_journal(self, journal: Path, st, profile: Profile, prog: Path) -> PrintJob | None:
         from fab.emit.header import verify_program
         from fab.job.prepare import read_program_lines
 
-        prog = self._journal_program(journal, st, program)
         lines = read_program_lines(prog)
         rs.check_job_matches(st.job, lines, profile, str(journal))
         header = verify_program(lines, profile, source=str(prog))
