@@ -42,22 +42,29 @@ def _pd_blocks(diag: np.ndarray, eblk: np.ndarray, info: int | None = None) -> n
     vectorised pivot recursion. ``info``: a dptsv/dpttrf result already known for these blocks."""
     p, n = diag.shape
     pttrf = lapack.spttrf if diag.dtype == np.float32 else lapack.dpttrf
-    if info is None:
-        _d, _e, info = pttrf(diag.ravel(), _stack_off(eblk, n))
+    ok, start = _lapack_pd(p, n, lambda k: pttrf(diag[k:].ravel(), _stack_off(eblk[k:], n))[2], info)
+    if start < p:  # many: the vectorised pivot recursion for the rest
+        ok[start:] = _pd_pivots(diag[start:], eblk[start:])
+    return ok
+
+
+def _lapack_pd(p: int, n: int, factor, info: int | None = None) -> tuple[np.ndarray, int]:
+    """(ok, start): LAPACK's dpttrf (``factor(k)`` on blocks k.. -> info) stops at the first failing
+    block, so it is restarted after each, a few times; blocks from ``start`` on are still undecided
+    (start == p: all decided)."""
     ok = np.ones(p, dtype=bool)
     start = 0
-    for _ in range(8):  # a few failing blocks: LAPACK again on the blocks after each
+    info = factor(0) if info is None else info
+    for _ in range(8):
         if info == 0:
-            return ok
+            return ok, p
         bad = start + (info - 1) // n
         ok[bad] = False
         start = bad + 1
         if start >= p:
-            return ok
-        _d, _e, info = pttrf(diag[start:].ravel(), _stack_off(eblk[start:], n))
-    if info != 0:  # many: the vectorised pivot recursion for the rest
-        ok[start:] = _pd_pivots(diag[start:], eblk[start:])
-    return ok
+            return ok, p
+        info = factor(start)
+    return ok, (p if info == 0 else start)
 
 
 def _solve_pd(diag: np.ndarray, eblk: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -93,19 +100,8 @@ def _stack_offv(off: np.ndarray) -> np.ndarray:
 def _tri_pd(diag: np.ndarray, off: np.ndarray) -> np.ndarray:
     """(P,) bool: is each tridiagonal block (diag (P, n), off (P, n-1)) positive definite?"""
     p, n = diag.shape
-    ok = np.ones(p, dtype=bool)
-    start = 0
-    _d, _e, info = lapack.dpttrf(diag.ravel(), _stack_offv(off))
-    for _ in range(8):  # LAPACK stops at the first failing block: restart after it, a few times
-        if info == 0:
-            return ok
-        bad = start + (info - 1) // n
-        ok[bad] = False
-        start = bad + 1
-        if start >= p:
-            return ok
-        _d, _e, info = lapack.dpttrf(diag[start:].ravel(), _stack_offv(off[start:]))
-    if info == 0:
+    ok, start = _lapack_pd(p, n, lambda k: lapack.dpttrf(diag[k:].ravel(), _stack_offv(off[k:]))[2])
+    if start >= p:
         return ok
     diag, off = diag[start:], off[start:]
     piv = diag[:, 0].copy()
