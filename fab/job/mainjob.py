@@ -56,13 +56,11 @@ def run_job(
     """The main job: design -> compile -> check -> estimate -> print, everything left in ``out``."""
     ui = ui or HeadlessUI()
     from fab.compiler import summary
-    from fab.job.prepare import prepare
+    from fab.job.prepare import check_policy, prepare
     from fab.plot_toolpath import render_png
     from fab.report import Chart, Table, Text, build_report, write_report
-    from fab.voxel import POLICIES
 
-    if policy not in POLICIES:  # before the design step, so a typo costs nothing and writes nothing
-        raise BadInput(f"--policy: must be one of {', '.join(POLICIES)}, got {policy!r}")
+    check_policy(policy)  # before the design step, so a typo costs nothing and writes nothing
     if out.exists() and not out.is_dir():
         raise BadInput(f"--out {out}: exists and is not a directory")
     try:
