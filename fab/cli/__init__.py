@@ -40,9 +40,9 @@ def _root(
 
 
 def _register_all() -> None:
-    from fab.cli import check, compile, design, print, profiles, run, simulator
+    from fab.cli import check, compile, design, print, profiles, run, simulate, simulator
 
-    for mod in (design, compile, profiles, check, simulator, print, run):
+    for mod in (design, compile, profiles, check, simulator, print, run, simulate):
         mod.register(app)
 
 

@@ -1,0 +1,225 @@
+"""`voxfab simulate`: a gait on PyElastica (design.dynamics.gait), its measures and pictures.
+
+Parses the options, calls the library, renders a table or JSON; every output is written after the
+run has finished (a diverged or interrupted run leaves no partial outputs), each atomically.
+Errors: a bad field program or input -> exit 2; a diverged run -> exit 1 naming the time it reached;
+PyElastica missing -> exit 1 with the install command.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from design.fieldprogram import FieldProgramError, plot_program, resolve_program
+from design.fileio import write_atomic
+from fab.cli.common import int_parser, number_parser, print_table
+from fab.errors import BadInput, VoxfabError
+
+SIMULATE_HELP = """Simulate a gait on PyElastica: the body on the ground under a field program.
+
+INPUT is an inchworm half design (boundary inchworm_half: the full body is its mirrored halves) or a
+body file (docs/body-file.md). --field is a shorthand or a field-program file (docs/dynamics.md);
+without it the inchworm gets three 0 -> B -> 0 cycles of 2 s at its design field.
+
+Writes into --out: summary.json, trajectory.csv, gait.png (field, displacement, height) and
+field.png (the field program); prints delta per cycle and h beside the static model.
+
+Example:  voxfab simulate examples/inchworm/design.yaml --field triangle:B=150mT,period=2s,cycles=3
+--out sim/
+
+Needs the dynamics extra: pip install 'voxfab[dynamics]'."""
+
+
+def _opt(*decls: str, **kw: Any) -> Any:
+    return typer.Option(*decls, **kw)
+
+
+FieldSpec = Annotated[
+    str | None,
+    _opt(
+        "--field",
+        metavar="PROGRAM",
+        help="Field program: a shorthand (triangle:B=150mT,period=2s,cycles=3) or a file.",
+    ),
+]
+OutDir = Annotated[
+    Path | None, _opt("--out", metavar="DIR", help="Output folder (default: INPUT's stem + '-sim').")
+]
+Elements = Annotated[
+    int | None,
+    _opt("--elements", metavar="N", parser=int_parser("--elements", minimum=4), help="Rod elements."),
+]
+MuFwd = Annotated[
+    float | None,
+    _opt(
+        "--mu-forward",
+        metavar="MU",
+        parser=number_parser("--mu-forward", nonneg=True),
+        help="Friction sliding +X.",
+    ),
+]
+MuBack = Annotated[
+    float | None,
+    _opt(
+        "--mu-backward",
+        metavar="MU",
+        parser=number_parser("--mu-backward", nonneg=True),
+        help="Friction sliding -X.",
+    ),
+]
+MuSide = Annotated[
+    float | None,
+    _opt(
+        "--mu-sideways",
+        metavar="MU",
+        parser=number_parser("--mu-sideways", nonneg=True),
+        help="Friction sideways.",
+    ),
+]
+Damping = Annotated[
+    float | None,
+    _opt(
+        "--damping-per-s",
+        metavar="RATE",
+        parser=number_parser("--damping-per-s", positive=True),
+        help="Damping rate (1/s).",
+    ),
+]
+Duration = Annotated[
+    float | None,
+    _opt(
+        "--duration-s",
+        metavar="S",
+        parser=number_parser("--duration-s", positive=True),
+        help="Simulated time (default: the program's).",
+    ),
+]
+DtFactor = Annotated[
+    float | None,
+    _opt(
+        "--dt-factor",
+        metavar="F",
+        parser=number_parser("--dt-factor", positive=True),
+        help="Time step as a fraction of the stable estimate (default 0.4; numerics only).",
+    ),
+]
+JsonOut = Annotated[bool, _opt("--json", help="Print the result as JSON.")]
+
+
+def _out_dir(input_path: Path, out: Path | None) -> Path:
+    out = out if out is not None else Path(f"{input_path.stem}-sim")
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--out {out}: is not a folder")
+    return out
+
+
+def _run_with_bar(call):
+    """Run ``call(progress)`` with a bar of simulated time on a terminal (stderr)."""
+    console = Console(stderr=True)
+    with Progress(
+        TextColumn("[bold]simulating"),
+        BarColumn(),
+        TextColumn("{task.completed:.2f}/{task.total:.2f} s simulated"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+        disable=not console.is_terminal,
+    ) as bar:
+        task = bar.add_task("simulating", total=1.0)
+
+        def progress(t_s: float, total_s: float) -> None:
+            bar.update(task, total=total_s, completed=t_s)
+
+        return call(progress)
+
+
+def _library_run(input_path: Path, field: str | None, options):
+    """The run, with the library's errors as voxfab's (2 for input, 1 for a diverged run)."""
+    try:
+        program = resolve_program(field) if field is not None else None
+    except FieldProgramError as exc:
+        raise BadInput(f"--field {field}: {exc}") from None
+    except OSError as exc:
+        raise BadInput(f"--field {field}: {exc.strerror or exc}") from None
+    from design.dynamics import DynamicsUnavailable
+
+    try:
+        from design.dynamics.cantilever import SimulationDiverged
+        from design.dynamics.gait import GaitInputError, simulate_file
+    except DynamicsUnavailable as exc:
+        raise VoxfabError(str(exc)) from None
+    try:
+        return _run_with_bar(lambda progress: simulate_file(input_path, program, options, progress))
+    except (GaitInputError, FieldProgramError) as exc:
+        raise BadInput(str(exc)) from None
+    except SimulationDiverged as exc:
+        raise VoxfabError(f"the simulation diverged at t = {exc.time_s:.4g} s ({exc}); try a smaller "
+                          "--dt-factor or more --damping-per-s") from None  # fmt: skip
+
+
+def _write_outputs(run, out: Path) -> list[Path]:
+    from design.dynamics.gait import plot_run, trajectory_csv
+
+    written = []
+    out.mkdir(parents=True, exist_ok=True)
+    for name, write in (
+        ("summary.json", lambda p: write_atomic(p, json.dumps(run.summary(), indent=2) + "\n")),
+        ("trajectory.csv", lambda p: write_atomic(p, trajectory_csv(run))),
+        ("gait.png", lambda p: plot_run(run, p)),
+        ("field.png", lambda p: plot_program(run.program, p)),
+    ):
+        write(out / name)
+        written.append(out / name)
+    return written
+
+
+def _render(run, written: list[Path], json_out: bool) -> None:
+    summary = run.summary()
+    if json_out:
+        typer.echo(json.dumps({**summary, "outputs": [str(p) for p in written]}, indent=2))
+        return
+    rows = [(k, v) for k, v in summary.items() if not isinstance(v, (dict, list))]
+    print_table(f"voxfab simulate {run.source}", ["measure", "value"], rows, Console())
+    for p in written:
+        typer.echo(f"wrote {p}")
+
+
+def simulate_cmd(
+    input_path: Annotated[Path, typer.Argument(metavar="INPUT", help="Inchworm half design or body file.")],
+    *,
+    field: FieldSpec = None,
+    out: OutDir = None,
+    elements: Elements = None,
+    mu_forward: MuFwd = None,
+    mu_backward: MuBack = None,
+    mu_sideways: MuSide = None,
+    damping_per_s: Damping = None,
+    duration_s: Duration = None,
+    dt_factor: DtFactor = None,
+    json_out: JsonOut = False,
+) -> None:
+    """voxfab simulate: INPUT + --field -> design.dynamics.gait.simulate_file -> outputs and a table."""
+    from design.dynamics.gait import GaitOptions
+
+    out_dir = _out_dir(input_path, out)
+    options = GaitOptions(
+        elements=elements, mu_forward=mu_forward, mu_backward=mu_backward, mu_sideways=mu_sideways,
+        damping_per_s=damping_per_s, duration_s=duration_s, dt_factor=dt_factor,
+    )  # fmt: skip
+    run = _library_run(input_path, field, options)
+    written = _write_outputs(run, out_dir)
+    _render(run, written, json_out)
+
+
+def register(app: typer.Typer) -> None:
+    """Add `simulate` to the voxfab app."""
+    app.command("simulate", help=SIMULATE_HELP, no_args_is_help=True)(simulate_cmd)
+
+
+__all__ = ["register"]
