@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from design.body import full_body_levels
 from design.designfile import DEFAULT_INK_DENSITY_KG_M3, Design
 from design.dynamics import require_elastica
 from design.dynamics.cantilever import CosseratBeam, SimulationDiverged
@@ -86,11 +87,6 @@ class GroundResult:
     @property
     def delta_per_cycle_mm(self) -> float:
         return float(np.mean(self.delta_mm)) if self.delta_mm else 0.0
-
-
-def full_body_levels(half_levels: tuple[int, ...]) -> tuple[int, ...]:
-    """The full body's levels (left foot -> right foot) from the half model's (mid -> foot)."""
-    return tuple(-k for k in reversed(half_levels)) + tuple(half_levels)
 
 
 def full_body_beam(design: Design, density_kg_m3: float | None = None) -> CosseratBeam:

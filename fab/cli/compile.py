@@ -1,4 +1,4 @@
-"""`voxfab compile`: design file(s) + printer profile -> checked, timed program file and a summary.
+"""`voxfab compile`: design or body file(s) + printer profile -> checked, timed program file and a summary.
 
 Parse, fab.job.prepare (compile, naive layout, checks, timing, emit), write (fab.job.prepare.write_outputs),
 render."""
@@ -125,7 +125,7 @@ def _render(report: dict, name: str, out: Path) -> None:
 
 
 def compile_cmd(
-    designs: list[Path] = typer.Argument(..., help="Design file(s) (YAML); several go on one plate."),
+    designs: list[Path] = typer.Argument(..., help="Design or body file(s) (YAML, docs/body-file.md); several beams go on one plate."),
     profile: str = profile_option(),
     out: Path = typer.Option(..., "--out", "-o", help="Program file to write (.gcode or .pgm, by dialect)."),
     policy: str = policy_option(),
@@ -133,9 +133,11 @@ def compile_cmd(
     json_out: bool = json_option("the summary"),
     force: bool = typer.Option(False, "--force", help="Write the program even when checks find errors."),
 ) -> None:
-    """Compile design(s) into a printer program, check it, estimate its time, and summarise it.
+    """Compile design(s) or a body's beams into a printer program, check it, estimate its time, and
+    summarise it.
 
     Example: voxfab compile quarter.yaml --profile simulated -o quarter.gcode --plot quarter.png
+    Body:    voxfab compile examples/dog_trot/body.yaml -p aerotech-a3200-dual -o legs.pgm
     """
     from fab.emit import check_profile
     from fab.job.prepare import write_outputs

@@ -1,4 +1,4 @@
-"""Design file(s) or one program -> a checked (and timed, emitted) program: the one pipeline behind
+"""Design or body file(s) or one program -> a checked (and timed, emitted) program: the one pipeline behind
 `voxfab compile`, `check`, `estimate`, `print` and `run`.
 
 Each refusal is made here once: no input, a missing file, a directory, a FIFO or device (which
@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from design.body import BodyFileError, is_body_file, load_body
 from design.designfile import Design, DesignFileError, load_design
 from fab.emit.header import MARKERS, ProgramHeader, parse_header
 from fab.errors import BadInput
@@ -119,14 +120,18 @@ def read_program_lines(path: Path) -> list[str]:
 
 
 def load_designs(paths: Sequence[Path]) -> list[Design]:
-    """Load design files; BadInput naming the file (and the key) for a missing or invalid one."""
+    """Load design files and body files (docs/body-file.md: a body adds the designs it prints, in its
+    order); BadInput naming the file (and the key) for a missing or invalid one."""
     designs = []
     for p in paths:
         if not Path(p).exists():
             raise BadInput(f"{p}: no such file")
         try:
-            designs.append(load_design(p))
-        except DesignFileError as exc:
+            if is_body_file(p):
+                designs.extend(load_body(p).print_designs())
+            else:
+                designs.append(load_design(p))
+        except (DesignFileError, BodyFileError) as exc:
             raise BadInput(str(exc)) from None
     return designs
 
