@@ -214,7 +214,7 @@ class _Reader:
         self.path = path
 
     def fail(self, key: str, msg: str) -> BodyFileError:
-        return BodyFileError(f"{self.path}: {key}: {msg}")
+        return BodyFileError(f"{self.path}: {key}: {msg}" if key else f"{self.path}: {msg}")
 
     def mapping(self, data: Any, key: str, allowed: tuple[str, ...], required: tuple[str, ...]) -> dict:
         if not isinstance(data, dict):
@@ -372,8 +372,6 @@ def _resolve(r: _Reader, beams: list[BodyBeam]) -> list[Design]:
 
 
 def _check_soft(r: _Reader, beams: list[BodyBeam], designs: list[Design]) -> None:
-    if len(beams) != 1:
-        raise r.fail("beams", f"a soft body is one beam (its halves mirror each other), got {len(beams)}")
     if designs[0].boundary != "inchworm_half":
         raise r.fail(
             f"beams[0] ({beams[0].name}).design",
@@ -434,6 +432,8 @@ def body_from_dict(data: Any, path: Path) -> Body:
     raw_beams = data["beams"]
     if not isinstance(raw_beams, list) or not raw_beams:
         raise r.fail("beams", f"must be a non-empty list of beams, got {raw_beams!r}")
+    if kind == "soft" and len(raw_beams) != 1:
+        raise r.fail("beams", f"a soft body is one beam (its halves mirror each other), got {len(raw_beams)}")
     beams = [_read_beam(r, b, f"beams[{i}]", kind, path.parent) for i, b in enumerate(raw_beams)]
     seen: dict[str, int] = {}
     for i, b in enumerate(beams):
