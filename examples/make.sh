@@ -3,7 +3,11 @@
 # Run from the repository root after `pip install -e .`:  bash examples/make.sh
 set -euo pipefail
 cd "$(dirname "$0")"
-rm -rf quarter_circle_2mm quarter_circle_5mm quarter_circle_10mm parabola cosine half_circle inchworm dog_trot
+rm -rf quarter_circle_2mm quarter_circle_5mm quarter_circle_10mm parabola cosine half_circle
+# the body files are inputs written by hand (docs/body-file.md): kept; all else in these folders is rebuilt
+for d in inchworm dog_trot; do
+  if [ -d "$d" ]; then find "$d" -mindepth 1 ! -name body.yaml -delete; fi
+done
 
 # Fig. 4: the quarter circle (50 mm beam, 3 layers, 40 mT up) with 2, 5 and 10 mm voxels
 voxfab run quarter_circle --voxel-length-mm 2 --out quarter_circle_2mm
@@ -15,6 +19,9 @@ voxfab run cosine --out cosine
 voxfab run half_circle --out half_circle
 # Fig. 6: the inchworm's half body (25 mm, symmetry at the mid-plane, on the ground under its weight, 70 mT; `voxfab design inchworm_half --support roller` is the paper's FEM roller)
 voxfab run inchworm_half --out inchworm
+# ... printed as the paper prints it: the full 50 mm body, one beam of ten voxels (the half mirrored)
+voxfab compile inchworm/body.yaml --profile aerotech-a3200-dual -o inchworm/full_body.pgm \
+  --plot inchworm/full_body.png
 # Fig. 7: the four dog-trot legs (20 mm, 6 voxels x 2 layers, 75 mT) printed as one plate on the
 # two-nozzle Aerotech. The left legs are designed for the reversed field, so the diagonal pairs
 # lift in turn as the field alternates.
@@ -23,7 +30,6 @@ voxfab design dog_front -o dog_trot/front_right.yaml --plot dog_trot/front_right
 voxfab design dog_front --field-angle-deg -90 -o dog_trot/front_left.yaml --plot dog_trot/front_left.png
 voxfab design dog_rear -o dog_trot/rear_right.yaml --plot dog_trot/rear_right.png
 voxfab design dog_rear --field-angle-deg -90 -o dog_trot/rear_left.yaml --plot dog_trot/rear_left.png
-voxfab compile dog_trot/front_right.yaml dog_trot/front_left.yaml dog_trot/rear_right.yaml \
-  dog_trot/rear_left.yaml --profile aerotech-a3200-dual -o dog_trot/legs.pgm --plot dog_trot/legs.png
-voxfab print dog_trot/front_right.yaml dog_trot/front_left.yaml dog_trot/rear_right.yaml \
-  dog_trot/rear_left.yaml --profile aerotech-a3200-dual --program dog_trot/legs.pgm --yes
+# The plate is the body's four legs (dog_trot/body.yaml: their places under the thick-paper body)
+voxfab compile dog_trot/body.yaml --profile aerotech-a3200-dual -o dog_trot/legs.pgm --plot dog_trot/legs.png
+voxfab print dog_trot/body.yaml --profile aerotech-a3200-dual --program dog_trot/legs.pgm --yes

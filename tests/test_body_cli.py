@@ -53,6 +53,10 @@ def test_compile_inchworm_body_is_the_full_beam_of_ten_voxels(tmp_path, capsys):
     assert b["name"] == "inchworm-full" and rep["checks"]["error"] == 0
     assert decoded(out, "simulated", blank(50.0, 5.0, 3)) == [(0, -1, 1, 1, 2, -2, -1, -1, 1, 0)]
     assert out.read_text().splitlines()[1] == "; design: inchworm-full"
+    # the program read back by `check` against the body it came from (--design takes a body file too)
+    code, stdout, err = run(capsys, "check", out, "-p", "simulated", "--design", INCHWORM, "--json")
+    assert code == 0, err
+    assert "levels match the design for 1 beam(s)" in stdout
 
 
 @pytest.mark.slow
