@@ -33,7 +33,7 @@ _TOP_KEYS = ("format", "version", "name", "body", "beams")
 _RIGID_KEYS = ("type", "mass_g", "length_mm", "width_mm", "thickness_mm")
 _BEAM_KEYS = ("name", "x_mm", "z_mm", "orientation", "design", "mirror_of", "copy_of", "negate")
 _SOURCES = ("design", "mirror_of", "copy_of")
-_SNIFF = re.compile(r"^format:\s*['\"]?voxfab-body['\"]?\s*(#.*)?$", re.MULTILINE)
+_SNIFF = re.compile(r"^['\"]?format['\"]?:\s*['\"]?voxfab-body['\"]?\s*(#.*)?$", re.MULTILINE)
 
 
 class BodyFileError(SchemaError):

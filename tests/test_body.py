@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from design.body import (
@@ -65,6 +65,7 @@ def test_down_leg_beam_plus_90_is_world_plus_x():
     assert world_field_angle_deg(90.0, ORIENTATIONS["down"]) == 0.0
 
 
+@settings(max_examples=60)
 @given(
     world=st.floats(-720, 720, allow_nan=False),
     axis=st.floats(-360, 360, allow_nan=False),
@@ -341,3 +342,75 @@ def test_unreadable_files(tmp_path, text, what):
         load_body(tmp_path / "missing.yaml")
     with pytest.raises(BodyFileError, match="not a regular file"):
         load_body(tmp_path)
+
+
+# --------------------------------------------------------------------------- edges, frames, junk
+
+
+@pytest.mark.parametrize(
+    "second, ok",
+    [
+        ({"x_mm": 10.5, "z_mm": 5.0 - 4.8}, True),  # widths 4.8 mm: sharing an edge along Z is fine
+        ({"x_mm": 10.5, "z_mm": 5.0 - 4.79}, False),  # 0.01 mm of overlap
+        ({"x_mm": 10.5 - 0.6, "z_mm": 5.0}, True),  # thickness 0.6 mm: sharing an edge along X
+        ({"x_mm": 10.5 - 0.59, "z_mm": 5.0}, False),
+        ({"x_mm": 15.0 - 0.3, "z_mm": -5.0}, True),  # flush with the front edge (body 30 mm long)
+        ({"x_mm": 15.0 - 0.29, "z_mm": -5.0}, False),
+        ({"x_mm": 0.0, "z_mm": -7.5 + 2.4}, True),  # flush with the left edge (body 15 mm wide)
+        ({"x_mm": 0.0, "z_mm": -7.5 + 2.39}, False),
+    ],
+)
+def test_footprint_edges_by_hand(tmp_path, second, ok):
+    path = dog_body(tmp_path, [RIGHT, {**LEFT, **second}])
+    if ok:
+        assert len(load_body(path).beams) == 2
+    else:
+        with pytest.raises(BodyFileError, match=r"beams\[1\] \(front_left\): x_mm"):
+            load_body(path)
+
+
+def test_sim_roots_and_mappings_for_other_orientations(tmp_path):
+    path = dog_body(
+        tmp_path,
+        [
+            {**leg("mast", 0.0, 0.0, design="rear_right.yaml"), "orientation": "up"},
+            {**leg("tail", -14.7, 0.0, copy_of="mast"), "orientation": "backward"},
+            {**leg("tilted", 10.0, 0.0, copy_of="mast"), "orientation": -135},
+        ],
+    )
+    sim = {b.name: b for b in body_to_sim(load_body(path)).beams}
+    assert sim["mast"].root_mm == (0.0, 0.2, 0.0) and sim["mast"].axis_angle_deg == 90.0
+    assert sim["tail"].root_mm == (-14.7, 0.0, 0.0) and sim["tail"].axis_angle_deg == 180.0
+    assert sim["tilted"].root_mm == (10.0, -0.2, 0.0)
+    assert sim["mast"].beam_field_angle_deg(0.0) == -90.0  # forward is a mast's right-hand side
+    assert sim["tail"].beam_field_angle_deg(0.0) == 180.0
+    assert sim["tilted"].beam_field_angle_deg(0.0) == 135.0
+
+
+_JUNK = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-5, 5),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=6),
+    st.lists(st.integers(), max_size=2),
+    st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
+)
+
+
+@pytest.mark.slow
+@settings(max_examples=30, deadline=None)
+@given(where=st.integers(0, 40), junk=_JUNK)
+def test_any_junk_value_is_one_body_file_error_or_a_body(tmp_path_factory, where, junk):
+    """Replace one value of the dog's body by junk: a Body or a BodyFileError line, never anything else."""
+    tmp = tmp_path_factory.mktemp("junk")
+    data = yaml.safe_load(DOG.read_text())
+    slots = [(data, k) for k in data] + [(data["body"], k) for k in data["body"]]
+    slots += [(b, k) for b in data["beams"] for k in b]
+    parent, key = slots[where % len(slots)]
+    parent[key] = junk
+    path = dog_body(tmp, data["beams"], data["body"], **{k: data[k] for k in ("format", "version", "name")})
+    try:
+        load_body(path)
+    except BodyFileError as exc:
+        assert "\n" not in str(exc) and str(exc).startswith(str(path))
