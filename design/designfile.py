@@ -20,6 +20,7 @@ import yaml
 
 from design import __version__
 from design.fileio import write_atomic
+from design.states import State
 from design.validate import DuplicateKeyError, SchemaError, StrictLoader, from_dict, to_dict
 
 SCHEMA_VERSION = 1
@@ -157,6 +158,9 @@ class Design:
     search: dict[str, Any] | None = None  # generations, population, evaluations, wall_s ...
     tool_version: str = __version__
     schema_version: int = SCHEMA_VERSION
+    # a multi-state design (docs/multistate.md): each state's field, goal, weight and result; None
+    # (a one-state design, as every file before it) is not written, so such a file is today's
+    states: tuple[State, ...] | None = None
 
     def __post_init__(self) -> None:
         if len(self.levels) != self.beam.voxels:
@@ -216,6 +220,10 @@ def load_design(path: str | Path) -> Design:
 
 def design_to_yaml(design: Design) -> str:
     data = to_dict(design)
+    if design.states is None:
+        del data["states"]
+    else:
+        data["states"] = [st.to_data() for st in design.states]
     header = "# voxfab design file (schema: docs/design-file.md)\n"
     return header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
 

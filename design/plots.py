@@ -163,6 +163,7 @@ def history_figure(
     evals: Sequence[int] | None = None,
     title: str = "",
     xlabel: str = "generation",
+    ylabel: str = "fitness (RMS distance / L)",
 ) -> Figure:
     """Best (and mean of converged) fitness per generation, log scale; evaluations on a twin axis."""
     fig = Figure(figsize=(6.4, 4.0), dpi=120, layout="constrained")
@@ -176,7 +177,7 @@ def history_figure(
     if vals.size and np.all(vals > 0):
         ax.set_yscale("log")
     ax.set_xlabel(xlabel)
-    ax.set_ylabel("fitness (RMS distance / L)")
+    ax.set_ylabel(ylabel)
     ax.grid(True, which="both", lw=0.3, alpha=0.5)
     if evals is not None:
         ax2 = ax.twinx()
@@ -187,6 +188,92 @@ def history_figure(
         ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper right")
     else:
         ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=10)
+    return fig
+
+
+def _state_panel(ax, xy, levels, layers, outcome, target_xy, drawn_t: float, index: int) -> None:
+    """One state: the deformed beam, its goal drawn (target curve, flat band, clearance line, tip
+    circle), the field arrow, the verdict in the title."""
+    st, g = outcome.state, outcome.state.goal
+    x, y = np.asarray(xy[0], float), np.asarray(xy[1], float)
+    L = float(np.sum(np.hypot(np.diff(x), np.diff(y)))) or 1.0
+    ax.plot([0, L], [0, 0], color="#b0b0b0", lw=1.0, ls=":")
+    for lv, poly in zip(levels, _voxel_polygons(x, y, len(levels), drawn_t)):
+        ax.add_patch(Polygon(poly, closed=True, fc=level_colour(int(lv), layers), ec="#505050", lw=0.6))
+    ax.plot(x, y, color="#1f1f1f", lw=0.8, ls="--")
+    goal_style = dict(color="#2ca02c", lw=1.6, zorder=5)
+    if target_xy is not None:
+        t = np.asarray(target_xy, float)
+        ax.plot(t[:, 0], t[:, 1], label="target", **goal_style)
+    elif g.kind == "flat":
+        ax.axhspan(-g.flat_max_mm, g.flat_max_mm, color="#2ca02c", alpha=0.18, lw=0, label=f"|y| <= {g.flat_max_mm:g} mm")
+    elif g.kind == "clearance":
+        ax.axvline(L - g.clearance_min_mm, ls="--", label=f"tip x <= L - {g.clearance_min_mm:g} mm", **goal_style)
+    elif g.kind == "clearance_max":
+        ax.axvline(L - g.clearance_max_mm, ls="--", label=f"tip x >= L - {g.clearance_max_mm:g} mm", **goal_style)
+    else:
+        from matplotlib.patches import Circle
+
+        ax.add_patch(Circle(g.tip_mm, g.tip_tolerance_mm, fc="none", ec="#2ca02c", lw=1.6, zorder=5))
+        ax.plot(*g.tip_mm, marker="+", color="#2ca02c", ms=9, label="tip goal")
+    ax.plot([0], [0], marker="s", color="black", ms=6, zorder=6)
+    a = math.radians(st.angle_deg)
+    sgn = 1.0 if st.field_mT >= 0 else -1.0
+    ax.add_patch(FancyArrowPatch((0.88, 0.15), (0.88 + sgn * 0.08 * math.cos(a), 0.15 + sgn * 0.08 * math.sin(a)),
+                                 transform=ax.transAxes, arrowstyle="-|>", mutation_scale=14, color="#c0392b", lw=1.6))
+    ax.text(0.88, 0.03, f"B {st.field_mT:+g} mT at {st.angle_deg:g} deg", transform=ax.transAxes, ha="center",
+            fontsize=7, color="#c0392b")  # fmt: skip
+    verdict = {True: "met", False: "NOT met", None: "scored"}[outcome.satisfied]
+    ax.set_title(
+        f"{st.title(index)}: {g.label} ({verdict})\nmeasured {outcome.measured_mm:.3g} mm, score {outcome.fitness:.3g}, "
+        f"weight {st.weight:g}", fontsize=9,
+    )  # fmt: skip
+    ax.margins(0.08)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (mm, along the beam)")
+    ax.set_ylabel("y (mm)")
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
+
+
+def states_figure(
+    shapes: Sequence[tuple[np.ndarray, np.ndarray]],
+    levels: Sequence[int],
+    layers: int,
+    outcomes: Sequence,
+    targets_xy: Sequence[np.ndarray | None],
+    thickness_mm: float,
+    title: str = "",
+) -> Figure:
+    """A multi-state design: one panel per state (design.multistate.StateOutcome each), field named."""
+    k = len(shapes)
+    cols = min(k, 3)
+    rows = math.ceil(k / cols)
+    fig = Figure(figsize=(4.6 * cols, 4.2 * rows + 0.4), dpi=110, layout="constrained")
+    axes = fig.subplots(rows, cols, squeeze=False)
+    for i, (xy, out, txy) in enumerate(zip(shapes, outcomes, targets_xy)):
+        L = float(np.sum(np.hypot(np.diff(xy[0]), np.diff(xy[1])))) or 1.0
+        _state_panel(axes[i // cols][i % cols], xy, levels, layers, out, txy, max(thickness_mm, 0.03 * L), i)
+    for j in range(k, rows * cols):
+        axes[j // cols][j % cols].set_axis_off()
+    fig.suptitle(title + "\nlevels " + " ".join(f"{int(v):+d}" for v in levels), fontsize=10)
+    return fig
+
+
+def front_figure(scores: np.ndarray, front: np.ndarray, labels: Sequence[str], title: str = "") -> Figure:
+    """Two states' scores: every design evaluated (grey) and the Pareto front (red, joined)."""
+    fig = Figure(figsize=(6.0, 5.0), dpi=120, layout="constrained")
+    ax = fig.add_subplot()
+    s = np.asarray(scores, float)
+    f = np.asarray(front, float)
+    ax.scatter(s[:, 0], s[:, 1], s=4, color="#b0b0b0", label=f"evaluated ({len(s):,})", zorder=1)
+    order = np.argsort(f[:, 0])
+    ax.plot(f[order, 0], f[order, 1], color="#c0392b", marker="o", ms=5, lw=1.2, label=f"front ({len(f)})", zorder=3)
+    ax.set_xlabel(f"{labels[0]} score")
+    ax.set_ylabel(f"{labels[1]} score")
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.legend(fontsize=8)
     ax.set_title(title, fontsize=10)
     return fig
 
@@ -207,6 +294,8 @@ __all__ = [
     "figure_png_bytes",
     "history_figure",
     "level_colour",
+    "front_figure",
     "save_png",
     "shape_figure",
+    "states_figure",
 ]

@@ -563,11 +563,14 @@ def search(
     progress: ProgressCallback | None = None,
     *,
     support: str | None = None,
+    evaluator: Evaluator | None = None,
 ) -> SearchResult:
     """Find the voxel levels that best reach ``target`` under ``field``; see the module docstring and
     SearchSettings. ``support``: the inchworm's foot (``ground`` or ``roller``; None:
     design.designfile.DEFAULT_INCHWORM_SUPPORT), for boundary inchworm_half only. ``progress`` is
-    called after each generation (EA) or batch (exhaustive) with (stats, total)."""
+    called after each generation (EA) or batch (exhaustive) with (stats, total). ``evaluator``: an
+    Evaluator (or subclass, e.g. design.multistate.StatesEvaluator) that scores the designs instead
+    of one built from ``target`` and ``field`` (then ``target`` is ignored; no field co-design)."""
     st = SearchSettings() if settings is None else settings
     if st.method not in METHODS:
         raise SearchError(f"method must be one of {', '.join(METHODS)}, got {st.method!r}")
@@ -619,19 +622,22 @@ def search(
     use = st.method
     if st.method == "auto":
         use = "exhaustive" if (size <= st.exhaustive_limit and not st.co_design_field) else "ea"
-    if isinstance(target, Target):
-        tgt = target
-    else:
-        tgt = resolve_target(target, beam.length_mm)
+    if evaluator is None:
+        tgt = target if isinstance(target, Target) else resolve_target(target, beam.length_mm)
     if support is not None and support not in ("ground", "roller"):
         raise SearchError(f"support must be ground or roller, got {support!r}")
-    try:
-        ev = Evaluator(
-            tgt, beam, material, field, boundary, st.nodes, field_range[1] if field_range else None, st.fitness_mode,
-            support,
-        )  # fmt: skip
-    except ValueError as exc:
-        raise SearchError(str(exc)) from None
+    if evaluator is not None:
+        if field_range is not None:
+            raise SearchError("co-design of the field is not available with a custom evaluator (multi-state)")
+        ev = evaluator
+    else:
+        try:
+            ev = Evaluator(
+                tgt, beam, material, field, boundary, st.nodes, field_range[1] if field_range else None,
+                st.fitness_mode, support,
+            )  # fmt: skip
+        except ValueError as exc:
+            raise SearchError(str(exc)) from None
     t0 = time.perf_counter()
     used: dict[str, Any] = {"nodes": st.nodes}
     if use == "exhaustive":

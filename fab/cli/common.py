@@ -267,3 +267,20 @@ Plot = Annotated[Path | None, _opt("--plot", help="Write the predicted vs target
 HistoryPlot = Annotated[Path | None, _opt("--history-plot", help="Write the fitness history (PNG).")]
 JsonOut = Annotated[bool, _opt("--json", help="Print the result as JSON.")]
 SupportOpt = Annotated[str | None, _opt("--support", parser=SUPPORT_PARSER, help=SUPPORT_HELP)]
+StatesOpt = Annotated[
+    Path | None,
+    _opt("--states", metavar="FILE", help="Multi-state design: a states file (YAML, docs/multistate.md)."),
+]
+StateOpt = Annotated[
+    list[str] | None,
+    _opt(
+        "--state",
+        metavar="SPEC",
+        help="A state, repeatable: 'field=75mT,angle=90deg,goal=clearance>=1mm[,weight=1][,name=lift]'; "
+        "goals: clearance>=H, clearance<=H, flat<=D (mm), tip(X,Y)mm[,tol=T], target[:NAME|FILE][<=F].",
+    ),
+]
+ParetoOpt = Annotated[
+    bool,
+    _opt("--pareto", help="Multi-state: the Pareto front over the states (NSGA-II); -o front.json, --plot front.png."),
+]

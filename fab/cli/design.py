@@ -52,12 +52,16 @@ from fab.cli.common import (
     Method,
     Nodes,
     Output,
+    ParetoOpt,
     Plot,
     Population,
     Seed,
+    StateOpt,
+    StatesOpt,
     SupportOpt,
     VoxelLength,
     Voxels,
+    print_table,
 )
 from fab.errors import BadInput, VoxfabError
 
@@ -68,7 +72,11 @@ DESIGN_HELP = (
     "paper's beam, layers and field; every option overrides.\n\n"
     "Example: voxfab design quarter_circle -o d.yaml --plot shape.png\n\n"
     "Example: voxfab design curve.csv --voxels 8 --layers 2 --field-mT 30 -o d.yaml --json\n\n"
-    "Example: voxfab design inchworm_half --support roller -o iw.yaml   # the paper's FEM foot"
+    "Example: voxfab design inchworm_half --support roller -o iw.yaml   # the paper's FEM foot\n\n"
+    "Example: voxfab design dog_front --state 'field=75mT,angle=10deg,goal=clearance>=1mm' "
+    "--state 'field=-75mT,angle=10deg,goal=clearance<=0.2mm' -o leg.yaml --plot states.png   # multi-state\n\n"
+    "Example: voxfab design dog_front --states examples/dog_trot/states_lift_10deg.yaml --pareto -o front.json "
+    "--plot front.png"
 )
 
 
@@ -112,9 +120,9 @@ def _library(call: Callable[[], Any]) -> Any:
 # voxfab design
 
 
-def _search_with_bar(request: DesignRequest) -> DesignResult:
-    """design(request) with a progress bar on a terminal (stderr): generations or batches, the best
-    fitness so far, the rod evaluations per second."""
+def _search_with_bar(request: DesignRequest, run: Callable[[Any], Any] | None = None) -> Any:
+    """design(request) (or ``run(progress)``) with a progress bar on a terminal (stderr): generations
+    or batches, the best fitness so far, the rod evaluations per second."""
     console = Console(stderr=True)
     t0 = time.perf_counter()
     with Progress(
@@ -137,7 +145,49 @@ def _search_with_bar(request: DesignRequest) -> DesignResult:
                 description=request.progress_unit,
             )  # fmt: skip
 
-        return _library(lambda: design(request, progress))
+        return _library(lambda: (run or (lambda p: design(request, p)))(progress))
+
+
+def _states_of(target: str, states_file: Path | None, specs: list[str] | None) -> tuple[tuple, Path | None, Any]:
+    """The states from --states and --state (file first), the folder their curves are relative to,
+    the states file's name; () when neither is given."""
+    from design.states import StatesError, load_states, parse_state
+
+    try:
+        sf = load_states(states_file) if states_file is not None else None
+        given = tuple(parse_state(s, "--state", target) for s in specs or [])
+    except StatesError as exc:
+        raise BadInput(str(exc)) from None
+    states = (sf.states if sf else ()) + given
+    return states, (states_file.parent if states_file else None), (sf.name if sf else None)
+
+
+def _multistate(request: DesignRequest, found: tuple, pareto: bool, paths: tuple, json_out: bool) -> None:
+    """--state/--states: the weighted-sum design (a design file), or with --pareto the front (JSON)."""
+    from design.multistate import design_states
+    from design.pareto import pareto_front
+
+    states, base, name = found
+    output, plot, history_plot = paths
+    if not pareto:
+        result = _search_with_bar(request, lambda p: design_states(request, states, p, base_dir=base, name=name))
+        _warn(result.warnings[len(request.warnings):])
+        return _print_design(result, output, result.write(output, plot, history_plot), json_out)
+    if output.suffix.lower() != ".json":
+        raise BadInput(f"-o {output}: --pareto writes the front as JSON; give a .json file name")
+    if plot is not None and len(states) != 2:
+        raise BadInput(f"--plot {plot}: the front picture needs exactly two states, got {len(states)}")
+    if history_plot is not None:
+        raise BadInput("--history-plot: not with --pareto (the front has no single best)")
+    front = _search_with_bar(request, lambda p: pareto_front(request, states, p, base_dir=base))
+    _warn(front.warnings[len(request.warnings):])
+    plots = front.write(output, plot)
+    if json_out:
+        return typer.echo(json.dumps(front.summary(output, plots), indent=2))
+    cols = ["#", "levels", *[f"{lab} {st.goal.label}" for lab, st in zip(front.labels, front.states)], "weighted"]
+    title = f"Pareto front: {len(front.members)} designs ({front.method}, {front.evaluations:,} evaluated)"
+    print_table(title, cols, front.rows(), Console())
+    typer.echo("\n".join([f"wrote {output}", *(f"wrote {p}" for p in plots)]))
 
 
 def _print_design(result: DesignResult, output: Path, plots: list[Path], json_out: bool) -> None:
@@ -169,6 +219,9 @@ def design_cmd(
     history_plot: HistoryPlot = None,
     json_out: JsonOut = False,
     support: SupportOpt = None,
+    states: StatesOpt = None,
+    state: StateOpt = None,
+    pareto: ParetoOpt = False,
 ) -> None:
     """voxfab design: options -> DesignRequest -> design() -> files and a report. Also callable as a
     function with the options as strings (``voxfab run`` does, until it calls the library)."""
@@ -181,8 +234,13 @@ def design_cmd(
     ))  # fmt: skip
     for path, opt in ((output, "-o"), (plot, "--plot"), (history_plot, "--history-plot")):
         _check_output(path, opt)
+    found = _states_of(target, states if isinstance(states, Path) else None, state if isinstance(state, list) else None)
+    if pareto is True and not found[0]:
+        raise BadInput("--pareto: needs the states (--states FILE or --state SPEC, two or more)")
     request = _library(lambda: DesignRequest.resolve(target, options))
     _warn(request.warnings)
+    if found[0]:
+        return _multistate(request, found, pareto is True, (output, plot, history_plot), json_out)
     result = _search_with_bar(request)
     plots = result.write(output, plot, history_plot)
     _print_design(result, output, plots, json_out)
