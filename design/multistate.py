@@ -239,8 +239,11 @@ def mirror_warning(states: Sequence[State], i: int, j: int, relation: str) -> st
         if relation == "mirror"
         else "the same field: every design takes the same shape in both"
     )
+    def name(st: State, k: int) -> str:
+        return f"state {k + 1} (" + (f"{st.name}: " if st.name else "") + f"{st.field_label})"
+
     return (
-        f"{a.title(i)} ({a.field_label}) and {b.title(j)} ({b.field_label}) are {what}, so no design can "
+        f"{name(a, i)} and {name(b, j)} are {what}, so no design can "
         f"meet {a.goal.label} and {b.goal.label} by a difference between them without contact "
         f"(for +B against -B, a field at any angle but +-90 deg to the beam breaks the mirror; docs/multistate.md)"
     )
