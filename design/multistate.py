@@ -438,12 +438,29 @@ def _states_result(
     )
 
 
+def evaluate_states(design_: Design, nodes: int = 101, base_dir: Path | None = None) -> tuple[StateOutcome, ...]:
+    """Each state of a multi-state design file measured again (its levels under every state's field):
+    what a simulation or a body file reads to know which field lifts which leg. RequestError when the
+    design has no states or a state's goal does not resolve."""
+    if not design_.states:
+        raise RequestError(f"{design_.name}: the design has no states (a one-state design)")
+    states, targets, _ = resolve_states(design_.states, design_.beam, design_.boundary, base_dir)
+    try:
+        ev = StatesEvaluator(
+            states, targets, design_.beam, design_.material, design_.boundary, nodes, design_.support
+        )
+    except ValueError as exc:
+        raise RequestError(f"rod model: {exc}") from None
+    return outcomes(ev, design_.levels)
+
+
 __all__ = [
     "StateOutcome",
     "StatesBatch",
     "StatesEvaluator",
     "StatesResult",
     "design_states",
+    "evaluate_states",
     "field_relation",
     "mirror_pairs",
     "mirror_warning",

@@ -208,6 +208,10 @@ def test_two_state_design_file_round_trip_and_json(tmp_path, capsys):
         assert (s["fitness"], s["satisfied"], s["measured_mm"]) == (st.fitness, st.satisfied, st.measured_mm)
     # mirror: the same clearance in both states
     assert js["states"][0]["tip_x_mm"] == pytest.approx(js["states"][1]["tip_x_mm"], abs=1e-9)
+    from design.multistate import evaluate_states
+
+    again = evaluate_states(d, nodes=41)  # the file's levels measured again under each state
+    assert [o.measured_mm for o in again] == pytest.approx([s["measured_mm"] for s in js["states"]], abs=1e-9)
     save_design(d, tmp_path / "again.yaml")
     assert (tmp_path / "again.yaml").read_text() == out.read_text()
     assert png.read_bytes().startswith(b"\x89PNG")
