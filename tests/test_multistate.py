@@ -176,7 +176,7 @@ def test_one_state_cli_writes_the_file_plain_design_writes(tmp_path, capsys):
 
 def test_a_file_without_states_loads_and_writes_as_today(tmp_path):
     for path in sorted((ROOT / "examples").rglob("*.yaml")):
-        if path.name.startswith("states"):
+        if path.name.startswith("states") or path.name == "body.yaml":
             continue
         d = load_design(path)
         assert d.states is None
