@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from design.fileio import open_append
 from fab.errors import BadInput
 from fab.toolpath import BeamPlacement
 
@@ -92,7 +93,7 @@ class Journal:
             raise BadInput(f"{self.path}: no such journal")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         created = not self.path.exists()
-        self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - kept open for the job
+        self._fh = open_append(self.path)  # a regular file only (design.fileio); kept open for the job
         self._lock()
         exists = os.fstat(self._fh.fileno()).st_size > 0  # decided under the lock
         self._created = created and not exists

@@ -21,7 +21,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from design.fileio import write_atomic  # noqa: E402
+from design.fileio import OutputPathError, check_output_path, write_atomic  # noqa: E402
 from fab.errors import BadInput  # noqa: E402
 
 if TYPE_CHECKING:
@@ -207,17 +207,19 @@ def write_report(report: Report, path: str | Path) -> list[Path]:
     for s in report.sections:
         if isinstance(s, Chart) and not s.png.startswith(PNG_MAGIC):
             raise ValueError(f"chart {s.title!r} is not a PNG")
-    if path.is_dir():
-        raise BadInput(f"--report {path}: is a directory")
+    charts = [(i, s) for i, s in enumerate(report.sections) if isinstance(s, Chart)]
+    names = {i: f"{path.stem}_{_slug(s.name)}.png" for i, s in charts} if suffix == ".md" else {}
+    try:  # every file it will write passes the one output check before the first is written
+        for p in (path, *(path.with_name(n) for n in names.values())):
+            check_output_path(p, "--report")
+    except OutputPathError as exc:
+        raise BadInput(str(exc)) from None
     written: list[Path] = []
     try:
         if suffix == ".md":
-            names: dict[int, str] = {}
-            for i, s in enumerate(report.sections):
-                if isinstance(s, Chart):
-                    names[i] = f"{path.stem}_{_slug(s.name)}.png"
-                    write_atomic(path.with_name(names[i]), s.png)
-                    written.append(path.with_name(names[i]))
+            for i, name in names.items():
+                write_atomic(path.with_name(name), report.sections[i].png)
+                written.append(path.with_name(name))
             write_atomic(path, render_markdown(report, names))
             return [path, *written]
         write_atomic(path, render_html(report))

@@ -17,6 +17,7 @@ from rich.progress import Progress
 from rich.table import Table as RichTable
 
 from fab.cli.common import (
+    check_output,
     design_option,
     inputs_argument,
     json_option,
@@ -37,8 +38,10 @@ def _lengths(value: str | None) -> list[float] | None:
 
 
 def _report_path(value: Path | None) -> Path | None:
-    if value is not None and value.suffix.lower() not in (".html", ".htm", ".md"):
+    """--report: an .html or .md path that passes the one output check (before any work)."""
+    if value is not None and not value.is_dir() and value.suffix.lower() not in (".html", ".htm", ".md"):
         raise BadInput(f"--report {value}: the report must end in .html or .md")
+    check_output(value, "--report")
     return value
 
 

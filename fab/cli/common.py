@@ -4,7 +4,6 @@ checks (folder writable, not an input, suffix for the dialect), tables and progr
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Annotated, Any
@@ -14,6 +13,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from design.fileio import OutputPathError, check_output_path
 from design.request import (
     BOUNDARY_CHOICES,
     SUPPORT_CHOICES,
@@ -67,15 +67,16 @@ def plot_option():
 # --------------------------------------------------------------------------- output paths
 
 
-def writable_dir(path: Path, opt: str) -> None:
-    """BadInput unless ``path``'s folder exists (or can be made) and is writable."""
-    parent = path.parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise BadInput(f"{opt} {path}: {parent} is not a folder")
-    if not os.access(parent, os.W_OK):
-        raise BadInput(f"{opt} {path}: folder {parent} is not writable")
+def check_output(path: Path | None, opt: str) -> None:
+    """BadInput unless ``path`` (given as option ``opt``) can be written: the one output check
+    (design.fileio.check_output_path: no symlink, FIFO, device or directory there, folder writable)
+    that every output option of every command goes through."""
+    if path is None:
+        return
+    try:
+        check_output_path(path, opt)
+    except OutputPathError as exc:
+        raise BadInput(str(exc)) from None
 
 
 def same_file(a: Path, b: Path) -> bool:
@@ -104,22 +105,22 @@ def check_program_path(out: Path, dialect: str) -> None:
         raise BadInput(
             f"-o {out}: a program is not YAML (write {DIALECT_SUFFIX[dialect]}; arguments swapped?)"
         )
-    writable_dir(out, "-o")
+    check_output(out, "-o")
     want = DIALECT_SUFFIX[dialect]
     other = {s for d, s in DIALECT_SUFFIX.items() if d != dialect}
     if out.suffix.lower() in other:
         raise BadInput(f"-o {out}: the profile writes {dialect} programs ({want}), not {out.suffix}")
 
 
-def check_plot_path(plot: Path | None) -> None:
+def check_plot_path(plot: Path | None, opt: str = "--plot") -> None:
     """BadInput unless ``--plot`` is a writable .png path (or not given)."""
     if plot is None:
         return
-    if plot.suffix.lower() != ".png":
-        raise BadInput(f"--plot {plot}: must be a .png path")
     if plot.is_dir():
-        raise BadInput(f"--plot {plot}: is a directory")
-    writable_dir(plot, "--plot")
+        raise BadInput(f"{opt} {plot}: is a directory")
+    if plot.suffix.lower() != ".png":
+        raise BadInput(f"{opt} {plot}: must be a .png path (pictures are written as PNG)")
+    check_output(plot, opt)
 
 
 # --------------------------------------------------------------------------- rendering

@@ -21,7 +21,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from design.designfile import load_design
 from design.evaluate import Evaluation, evaluate
-from design.fileio import check_writable, write_atomic
+from design.fileio import write_atomic
 from design.request import (
     DesignOptions,
     DesignRequest,
@@ -31,7 +31,6 @@ from design.request import (
     design,
 )
 from design.targets import PAPER_TARGETS
-from design.validate import SchemaError
 from fab.cli.common import (
     ANGLE_PARSER,
     FIELD_PARSER,
@@ -58,6 +57,8 @@ from fab.cli.common import (
     SupportOpt,
     VoxelLength,
     Voxels,
+    check_output,
+    check_plot_path,
 )
 from fab.errors import BadInput, VoxfabError
 
@@ -82,15 +83,11 @@ EVALUATE_HELP = (
 
 
 def _check_output(path: Path | None, option: str) -> None:
-    """Before any work: the output can be written; pictures must be .png."""
-    if path is None:
-        return
-    try:
-        check_writable(path, option)
-    except SchemaError as exc:
-        raise BadInput(str(exc)) from None
-    if option.endswith("plot") and path.suffix.lower() != ".png":
-        raise BadInput(f"{option} {path}: pictures are written as PNG; give a .png file name")
+    """Before any work: the output can be written (the one output check); pictures must be .png."""
+    if option.endswith("plot"):
+        check_plot_path(path, option)
+    else:
+        check_output(path, option)
 
 
 def _warn(messages: Any) -> None:

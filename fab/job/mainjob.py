@@ -61,12 +61,12 @@ def run_job(
     from fab.report import Chart, Table, Text, build_report, write_report
 
     check_policy(policy)  # before the design step, so a typo costs nothing and writes nothing
-    if out.exists() and not out.is_dir():
+    if (out.exists() or out.is_symlink()) and not out.is_dir():  # a FIFO, device, dangling link
         raise BadInput(f"--out {out}: exists and is not a directory")
-    try:
-        check_writable(out / "design.yaml", "--out")
-    except BadInput:
-        raise BadInput(f"--out {out}: cannot write there") from None
+    names = ("design.yaml", "shape.png", "fitness.png", "beam.gcode", "beam.pgm", "toolpath.png", "report.html",
+             "print.log", "print.journal.jsonl", "print.journal.jsonl.plate")  # fmt: skip
+    for name in names:  # every file the job leaves, before any work (a FIFO or symlink there is refused)
+        check_writable(out / name, "--out")
     if out.exists() and any(out.glob("*.journal.jsonl")):
         raise BadInput(
             f"--out {out}: holds an earlier job's journal; resume it with voxfab print --resume, or pick a new --out"

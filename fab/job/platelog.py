@@ -7,6 +7,8 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from design.fileio import open_append
+
 
 class PlateLog:
     """The simulated machine's persistent memory: every executed line and what it deposited.
@@ -18,7 +20,7 @@ class PlateLog:
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - kept open for the job
+        self._fh = open_append(self.path)  # a regular file only; kept open for the job
         self._seen = 0
 
     def record(self, line_index: int, deposits: Sequence) -> None:

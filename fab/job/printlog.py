@@ -6,6 +6,7 @@ import contextlib
 import time
 from pathlib import Path
 
+from design.fileio import open_append
 from fab.errors import EXIT_BAD_INPUT, VoxfabError
 
 
@@ -25,7 +26,7 @@ class PrintLog:
     def __init__(self, path: Path, journal: Path):
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path, self.journal = path, journal
-        self._fh = open(path, "a", encoding="utf-8")  # noqa: SIM115 - open for the job
+        self._fh = open_append(path)  # a regular file only (design.fileio); open for the job
         self.t0 = time.monotonic()
         self.failed: OSError | None = None
 

@@ -198,6 +198,10 @@ class PrintSession:
         is_prog = is_program_file(first)
         prog0, j0, l0 = _out_paths(first if is_prog else o.program or first.with_suffix(dialect_of(profile).suffix))
         journal_path = o.journal_path or j0
+        for path, opt in ((None if is_prog else prog0, "--program"), (journal_path, "--journal"),
+                          (Path(f"{journal_path}.plate"), "--journal"), (o.log_path or l0, "--log")):  # fmt: skip
+            if path is not None:  # the default paths too, before anything is written
+                check_writable(path, opt)
         if journal_path.exists() and journal_path.stat().st_size > 0:  # before anything is written
             raise BadInput(
                 f"{journal_path}: a journal for an earlier job is there: resume it with "
