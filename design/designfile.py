@@ -19,7 +19,8 @@ from typing import Any, Literal
 import yaml
 
 from design import __version__
-from design.fileio import write_atomic
+from design.fileio import read_input_text, write_atomic
+from design.limits import MAX_DESIGN_FILE_BYTES, beam_size_problem
 from design.validate import DuplicateKeyError, SchemaError, StrictLoader, from_dict, to_dict
 
 SCHEMA_VERSION = 1
@@ -195,10 +196,8 @@ def design_from_dict(data: Any, where: str = "<design>") -> Design:
 def load_design(path: str | Path) -> Design:
     """Read and validate a design file; raises DesignFileError naming the file and the key."""
     path = Path(path)
-    if path.exists() and not path.is_file():  # a directory, a device or a FIFO: never read forever
-        raise DesignFileError(f"{path}: not a regular file")
-    try:
-        text = path.read_text()
+    try:  # a regular file of at most MAX_DESIGN_FILE_BYTES (a device or FIFO would be read forever)
+        text = read_input_text(path, "a design file", MAX_DESIGN_FILE_BYTES, DesignFileError)
     except FileNotFoundError:
         raise DesignFileError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -211,7 +210,11 @@ def load_design(path: str | Path) -> Design:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
         at = f" (line {line + 1})" if line is not None else ""
         raise DesignFileError(f"{path}: not valid YAML{at}") from None
-    return design_from_dict(data, str(path))
+    design = design_from_dict(data, str(path))
+    too_big = beam_size_problem(design.beam.voxels, design.beam.layers)
+    if too_big is not None:  # before any model or compiler allocates for it
+        raise DesignFileError(f"{path}: beam: {too_big}")
+    return design
 
 
 def design_to_yaml(design: Design) -> str:

@@ -21,7 +21,8 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
-from design.fileio import write_atomic
+from design.fileio import read_input_text, write_atomic
+from design.limits import MAX_FIELD_PROGRAM_BYTES
 
 FORMAT = "voxfab-field-program"
 FORMAT_VERSION = 1
@@ -343,10 +344,8 @@ def save_program(program: FieldProgram, path: str | Path) -> None:
 def load_program(path: str | Path) -> FieldProgram:
     """Read and validate a field program file; FieldProgramError names the file and the key."""
     path = Path(path)
-    if path.exists() and not path.is_file():
-        raise FieldProgramError(f"{path}: not a regular file")
-    try:
-        text = path.read_text()
+    try:  # a regular file of at most MAX_FIELD_PROGRAM_BYTES (design/limits.py)
+        text = read_input_text(path, "a field program", MAX_FIELD_PROGRAM_BYTES, FieldProgramError)
     except FileNotFoundError:
         raise FieldProgramError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:

@@ -143,8 +143,6 @@ def read_input(
     fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)  # a FIFO opens at once, unread
     try:
         st = os.fstat(fd)
-        if stat.S_ISDIR(st.st_mode):
-            raise error(f"{path}: is a directory, not {what}")
         if not stat.S_ISREG(st.st_mode):
             raise error(f"{path}: not a regular file ({_kind(st.st_mode)}), not {what}")
         too_big = error(

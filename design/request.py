@@ -15,10 +15,12 @@ from pathlib import Path
 from typing import Any
 
 from design.designfile import MAX_FIELD_MT, Beam, Design, Field, Material, save_design, support_of
+from design.limits import MAX_GENERATIONS, MAX_LAYERS, MAX_NODES, MAX_POPULATION, MAX_SEARCH_SIZE, MAX_VOXELS
 from design.search import METHODS, ProgressCallback, SearchError, SearchResult, SearchSettings, search
 from design.targets import PAPER_CASES, Target, TargetError, TargetWarning, resolve_target
 
 BOUNDARY_CHOICES = ("cantilever", "inchworm_half")
+_WHY_VOXELS = " voxels per beam, the most the compiler prints"
 SUPPORT_CHOICES = ("ground", "roller")
 
 
@@ -51,8 +53,11 @@ def parse_number(value: Any, option: str, *, positive: bool = False, nonneg: boo
     return v
 
 
-def parse_int(value: Any, option: str, *, minimum: int | None = None) -> int | None:
-    """An integer (None stays None; a string must spell one: "1.5" is refused), >= ``minimum``."""
+def parse_int(
+    value: Any, option: str, *, minimum: int | None = None, maximum: int | None = None, why: str = ""
+) -> int | None:
+    """An integer (None stays None; a string must spell one: "1.5" is refused), >= ``minimum``,
+    <= ``maximum`` (a size limit of design/limits.py; ``why`` says what it protects)."""
     if value is None:
         return None
     if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
@@ -63,6 +68,8 @@ def parse_int(value: Any, option: str, *, minimum: int | None = None) -> int | N
         raise RequestError(f"{option}: expected an integer, got {value!r}") from None
     if minimum is not None and v < minimum:
         raise RequestError(f"{option}: must be >= {minimum}, got {v}")
+    if maximum is not None and v > maximum:
+        raise RequestError(f"{option}: {v} is more than the limit of {maximum}{why} (docs/limits.md)")
     return v
 
 
@@ -119,16 +126,16 @@ class DesignOptions:
 
     def __post_init__(self) -> None:
         checked = {
-            "voxels": parse_int(self.voxels, "--voxels", minimum=1),
+            "voxels": parse_int(self.voxels, "--voxels", minimum=1, maximum=MAX_VOXELS, why=_WHY_VOXELS),
             "voxel_length_mm": parse_number(self.voxel_length_mm, "--voxel-length-mm", positive=True),
-            "layers": parse_int(self.layers, "--layers", minimum=1),
+            "layers": parse_int(self.layers, "--layers", minimum=1, maximum=MAX_LAYERS, why=" layers"),
             "field_mT": parse_field_mT(self.field_mT),
             "field_angle_deg": parse_number(self.field_angle_deg, "--field-angle-deg"),
             "length_mm": parse_number(self.length_mm, "--length-mm", positive=True),
             "seed": parse_int(self.seed, "--seed"),
-            "generations": parse_int(self.generations, "--generations", minimum=0),
-            "population": parse_int(self.population, "--population", minimum=2),
-            "nodes": parse_int(self.nodes, "--nodes", minimum=3),
+            "generations": parse_int(self.generations, "--generations", minimum=0, maximum=MAX_GENERATIONS),
+            "population": parse_int(self.population, "--population", minimum=2, maximum=MAX_POPULATION),
+            "nodes": parse_int(self.nodes, "--nodes", minimum=3, maximum=MAX_NODES, why=" rod-model nodes"),
             "field_min_mT": parse_number(self.field_min_mT, "--field-min-mT", nonneg=True),
             "field_max_mT": parse_number(self.field_max_mT, "--field-max-mT", positive=True),
             "method": parse_choice(self.method, "--method", METHODS),
@@ -231,6 +238,22 @@ def _paper(case: Any, attr: str, option: str) -> Any:
     return getattr(case, attr)
 
 
+def _check_size(voxels: float, layers: int, option: str) -> None:
+    """RequestError, before anything is allocated, for a beam of more than MAX_VOXELS voxels (a
+    --voxel-length-mm of 1e-9 asks for 5e10) or a search larger than MAX_SEARCH_SIZE (design/limits.py)."""
+    if voxels > MAX_VOXELS + 1e-6:
+        raise RequestError(
+            f"{option}: the beam would have {voxels:.6g} voxels, more than the limit of {MAX_VOXELS}"
+            f"{_WHY_VOXELS} (docs/limits.md)"
+        )
+    m = round(voxels)
+    if m * m * layers > MAX_SEARCH_SIZE:
+        raise RequestError(
+            f"--voxels {m} x --layers {layers}: too large a search (voxels^2 x layers = {m * m * layers:,} > "
+            f"{MAX_SEARCH_SIZE:,}: its neighbourhood step would hold over half a GB; docs/limits.md)"
+        )
+
+
 def _beam(o: DesignOptions, case: Any, length: float) -> Beam:
     """The beam: length, voxel length (from --voxels, the paper case's, or its voxel count) and layers."""
     n = o.layers if o.layers is not None else _paper(case, "layers", "--layers")
@@ -250,6 +273,7 @@ def _beam(o: DesignOptions, case: Any, length: float) -> Beam:
             vl = length / case.voxels
         else:
             raise RequestError("--voxels or --voxel-length-mm: one is required for a curve target")
+    _check_size(length / vl, n, "--voxels" if o.voxels is not None else "--voxel-length-mm")
     try:
         return Beam(length_mm=length, voxel_length_mm=vl, layers=n)
     except ValueError as exc:

@@ -44,6 +44,9 @@ from typing import Any
 import numpy as np
 import yaml
 
+from design.fileio import read_input_text
+from design.limits import MAX_CURVE_FILE_BYTES, MAX_CURVE_POINTS
+
 DEFAULT_SAMPLES = 401  # target samples along the arc (fitness interpolates between them)
 LENGTH_TOLERANCE = (
     0.01  # relative length mismatch above which a target is flagged (and matched by closest point)
@@ -293,6 +296,11 @@ def curve_target(
     than 1 %.
     """
     pts = np.asarray(points_mm, dtype=float).reshape(-1, 2)
+    if len(pts) > MAX_CURVE_POINTS:
+        raise TargetError(
+            f"{name}: {len(pts):,} points; a target curve may have at most {MAX_CURVE_POINTS:,} "
+            f"(it is resampled to {samples}; docs/limits.md)"
+        )
     if not np.all(np.isfinite(pts)):
         raise TargetError(f"{name}: points must be finite numbers")
     if len(pts) < 2:
@@ -339,17 +347,35 @@ def curve_target(
     )
 
 
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+
+
+def _check_point_count(path: Path, text: str, suffix: str) -> None:
+    """TargetError for more than MAX_CURVE_POINTS points, counted before parsing (parsing a 1 MB YAML
+    curve takes seconds): CSV data lines, or half the numbers in a YAML file."""
+    if suffix in (".yaml", ".yml"):
+        n = len(_NUMBER.findall(text)) // 2
+    else:
+        n = sum(1 for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")) - 1
+    if n > MAX_CURVE_POINTS:
+        raise TargetError(
+            f"{path}: about {n:,} points; a target curve may have at most {MAX_CURVE_POINTS:,} "
+            "(it is resampled to 401; docs/limits.md)"
+        )
+
+
 def load_curve(path: str | Path) -> np.ndarray:
     """Raw points (K, 2) in mm from a CSV (x_mm,y_mm columns, header optional; whitespace- or
     semicolon-separated also read) or YAML file."""
     path = Path(path)
-    try:
-        text = path.read_text()
+    try:  # a regular file of at most MAX_CURVE_FILE_BYTES: /dev/zero never ends, a FIFO blocks forever
+        text = read_input_text(path, "a target curve file", MAX_CURVE_FILE_BYTES, TargetError)
     except FileNotFoundError:
         raise TargetError(f"{path}: no such target file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise TargetError(f"{path}: cannot read target file: {exc}") from None
     suffix = path.suffix.lower()
+    _check_point_count(path, text, suffix)
     if suffix == ".csv" or suffix == ".txt":
         pts = _parse_csv(path, text)
     elif suffix in (".yaml", ".yml"):

@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from design.fileio import open_append
+from design.fileio import open_append, read_input
+from design.limits import MAX_JOURNAL_FILE_BYTES
 from fab.errors import BadInput
 from fab.toolpath import BeamPlacement
 
@@ -191,8 +192,8 @@ class Journal:
 def read_journal(path: str | os.PathLike) -> JournalState:
     """Replay a journal; raises BadInput for a file that is not a voxfab journal."""
     path = Path(path)
-    try:
-        raw = path.read_bytes()
+    try:  # a regular file only: a FIFO would block, /dev/zero never end
+        raw = read_input(path, "a journal", MAX_JOURNAL_FILE_BYTES, BadInput)
     except FileNotFoundError:
         raise BadInput(f"{path}: no such journal") from None
     except OSError as exc:

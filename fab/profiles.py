@@ -14,6 +14,8 @@ from typing import Literal
 
 import yaml
 
+from design.fileio import read_input_text
+from design.limits import MAX_PROFILE_FILE_BYTES
 from design.validate import DuplicateKeyError, SchemaError, StrictLoader, from_dict, to_dict
 from fab.errors import BadInput
 
@@ -391,10 +393,9 @@ def load_profile(name_or_path: str) -> Profile:
     path = resolve_profile_path(name_or_path)
     if path.is_dir():
         raise BadInput(f"{path}: is a directory, not a profile file")
-    if path.exists() and not path.is_file():  # a device or FIFO (/dev/zero would never end)
-        raise BadInput(f"{path}: not a regular file, not a profile file")
-    try:
-        data = yaml.load(path.read_text(), Loader=_YAML_LOADER)
+    try:  # a regular file of at most MAX_PROFILE_FILE_BYTES (a device or FIFO would never end)
+        text = read_input_text(path, "a profile file", MAX_PROFILE_FILE_BYTES, BadInput)
+        data = yaml.load(text, Loader=_YAML_LOADER)
     except FileNotFoundError:
         raise BadInput(f"{path}: no such profile file") from None
     except DuplicateKeyError as exc:

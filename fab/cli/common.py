@@ -14,6 +14,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from design.fileio import OutputPathError, check_output_path
+from design.limits import MAX_GENERATIONS, MAX_LAYERS, MAX_NODES, MAX_POPULATION, MAX_SEARCH_SIZE, MAX_VOXELS
 from design.request import (
     BOUNDARY_CHOICES,
     SUPPORT_CHOICES,
@@ -173,8 +174,8 @@ def number_parser(option: str, **bounds: bool) -> Callable[[Any], Any]:
     return typed_parser(lambda v: parse_number(v, option, **bounds))
 
 
-def int_parser(option: str, minimum: int | None = None) -> Callable[[Any], Any]:
-    return typed_parser(lambda v: parse_int(v, option, minimum=minimum))
+def int_parser(option: str, minimum: int | None = None, maximum: int | None = None, why: str = "") -> Callable[[Any], Any]:
+    return typed_parser(lambda v: parse_int(v, option, minimum=minimum, maximum=maximum, why=why))
 
 
 def choice_parser(option: str, choices: tuple[str, ...]) -> Callable[[Any], Any]:
@@ -183,7 +184,7 @@ def choice_parser(option: str, choices: tuple[str, ...]) -> Callable[[Any], Any]
 
 FIELD_PARSER = typed_parser(parse_field_mT)
 ANGLE_PARSER = number_parser("--field-angle-deg")
-NODES_PARSER = int_parser("--nodes", minimum=3)
+NODES_PARSER = int_parser("--nodes", minimum=3, maximum=MAX_NODES, why=" rod-model nodes")
 SUPPORT_PARSER = choice_parser("--support", SUPPORT_CHOICES)
 
 
@@ -193,7 +194,10 @@ def _opt(*decls: str, **kw: Any) -> Any:
 
 # the options of `voxfab design` (typed; parsed by the library's parsers)
 Voxels = Annotated[
-    int | None, _opt("--voxels", "-m", metavar="M", parser=int_parser("--voxels"), help="Number of voxels m.")
+    int | None, _opt(
+        "--voxels", "-m", metavar="M", parser=int_parser("--voxels"),
+        help=f"Number of voxels m (at most {MAX_VOXELS}; docs/limits.md).",
+    ),  # fmt: skip
 ]
 VoxelLength = Annotated[
     float | None,
@@ -201,7 +205,11 @@ VoxelLength = Annotated[
 ]
 Layers = Annotated[
     int | None,
-    _opt("--layers", "-n", metavar="N", parser=int_parser("--layers"), help="Layers per voxel n (levels -n..n)."),
+    _opt(
+        "--layers", "-n", metavar="N", parser=int_parser("--layers"),
+        help=f"Layers per voxel n (levels -n..n; at most {MAX_LAYERS}, and a search at most voxels^2 x layers "
+        f"= {MAX_SEARCH_SIZE:,}; docs/limits.md).",
+    ),  # fmt: skip,
 ]
 FieldMT = Annotated[
     float | None, _opt("--field-mT", metavar="MT", parser=number_parser("--field-mT"), help="Field magnitude (mT).")
@@ -245,11 +253,17 @@ Seed = Annotated[
 ]
 Generations = Annotated[
     int | None,
-    _opt("--generations", metavar="G", parser=int_parser("--generations"), help="EA generations (default 60)."),
+    _opt(
+        "--generations", metavar="G", parser=int_parser("--generations"),
+        help=f"EA generations (default 60, at most {MAX_GENERATIONS:,}).",
+    ),  # fmt: skip
 ]
 Population = Annotated[
     int | None,
-    _opt("--population", metavar="P", parser=int_parser("--population"), help="EA population mu (default 80)."),
+    _opt(
+        "--population", metavar="P", parser=int_parser("--population"),
+        help=f"EA population mu (default 80, at most {MAX_POPULATION:,}).",
+    ),  # fmt: skip
 ]
 CoDesign = Annotated[
     bool, _opt("--co-design-field", help="Also search the field magnitude (a continuous gene).")
@@ -262,7 +276,9 @@ FieldMax = Annotated[
     float | None,
     _opt("--field-max-mT", metavar="MT", parser=number_parser("--field-max-mT"), help="Co-design: highest field."),
 ]
-Nodes = Annotated[int, _opt("--nodes", metavar="N", parser=NODES_PARSER, help="Rod-model nodes along the beam.")]
+Nodes = Annotated[
+    int, _opt("--nodes", metavar="N", parser=NODES_PARSER, help=f"Rod-model nodes along the beam (at most {MAX_NODES}).")
+]
 Output = Annotated[Path, _opt("-o", "--output", help="Design file to write (YAML).")]
 Plot = Annotated[Path | None, _opt("--plot", help="Write the predicted vs target shape (PNG).")]
 HistoryPlot = Annotated[Path | None, _opt("--history-plot", help="Write the fitness history (PNG).")]

@@ -7,7 +7,9 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-from design.fileio import open_append
+from design.fileio import open_append, read_input
+from design.limits import MAX_JOURNAL_FILE_BYTES
+from fab.errors import BadInput
 
 
 class PlateLog:
@@ -43,8 +45,8 @@ class PlateLog:
 def read_plate(path: str | os.PathLike) -> tuple[int, list[tuple]]:
     """(last executed program line or -1, deposits as (start, end, tool, ink)) from a plate log."""
     last, deps = -1, []
-    try:
-        raw = Path(path).read_bytes()
+    try:  # a regular file only (a FIFO would block)
+        raw = read_input(path, "a plate log", MAX_JOURNAL_FILE_BYTES, BadInput)
     except FileNotFoundError:
         return last, deps
     for line in raw.split(b"\n"):

@@ -16,6 +16,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from design.designfile import Design, DesignFileError, load_design
+from design.fileio import read_input_text
+from design.limits import MAX_PROGRAM_FILE_BYTES
 from fab.emit.header import MARKERS, ProgramHeader, parse_header
 from fab.errors import BadInput
 from fab.profiles import Profile
@@ -76,6 +78,8 @@ def is_design_path(path: Path) -> bool:
 
 def is_program_file(path: Path) -> bool:
     """True when the file starts with a voxfab program header (either dialect)."""
+    if not Path(path).is_file():  # a FIFO would block the first read
+        return False
     try:
         with open(path, encoding="utf-8", errors="replace") as fh:
             first = fh.readline().strip()
@@ -107,8 +111,8 @@ def input_kind(inputs: Sequence[Path]) -> str:
 
 def read_program_lines(path: Path) -> list[str]:
     """The program's lines without their newlines; BadInput when it cannot be read as text."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
+    try:  # a regular file only (a FIFO blocks, /dev/zero never ends), of at most MAX_PROGRAM_FILE_BYTES
+        text = read_input_text(path, "a voxfab program", MAX_PROGRAM_FILE_BYTES, BadInput)
     except FileNotFoundError:
         raise BadInput(f"{path}: no such file") from None
     except UnicodeDecodeError:
