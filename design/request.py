@@ -17,7 +17,7 @@ from typing import Any
 from design.designfile import MAX_FIELD_MT, Beam, Design, Field, Material, save_design, support_of
 from design.limits import MAX_GENERATIONS, MAX_LAYERS, MAX_NODES, MAX_POPULATION, MAX_SEARCH_SIZE, MAX_VOXELS
 from design.search import METHODS, ProgressCallback, SearchError, SearchResult, SearchSettings, search
-from design.targets import PAPER_CASES, Target, TargetError, TargetWarning, resolve_target
+from design.targets import PAPER_CASES, Target, TargetError, TargetWarning, paper_name, resolve_target
 
 BOUNDARY_CHOICES = ("cantilever", "inchworm_half")
 _WHY_VOXELS = " voxels per beam, the most the compiler prints"
@@ -201,6 +201,7 @@ class DesignRequest:
         length; layers, field and voxels must be given), each overridden by ``options`` (or the same
         as keywords). Raises RequestError naming the option."""
         o = options if options is not None else DesignOptions(**kw)
+        target = paper_name(target) or target  # quarter-circle is quarter_circle
         case = PAPER_CASES.get(target)
         length = o.length_mm
         if case is None and length is None:  # a curve file's length is the default beam length

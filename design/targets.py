@@ -193,8 +193,19 @@ _SHAPES: dict[str, tuple[str, Callable[[float, int], np.ndarray]]] = {
 PAPER_TARGETS: tuple[str, ...] = tuple(_SHAPES)
 
 
+def paper_name(name: Any) -> str | None:
+    """The paper target ``name`` stands for, '-' and '_' alike (``quarter-circle`` is
+    ``quarter_circle``), or None when it names none. Every place that takes a target name asks this."""
+    if not isinstance(name, str):
+        return None
+    key = name.strip().replace("-", "_")
+    return key if key in _SHAPES else None
+
+
 def paper_target(name: str, length_mm: float, samples: int = DEFAULT_SAMPLES) -> Target:
-    """The paper's target ``name`` with arc length ``length_mm`` (see the module docstring)."""
+    """The paper's target ``name`` (or its spelling with '-') with arc length ``length_mm`` (see the
+    module docstring)."""
+    name = paper_name(name) or name
     if name not in _SHAPES:
         raise TargetError(
             f"unknown target {name!r} (known: {', '.join(PAPER_TARGETS)}; or a .csv/.yaml curve file)"
@@ -412,7 +423,7 @@ def resolve_target(
             return paper_target(str(spec["name"]), beam_length_mm, samples)
         raise TargetError(f"target: expected a 'name', 'file' or 'points_mm' key, got {sorted(spec)}")
     text = str(spec)
-    if text in _SHAPES:
+    if paper_name(text) is not None:
         return paper_target(text, beam_length_mm, samples)
     p = Path(text)
     if p.suffix.lower() in (".csv", ".txt", ".yaml", ".yml") or p.exists():
@@ -446,6 +457,7 @@ __all__ = [
     "TargetWarning",
     "curve_target",
     "load_curve",
+    "paper_name",
     "paper_target",
     "points_from_data",
     "resample_by_arc_length",
