@@ -27,3 +27,5 @@ voxfab compile dog_trot/front_right.yaml dog_trot/front_left.yaml dog_trot/rear_
   dog_trot/rear_left.yaml --profile aerotech-a3200-dual -o dog_trot/legs.pgm --plot dog_trot/legs.png
 voxfab print dog_trot/front_right.yaml dog_trot/front_left.yaml dog_trot/rear_right.yaml \
   dog_trot/rear_left.yaml --profile aerotech-a3200-dual --program dog_trot/legs.pgm --yes
+# The table of examples/README.md, from the design files just made (so it cannot go stale)
+python ../tools/examples_table.py --write
