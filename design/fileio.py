@@ -81,8 +81,10 @@ check_writable = check_output_path  # the name the callers used before it was th
 
 
 def _refuse_special(path: Path) -> None:
+    """OutputPathError for a special file at ``path``; a directory is left to the OS call, which
+    refuses to replace or open it (an OSError, as the writers' callers expect)."""
     problem = special_file_problem(path)
-    if problem is not None:
+    if problem is not None and problem != "is a directory":
         raise OutputPathError(f"{path}: {problem}")
 
 
