@@ -63,6 +63,7 @@ def test_every_row_says_what_its_design_file_holds():
     assert seen == made
 
 
+@pytest.mark.slow
 def test_a_changed_design_file_makes_the_table_stale(tmp_path):
     """The negative control: after a design file changes, --check fails and --write mends it."""
     tool = _tool()

@@ -65,9 +65,9 @@ from fab.errors import BadInput, VoxfabError
 DESIGN_HELP = (
     "Design the voxel levels of a beam so it bends into TARGET under a field.\n\n"
     "TARGET is a paper target (quarter_circle, parabola, cosine, half_circle, inchworm_half, dog_front, "
-    "dog_rear; '-' and '_' alike: quarter-circle) or a curve file (.csv with x_mm,y_mm columns, or .yaml). Paper targets default to the "
-    "paper's beam, layers and field; every option overrides. Curve files: at most 1 MB and 10,000 points; "
-    "design files 1 MB (docs/limits.md).\n\n"
+    "dog_rear; '-' and '_' alike: quarter-circle) or a curve file (.csv with x_mm,y_mm columns, or "
+    ".yaml). Paper targets default to the paper's beam, layers and field; every option overrides. "
+    "Curve files: at most 1 MB and 10,000 points; design files 1 MB (docs/limits.md).\n\n"
     "Example: voxfab design quarter_circle -o d.yaml --plot shape.png\n\n"
     "Example: voxfab design curve.csv --voxels 8 --layers 2 --field-mT 30 -o d.yaml --json\n\n"
     "Example: voxfab design inchworm_half --support roller -o iw.yaml   # the paper's FEM foot"
