@@ -44,6 +44,9 @@ from typing import Any
 import numpy as np
 import yaml
 
+from design.fileio import read_input_text
+from design.limits import MAX_CURVE_FILE_BYTES, MAX_CURVE_POINTS
+
 DEFAULT_SAMPLES = 401  # target samples along the arc (fitness interpolates between them)
 LENGTH_TOLERANCE = (
     0.01  # relative length mismatch above which a target is flagged (and matched by closest point)
@@ -190,8 +193,19 @@ _SHAPES: dict[str, tuple[str, Callable[[float, int], np.ndarray]]] = {
 PAPER_TARGETS: tuple[str, ...] = tuple(_SHAPES)
 
 
+def paper_name(name: Any) -> str | None:
+    """The paper target ``name`` stands for, '-' and '_' alike (``quarter-circle`` is
+    ``quarter_circle``), or None when it names none. Every place that takes a target name asks this."""
+    if not isinstance(name, str):
+        return None
+    key = name.strip().replace("-", "_")
+    return key if key in _SHAPES else None
+
+
 def paper_target(name: str, length_mm: float, samples: int = DEFAULT_SAMPLES) -> Target:
-    """The paper's target ``name`` with arc length ``length_mm`` (see the module docstring)."""
+    """The paper's target ``name`` (or its spelling with '-') with arc length ``length_mm`` (see the
+    module docstring)."""
+    name = paper_name(name) or name
     if name not in _SHAPES:
         raise TargetError(
             f"unknown target {name!r} (known: {', '.join(PAPER_TARGETS)}; or a .csv/.yaml curve file)"
@@ -293,6 +307,11 @@ def curve_target(
     than 1 %.
     """
     pts = np.asarray(points_mm, dtype=float).reshape(-1, 2)
+    if len(pts) > MAX_CURVE_POINTS:
+        raise TargetError(
+            f"{name}: {len(pts):,} points; a target curve may have at most {MAX_CURVE_POINTS:,} "
+            f"(it is resampled to {samples}; docs/limits.md)"
+        )
     if not np.all(np.isfinite(pts)):
         raise TargetError(f"{name}: points must be finite numbers")
     if len(pts) < 2:
@@ -339,17 +358,35 @@ def curve_target(
     )
 
 
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+
+
+def _check_point_count(path: Path, text: str, suffix: str) -> None:
+    """TargetError for more than MAX_CURVE_POINTS points, counted before parsing (parsing a 1 MB YAML
+    curve takes seconds): CSV data lines, or half the numbers in a YAML file."""
+    if suffix in (".yaml", ".yml"):
+        n = len(_NUMBER.findall(text)) // 2
+    else:
+        n = sum(1 for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")) - 1
+    if n > MAX_CURVE_POINTS:
+        raise TargetError(
+            f"{path}: about {n:,} points; a target curve may have at most {MAX_CURVE_POINTS:,} "
+            "(it is resampled to 401; docs/limits.md)"
+        )
+
+
 def load_curve(path: str | Path) -> np.ndarray:
     """Raw points (K, 2) in mm from a CSV (x_mm,y_mm columns, header optional; whitespace- or
     semicolon-separated also read) or YAML file."""
     path = Path(path)
-    try:
-        text = path.read_text()
+    try:  # a regular file of at most MAX_CURVE_FILE_BYTES: /dev/zero never ends, a FIFO blocks forever
+        text = read_input_text(path, "a target curve file", MAX_CURVE_FILE_BYTES, TargetError)
     except FileNotFoundError:
         raise TargetError(f"{path}: no such target file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise TargetError(f"{path}: cannot read target file: {exc}") from None
     suffix = path.suffix.lower()
+    _check_point_count(path, text, suffix)
     if suffix == ".csv" or suffix == ".txt":
         pts = _parse_csv(path, text)
     elif suffix in (".yaml", ".yml"):
@@ -386,7 +423,7 @@ def resolve_target(
             return paper_target(str(spec["name"]), beam_length_mm, samples)
         raise TargetError(f"target: expected a 'name', 'file' or 'points_mm' key, got {sorted(spec)}")
     text = str(spec)
-    if text in _SHAPES:
+    if paper_name(text) is not None:
         return paper_target(text, beam_length_mm, samples)
     p = Path(text)
     if p.suffix.lower() in (".csv", ".txt", ".yaml", ".yml") or p.exists():
@@ -420,6 +457,7 @@ __all__ = [
     "TargetWarning",
     "curve_target",
     "load_curve",
+    "paper_name",
     "paper_target",
     "points_from_data",
     "resample_by_arc_length",

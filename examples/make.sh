@@ -33,3 +33,5 @@ voxfab design dog_rear --field-angle-deg -90 -o dog_trot/rear_left.yaml --plot d
 # The plate is the body's four legs (dog_trot/body.yaml: their places under the thick-paper body)
 voxfab compile dog_trot/body.yaml --profile aerotech-a3200-dual -o dog_trot/legs.pgm --plot dog_trot/legs.png
 voxfab print dog_trot/body.yaml --profile aerotech-a3200-dual --program dog_trot/legs.pgm --yes
+# The table of examples/README.md, from the design files just made (so it cannot go stale)
+python ../tools/examples_table.py --write

@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from design.fileio import open_append, read_input
+from design.limits import MAX_JOURNAL_FILE_BYTES
 from fab.errors import BadInput
 from fab.toolpath import BeamPlacement
 
@@ -92,7 +94,7 @@ class Journal:
             raise BadInput(f"{self.path}: no such journal")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         created = not self.path.exists()
-        self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - kept open for the job
+        self._fh = open_append(self.path)  # a regular file only (design.fileio); kept open for the job
         self._lock()
         exists = os.fstat(self._fh.fileno()).st_size > 0  # decided under the lock
         self._created = created and not exists
@@ -190,8 +192,8 @@ class Journal:
 def read_journal(path: str | os.PathLike) -> JournalState:
     """Replay a journal; raises BadInput for a file that is not a voxfab journal."""
     path = Path(path)
-    try:
-        raw = path.read_bytes()
+    try:  # a regular file only: a FIFO would block, /dev/zero never end
+        raw = read_input(path, "a journal", MAX_JOURNAL_FILE_BYTES, BadInput)
     except FileNotFoundError:
         raise BadInput(f"{path}: no such journal") from None
     except OSError as exc:

@@ -21,7 +21,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from design.designfile import load_design
 from design.evaluate import Evaluation, evaluate
-from design.fileio import check_writable, write_atomic
+from design.fileio import write_atomic
 from design.request import (
     DesignOptions,
     DesignRequest,
@@ -31,7 +31,6 @@ from design.request import (
     design,
 )
 from design.targets import PAPER_TARGETS
-from design.validate import SchemaError
 from fab.cli.common import (
     ANGLE_PARSER,
     FIELD_PARSER,
@@ -61,6 +60,8 @@ from fab.cli.common import (
     SupportOpt,
     VoxelLength,
     Voxels,
+    check_output,
+    check_plot_path,
     print_table,
 )
 from fab.errors import BadInput, VoxfabError
@@ -68,14 +69,15 @@ from fab.errors import BadInput, VoxfabError
 DESIGN_HELP = (
     "Design the voxel levels of a beam so it bends into TARGET under a field.\n\n"
     "TARGET is a paper target (quarter_circle, parabola, cosine, half_circle, inchworm_half, dog_front, "
-    "dog_rear) or a curve file (.csv with x_mm,y_mm columns, or .yaml). Paper targets default to the "
-    "paper's beam, layers and field; every option overrides.\n\n"
+    "dog_rear; '-' and '_' alike: quarter-circle) or a curve file (.csv with x_mm,y_mm columns, or "
+    ".yaml). Paper targets default to the paper's beam, layers and field; every option overrides. "
+    "Curve files: at most 1 MB and 10,000 points; design files 1 MB (docs/limits.md).\n\n"
     "Example: voxfab design quarter_circle -o d.yaml --plot shape.png\n\n"
     "Example: voxfab design curve.csv --voxels 8 --layers 2 --field-mT 30 -o d.yaml --json\n\n"
     "Example: voxfab design inchworm_half --support roller -o iw.yaml   # the paper's FEM foot\n\n"
     "Example: voxfab design dog_front --state 'field=75mT,angle=10deg,goal=clearance>=1mm' "
     "--state 'field=-75mT,angle=10deg,goal=clearance<=0.2mm' -o leg.yaml --plot states.png   # multi-state\n\n"
-    "Example: voxfab design dog_front --states examples/dog_trot/states_lift_10deg.yaml --pareto -o front.json "
+    "Example: voxfab design dog_front --states examples/dog_trot/states_theta10_flat.yaml --pareto -o front.json "
     "--plot front.png"
 )
 
@@ -90,15 +92,11 @@ EVALUATE_HELP = (
 
 
 def _check_output(path: Path | None, option: str) -> None:
-    """Before any work: the output can be written; pictures must be .png."""
-    if path is None:
-        return
-    try:
-        check_writable(path, option)
-    except SchemaError as exc:
-        raise BadInput(str(exc)) from None
-    if option.endswith("plot") and path.suffix.lower() != ".png":
-        raise BadInput(f"{option} {path}: pictures are written as PNG; give a .png file name")
+    """Before any work: the output can be written (the one output check); pictures must be .png."""
+    if option.endswith("plot"):
+        check_plot_path(path, option)
+    else:
+        check_output(path, option)
 
 
 def _warn(messages: Any) -> None:

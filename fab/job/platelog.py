@@ -7,6 +7,10 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from design.fileio import open_append, read_input
+from design.limits import MAX_JOURNAL_FILE_BYTES
+from fab.errors import BadInput
+
 
 class PlateLog:
     """The simulated machine's persistent memory: every executed line and what it deposited.
@@ -18,7 +22,7 @@ class PlateLog:
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - kept open for the job
+        self._fh = open_append(self.path)  # a regular file only; kept open for the job
         self._seen = 0
 
     def record(self, line_index: int, deposits: Sequence) -> None:
@@ -41,8 +45,8 @@ class PlateLog:
 def read_plate(path: str | os.PathLike) -> tuple[int, list[tuple]]:
     """(last executed program line or -1, deposits as (start, end, tool, ink)) from a plate log."""
     last, deps = -1, []
-    try:
-        raw = Path(path).read_bytes()
+    try:  # a regular file only (a FIFO would block)
+        raw = read_input(path, "a plate log", MAX_JOURNAL_FILE_BYTES, BadInput)
     except FileNotFoundError:
         return last, deps
     for line in raw.split(b"\n"):
