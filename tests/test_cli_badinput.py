@@ -619,6 +619,7 @@ def _commands() -> list[list[str]]:
         ["profiles", "validate"],
         ["simulator"],
         ["simulator", "serve"],
+        ["simulate"],
     ]
 
 

@@ -21,19 +21,18 @@ from design.fileio import write_atomic
 from fab.cli.common import int_parser, number_parser, print_table
 from fab.errors import BadInput, VoxfabError
 
-SIMULATE_HELP = """Simulate a gait on PyElastica: the body on the ground under a field program.
-
-INPUT is an inchworm half design (boundary inchworm_half: the full body is its mirrored halves) or a
-body file (docs/body-file.md). --field is a shorthand or a field-program file (docs/dynamics.md);
-without it the inchworm gets three 0 -> B -> 0 cycles of 2 s at its design field.
-
-Writes into --out: summary.json, trajectory.csv, gait.png (field, displacement, height) and
-field.png (the field program); prints delta per cycle and h beside the static model.
-
-Example:  voxfab simulate examples/inchworm/design.yaml --field triangle:B=150mT,period=2s,cycles=3
---out sim/
-
-Needs the dynamics extra: pip install 'voxfab[dynamics]'."""
+SIMULATE_HELP = (
+    "Simulate a gait on PyElastica: the body on the ground under a field program.\n\n"
+    "INPUT is an inchworm half design (boundary inchworm_half: the full body is its mirrored halves) "
+    "or a body file (docs/body-file.md). --field is a shorthand or a field-program file "
+    "(docs/dynamics.md); without it the inchworm gets three 0 -> B -> 0 cycles of 2 s at its design "
+    "field.\n\n"
+    "Writes into --out: summary.json, trajectory.csv, gait.png (field, displacement, height) and "
+    "field.png (the field program); prints delta per cycle and h beside the static model.\n\n"
+    "Example: voxfab simulate examples/inchworm/body.yaml --field triangle:B=150mT,period=2s,cycles=3 "
+    "--out sim/\n\n"
+    "Needs the dynamics extra: pip install 'voxfab\\[dynamics]'."
+)
 
 
 def _opt(*decls: str, **kw: Any) -> Any:
