@@ -45,7 +45,11 @@ def test_every_row_says_what_its_design_file_holds():
     """Read independently of the tool: each row's command names a design file whose levels (the
     README's minus signs read back), fitness and support are the row's."""
     rows = _readme_rows((EXAMPLES / "README.md").read_text())
-    made = {p.relative_to(EXAMPLES).as_posix() for p in EXAMPLES.rglob("*.yaml")}
+    made = {
+        p.relative_to(EXAMPLES).as_posix()
+        for p in EXAMPLES.rglob("*.yaml")
+        if p.name != "body.yaml" and not p.name.startswith("states")  # body and states files
+    }
     assert len(rows) == len(made), (rows, made)
     seen = set()
     for label, command, _beam, _field, levels, fitness in rows:
