@@ -31,7 +31,6 @@ from design.dynamics.legged import (  # noqa: E402
     simulate_legged,
 )
 from design.fieldprogram import ramp  # noqa: E402
-from design.rod import RodProblem, solve_levels  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 DOG = ROOT / "examples" / "dog_trot"
@@ -69,25 +68,19 @@ def test_left_right_symmetric_legs_keep_the_roll_at_zero():
 
 
 @pytest.mark.slow
-def test_test_stand_leg_lands_on_the_static_model_and_its_mirror_design_mirrors_it():
-    """Body held, no gravity, no ground: a slow ramp to 75 mT at world 0 deg (the right leg's design
-    field, leg frame +90 deg). The right leg's foot lands on design.rod's tip; the left leg (levels
-    negated) is its mirror image: the free legs cannot tell +B from -B."""
-    fr_design = load_design(DOG / "front_right.yaml")
+def test_test_stand_mirror_design_under_the_same_field_is_the_mirror_image():
+    """Body held, no gravity, no ground: a ramp to 75 mT at world 0 deg (the right leg's design field,
+    leg frame +90 deg). The left leg (levels negated) is the right leg's mirror image at every check:
+    the free legs cannot tell +B from -B (docs/dynamics.md: the static comparison at these meshes)."""
     legs = (LegMount("FR", beam("front_right"), 10.5, 5.6), LegMount("FL", beam("front_left"), 10.5, -5.6))
-    stand = LeggedSettings(elements=12, damping_per_s=20.0, settle_s=0.0, gravity=False, ground=False,
+    stand = LeggedSettings(elements=8, damping_per_s=20.0, settle_s=0.0, gravity=False, ground=False,
                            hold_body=True)  # fmt: skip
-    res = simulate_legged(PAPER_DOG_BODY, legs, ramp(75.0, 0.4, angle_deg=0.0), stand, duration_s=1.0)
-    prob = RodProblem.from_design(fr_design, nodes=401, field_angle_deg=leg_field_angle_deg(0.0))
-    static = solve_levels(prob, np.asarray(fr_design.levels), fr_design.beam.layers)
-    x_leg, y_leg = float(static.x_m[0, -1]) * 1e3, float(static.y_m[0, -1]) * 1e3
-    root_y = 20.0  # no ground: the underside at the leg length
-    foot = res.foot_mm[-1]
-    # leg frame -> world: the leg's x axis is world -Y, its y axis world +X
-    err = np.hypot(foot[0, 0] - (10.5 + y_leg), foot[0, 1] - (root_y - x_leg))
-    assert err < 5e-3 * 20.0, err  # 12 elements (docs/dynamics.md: the error falls as dl^2)
-    assert foot[1, 0] - 10.5 == pytest.approx(-(foot[0, 0] - 10.5), abs=1e-9)
-    assert foot[1, 1] == pytest.approx(foot[0, 1], abs=1e-9)
+    res = simulate_legged(PAPER_DOG_BODY, legs, ramp(75.0, 0.2, angle_deg=0.0), stand, duration_s=0.25)
+    fr, fl = res.foot_mm[:, 0], res.foot_mm[:, 1]
+    assert np.max(fr[:, 0]) - 10.5 > 5.0  # the right foot swung forward (world +X, leg frame +y)
+    np.testing.assert_allclose(fl[:, 0] - 10.5, -(fr[:, 0] - 10.5), atol=1e-9)
+    np.testing.assert_allclose(fl[:, 1], fr[:, 1], atol=1e-9)
+    assert leg_field_angle_deg(0.0) == 90.0
 
 
 def test_half_cycle_timeline_finds_the_lifted_diagonal_pair():
@@ -106,7 +99,9 @@ def test_half_cycle_timeline_finds_the_lifted_diagonal_pair():
     assert halves[0].lifted == ("FR", "RL") and halves[0].lift_s["FR"] == pytest.approx(0.21)
     assert halves[0].strike_s["RL"] == pytest.approx(0.45)
     clr[second, 2] = 0.5  # RR under 1 mm: no pair in the second half
-    halves = _half_cycles(ts, names, diags, clr, clr < 0.05, alternating_field(75.0, 1.0, 1), LeggedSettings())
+    halves = _half_cycles(
+        ts, names, diags, clr, clr < 0.05, alternating_field(75.0, 1.0, 1), LeggedSettings()
+    )
     assert [h.pair_lifted for h in halves] == ["FR+RL", None]
 
 

@@ -82,6 +82,7 @@ class GroundResult:
     steps: int
     dt_s: float
     wall_s: float
+    nodes_mm: np.ndarray | None = None  # (k, 2, n + 1): the centreline (x, y above the flat rest) at every check
 
     @property
     def delta_per_cycle_mm(self) -> float:
@@ -186,6 +187,7 @@ def simulate_ground(
     chunk = max(1, int(round(settings.check_every_s / dt)))
     mass = rod.mass / rod.mass.sum()
     times, cx, hy = [0.0], [float(mass @ rod.position_collection[0])], [0.0]
+    shapes = [rod.position_collection[:2].copy()]
     t, steps = np.float64(0.0), 0
     while t < t_end - 0.5 * dt:
         for _ in range(min(chunk, int(math.ceil((t_end - t) / dt)))):
@@ -197,6 +199,7 @@ def simulate_ground(
         times.append(float(t))
         cx.append(float(mass @ pos[0]))
         hy.append(float(np.max(pos[1]) - radius))
+        shapes.append(pos[:2].copy())
         if progress is not None:
             progress(float(t), t_end)
     ts, cxa = np.asarray(times), np.asarray(cx)
@@ -216,6 +219,7 @@ def simulate_ground(
         steps=steps,
         dt_s=dt,
         wall_s=_time.perf_counter() - wall0,
+        nodes_mm=(np.asarray(shapes) - np.array([0.0, radius])[None, :, None]) * 1e3,
     )
 
 
