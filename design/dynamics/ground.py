@@ -82,7 +82,7 @@ class GroundResult:
     steps: int
     dt_s: float
     wall_s: float
-    nodes_mm: np.ndarray | None = None  # (k, 2, n + 1): the centreline (x, y above the flat rest) at every check
+    nodes_mm: np.ndarray | None = None  # (k, 2, n + 1): centreline (x, y above flat rest) per check
 
     @property
     def delta_per_cycle_mm(self) -> float:
