@@ -78,6 +78,7 @@ def animate_legged(
     xs = np.concatenate([nodes[:, :, 0, :].ravel(), result.body_mm[:, 0]])
     span = (np.nanmin(xs) - 8.0, np.nanmax(xs) + 8.0)
     cursor = _field_axes(axf, program, float(result.times_s[-1]))
+    fig.tight_layout()
 
     def update(i):
         k = idx[i]
@@ -122,6 +123,7 @@ def animate_ground(
     span = (float(nodes[:, 0].min()) - 5.0, float(nodes[:, 0].max()) + 5.0)
     top = float(nodes[:, 1].max()) + 5.0
     cursor = _field_axes(axf, program, float(result.times_s[-1]))
+    fig.tight_layout()
 
     def update(i):
         k = idx[i]

@@ -2,7 +2,7 @@
 
 numba compiles a kernel on its first call and caches it beside the package; on a fresh install
 that costs about a minute, which an install step (.ci/run) pays here instead of the first test or
-the first ``simulate``. One tiny cantilever and one tiny body on the ground, a few steps each, call
+the first ``simulate``. One tiny cantilever, one tiny body on the ground and a tiny two-legged body, a few steps each, call
 every kernel the simulations use with the same argument types, so later runs load them from cache.
 """
 
@@ -12,6 +12,7 @@ import time
 
 from design.dynamics.cantilever import CosseratBeam, CosseratSettings, simulate_cantilever
 from design.dynamics.ground import GroundSettings, simulate_ground
+from design.dynamics.legged import LeggedSettings, LegMount, RigidBodySpec, simulate_legged
 from design.fieldprogram import ramp, triangle
 
 _BEAM = CosseratBeam(
@@ -25,6 +26,13 @@ def warm() -> float:
     t0 = time.perf_counter()
     simulate_cantilever(_BEAM, ramp(5.0, 0.005), CosseratSettings(elements=4, ramp_s=0.005, max_settle_s=0.0))
     simulate_ground(_BEAM, triangle(5.0, 0.01, 1), GroundSettings(elements=4), duration_s=0.01)
+    body, legs = (
+        RigidBodySpec(0.1, 20.0, 10.0, 0.5),
+        [LegMount("FR", _BEAM, 5.0, 2.5), LegMount("RL", _BEAM, -5.0, -2.5)],
+    )
+    simulate_legged(
+        body, legs, triangle(5.0, 0.01, 1), LeggedSettings(elements=4, settle_s=0.001), duration_s=0.002
+    )
     return time.perf_counter() - t0
 
 
