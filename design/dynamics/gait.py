@@ -71,10 +71,13 @@ class GaitRun:
 
 def default_program(kind: str, field_mT: float) -> FieldProgram:
     """The field a run gets without --field: the inchworm's periodic 0 -> B -> 0 at its design field
-    (paper Fig. 6e), three cycles of 2 s."""
+    (paper Fig. 6e), three cycles of 2 s; legs: the alternating +-B along world +X (Fig. 7e), three
+    cycles of 1 s."""
     if kind == "inchworm":
         return triangle(field_mT, 2.0, 3)
-    raise GaitInputError(f"no default field program for a {kind} run: give --field")
+    from design.dynamics.legged import alternating_field
+
+    return alternating_field(field_mT, 1.0, 3)
 
 
 def simulate_file(
@@ -84,8 +87,14 @@ def simulate_file(
     progress: Callable[[float, float], None] | None = None,
 ) -> GaitRun:
     """Load ``path`` and run it under ``program`` (None: the input's default program)."""
+    from design.body import is_body_file, load_body
     from design.designfile import load_design
 
+    if is_body_file(path):
+        body = load_body(path)
+        if body.kind == "soft":
+            return _run_inchworm(path, body.beam_designs()[0][1], program, options, progress)
+        return _run_legged(path, body, program, options, progress)
     design = load_design(path)
     if design.boundary != "inchworm_half":
         raise GaitInputError(
@@ -127,6 +136,58 @@ def _run_inchworm(path, design, program, options, progress) -> GaitRun:
     return GaitRun("inchworm", Path(path), program, res, measures)
 
 
+def _run_legged(path, body, program, options, progress) -> GaitRun:
+    """A rigid body on its legs (design.dynamics.legged), each leg placed as the body file says."""
+    import dataclasses
+
+    from design.body import body_to_sim
+    from design.dynamics.cantilever import CosseratBeam
+    from design.dynamics.legged import LeggedSettings, LegMount, RigidBodySpec, simulate_legged
+
+    sim = body_to_sim(body)
+    try:
+        legs = [
+            LegMount(b.name, CosseratBeam.from_design(b.design), b.x_mm, b.z_mm,
+                     tilt_deg=_wrap_deg(b.axis_angle_deg + 90.0))  # fmt: skip
+            for b in sim.beams
+        ]
+        spec = RigidBodySpec(sim.mass_g, sim.length_mm, sim.width_mm, sim.thickness_mm)
+        settings = dataclasses.replace(LeggedSettings(), **options.overrides())
+    except ValueError as exc:
+        raise GaitInputError(f"{path}: {exc}") from None
+    program = program or default_program("legged", sim.beams[0].design.field.magnitude_mT)
+    try:
+        res = simulate_legged(spec, legs, program, settings, duration_s=options.duration_s, progress=progress)
+    except ValueError as exc:
+        raise GaitInputError(f"{path}: {exc}") from None
+    half = [
+        {"index": h.index, "start_s": round(h.start_s, 4), "field_sign": h.field_sign,
+         "lifted": list(h.lifted), "pair_lifted": h.pair_lifted,
+         "max_clearance_mm": {k: round(v, 3) for k, v in h.max_clearance_mm.items()}}
+        for h in res.half_cycles
+    ]  # fmt: skip
+    measures = {
+        "elements": settings.elements,
+        "friction": {"forward": settings.mu_forward, "backward": settings.mu_backward,
+                     "sideways": settings.mu_sideways},  # fmt: skip
+        "legs": list(res.leg_names),
+        "alternates": res.alternates,
+        "half_cycles": half,
+        "delta_mm": [round(d, 4) for d in res.delta_mm],
+        "delta_per_cycle_mm": round(res.delta_per_cycle_mm, 4),
+        "displacement_mm": round(float(res.body_mm[-1, 0] - res.body_mm[0, 0]), 4),
+        "lowest_body_height_mm": round(float(np.min(res.body_mm[:, 1])), 3),
+        "largest_roll_deg": round(float(np.max(np.abs(res.roll_deg))), 2),
+        "largest_pitch_deg": round(float(np.max(np.abs(res.pitch_deg))), 2),
+        "total_weight_mN": round(res.total_weight_N * 1e3, 4),
+    }
+    return GaitRun("legged", Path(path), program, res, measures)
+
+
+def _wrap_deg(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
 def static_height_mm(design, field_mT: float) -> float:
     """The static model's body height at ``field_mT`` (design.rod, on the frictionless ground): the
     slow-field limit the simulated h is checked against (docs/dynamics.md)."""
@@ -141,15 +202,41 @@ def static_height_mm(design, field_mT: float) -> float:
 
 
 def trajectory_csv(run: GaitRun) -> str:
-    """The time series as CSV: time, field, and the run's tracked quantities (mm)."""
+    """The time series as CSV: time, field, and the run's tracked quantities (mm; legs: the body's
+    centre, pitch and roll, each foot's clearance and contact 0/1)."""
     r = run.result
     b_mT, ang = run.program.field_at(np.asarray(r.times_s))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["time_s", "field_mT", "angle_deg", "centroid_x_mm", "height_mm"])
-    for row in zip(r.times_s, b_mT, ang, r.centroid_x_mm, r.height_mm, strict=True):
+    if run.kind == "inchworm":
+        w.writerow(["time_s", "field_mT", "angle_deg", "centroid_x_mm", "height_mm"])
+        cols = [r.centroid_x_mm, r.height_mm]
+    else:
+        names = list(r.leg_names)
+        w.writerow(["time_s", "field_mT", "angle_deg", "body_x_mm", "body_y_mm", "body_z_mm", "pitch_deg",
+                    "roll_deg", *[f"{n}_clearance_mm" for n in names], *[f"{n}_contact" for n in names]])  # fmt: skip
+        cols = [*r.body_mm.T, r.pitch_deg, r.roll_deg, *r.clearance_mm.T, *r.contact.T.astype(int)]
+    for row in zip(r.times_s, b_mT, ang, *cols, strict=True):
         w.writerow([f"{v:.6g}" for v in row])
     return buf.getvalue()
+
+
+def write_pictures(run: GaitRun, out: Path, gif: bool = True) -> list[Path]:
+    """The run's pictures in ``out``: gait.png (the field above the motion), for legs also
+    timeline.png (which feet are off the ground when, as the paper's Fig. 7f), and gait.gif."""
+    from design.dynamics import animate
+
+    written = [out / "gait.png"]
+    if run.kind == "inchworm":
+        plot_run(run, written[0])
+        if gif:
+            written.append(animate.animate_ground(run.result, run.program, out / "gait.gif"))
+        return written
+    animate.plot_trajectory(run.result, written[0])
+    written.append(animate.plot_contact_timeline(run.result, out / "timeline.png"))
+    if gif:
+        written.append(animate.animate_legged(run.result, run.program, out / "gait.gif"))
+    return written
 
 
 def plot_run(run: GaitRun, path: Path) -> None:
@@ -197,6 +284,7 @@ __all__ = [
     "default_program",
     "plot_run",
     "simulate_file",
+    "write_pictures",
     "static_height_mm",
     "trajectory_csv",
 ]

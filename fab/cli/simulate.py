@@ -18,7 +18,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from design.fieldprogram import FieldProgramError, plot_program, resolve_program
 from design.fileio import write_atomic
-from fab.cli.common import int_parser, number_parser, print_table
+from fab.cli.common import check_output, int_parser, number_parser, print_table
 from fab.errors import BadInput, VoxfabError
 
 SIMULATE_HELP = (
@@ -27,8 +27,12 @@ SIMULATE_HELP = (
     "or a body file (docs/body-file.md). --field is a shorthand or a field-program file "
     "(docs/dynamics.md); without it the inchworm gets three 0 -> B -> 0 cycles of 2 s at its design "
     "field.\n\n"
-    "Writes into --out: summary.json, trajectory.csv, gait.png (field, displacement, height) and "
-    "field.png (the field program); prints delta per cycle and h beside the static model.\n\n"
+    "Writes into --out: summary.json, trajectory.csv, field.png (the field program), gait.png (the "
+    "field above the motion) and gait.gif (the animation); for legs also timeline.png (which feet are "
+    "off the ground when, as the paper's Fig. 7f). Prints delta per cycle and h beside the static model "
+    "(inchworm), or the feet lifted in each half cycle (legs).\n\n"
+    "Example: voxfab simulate examples/dog_trot/body.yaml --field square:B=75mT,period=1s,cycles=3,"
+    "rise=0.05s,angle=0deg --out dog-sim/\n\n"
     "Example: voxfab simulate examples/inchworm/body.yaml --field triangle:B=150mT,period=2s,cycles=3 "
     "--out sim/\n\n"
     "Needs the dynamics extra: pip install 'voxfab\\[dynamics]'."
@@ -108,13 +112,17 @@ DtFactor = Annotated[
         help="Time step as a fraction of the stable estimate (default 0.4; numerics only).",
     ),
 ]
+NoGif = Annotated[bool, _opt("--no-gif", help="Skip the GIF animation (a few seconds to draw).")]
 JsonOut = Annotated[bool, _opt("--json", help="Print the result as JSON.")]
 
 
 def _out_dir(input_path: Path, out: Path | None) -> Path:
+    """The output folder, refused before the run if it or any file it will hold cannot be written."""
     out = out if out is not None else Path(f"{input_path.stem}-sim")
-    if out.exists() and not out.is_dir():
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
         raise BadInput(f"--out {out}: is not a folder")
+    for name in OUTPUT_NAMES:
+        check_output(out / name, "--out")
     return out
 
 
@@ -162,20 +170,17 @@ def _library_run(input_path: Path, field: str | None, options):
                           "--dt-factor or more --damping-per-s") from None  # fmt: skip
 
 
-def _write_outputs(run, out: Path) -> list[Path]:
-    from design.dynamics.gait import plot_run, trajectory_csv
+OUTPUT_NAMES = ("summary.json", "trajectory.csv", "gait.png", "field.png", "timeline.png", "gait.gif")
 
-    written = []
+
+def _write_outputs(run, out: Path, gif: bool) -> list[Path]:
+    from design.dynamics.gait import trajectory_csv, write_pictures
+
     out.mkdir(parents=True, exist_ok=True)
-    for name, write in (
-        ("summary.json", lambda p: write_atomic(p, json.dumps(run.summary(), indent=2) + "\n")),
-        ("trajectory.csv", lambda p: write_atomic(p, trajectory_csv(run))),
-        ("gait.png", lambda p: plot_run(run, p)),
-        ("field.png", lambda p: plot_program(run.program, p)),
-    ):
-        write(out / name)
-        written.append(out / name)
-    return written
+    write_atomic(out / "summary.json", json.dumps(run.summary(), indent=2) + "\n")
+    write_atomic(out / "trajectory.csv", trajectory_csv(run))
+    plot_program(run.program, out / "field.png")
+    return [out / "summary.json", out / "trajectory.csv", out / "field.png", *write_pictures(run, out, gif)]
 
 
 def _render(run, written: list[Path], json_out: bool) -> None:
@@ -185,6 +190,13 @@ def _render(run, written: list[Path], json_out: bool) -> None:
         return
     rows = [(k, v) for k, v in summary.items() if not isinstance(v, (dict, list))]
     print_table(f"voxfab simulate {run.source}", ["measure", "value"], rows, Console())
+    halves = summary.get("half_cycles") or []
+    if halves:
+        rows = [(h["index"], f"{h['start_s']:.2f}", "+" if h["field_sign"] > 0 else "-" if h["field_sign"] < 0 else "0",
+                 ", ".join(h["lifted"]) or "none", h["pair_lifted"] or "no")
+                for h in halves]  # fmt: skip
+        print_table("feet off the ground per half cycle", ["half", "from (s)", "field", "lifted", "pair"],
+                    rows, Console())  # fmt: skip
     for p in written:
         typer.echo(f"wrote {p}")
 
@@ -201,6 +213,7 @@ def simulate_cmd(
     damping_per_s: Damping = None,
     duration_s: Duration = None,
     dt_factor: DtFactor = None,
+    no_gif: NoGif = False,
     json_out: JsonOut = False,
 ) -> None:
     """voxfab simulate: INPUT + --field -> design.dynamics.gait.simulate_file -> outputs and a table."""
@@ -212,7 +225,7 @@ def simulate_cmd(
         damping_per_s=damping_per_s, duration_s=duration_s, dt_factor=dt_factor,
     )  # fmt: skip
     run = _library_run(input_path, field, options)
-    written = _write_outputs(run, out_dir)
+    written = _write_outputs(run, out_dir, gif=not no_gif)
     _render(run, written, json_out)
 
 
