@@ -13,7 +13,7 @@ from fab.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 INCHWORM = ROOT / "examples" / "inchworm" / "design.yaml"
-FAST = ["--elements", "20"]
+FAST = ["--elements", "20", "--no-gif"]
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:
@@ -29,7 +29,7 @@ def run(capsys, *argv: str) -> tuple[int, str, str]:
         (["--field", "triangle:B=x,period=1s,cycles=1"], "--field"),
         (["--field", "nowhere.yaml"], "nowhere.yaml"),
         (["--elements", "3"], "--elements"),
-        (["--elements", "21"], "elements must be even"),
+        pytest.param(["--elements", "21"], "elements must be even", marks=pytest.mark.slow),  # imports numba
         (["--mu-forward", "-1"], "--mu-forward"),
         (["--dt-factor", "0"], "--dt-factor"),
     ],
@@ -100,3 +100,28 @@ def test_without_pyelastica_it_says_how_to_install(capsys, tmp_path, monkeypatch
     code, _, err = run(capsys, "simulate", INCHWORM, "--out", tmp_path / "s")
     assert code == 1 and "pip install 'voxfab[dynamics]'" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.slow
+def test_a_legged_body_writes_the_timeline_and_the_gif(capsys, tmp_path):
+    """The dog's body file: its default field (the legs' 75 mT, alternating along +X), per-foot columns
+    in the CSV, the timeline and a real GIF (read back with PIL)."""
+    from PIL import Image
+
+    out = tmp_path / "dog"
+    code, stdout, err = run(capsys, "simulate", ROOT / "examples/dog_trot/body.yaml", "--duration-s", "0.05",
+                            "--elements", "8", "--out", out, "--json")  # fmt: skip
+    assert code == 0, err
+    summary = json.loads(stdout)
+    assert summary["kind"] == "legged" and summary["legs"] == ["front_right", "front_left", "rear_right", "rear_left"]
+    assert summary["period_s"] == 1.0 and summary["simulated_s"] == pytest.approx(0.05, abs=1e-3)
+    rows = list(csv.DictReader((out / "trajectory.csv").open()))
+    assert {r["front_right_contact"] for r in rows} <= {"0", "1"}
+    assert max(abs(float(r["field_mT"])) for r in rows) <= 75.0 + 1e-9
+    assert summary["lowest_body_height_mm"] == pytest.approx(min(float(r["body_y_mm"]) for r in rows), abs=1e-3)
+    with Image.open(out / "gait.gif") as gif:
+        assert gif.format == "GIF" and gif.n_frames > 1
+    assert (out / "timeline.png").read_bytes().startswith(PNG_SIGNATURE)
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["summary.json", "trajectory.csv", "field.png", "gait.png", "timeline.png", "gait.gif"]
+    )
