@@ -42,6 +42,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(capsys, tmp_path, argv,
     assert not out.exists()
 
 
+@pytest.mark.slow  # imports PyElastica (numba), ~1 s
 def test_a_cantilever_design_is_refused(capsys, tmp_path):
     code, _, err = run(capsys, "simulate", ROOT / "examples/parabola/design.yaml", "--out", tmp_path / "s")
     assert code == 2 and "inchworm_half" in err
