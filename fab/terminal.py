@@ -1,7 +1,8 @@
 """The operator's terminal as a ``JobUI``: a rich progress bar on stderr, prompts, coloured notes.
 
 Questions are asked only with a person at a terminal (not ``--yes``, stdin a tty); Ctrl-C or EOF at
-a prompt is "no" (click turns Ctrl-C into Abort, which no driver or safe-stop path expects).
+a prompt raises KeyboardInterrupt (click turns both into Abort, which no driver or safe-stop path
+expects): the session stops safely and exits 130 without asking anything more.
 """
 
 from __future__ import annotations
@@ -58,14 +59,15 @@ class TerminalUI:
             self._bar = None
 
     def _paused(self, prompt):
-        """Run a prompt with the bar stopped; Ctrl-C or EOF at it gives None."""
+        """Run a prompt with the bar stopped; Ctrl-C or EOF at it raises KeyboardInterrupt."""
         live = self._bar is not None and self._bar.live.is_started
         if live:
             self._bar.stop()
         try:
             return prompt()
         except (KeyboardInterrupt, EOFError, typer.Abort):
-            return None
+            self.console.print("")  # the prompt's line ends; the stop's messages follow
+            raise KeyboardInterrupt from None
         finally:
             if live:
                 self._bar.start()
@@ -75,7 +77,7 @@ class TerminalUI:
 
     def choose(self, question: str, choices: tuple[str, ...], default: str) -> str:
         answer = self._paused(lambda: typer.prompt(f"{question} [{'/'.join(choices)}]", default=default))
-        return default if answer is None else str(answer).strip().lower()[:1]
+        return str(answer).strip().lower()[:1]
 
     def note(self, text: str, level: Level = "info") -> None:
         self.console.print(text, style=_STYLE[level], markup=False, highlight=False, soft_wrap=True)

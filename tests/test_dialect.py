@@ -153,15 +153,19 @@ def test_resume_preamble_by_hand():
     marlin = MachineState((40.0, 21.68, 0.3), 0, (0,), ("magnetic",))
     assert GCODE.resume_preamble(MARLIN, marlin) == [
         "; voxfab resume: re-establish position, tool and valves", "M42 P6 S0", "G21", "G90", "M83",
-        "G28", "G0 Z15 F300", "G0 X40 Y21.68 F1800", "G0 Z0.3 F300", "M400", "M42 P6 S255", "G4 P300",
+        "G28", "G0 Z15 F300", "; ink T0 magnetic", "M117 ink T0 magnetic", "G0 X40 Y21.68 F1800",
+        "G0 Z0.3 F300", "M400", "M42 P6 S255", "G4 P300",
     ]  # fmt: skip
+    # the ink is restated as a command even where it is the profile's (a reset firmware knows only that)
+    swapped = dataclasses.replace(marlin, tool_inks=("inactive",))
+    assert "M117 ink T0 inactive" in GCODE.resume_preamble(MARLIN, swapped)
     closed = dataclasses.replace(marlin, open_valves=())
     assert GCODE.resume_preamble(MARLIN, closed)[-2:] == ["G0 Z0.3 F300", "M400"]
     aero = MachineState((90.5, 21.0, 0.6), 1, (1,), ("magnetic", "magnetic"))
     assert AEROBASIC.resume_preamble(AERO, aero) == [
         "// voxfab resume: re-establish position, tool and valves", "$DO[0].X = 0", "$DO[1].X = 0",
         "ENABLE X Y Z", "HOME X Y Z", "G71", "G76", "G90", "G1 Z10 F10", "// tool T0 -> T1",
-        "// ink T1 magnetic", "G1 X90.5 Y21 F40", "G1 Z0.6 F10", "$DO[1].X = 1", "DWELL 0.25",
+        "// ink T0 magnetic", "// ink T1 magnetic", "G1 X90.5 Y21 F40", "G1 Z0.6 F10", "$DO[1].X = 1", "DWELL 0.25",
     ]  # fmt: skip
 
 

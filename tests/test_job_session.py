@@ -112,3 +112,72 @@ def test_options_are_checked_before_anything_is_written(design, tmp_path):
     with pytest.raises(BadInput, match="--dispenser-port: needs --port"):
         PrintSession(options=PrintOptions(dispenser_port="/dev/null")).run([design], PROFILE)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.yaml"]
+
+
+class CtrlCAtPromptUI(ScriptedUI):
+    """An operator who presses Ctrl-C at the first question (the terminal raises KeyboardInterrupt)."""
+
+    def ask(self, question, default):
+        self.asked.append(question)
+        raise KeyboardInterrupt
+
+
+def test_ctrl_c_at_the_swap_prompt_stops_safely_and_exits_130_without_another_question(design):
+    ui = CtrlCAtPromptUI()
+    with pytest.raises(VoxfabError) as ei:
+        PrintSession(ui).run([design], PROFILE)
+    assert ei.value.exit_code == EXIT_INTERRUPTED and "--resume" in str(ei.value)
+    assert len(ui.asked) == 1 and "Swap the syringe" in ui.asked[0]
+    assert ui.chosen == []  # not "Resume or abort?" again
+    journal = design.with_suffix(".gcode.journal.jsonl")
+    assert _types(journal)[-2:] == ["safe_stop", "abort"]
+    stop = [e for e in read_journal(journal).events if e["type"] == "safe_stop"][-1]
+    assert stop["valves_open"] == []  # the safe stop ran: valves closed
+
+
+def test_a_port_that_does_not_open_leaves_no_log_and_no_journal(design, tmp_path):
+    from fab.errors import VoxfabError as VE
+
+    with pytest.raises(VE) as ei:
+        PrintSession(ScriptedUI(), PrintOptions(port=str(tmp_path / "no-such-tty"))).run([design], PROFILE)
+    assert ei.value.exit_code == 3
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == ["d.gcode", "d.yaml"], left  # the program, no d.gcode.log, no journal
+
+
+@pytest.mark.slow
+def test_ctrl_c_typed_at_the_swap_prompt_in_a_real_terminal_exits_130_at_once(design):
+    import os
+    import select
+    import sys
+    import time
+
+    pid, fd = os.forkpty()
+    if pid == 0:  # child: voxfab print in a terminal; the one-nozzle profile stops at the first swap
+        os.execv(sys.executable, [sys.executable, "-c", "from fab.cli import run; run()", "print",
+                                  str(design), "--profile", PROFILE])  # fmt: skip
+    out, status = b"", None
+    try:
+        end = time.monotonic() + 30
+        while b"continue printing" not in out and time.monotonic() < end:
+            if select.select([fd], [], [], 0.1)[0]:
+                out += os.read(fd, 4096)
+        assert b"continue printing" in out, out[-500:]
+        os.write(fd, b"\x03")  # Ctrl-C typed at the prompt
+        end = time.monotonic() + 15
+        while status is None and time.monotonic() < end:
+            if select.select([fd], [], [], 0.1)[0]:
+                try:
+                    out += os.read(fd, 4096)
+                except OSError:
+                    pass
+            done, st = os.waitpid(pid, os.WNOHANG)
+            status = st if done else None
+    finally:
+        if status is None:
+            os.kill(pid, 9)
+            _, status = os.waitpid(pid, 0)
+        os.close(fd)
+    assert os.waitstatus_to_exitcode(status) == 130, out[-800:]
+    assert b"Resume or abort" not in out and b"resume with" in out
+    assert _types(design.with_suffix(".gcode.journal.jsonl"))[-2:] == ["safe_stop", "abort"]

@@ -163,13 +163,13 @@ class Dialect:
         out += [self.valve(profile, t, False) for t in range(len(profile.tools))]
         out += list(profile.dialect.start)
         out.append(f"{go} Z{num(safe_z, dec)} F{num(zfeed, dec)}")
-        if state.tool != 0:
+        if state.tool != 0:  # as the program body changes tools: the offsets are in its coordinates
             out.append(self.comment(f"tool T0 -> T{state.tool}"))
-        out += [
-            self.comment(f"ink T{t} {ink}")
-            for t, ink in enumerate(state.tool_inks)
-            if ink != profile.tools[t].ink
-        ]
+        # every tool's ink as the program body says it before a swap (Marlin drops comments: its
+        # display line is what the firmware, and the operator at the printer, see); a restarted
+        # firmware knows only the profile's inks, so each is restated, not only those that differ
+        for t, ink in enumerate(state.tool_inks):
+            out += self.ink_note(t, ink)
         out.append(f"{go} X{num(x, dec)} Y{num(y, dec)} F{num(travel, dec)}")
         out.append(f"{go} Z{num(z, dec)} F{num(zfeed, dec)}")
         out += self._reopen(profile, state.open_valves)

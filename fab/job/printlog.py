@@ -1,4 +1,7 @@
-"""print.log: every line sent and received, with a timestamp, flushed as it goes."""
+"""print.log: every line sent and received, with a timestamp, flushed as it goes.
+
+The file is created at the first line written, so a port that never opened (nothing was sent or
+heard) leaves no log behind."""
 
 from __future__ import annotations
 
@@ -20,12 +23,12 @@ def file_error(path: Path, what: str, exc: OSError, journal: Path) -> VoxfabErro
 
 class PrintLog:
     """The job's wire log. A write that fails (full disk) raises once, naming the log, and the log
-    goes quiet after it, so the safe stop that follows is not cut short by its own notes."""
+    goes quiet after it, so the safe stop that follows is not cut short by its own notes. Opened
+    (appending: a resume continues the job's log) at the first line, not before."""
 
     def __init__(self, path: Path, journal: Path):
-        path.parent.mkdir(parents=True, exist_ok=True)
         self.path, self.journal = path, journal
-        self._fh = open(path, "a", encoding="utf-8")  # noqa: SIM115 - open for the job
+        self._fh = None
         self.t0 = time.monotonic()
         self.failed: OSError | None = None
 
@@ -33,6 +36,9 @@ class PrintLog:
         if self.failed is not None:
             return
         try:
+            if self._fh is None:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - open for the job
             self._fh.write(f"{time.monotonic() - self.t0:10.3f} {direction} {text}\n")
             self._fh.flush()
         except OSError as exc:
@@ -45,5 +51,6 @@ class PrintLog:
             self("#", text)
 
     def close(self) -> None:
-        with contextlib.suppress(OSError):
-            self._fh.close()
+        if self._fh is not None:
+            with contextlib.suppress(OSError):
+                self._fh.close()

@@ -104,6 +104,7 @@ class PrintSession:
     def __init__(self, ui: JobUI | None = None, options: PrintOptions | None = None):
         self.ui = ui or HeadlessUI()
         self.options = options or PrintOptions()
+        self._quit = False  # Ctrl-C at a prompt: the operator wants out, ask nothing more
 
     # ---- resolving the job ------------------------------------------------------------------------
 
@@ -319,6 +320,7 @@ class PrintSession:
         mstate, _ = rs.replay(job.lines, job.profile, at)
         if from_mm is not None:  # stopped mid-move: print only the rest of line `at`
             mstate = dataclasses.replace(mstate, position_mm=from_mm)
+        self._confirm_inks(at, mstate)
         preamble = rs.resume_preamble(job.profile, mstate)
         reprints = []
         if job.resuming:
@@ -331,6 +333,38 @@ class PrintSession:
             self.result["reprints"] = reprints
         self.log.note(f"resume at line {at + 1}: {len(preamble)} preamble lines")
         return preamble
+
+    def _confirm_inks(self, at: int, mstate) -> None:
+        """Before material flows again: the operator confirms which syringe each nozzle holds (a
+        swap may have happened before the stop); no (or Ctrl-C) aborts with the valves closed."""
+        job = self.job
+        loaded = ", ".join(f"T{t} {ink}" for t, ink in enumerate(mstate.tool_inks))
+        self.log.note(f"resume at line {at + 1} needs: {loaded}")
+        if not self.ui.interactive:
+            self.log.note("loaded syringes confirmed (--yes or no terminal)")
+            return
+        swap = " (after a syringe swap)" if any(
+            ink != tool.ink for ink, tool in zip(mstate.tool_inks, job.profile.tools)
+        ) else ""
+        try:
+            ok = self.ui.ask(f"\nResume at line {at + 1} of {len(job.lines)}: the program goes on with "
+                             f"{loaded}{swap}.\nIs that the syringe loaded", True)  # fmt: skip
+        except KeyboardInterrupt:
+            ok = False
+        self.log.note(f"operator answered {'loaded' if ok else 'not loaded: abort'}")
+        if ok:
+            return
+        with ctrl_c_deferred(self.log.note):
+            try:
+                self.printer.abort()  # a controller left with a valve open (a killed host) closes it
+            except Exception as e:  # noqa: BLE001 - the record comes first
+                self.log.note(f"abort raised {type(e).__name__}: {e}")
+            self.journal.event("abort", line=self.r.last, reason="syringe not confirmed")
+        raise VoxfabError(
+            f"resume aborted: the operator did not confirm {loaded}; nothing was printed; load it, "
+            f"then: voxfab print --resume {job.journal_path}",
+            exit_code=EXIT_INTERRUPTED,
+        )
 
     def _reconcile(self, at: int):
         """Ask the machine where it is and move the resume line past what it evidently ran."""
@@ -388,7 +422,12 @@ class PrintSession:
         if not self.ui.interactive:
             self.log.note("operator pause confirmed (--yes or no terminal)")
             return True
-        ok = self.ui.ask(f"\nOperator: {message}\nDone? continue printing", True)
+        try:
+            ok = self.ui.ask(f"\nOperator: {message}\nDone? continue printing", True)
+        except KeyboardInterrupt:  # Ctrl-C at the prompt: stop safely, exit 130, no more questions
+            self._quit = True
+            self.log.note("operator pressed Ctrl-C at the prompt: abort")
+            return False
         self.log.note(f"operator answered {'continue' if ok else 'abort'}")
         return ok
 
@@ -413,10 +452,13 @@ class PrintSession:
                 ) from None
             raise exc
         choice = "a"
-        if self.ui.interactive:
+        if self.ui.interactive and not self._quit:  # Ctrl-C at a prompt already said: abort
             self.ui.note(f"\nStopped safely after line {self.r.last + 1} of {len(job.lines)}: "
                          "valves closed, nozzle lifted.", "warning")  # fmt: skip
-            choice = self.ui.choose("Resume or abort?", ("r", "a"), "a")
+            try:
+                choice = self.ui.choose("Resume or abort?", ("r", "a"), "a")
+            except KeyboardInterrupt:
+                choice = "a"
         if choice != "r":
             self.journal.event("abort", line=self.r.last)
             raise VoxfabError(
@@ -465,7 +507,11 @@ class PrintSession:
             self.log.note("controller fault left latched (no operator at a terminal)")
             return
         self.ui.note(f"\nController fault: {exc}\nThe job stopped safely: valves closed, nozzle lifted.", "error")
-        if self.ui.ask("Have you checked the machine? Acknowledge the fault on the controller", False):
+        try:
+            ack = self.ui.ask("Have you checked the machine? Acknowledge the fault on the controller", False)
+        except KeyboardInterrupt:
+            ack = False
+        if ack:
             self.printer.acknowledge_faults()
             self.journal.event("acknowledged")
             self.log.note("operator acknowledged the controller fault (ACKNOWLEDGEALL)")

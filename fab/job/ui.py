@@ -38,7 +38,8 @@ class JobUI(Protocol):
     def progress(self, event: ProgressEvent) -> None: ...
 
     def ask(self, question: str, default: bool) -> bool:
-        """A yes/no question (an operator pause, acknowledging a fault). Ctrl-C at it means no."""
+        """A yes/no question (an operator pause, the loaded syringe on a resume, acknowledging a
+        fault). Ctrl-C at it raises KeyboardInterrupt: the session stops safely, asks nothing more."""
         ...
 
     def choose(self, question: str, choices: tuple[str, ...], default: str) -> str:
