@@ -44,6 +44,7 @@ import numpy as np
 from design.designfile import Design
 from fab.errors import BadInput
 from fab.profiles import Profile, home_position_mm
+from fab.sync import insert_syncs
 from fab.toolpath import (
     NO_PROV,
     BeamPlacement,
@@ -613,9 +614,12 @@ def _z_levels(beams: Sequence[BeamPlacement]) -> list[list[tuple[int, int]]]:
 
 
 def compile_job(
-    designs: Sequence[Design], profile: Profile, *, policy: str = "auto", naive: bool = False
+    designs: Sequence[Design], profile: Profile, *, policy: str = "auto", naive: bool = False, syncs: bool = True
 ) -> Toolpath:
-    """Compile one or more beams onto one plate into a toolpath; BadInput for what cannot be printed."""
+    """Compile one or more beams onto one plate into a toolpath; BadInput for what cannot be printed.
+
+    ``syncs``: synchronising points inside long deposits where the machine queues moves
+    (fab/sync.py); False only to measure what they cost."""
     designs = list(designs)
     _validate(designs, profile, policy)
     beams = place_beams(designs, profile)
@@ -648,7 +652,7 @@ def compile_job(
                 bld.run(r)
     bld.finish()
     tp = Toolpath(
-        ops=tuple(bld.ops),
+        ops=tuple(insert_syncs(bld.ops, profile) if syncs else bld.ops),
         profile=profile.name,
         beams=beams,
         start=bld.start,

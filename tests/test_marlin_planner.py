@@ -266,7 +266,8 @@ def test_a_host_gone_quiet_finds_its_moves_run(fw):
 @pytest.mark.slow
 def test_old_program_without_m400_prints_wrong_new_program_decodes_exactly(job):
     _, tp, lines = job
-    old = [line for line in lines if line != "M400"]  # what voxfab wrote before valve.sync_command
+    # what voxfab wrote before valve.sync_command (and before the syncs inside serpentines, G4 P0)
+    old = [line for line in lines if line not in ("M400", "G4 P0")]
     fw_old = _print_over_pty(old)
     fw_new = _print_over_pty(lines)
     # the synchronous reference: the simulated printer runs each line to the end before the next

@@ -9,8 +9,8 @@ compared with an uninterrupted print, deposit by deposit, and decoded to the des
 
 from __future__ import annotations
 
-import subprocess
-import sys
+import os
+import signal
 import time
 from collections import Counter
 from pathlib import Path
@@ -25,6 +25,7 @@ from fab.profiles import load_profile
 from fab.virtual.marlin import VirtualMarlin
 from fab.virtual.pty import PtyServer
 from tests.test_job_session import ScriptedUI
+from tests.test_resume_reprint import fork_host as _host
 
 MARLIN = load_profile("marlin-pneumatic")
 DESIGN = """name: qc
@@ -32,7 +33,6 @@ beam: {length_mm: 20, voxel_length_mm: 5, layers: 3}
 levels: [3, -2, 0, 1]
 field: {magnitude_mT: 40}
 """
-VOXFAB = [sys.executable, "-c", "from fab.cli import run; run()"]
 
 
 def _key(d) -> tuple:
@@ -44,18 +44,17 @@ class KillAfterSwap(VirtualMarlin):
 
     def __init__(self, profile, after: int, **kw):
         super().__init__(profile, **kw)
-        self.after, self.proc, self.swapped, self.killed = after, None, 0, False
+        self.after, self.host, self.swapped, self.killed = after, None, 0, False
 
     def _execute(self, text, n):
         out = super()._execute(text, n)
         if text.startswith("M0 "):
             self.swapped += 1
-        elif self.swapped and text.startswith("G1 ") and self.proc is not None and not self.killed:
+        elif self.swapped and text.startswith("G1 ") and self.host is not None and not self.killed:
             self.after -= 1
             if self.after <= 0:
                 self.killed = True
-                self.proc.kill()
-                self.proc.wait()
+                os.kill(self.host, signal.SIGKILL)
         return out
 
 
@@ -83,11 +82,9 @@ def _killed_after_swap(tmp_path: Path, after: int):
     fw = KillAfterSwap(MARLIN, after)
     server = PtyServer(fw)
     server.start()
-    fw.proc = subprocess.Popen(
-        [*VOXFAB, "print", str(d), "-p", MARLIN.name, "--port", server.path, "--yes"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    assert fw.proc.wait(timeout=60) != 0 and fw.killed
+    fw.host = _host(d, server.path)  # `voxfab print --yes` in a forked copy of this process
+    _, status = os.waitpid(fw.host, 0)
+    assert os.waitstatus_to_exitcode(status) == -signal.SIGKILL and fw.killed
     for _ in range(100):  # the board, left alone, runs what it had queued
         if not fw.planner:
             break

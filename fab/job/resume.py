@@ -239,6 +239,69 @@ def maybe_deposited(
     return out
 
 
+@dataclass(frozen=True)
+class ReprintBound:
+    """The most a resume after a killed host can print twice: print moves and their deposit (mm),
+    and the program line of the synchronising command after which that worst case starts."""
+
+    moves: int
+    deposit_mm: float
+    after_line: int | None
+
+
+def reprint_bound(lines: Sequence[str], profile: Profile, *, first_wire_n: int | None = None) -> ReprintBound:
+    """The longest list ``maybe_deposited`` can give after a host died, over every kill moment.
+
+    The journal ends at a synchronising line s (the driver confirms lines only at a sync's ok); the
+    board may have run every line up to the next sync s' (ok'd, maybe unrecorded) and then what fits
+    in ``connection.rx_buffer_bytes`` on the wire after s'. The print moves in that span are what a
+    resume may print again; the worst s decides. A framed line is its command plus at least 6 bytes
+    (``N1 ...*0``), whatever its number; with ``first_wire_n`` (the wire number of the first program
+    command) each line's exact frame is counted instead. Zero where the machine answers each line
+    after running it (no host-side queue)."""
+    from fab.printers.marlin_link import frame, is_sync, sync_words
+
+    if profile.connection.kind != "gcode-serial":
+        return ReprintBound(0, 0.0, None)
+    d = dialect_of(profile)
+    words, window = sync_words(profile), profile.connection.rx_buffer_bytes
+    cmds = [(i, t.strip()) for i, t in enumerate(lines) if _is_command(t, d.marker)]
+    length = _print_lengths(cmds, d)
+    syncs = [k for k, (_, t) in enumerate(cmds) if is_sync(t, words)]
+    best = ReprintBound(0, 0.0, None)
+    for a, b in zip(syncs, syncs[1:] + [len(cmds)]):
+        moves = [k for k in range(a + 1, b) if k in length]
+        budget = window
+        for k in range(b, len(cmds)):
+            text = cmds[k][1]
+            budget -= len(text) + 6 if first_wire_n is None else len(frame(first_wire_n + k, text))
+            if budget < 0:
+                break
+            if k in length:
+                moves.append(k)
+        mm = sum(length[k] for k in moves)
+        if (len(moves), mm) > (best.moves, best.deposit_mm):
+            best = ReprintBound(len(moves), mm, cmds[a][0])
+    return best
+
+
+def _print_lengths(cmds: Sequence[tuple[int, str]], d) -> dict[int, float]:
+    """Command position -> XYZ length of each print move (absolute coordinates, as voxfab writes)."""
+    pos, out = [0.0, 0.0, 0.0], {}
+    for k, (_, text) in enumerate(cmds):
+        words = text.split()
+        if words[0] not in d.move_words:
+            continue
+        new = list(pos)
+        for w in words[1:]:
+            if w[:1] in "XYZ" and len(w) > 1:
+                new["XYZ".index(w[0])] = float(w[1:])
+        if words[0] == d.print_word:
+            out[k] = math.dist(pos, new)
+        pos = new
+    return out
+
+
 def check_job_matches(job_info, lines: Sequence[str], profile: Profile, source: str) -> None:
     """BadInput unless the journal's job is this program on this profile."""
     header, _ = parse_header(lines, source=source)

@@ -326,11 +326,12 @@ class PrintSession:
         if job.resuming:
             with contextlib.suppress(BadInput):
                 reprints = rs.reprints(read_journal(job.journal_path), at, job.lines, job.profile)
-        self.journal.event("resume", at=at, position_mm=list(mstate.position_mm), tool=mstate.tool,
-                           valves=list(mstate.open_valves), **({"reprints": reprints} if reprints else {}))  # fmt: skip
         if reprints:
             self.log.note(f"resume prints again: {rs.maybe_note(reprints)}")
             self.result["reprints"] = reprints
+            self._confirm_reprints(reprints)
+        self.journal.event("resume", at=at, position_mm=list(mstate.position_mm), tool=mstate.tool,
+                           valves=list(mstate.open_valves), **({"reprints": reprints} if reprints else {}))  # fmt: skip
         self.log.note(f"resume at line {at + 1}: {len(preamble)} preamble lines")
         return preamble
 
@@ -352,17 +353,37 @@ class PrintSession:
         except KeyboardInterrupt:
             ok = False
         self.log.note(f"operator answered {'loaded' if ok else 'not loaded: abort'}")
-        if ok:
+        if not ok:
+            self._refuse_resume("syringe not confirmed", f"the operator did not confirm {loaded}; load it")
+
+    def _confirm_reprints(self, reprints: list[dict]) -> None:
+        """More than one print move may be printed twice (a killed host): the operator decides."""
+        if len(reprints) <= 1:
             return
+        bound = rs.reprint_bound(self.job.lines, self.job.profile)
+        self.log.note(f"the program's re-print bound: {bound.moves} print moves, {bound.deposit_mm:.1f} mm")
+        self.ui.note(f"resume: {rs.maybe_note(reprints)}", "warning")
+        if not self.ui.interactive:
+            self.log.note("re-print confirmed (--yes or no terminal)")
+            return
+        try:
+            ok = self.ui.ask(f"Print these {len(reprints)} moves again", True)
+        except KeyboardInterrupt:
+            ok = False
+        self.log.note(f"operator answered {'print them again' if ok else 'abort'}")
+        if not ok:
+            self._refuse_resume("re-print refused", f"the operator refused to print {len(reprints)} moves again")
+
+    def _refuse_resume(self, reason: str, why: str) -> None:
+        """The operator said no before anything flowed: valves closed, journal says abort, exit 130."""
         with ctrl_c_deferred(self.log.note):
             try:
                 self.printer.abort()  # a controller left with a valve open (a killed host) closes it
             except Exception as e:  # noqa: BLE001 - the record comes first
                 self.log.note(f"abort raised {type(e).__name__}: {e}")
-            self.journal.event("abort", line=self.r.last, reason="syringe not confirmed")
+            self.journal.event("abort", line=self.r.last, reason=reason)
         raise VoxfabError(
-            f"resume aborted: the operator did not confirm {loaded}; nothing was printed; load it, "
-            f"then: voxfab print --resume {job.journal_path}",
+            f"resume aborted: {why}; nothing was printed; then: voxfab print --resume {self.job.journal_path}",
             exit_code=EXIT_INTERRUPTED,
         )
 

@@ -223,10 +223,22 @@ class VirtualMarlin:
         return b"" if self.faults.silent else self.reset()
 
     def on_disconnect(self) -> None:
-        """The host let go of the port: the board keeps power, so its queued moves still run."""
-        self._rx.clear()
-        if not self.halted:
-            self._drain()
+        """The host let go of the port: the board keeps power and its receive buffer, so it parses
+        the lines it had received and its queued moves still run (the reset comes when a host next
+        opens the port: DTR). With no host to pace it, the rest runs at once: the command running
+        (``time_scale``), then every line received; an operator pause (M0) keeps waiting."""
+        if self.halted:
+            return
+        now, scale = time.monotonic(), self.time_scale
+        self.time_scale = 0.0
+        try:
+            if self._busy_until is not None and self._busy_until != math.inf:
+                self._busy_until = now
+            self._process(now)  # its replies go to no one
+            if self._busy_until is None:
+                self._drain()
+        finally:
+            self.time_scale = scale
 
     # ---- I/O ---------------------------------------------------------------------------------
     def __call__(self, data: bytes) -> bytes:
