@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import signal
 import sys
 import threading
+from pathlib import Path
 
 import typer
 
 from fab.errors import BadInput
 from fab.profiles import load_profile
 from fab.virtual.faultspec import parse_faults
+from fab.virtual.record import check_log_dir, write_record
 
 KINDS = ("marlin", "a3200", "ultimus")
 
@@ -37,7 +40,7 @@ def _serve_marlin(profile, faults_spec, resend_without_ok: bool, time_scale: flo
         advanced_ok=advanced_ok,
     )
     server = PtyServer(fw)
-    return server, server.start()
+    return server, server.start(), fw
 
 
 def _serve_other(kind: str, profile, faults_spec, transport: str, tcp_port: int, time_scale: float):
@@ -50,13 +53,11 @@ def _serve_other(kind: str, profile, faults_spec, transport: str, tcp_port: int,
         extra = (
             {"time_scale": time_scale} if "time_scale" in inspect.signature(a3200.serve).parameters else {}
         )
-        server, address, _ = a3200.serve(profile, transport=transport, port=tcp_port, faults=faults, **extra)
-    else:
-        from fab.virtual import ultimus
+        return a3200.serve(profile, transport=transport, port=tcp_port, faults=faults, **extra)
+    from fab.virtual import ultimus
 
-        faults = parse_faults(ultimus.UltimusFaults, faults_spec)
-        server, address, _ = ultimus.serve(transport=transport, port=tcp_port, faults=faults)
-    return server, address
+    faults = parse_faults(ultimus.UltimusFaults, faults_spec)
+    return ultimus.serve(transport=transport, port=tcp_port, faults=faults)
 
 
 def _kind(value: str | None) -> str | None:
@@ -123,22 +124,29 @@ def serve(
         "pty", "--transport", callback=_transport, help="a3200/ultimus: pty or tcp."
     ),
     tcp_port: int = typer.Option(0, "--tcp-port", help="a3200/ultimus with --transport tcp (0 = any)."),
+    log: Path = typer.Option(
+        None, "--log", help="Folder for what the firmware did, written at exit: lines, deposits with ink, "
+        "the final machine state (state.json, state.txt).",
+    ),
     json_out: bool = typer.Option(False, "--json", help="Print the address as JSON."),
 ) -> None:
     """Serve a virtual firmware and print its device path (first line of stdout) until Ctrl-C.
 
     Example: voxfab simulator serve --profile simulated --kind marlin --faults resend=0.05,seed=1
 
-    Rehearse a print on it from another terminal:
+    Rehearse a print on it from another terminal, then read rehearsal/state.txt:
+    voxfab simulator serve --profile marlin-pneumatic --log rehearsal
     voxfab print design.yaml --profile marlin-pneumatic --port /dev/pts/N
     """
     prof = load_profile(profile)
     kind = _resolve_kind(prof, kind, transport)
+    if log is not None:
+        check_log_dir(log)
     if kind == "marlin":
-        server, address = _serve_marlin(prof, faults, resend_without_ok, time_scale, advanced_ok)
+        server, address, fw = _serve_marlin(prof, faults, resend_without_ok, time_scale, advanced_ok)
     else:
-        server, address = _serve_other(kind, prof, faults, transport, tcp_port, time_scale)
-    stop = threading.Event()
+        server, address, fw = _serve_other(kind, prof, faults, transport, tcp_port, time_scale)
+    stop = threading.Event()  # before the address goes out: a SIGTERM right after it still writes the record
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: stop.set())
     if json_out:
@@ -147,6 +155,30 @@ def serve(
         typer.echo(address)
     sys.stdout.flush()
     typer.echo(f"virtual {kind} for profile {prof.name!r} on {address}; Ctrl-C to stop", err=True)
+    _serve_until_stopped(server, stop)
+    if log is not None:
+        with _signals_held():  # a second Ctrl-C must not cut the record short
+            write_record(log, fw, kind, prof)
+        typer.echo(f"record written to {log}/ (state.txt, state.json, lines.txt, deposits.csv)", err=True)
+    typer.echo("stopped", err=True)
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Ctrl-C and SIGTERM ignored meanwhile (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _serve_until_stopped(server, stop: threading.Event) -> None:
+    """Serve until Ctrl-C or ``stop`` (SIGTERM); the server is closed (its thread stopped) on the way out."""
     try:
         while not stop.wait(0.2):
             pass
@@ -154,7 +186,6 @@ def serve(
         pass
     finally:
         server.close()
-    typer.echo("stopped", err=True)
 
 
 def list_ports() -> list[dict]:
