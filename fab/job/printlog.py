@@ -28,7 +28,7 @@ class PrintLog:
 
     def __init__(self, path: Path, journal: Path):
         self.path, self.journal = path, journal
-        self._fh = None
+        self._fh = _OpenedOnWrite(path)
         self.t0 = time.monotonic()
         self.failed: OSError | None = None
 
@@ -36,9 +36,6 @@ class PrintLog:
         if self.failed is not None:
             return
         try:
-            if self._fh is None:
-                self.path.parent.mkdir(parents=True, exist_ok=True)
-                self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - open for the job
             self._fh.write(f"{time.monotonic() - self.t0:10.3f} {direction} {text}\n")
             self._fh.flush()
         except OSError as exc:
@@ -51,6 +48,27 @@ class PrintLog:
             self("#", text)
 
     def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self._fh.close()
+
+
+class _OpenedOnWrite:
+    """A text file (appending: a resume continues the job's log) created at its first write."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._fh = None
+
+    def write(self, text: str) -> int:
+        if self._fh is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - open for the job
+        return self._fh.write(text)
+
+    def flush(self) -> None:
         if self._fh is not None:
-            with contextlib.suppress(OSError):
-                self._fh.close()
+            self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
