@@ -1,4 +1,7 @@
-"""print.log: every line sent and received, with a timestamp, flushed as it goes."""
+"""print.log: every line sent and received, with a timestamp, flushed as it goes.
+
+The file is created at the first line written, so a port that never opened (nothing was sent or
+heard) leaves no log behind."""
 
 from __future__ import annotations
 
@@ -21,12 +24,12 @@ def file_error(path: Path, what: str, exc: OSError, journal: Path) -> VoxfabErro
 
 class PrintLog:
     """The job's wire log. A write that fails (full disk) raises once, naming the log, and the log
-    goes quiet after it, so the safe stop that follows is not cut short by its own notes."""
+    goes quiet after it, so the safe stop that follows is not cut short by its own notes. Opened
+    (appending: a resume continues the job's log) at the first line, not before."""
 
     def __init__(self, path: Path, journal: Path):
-        path.parent.mkdir(parents=True, exist_ok=True)
         self.path, self.journal = path, journal
-        self._fh = open_append(path)  # a regular file only (design.fileio); open for the job
+        self._fh = _OpenedOnWrite(path)
         self.t0 = time.monotonic()
         self.failed: OSError | None = None
 
@@ -47,4 +50,26 @@ class PrintLog:
 
     def close(self) -> None:
         with contextlib.suppress(OSError):
+            self._fh.close()
+
+
+class _OpenedOnWrite:
+    """A text file (appending: a resume continues the job's log) created at its first write."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._fh = None
+
+    def write(self, text: str) -> int:
+        if self._fh is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = open_append(self.path)  # a regular file only (design.fileio); open for the job
+        return self._fh.write(text)
+
+    def flush(self) -> None:
+        if self._fh is not None:
+            self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is not None:
             self._fh.close()

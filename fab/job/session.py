@@ -104,6 +104,7 @@ class PrintSession:
     def __init__(self, ui: JobUI | None = None, options: PrintOptions | None = None):
         self.ui = ui or HeadlessUI()
         self.options = options or PrintOptions()
+        self._quit = False  # Ctrl-C at a prompt: the operator wants out, ask nothing more
 
     # ---- resolving the job ------------------------------------------------------------------------
 
@@ -323,18 +324,72 @@ class PrintSession:
         mstate, _ = rs.replay(job.lines, job.profile, at)
         if from_mm is not None:  # stopped mid-move: print only the rest of line `at`
             mstate = dataclasses.replace(mstate, position_mm=from_mm)
+        self._confirm_inks(at, mstate)
         preamble = rs.resume_preamble(job.profile, mstate)
         reprints = []
         if job.resuming:
             with contextlib.suppress(BadInput):
                 reprints = rs.reprints(read_journal(job.journal_path), at, job.lines, job.profile)
-        self.journal.event("resume", at=at, position_mm=list(mstate.position_mm), tool=mstate.tool,
-                           valves=list(mstate.open_valves), **({"reprints": reprints} if reprints else {}))  # fmt: skip
         if reprints:
             self.log.note(f"resume prints again: {rs.maybe_note(reprints)}")
             self.result["reprints"] = reprints
+            self._confirm_reprints(reprints)
+        self.journal.event("resume", at=at, position_mm=list(mstate.position_mm), tool=mstate.tool,
+                           valves=list(mstate.open_valves), **({"reprints": reprints} if reprints else {}))  # fmt: skip
         self.log.note(f"resume at line {at + 1}: {len(preamble)} preamble lines")
         return preamble
+
+    def _confirm_inks(self, at: int, mstate) -> None:
+        """Before material flows again: the operator confirms which syringe each nozzle holds (a
+        swap may have happened before the stop); no (or Ctrl-C) aborts with the valves closed."""
+        job = self.job
+        loaded = ", ".join(f"T{t} {ink}" for t, ink in enumerate(mstate.tool_inks))
+        self.log.note(f"resume at line {at + 1} needs: {loaded}")
+        if not self.ui.interactive:
+            self.log.note("loaded syringes confirmed (--yes or no terminal)")
+            return
+        swap = " (after a syringe swap)" if any(
+            ink != tool.ink for ink, tool in zip(mstate.tool_inks, job.profile.tools)
+        ) else ""
+        try:
+            ok = self.ui.ask(f"\nResume at line {at + 1} of {len(job.lines)}: the program goes on with "
+                             f"{loaded}{swap}.\nIs that the syringe loaded", True)  # fmt: skip
+        except KeyboardInterrupt:
+            ok = False
+        self.log.note(f"operator answered {'loaded' if ok else 'not loaded: abort'}")
+        if not ok:
+            self._refuse_resume("syringe not confirmed", f"the operator did not confirm {loaded}; load it")
+
+    def _confirm_reprints(self, reprints: list[dict]) -> None:
+        """More than one print move may be printed twice (a killed host): the operator decides."""
+        if len(reprints) <= 1:
+            return
+        bound = rs.reprint_bound(self.job.lines, self.job.profile)
+        self.log.note(f"the program's re-print bound: {bound.moves} print moves, {bound.deposit_mm:.1f} mm")
+        self.ui.note(f"resume: {rs.maybe_note(reprints)}", "warning")
+        if not self.ui.interactive:
+            self.log.note("re-print confirmed (--yes or no terminal)")
+            return
+        try:
+            ok = self.ui.ask(f"Print these {len(reprints)} moves again", True)
+        except KeyboardInterrupt:
+            ok = False
+        self.log.note(f"operator answered {'print them again' if ok else 'abort'}")
+        if not ok:
+            self._refuse_resume("re-print refused", f"the operator refused to print {len(reprints)} moves again")
+
+    def _refuse_resume(self, reason: str, why: str) -> None:
+        """The operator said no before anything flowed: valves closed, journal says abort, exit 130."""
+        with ctrl_c_deferred(self.log.note):
+            try:
+                self.printer.abort()  # a controller left with a valve open (a killed host) closes it
+            except Exception as e:  # noqa: BLE001 - the record comes first
+                self.log.note(f"abort raised {type(e).__name__}: {e}")
+            self.journal.event("abort", line=self.r.last, reason=reason)
+        raise VoxfabError(
+            f"resume aborted: {why}; nothing was printed; then: voxfab print --resume {self.job.journal_path}",
+            exit_code=EXIT_INTERRUPTED,
+        )
 
     def _reconcile(self, at: int):
         """Ask the machine where it is and move the resume line past what it evidently ran."""
@@ -392,7 +447,12 @@ class PrintSession:
         if not self.ui.interactive:
             self.log.note("operator pause confirmed (--yes or no terminal)")
             return True
-        ok = self.ui.ask(f"\nOperator: {message}\nDone? continue printing", True)
+        try:
+            ok = self.ui.ask(f"\nOperator: {message}\nDone? continue printing", True)
+        except KeyboardInterrupt:  # Ctrl-C at the prompt: stop safely, exit 130, no more questions
+            self._quit = True
+            self.log.note("operator pressed Ctrl-C at the prompt: abort")
+            return False
         self.log.note(f"operator answered {'continue' if ok else 'abort'}")
         return ok
 
@@ -417,10 +477,13 @@ class PrintSession:
                 ) from None
             raise exc
         choice = "a"
-        if self.ui.interactive:
+        if self.ui.interactive and not self._quit:  # Ctrl-C at a prompt already said: abort
             self.ui.note(f"\nStopped safely after line {self.r.last + 1} of {len(job.lines)}: "
                          "valves closed, nozzle lifted.", "warning")  # fmt: skip
-            choice = self.ui.choose("Resume or abort?", ("r", "a"), "a")
+            try:
+                choice = self.ui.choose("Resume or abort?", ("r", "a"), "a")
+            except KeyboardInterrupt:
+                choice = "a"
         if choice != "r":
             self.journal.event("abort", line=self.r.last)
             raise VoxfabError(
@@ -469,7 +532,11 @@ class PrintSession:
             self.log.note("controller fault left latched (no operator at a terminal)")
             return
         self.ui.note(f"\nController fault: {exc}\nThe job stopped safely: valves closed, nozzle lifted.", "error")
-        if self.ui.ask("Have you checked the machine? Acknowledge the fault on the controller", False):
+        try:
+            ack = self.ui.ask("Have you checked the machine? Acknowledge the fault on the controller", False)
+        except KeyboardInterrupt:
+            ack = False
+        if ack:
             self.printer.acknowledge_faults()
             self.journal.event("acknowledged")
             self.log.note("operator acknowledged the controller fault (ACKNOWLEDGEALL)")
