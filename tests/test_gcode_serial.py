@@ -19,7 +19,7 @@ from fab.profiles import load_profile
 from fab.virtual.marlin import MarlinFaults, serve_marlin
 from fab.virtual.pty import PtyServer
 
-PROTOCOL = {"M105", "M110 N0"}
+PROTOCOL = {"M105", "M110 N0", "M115"}  # the driver's own: probes, sync, identity
 
 
 def profile_with(timeout_s: float = 0.1, rx: int = 127, resend_limit: int = 10):
@@ -249,16 +249,17 @@ def test_without_keepalives_a_timeout_probes_and_recovers(marlin):
     with GcodeSerialPrinter(profile, server.path) as pr:
         pr.run(["G4 P400"])
         assert pr.status().extra["probes"] >= 1
-    assert [c for c in fw.executed if c != "M105"] == ["G4 P400", "M400"]
+    assert [c for c in fw.executed if c not in PROTOCOL] == ["G4 P400", "M400"]
 
 
 @pytest.mark.slow
 def test_endless_resends_are_capped(marlin):
     profile = profile_with(resend_limit=4)
     server, fw = marlin(profile, faults=MarlinFaults(resend=1.0))
-    with GcodeSerialPrinter(profile, server.path) as pr:
-        with pytest.raises(PrinterIOError, match="resent 4 times") as err:
-            pr.run(program(50))
+    pr = GcodeSerialPrinter(profile, server.path)
+    with pytest.raises(PrinterIOError, match="resent 4 times") as err:
+        pr.connect()  # not even the identity query (M115) gets through: refused at connect
+    pr.close()
     assert "\n" not in str(err.value)
     assert [c for c in executed_program(fw) if c != "M410"] == []  # only the safe stop's quickstop ran
 
@@ -360,9 +361,9 @@ def test_log_hook_sees_every_line_both_ways(marlin):
         status = pr.status()
     sent = [t for d, t in log if d == ">"]
     received = [t for d, t in log if d == "<"]
-    assert sent[0] == "N0 M110 N0*125"
-    assert sent[1:] == [
-        frame(i, c).decode().strip() for i, c in enumerate(["G28", "G0 X20 Y20 Z5 F600", "M114", "M400"], 1)
+    assert sent[:2] == ["N0 M110 N0*125", "N1 M115*39"]  # synchronise, then ask who it is
+    assert sent[2:] == [
+        frame(i, c).decode().strip() for i, c in enumerate(["G28", "G0 X20 Y20 Z5 F600", "M114", "M400"], 2)
     ]
     assert received[0] == "start" and received.count("ok") >= 5
     assert any(r.startswith("X:20.00 Y:20.00 Z:5.00") for r in received)
@@ -378,7 +379,7 @@ def test_line_longer_than_the_buffer_is_refused_before_sending(marlin):
         assert err.value.exit_code == 2
         with pytest.raises(BadInput, match="program line 1: 'G1 X1 µ'"):
             pr.run(["G1 X1 µ", "G28"])
-    assert fw.executed == []  # nothing was sent: no half-run program
+    assert fw.executed == ["M115"]  # only the identity query: no half-run program
     profile = profile_with()
     server, fw = marlin(profile)
     with GcodeSerialPrinter(profile, server.path, operator=lambda m: True) as pr:

@@ -229,10 +229,11 @@ def test_start_is_a_reset_an_error_a_fault_noise_a_note():
     link.start(gcode(3), 0.0)
     link.next_bytes()
     assert isinstance(link.receive("start", 0.0), Reset)
+    # a refusal names the line it answers: the oldest in flight (N1, program index 0)
     assert link.receive("Error:Printer halted. kill() called!", 0.0) == Fault(
-        "Printer halted. kill() called!"
+        "Printer halted. kill() called!", 1, 0
     )
-    assert link.receive('echo:Unknown command: "G99"', 0.0) == Fault('Unknown command: "G99"')
+    assert link.receive('echo:Unknown command: "G99"', 0.0) == Fault('Unknown command: "G99"', 1, 0)
     assert link.receive("o\x8bk", 0.0) == Note("garbled reply ignored") and link.stats["garbled"] == 1
     assert link.receive("hello", 0.0) == Note("unrecognised reply ignored")
     assert link.receive("echo:busy: processing", 0.0) is None

@@ -37,6 +37,7 @@ class Status:
 ProgressCallback = Callable[[Progress], None]
 LogHook = Callable[[str, str], None]  # (direction: ">" sent | "<" received | "!" note, text)
 OperatorHook = Callable[[str], bool]  # an operator pause's message -> True: go on, False: abort
+NotifyHook = Callable[[str], None]  # a line the operator should see now (not a question)
 ExecutedHook = Callable[[int, "str | None"], None]  # (program index, latest "@" comment)
 
 
@@ -87,6 +88,9 @@ class Printer(abc.ABC):
     #: answers an operator pause (None: the pause is ended on the machine itself)
     log: LogHook | None = None
     operator: OperatorHook | None = None
+    #: ``notify(text)``: something the operator should see while the job goes on (the driver
+    #: changed how it streams); also logged. None: the log only
+    notify: NotifyHook | None = None
     #: ``on_executed(index, comment)``: called per executed line; only where ``reports_execution``
     on_executed = _OnlyWhere("reports_execution")
     #: True: ``on_progress`` means acknowledged (queued), not executed; what has run comes through

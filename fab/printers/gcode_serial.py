@@ -67,6 +67,7 @@ from fab.printers.marlin_link import (  # noqa: F401  (SYNC_WORDS, frame, ...: i
     Reset,
     Silent,
     StillPaused,
+    WindowReduced,
     frame,
     is_sync,
     line_name,
@@ -74,6 +75,7 @@ from fab.printers.marlin_link import (  # noqa: F401  (SYNC_WORDS, frame, ...: i
     sync_words,
     xor_checksum,
 )
+from fab.printers.marlin_texts import FirmwareIdentity, parse_m115
 from fab.printers.safety import ctrl_c_deferred
 from fab.profiles import Profile
 
@@ -83,7 +85,11 @@ class _Reset(Exception):
 
 
 class _Fault(Exception):
-    """The firmware refused a line or halted."""
+    """The firmware refused a line or halted: its text, the wire line and program index it answers."""
+
+    def __init__(self, text: str, n: int | None = None, index: int | None = None):
+        super().__init__(text)
+        self.n, self.index = n, index
 
 
 class _Aborted(Exception):
@@ -123,6 +129,7 @@ class GcodeSerialPrinter(Printer):
         # None: wait for the operator to continue on the printer itself
         self.operator = operator
         self._ser: serial.SerialBase | None = None
+        self.identity: FirmwareIdentity | None = None  # what the firmware said to M115 at connect
         self._rxbuf = bytearray()
         self._state = "idle"
         self._last_error: str | None = None
@@ -151,6 +158,12 @@ class GcodeSerialPrinter(Printer):
     def max_in_flight(self) -> int:
         """The most bytes ever in flight (never more than the firmware's receive buffer)."""
         return self._link.max_in_flight
+
+    @property
+    def kind(self) -> str:
+        """The class name and, once connected, the firmware it found (for the ``connected:`` log line)."""
+        name = type(self).__name__
+        return f"{name} ({self.identity.describe()})" if self.identity is not None else name
 
     # ---- connection ----------------------------------------------------------------------------
     def connect(self) -> None:
@@ -192,6 +205,57 @@ class GcodeSerialPrinter(Printer):
                 heard += self._read_lines(0.05)  # the boot messages that follow "start"
                 break
         self._sync(heard)
+        self._identify()
+
+    def _identify(self) -> None:
+        """``N1 M115``: a printer names itself (``FIRMWARE_NAME``) before its ``ok``. An ``ok`` alone
+        (a port that answers ok to anything) or no answer is refused: PrinterIOError, exit 3."""
+        refusals, lines, oks = 0, [], 0
+        while refusals <= self.resend_limit:
+            self._link.restart(1)
+            self._write(frame(1, "M115"))
+            lines, oks, again, deadline = [], 0, "", time.monotonic() + self.timeout_s
+            while time.monotonic() < deadline and oks < 3 and not again:
+                for line in self._read_lines(min(0.1, max(0.0, deadline - time.monotonic()))):
+                    text = line.strip()
+                    if text.startswith("echo:busy") or text.startswith("busy:"):
+                        deadline = time.monotonic() + self.timeout_s
+                    elif text == "start" or _RESEND.match(text):
+                        again = text  # reset, or the line was refused: ask again
+                        break
+                    elif text == "ok" or text.startswith("ok "):
+                        oks += 1
+                        found = parse_m115(lines)
+                        if found is not None:
+                            return self._identified(found)
+                    else:
+                        lines.append(text)
+            if not again:
+                break
+            refusals += again != "start"
+            if again == "start":
+                self._sync()
+            else:
+                self._read_lines(0.05)  # the refusal's own ok, if the firmware sends one
+        if refusals > self.resend_limit:
+            raise PrinterIOError(
+                f"M115 (the identity query) resent {self.resend_limit} times without success "
+                "(connection.resend_limit); the serial link is too noisy"
+            )
+        got = f"got {lines[0][:40]!r}" if lines else ("it answered only 'ok'" if oks else "no answer")
+        raise PrinterIOError(
+            f"{self.port!r} does not identify itself: no FIRMWARE_NAME in its answer to M115 ({got}); "
+            "not a Marlin-like printer (a port that answers 'ok' to anything is refused)"
+        )
+
+    def _identified(self, found: FirmwareIdentity) -> None:
+        """Keep and report what the firmware said of itself (log; the operator's note if any)."""
+        self.identity = found
+        self._rxbuf.clear()
+        text = f"firmware: {found.describe()}"
+        self._note("!", text)
+        if self.notify is not None:
+            self.notify(text)
 
     def _sync(self, heard: list[str] | None = None) -> None:
         """``N0 M110 N0`` until an ``ok`` (M110 is accepted whatever the firmware's line number)."""
@@ -397,12 +461,16 @@ class GcodeSerialPrinter(Printer):
                 refusals.append(event.text)
                 return
             self._report(on_confirm)
-            raise _Fault(event.text)
+            raise _Fault(event.text, event.n, event.index)
         elif isinstance(event, Reset):
             self._report(on_confirm)  # the oks read with the "start": they tell what was queued and run
             raise _Reset(event.text)
         elif isinstance(event, LinkError):
             raise PrinterIOError(event.text)
+        elif isinstance(event, WindowReduced):
+            self._note("!", event.text)
+            if event.first and self.notify is not None:
+                self.notify(event.text)  # once: the operator sees it, the log has every step
         elif isinstance(event, Probing):
             self._note("!", f"timeout: probing with M105 (probe {event.count})")
         elif isinstance(event, Silent):
@@ -473,12 +541,11 @@ class GcodeSerialPrinter(Printer):
             msg = str(exc) or "printer reset (it printed 'start') mid-print"
             self._last_error = f"{msg} {where}; job stopped, valves closed"
             raise MachineFault(self._last_error) from None
+        refused = _refused_line(exc) if isinstance(exc, _Fault) else ""  # before the stop renumbers
         self._safe_stop(reset=False)
         if isinstance(exc, _Fault):
             self._state = "fault"
-            self._last_error = (
-                f"printer refused a line {self._index_of_acked(1)}: {exc}; job stopped, valves closed"
-            )
+            self._last_error = f"printer refused {refused}: {exc}; job stopped, valves closed"
             raise MachineFault(self._last_error) from None
         if isinstance(exc, PrinterIOError):
             self._state = "fault"
@@ -572,6 +639,15 @@ class GcodeSerialPrinter(Printer):
             last_error=self._last_error,
             extra={**self.stats, "max_in_flight_bytes": self.max_in_flight, "line": self._link.acked},
         )
+
+
+def _refused_line(exc: _Fault) -> str:
+    """The line a refusal answers, as the operator counts it, with its wire number."""
+    if exc.n is None:
+        return "a line"
+    if exc.index is None:
+        return f"a driver command (wire line N{exc.n})"
+    return f"{line_name(exc.index)} (wire line N{exc.n})"
 
 
 def _comments(lines: list[str], start_at: int) -> dict[int, str | None]:

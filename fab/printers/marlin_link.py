@@ -19,10 +19,16 @@ from typing import NamedTuple
 
 from fab.emit.dialect import GCODE
 from fab.errors import BadInput, PrinterIOError
+from fab.printers.marlin_texts import protocol_error_kind
 from fab.profiles import Profile
 
 _RESEND = re.compile(r"(?:Resend|rs)[: ]\s*N?:?(\d+)\s*\Z", re.IGNORECASE)
 MAX_LINE_BYTES = 96  # Marlin's MAX_CMD_SIZE: a longer line loses its tail (and checksum)
+# the overflow pattern: OVERFLOW_REFUSALS refusals within OVERFLOW_SPAN lines sent, each of a line sent
+# behind others with more bytes in flight than any line answered ok within the span
+OVERFLOW_REFUSALS = 2
+OVERFLOW_SPAN = 24
+UNREQUESTED_OK_LIMIT = 2  # more bare oks than lines ever in flight: no printer's protocol does that
 HISTORY_KEEP = 256  # confirmed lines kept for the log/status; resends only ever ask for unconfirmed ones
 PAUSE_WORDS = ("M0", "M1")  # operator pause: Marlin waits for the LCD button or M108
 # Commands Marlin runs only once its planner is empty (planner.synchronize(): G4.cpp, G28.cpp,
@@ -32,13 +38,6 @@ SYNC_WORDS = GCODE.sync_words  # G4 G28 M0 M1 M400 M18 M84: the dialect's set
 MESSAGE_WORDS = ("M0", "M1", "M117")  # commands whose text may be shortened to fit a line
 _ADVANCED_OK = re.compile(r"ok n(\d+)\b")
 _PRINTABLE = re.compile(r"[\x20-\x7e]*\Z")
-_PROTOCOL_ERRORS = {
-    "line number is not last line number+1": "linenumber",
-    "expected line": "linenumber",
-    "checksum mismatch": "checksum",
-    "no checksum with line number": "checksum",
-    "no line number with checksum": "checksum",
-}
 _KNOWN_PREFIXES = ("ok", "start", "echo:", "error:", "resend", "rs ", "busy:", "wait", "//", "x:", "t:")
 
 
@@ -102,9 +101,12 @@ class Note:
 
 @dataclass(frozen=True)
 class Fault:
-    """The firmware refused a line or halted (``Error:`` other than a protocol error)."""
+    """The firmware refused a line or halted (``Error:`` other than a protocol error): the text, and
+    the wire line it answers (the oldest in flight: replies come in order) and its program index."""
 
     text: str
+    n: int | None = None
+    index: int | None = None
 
 
 @dataclass(frozen=True)
@@ -119,6 +121,28 @@ class LinkError:
     """The link cannot go on (a resend of a line never sent, too many resends)."""
 
     text: str
+
+
+@dataclass(frozen=True)
+class WindowReduced:
+    """Lines sent behind others keep being refused (a receive buffer smaller than the profile's
+    ``rx_buffer_bytes``): the window is now ``new_bytes`` (0: stop-and-wait); ``first`` once per link."""
+
+    old_bytes: int
+    new_bytes: int
+    configured_bytes: int
+    first: bool
+
+    @property
+    def text(self) -> str:
+        """The operator's line: what happened, what the host does now, which setting to change."""
+        now = "stop-and-wait (one line at a time)" if self.new_bytes == 0 else f"{self.new_bytes} bytes"
+        return (
+            f"the firmware keeps refusing lines sent behind others, the pattern of a receive buffer "
+            f"smaller than connection.rx_buffer_bytes ({self.configured_bytes}): window reduced from "
+            f"{self.old_bytes} to {now}; set connection.rx_buffer_bytes to this firmware's buffer "
+            "(Marlin's RX_BUFFER_SIZE, OctoPrint's virtual printer: 64) to stream at full speed"
+        )
 
 
 @dataclass(frozen=True)
@@ -143,7 +167,7 @@ class StillPaused:
     count: int
 
 
-Event = Note | Fault | Reset | LinkError | Probing | Silent | StillPaused
+Event = Note | Fault | Reset | LinkError | Probing | Silent | StillPaused | WindowReduced
 
 
 class Confirmed(NamedTuple):
@@ -159,6 +183,7 @@ class _InFlight:
     n: int
     nbytes: int
     probe: bool = False
+    fill: int = 0  # bytes in flight since the last rewind, itself included, when it was sent
 
 
 class Execution:
@@ -195,8 +220,14 @@ class MarlinLink:
         self.timeout_s = timeout_s
         self.max_probes = max_probes
         self.resend_grace_s = resend_grace_s
-        self.stats = {"sent": 0, "resends": 0, "ignored_resends": 0, "probes": 0, "garbled": 0}
+        self.stats = {
+            "sent": 0, "resends": 0, "ignored_resends": 0, "probes": 0, "garbled": 0, "unrequested_oks": 0,
+        }  # fmt: skip
         self.max_in_flight = 0
+        self.window_bytes = rx_buffer_bytes  # the byte window in use: rx_buffer_bytes until it overflows
+        self._behind_refusals: deque[int] = deque()  # stats["sent"] at each refusal that fits the pattern
+        self._ok_fills: deque[tuple[int, int]] = deque()  # (stats["sent"], fill) of lines answered ok
+        self._window_noted = False
         self.ok_after_resend: bool | None = None  # Marlin <= 2.0.x follows Resend: with ok; learnt
         self.advanced_ok = False  # the firmware numbers its oks (Marlin's ADVANCED_OK)
         self._source: Iterator[tuple[str, int | None]] = iter(())
@@ -211,6 +242,7 @@ class MarlinLink:
         self._index: dict[int, int | None] = {}
         self.last_assigned = last_n
         self.send_n = last_n + 1
+        self.sent_max = last_n  # the highest line number ever written (a rewind lowers send_n only)
         self.acked = last_n
         self._reported = last_n
         self._pruned = last_n
@@ -333,7 +365,7 @@ class MarlinLink:
         firmware's receive buffer); a line alone on the wire always goes. Books them as in flight."""
         if self.await_mode_until is not None:
             return b""  # learning whether the firmware follows Resend: with ok: nothing goes meanwhile
-        budget = self.rx_buffer_bytes if budget is None else budget
+        budget = self.window_bytes if budget is None else budget
         batch: list[bytes] = []
         while True:
             if self.send_n > self.last_assigned and not self._assign_next():
@@ -341,8 +373,10 @@ class MarlinLink:
             wire = self._wire[self.send_n]
             if self.in_flight and self.in_flight + len(wire) > budget:
                 break
-            self._ledger.append(_InFlight(self.send_n, len(wire), self.send_n in self._probes))
             self.in_flight += len(wire)
+            fill = self.in_flight - sum(e.nbytes for e in self._stale)  # a drained (2.0.9+) stale line holds none
+            self._ledger.append(_InFlight(self.send_n, len(wire), self.send_n in self._probes, fill))
+            self.sent_max = max(self.sent_max, self.send_n)
             self.max_in_flight = max(self.max_in_flight, self.in_flight)
             batch.append(wire)
             self.send_n += 1
@@ -460,8 +494,7 @@ class MarlinLink:
             return None
         self._quiet_since_resend = False
         if lower == "ok" or lower.startswith("ok "):
-            self._ok(lower)
-            return None
+            return self._ok(lower)
         m = _RESEND.match(text)
         if m:
             self._probes_unanswered = 0
@@ -479,7 +512,7 @@ class MarlinLink:
             self.await_mode_until = None
         return Note("garbled reply ignored")
 
-    def _ok(self, lower: str) -> None:
+    def _ok(self, lower: str) -> Event | None:
         self._probes_unanswered = 0
         numbered = _ADVANCED_OK.match(lower)
         if numbered:  # ADVANCED_OK names the line: every line up to it was executed
@@ -489,7 +522,7 @@ class MarlinLink:
                 self._settle(self._ledger.popleft())
             self.acked = max(self.acked, min(n, self.send_n - 1))
             self._drop_stale()
-            return
+            return None
         if " t:" in f" {lower[3:]}" and any(e.probe for e in self._ledger):
             # the probe's answer (never an error's bare ok): everything before it was executed, and
             # an ok still expected after a garbled Error line would have come before it
@@ -500,13 +533,27 @@ class MarlinLink:
                 if e.probe:
                     break
             self._drop_stale()
-            return
+            return None
         if self._swallow_ok:
             self._swallow_ok = False
-            return
+            return None
         if self._ledger and not self.advanced_ok:  # with ADVANCED_OK a bare ok is an error's
+            self._ok_fills.append((self.stats["sent"], self._ledger[0].fill))
             self._settle(self._ledger.popleft())
             self._drop_stale()  # the firmware answered a line sent after the stale ones
+        elif not self._ledger and not self._stale and not self.advanced_ok:
+            return self._unrequested()
+        return None
+
+    def _unrequested(self) -> Event:
+        """An ok with no line outstanding: it answers nothing; a few of them are a protocol fault."""
+        self.stats["unrequested_oks"] += 1
+        if self.stats["unrequested_oks"] > UNREQUESTED_OK_LIMIT:
+            return LinkError(
+                f"the port answered 'ok' {self.stats['unrequested_oks']} times with no line outstanding "
+                "(a protocol fault: a second host on the port, or no G-code printer)"
+            )
+        return Note("'ok' with no line outstanding ignored")
 
     def _other(self, text: str, lower: str) -> Event | None:
         """Neither ok nor Resend: start, Error:, busy:, unknown command, or noise."""
@@ -514,18 +561,17 @@ class MarlinLink:
             return Reset()
         if lower.startswith("error:"):
             body = text[6:].strip()
-            low = body.lower()
-            for key, kind in _PROTOCOL_ERRORS.items():
-                if low.startswith(key):
-                    self._last_comm_error = kind
-                    # A bare ok right after a protocol error can only be that error's own ok
-                    # (Marlin <= 2.0.x), even if the Resend line between them arrives garbled:
-                    # nothing is resent before a Resend is understood.
-                    self._swallow_ok = self.ok_after_resend is not False
-                    return None
-            return Fault(body)
+            kind = protocol_error_kind(body)  # any text naming a checksum or a line number
+            if kind is not None:
+                self._last_comm_error = kind
+                # A bare ok right after a protocol error can only be that error's own ok
+                # (Marlin <= 2.0.x), even if the Resend line between them arrives garbled:
+                # nothing is resent before a Resend is understood.
+                self._swallow_ok = self.ok_after_resend is not False
+                return None
+            return self._fault(body)
         if lower.startswith("echo:unknown command"):
-            return Fault(text[5:])
+            return self._fault(text[5:])
         if lower.startswith("echo:busy") or lower.startswith("busy:"):
             self._probes_unanswered = 0
             if "paused for user" in lower and self.op_pause is not None:
@@ -535,6 +581,11 @@ class MarlinLink:
         if not lower.startswith(_KNOWN_PREFIXES):
             return Note("unrecognised reply ignored")
         return None
+
+    def _fault(self, body: str) -> Fault:
+        """The refusal answers the oldest line in flight (the firmware answers in order)."""
+        n = self._ledger[0].n if self._ledger else (self.acked + 1 if self.acked < self.sent_max else None)
+        return Fault(body, n, self._index.get(n) if n is not None else None)
 
     def _on_resend(self, n: int, now: float) -> Event | None:
         """A resend request (OctoPrint's rules, plus bytes-in-flight bookkeeping)."""
@@ -557,10 +608,8 @@ class MarlinLink:
             return None
         if n <= self.acked:
             return Reset(f"printer asked again for line {n}, which it had confirmed: it lost its state")
-        if n > self.send_n or n not in self._wire:
-            return LinkError(
-                f"printer requested line {n}, which was never sent (sent up to {self.send_n - 1})"
-            )
+        if n > self.sent_max or n not in self._wire:
+            return LinkError(f"printer requested line {n}, which was never sent (sent up to {self.sent_max})")
         tries = self._resend_tries.get(n, 0) + 1
         self._resend_tries[n] = tries
         if tries > self.resend_limit:
@@ -569,8 +618,33 @@ class MarlinLink:
                 f"(connection.resend_limit); the serial link is too noisy"
             )
         self.stats["resends"] += 1
+        refused = next((e for e in self._ledger if e.n == n), None)
         self._rewind(n)
-        return None
+        return self._overflow_pattern(refused)
+
+    def _overflow_pattern(self, refused: _InFlight | None) -> WindowReduced | None:
+        """Refused lines, close together, each sent with more bytes in flight than any line answered
+        ok meanwhile: bytes beyond the firmware's buffer are lost (noise hits lines at any fill, and
+        a refusal that does not fit the pattern starts the count again). Halve the window then
+        (below 16 bytes: stop-and-wait, one line at a time)."""
+        if refused is None or self.window_bytes == 0:
+            return None
+        sent = self.stats["sent"]
+        for q in (self._behind_refusals, self._ok_fills):
+            while q and (q[0] if isinstance(q[0], int) else q[0][0]) < sent - OVERFLOW_SPAN:
+                q.popleft()
+        most_ok = max((f for _, f in self._ok_fills), default=0)
+        if not (refused.nbytes < refused.fill and most_ok < refused.fill):
+            self._behind_refusals.clear()
+            return None
+        self._behind_refusals.append(sent)
+        if len(self._behind_refusals) < OVERFLOW_REFUSALS:
+            return None
+        self._behind_refusals.clear()
+        old = self.window_bytes
+        self.window_bytes = old // 2 if old // 2 >= 16 else 0  # no command line fits in under 16 bytes
+        first, self._window_noted = not self._window_noted, True
+        return WindowReduced(old, self.window_bytes, self.rx_buffer_bytes, first)
 
     def _rewind(self, n: int) -> None:
         """Resend from line ``n``: what was before it is settled, what was after it goes stale."""

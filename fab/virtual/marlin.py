@@ -76,6 +76,39 @@ SYNC_CODES = frozenset({"G4", "G28", "M0", "M1", "M400", "M18", "M84"})
 # Parser state only (current_position, units, modes): nothing happens on the machine itself.
 _PARSER_ONLY = frozenset({"G20", "G21", "G90", "G91", "G92", "M82", "M83", "M105", "M110", "M114", "M115"})
 _EMERGENCY = re.compile(rb" *(?:N[-0-9 ]*)?M *(108|112|410)(?![0-9])", re.IGNORECASE)
+# error_texts: the line-protocol errors as other firmwares word them (the same protocol: the error,
+# "Resend:" + last_N + 1, then ok). Marlin language.h; Repetier-Firmware Communication.cpp
+# (tExpectedLine "Error:expected line ", tGot " got ", tWrongChecksum, tMissingChecksum, tResend
+# "Resend:"); OctoPrint's VirtualPrinter (plugins/virtual_printer/__init__.py "errors", virtual.py
+# _triggerResend: "Resend:%d"). ``{last}`` is last_N, ``{got}`` the number received.
+ERROR_TEXTS = {
+    "marlin": {
+        "line": "Error:" + STR_ERR_LINE_NO + "{last}",
+        "checksum": "Error:" + STR_ERR_CHECKSUM_MISMATCH + "{last}",
+        "no_checksum": "Error:" + STR_ERR_NO_CHECKSUM + "{last}",
+        "resend": STR_RESEND + "{n}",
+    },
+    "repetier": {
+        "line": "Error:expected line {n} got {got}",
+        "checksum": "Error:Wrong checksum",
+        "no_checksum": "Error:Missing checksum",
+        "resend": "Resend:{n}",
+    },
+    "octoprint": {
+        "line": "Error: expected line {n} got {got}",
+        "checksum": "Error: Checksum mismatch",
+        "no_checksum": "Error: Missing checksum",
+        "resend": "Resend:{n}",
+    },
+}
+# M115 (gcode/host/M115.cpp; Repetier; OctoPrint's m115FormatString), then Cap: lines where reported
+FIRMWARE_LINES = {
+    "marlin": "FIRMWARE_NAME:Marlin 2.1.2 (voxfab virtual) SOURCE_CODE_URL:github.com/MarlinFirmware/Marlin "
+    "PROTOCOL_VERSION:1.0 MACHINE_TYPE:voxfab virtual Marlin EXTRUDER_COUNT:1",
+    "repetier": "FIRMWARE_NAME:Repetier_1.0.4 FIRMWARE_URL:https://github.com/repetier/Repetier-Firmware/ "
+    "PROTOCOL_VERSION:1.0 MACHINE_TYPE:voxfab virtual EXTRUDER_COUNT:1 REPETIER_PROTOCOL:3",
+    "octoprint": "FIRMWARE_NAME:Virtual Marlin 1.0 PROTOCOL_VERSION:1.0",
+}
 STR_START = "start"
 BOOT_LINES = ("start", "echo:voxfab virtual Marlin (Marlin 2.x serial protocol)")
 
@@ -161,7 +194,11 @@ class VirtualMarlin:
         strict_buffer: bool = False,
         block_buffer_size: int = BLOCK_BUFFER_SIZE,
         idle_drain_s: float = 0.2,
+        error_texts: str = "marlin",
     ):
+        if error_texts not in ERROR_TEXTS:
+            raise ValueError(f"error_texts must be one of {', '.join(ERROR_TEXTS)}, got {error_texts!r}")
+        self.error_texts = error_texts  # whose wording of the line-protocol errors (ERROR_TEXTS)
         self.profile = profile
         self.rx_buffer_bytes = rx_buffer_bytes or profile.connection.rx_buffer_bytes
         self.ok_after_resend = ok_after_resend
@@ -342,10 +379,12 @@ class VirtualMarlin:
             self._exec_bytes = 0
         return b"".join(out)
 
-    def _error(self, text: str) -> list[str]:
-        """gcode_line_error(): the error with last_N, Resend last_N+1, ok or RX drained."""
+    def _error(self, kind: str, got: int = 0) -> list[str]:
+        """gcode_line_error(): the error (``error_texts``' wording), Resend last_N+1, ok or RX drained."""
         self.errors_sent += 1
-        lines = [f"Error:{text}{self.last_n}", f"{STR_RESEND}{self.last_n + 1}"]
+        texts = ERROR_TEXTS[self.error_texts]
+        values = {"last": self.last_n, "n": self.last_n + 1, "got": got}
+        lines = [texts[kind].format(**values), texts["resend"].format(**values)]
         if self.ok_after_resend:
             lines.append(STR_OK)
         else:
@@ -377,15 +416,15 @@ class VirtualMarlin:
                     npos = second
             gcode_n = _strtol(command[npos + 1 :])
             if gcode_n != self.last_n + 1 and not is_m110:
-                return self._error(STR_ERR_LINE_NO), 0.0
+                return self._error("line", gcode_n), 0.0
             star = command.rfind("*")
             if star < 0:
-                return self._error(STR_ERR_NO_CHECKSUM), 0.0
+                return self._error("no_checksum"), 0.0
             if _strtol(command[star + 1 :]) != checksum(command[:star]):
-                return self._error(STR_ERR_CHECKSUM_MISMATCH), 0.0
+                return self._error("checksum"), 0.0
             if f.resend and self._rng.random() < f.resend:
                 self._count("resend")
-                return self._error(STR_ERR_CHECKSUM_MISMATCH), 0.0
+                return self._error("checksum"), 0.0
             self.last_n = gcode_n
             if f.reset_at_line is not None and gcode_n == f.reset_at_line and not self._reset_done:
                 self._reset_done = True
@@ -409,6 +448,15 @@ class VirtualMarlin:
         # parses each line as it arrives, so the command queue always has 3 free)
         free = self.block_buffer_size - 1 - len(self.planner)
         return f"{STR_OK}{'' if n is None else f' N{n}'} P{free} B3"
+
+    def _m115(self) -> list[str]:
+        """The M115 answer: the FIRMWARE_NAME line, then Marlin's Cap: lines (OctoPrint's and Marlin's)."""
+        lines = [FIRMWARE_LINES[self.error_texts]]
+        if self.error_texts != "repetier":
+            caps = {"EEPROM": 0, "AUTOREPORT_TEMP": 0, "PROGRESS": 0, "PRINT_JOB": 1, "SDCARD": 0}
+            caps |= {"EMERGENCY_PARSER": 1, "ADVANCED_OK": int(self.advanced_ok)}
+            lines += [f"Cap:{k}:{v}" for k, v in caps.items()]
+        return lines
 
     # ---- the planner and the machine ---------------------------------------------------------
     def _run_block(self) -> None:
@@ -451,6 +499,9 @@ class VirtualMarlin:
         if word in ("M108", "M410"):  # already acted on by the emergency parser
             self.executed.append(text)
             return [self._ok(n)], 0.0
+        if word == "M115":  # report firmware info (and capabilities, EXTENDED_CAPABILITIES_REPORT)
+            self.executed.append(text)
+            return [*self._m115(), self._ok(n)], 0.0
         before = self.machine.clock_s
         planned = self.logic.position_mm
         try:  # the parser: a bad or impossible command is refused as it is queued
