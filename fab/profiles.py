@@ -447,3 +447,40 @@ def profile_sha256(profile: Profile) -> str:
 def profile_to_dict(profile: Profile) -> dict:
     """Every field of the profile (defaults included) as a plain dict, for `profiles show --json`."""
     return to_dict(profile)
+
+
+def longest_wire_line(profile: Profile, lines: list[str] | None = None) -> tuple[int, str]:
+    """(bytes, command) of the longest line a serial G-code link would frame (``N<n> <cmd>*<cs>\\n``,
+    with a 6-digit line number and a 3-digit checksum): of ``lines`` (a program), or else of the
+    lines this profile itself writes (start, end, valves, syncs, a move to the far corner at the
+    fastest feed). Operator messages are shortened to fit, so they do not count."""
+    if lines is None:
+        m, d = profile.motion, profile.dialect.decimals
+        far = [max(abs(a.min_mm), abs(a.max_mm)) for a in (m.x, m.y, m.z)]
+        feed = max(a.max_speed_mm_s for a in (m.x, m.y, m.z)) * 60.0
+        lines = [*profile.dialect.start, *profile.dialect.end]
+        lines.append(f"G1 X-{far[0]:.{d}f} Y-{far[1]:.{d}f} Z-{far[2]:.{d}f} F{feed:.{d}f}")
+        for t in profile.tools:
+            lines += [c for c in (t.valve.on_command, t.valve.off_command, t.valve.sync_command) if c]
+    best = (0, "")
+    for text in lines:
+        cmd = text.split(";", 1)[0].strip()
+        if not cmd or cmd.split(" ", 1)[0].upper() in ("M0", "M1", "M117"):
+            continue
+        size = len(f"N999999 {cmd}*255\n")
+        best = max(best, (size, cmd))
+    return best
+
+
+def check_line_fit(profile: Profile, lines: list[str] | None = None) -> None:
+    """BadInput (one line: the profile, the setting, the longest line) when a gcode-serial profile's
+    longest line cannot fit its own receive buffer ``connection.rx_buffer_bytes``: no print could start."""
+    if profile.connection.kind != "gcode-serial":
+        return
+    size, cmd = longest_wire_line(profile, lines)
+    limit = profile.connection.rx_buffer_bytes
+    if size > limit:
+        raise BadInput(
+            f"profile {profile.name!r}: connection.rx_buffer_bytes {limit} is less than its longest line "
+            f"on the wire, {size} bytes ({cmd!r}); raise rx_buffer_bytes (Marlin: 128) or lower dialect.decimals"
+        )

@@ -140,3 +140,23 @@ def test_the_window_halves_on_the_overflow_pattern_and_says_so_once():
     assert reduced and reduced[0].old_bytes == 127 and reduced[0].new_bytes == 63
     assert [e.first for e in reduced] == [True] + [False] * (len(reduced) - 1)
     assert "connection.rx_buffer_bytes (127)" in reduced[0].text
+
+
+def test_a_profile_whose_longest_line_cannot_fit_its_buffer_is_refused(tmp_path):
+    from fab.cli import main
+    from fab.profiles import check_line_fit, longest_wire_line, resolve_profile_path
+
+    text = resolve_profile_path("marlin-pneumatic").read_text()
+    assert "rx_buffer_bytes: 127" in text
+    bad = tmp_path / "tiny.yaml"
+    bad.write_text(text.replace("rx_buffer_bytes: 127", "rx_buffer_bytes: 40"))
+    profile = load_profile(str(bad))
+    size, cmd = longest_wire_line(profile)
+    # hand count: the far corner at the fastest feed, with a 6-digit number and a 3-digit checksum
+    assert cmd == "G1 X-220.000 Y-220.000 Z-200.000 F9000.000"
+    assert size == len("N999999 ") + len(cmd) + len("*255\n") == 55
+    with pytest.raises(Exception, match=r"profile 'marlin-pneumatic': connection.rx_buffer_bytes 40 .* 55 bytes"):
+        check_line_fit(profile)
+    check_line_fit(load_profile("marlin-pneumatic"))  # the shipped one fits
+    assert main(["profiles", "validate", str(bad)]) == 2
+    assert main(["profiles", "validate", "marlin-pneumatic"]) == 0

@@ -30,9 +30,12 @@ def _load_checked(name_or_path: str) -> Profile:
     """Load a profile strictly and check that programs can be emitted for it (BadInput otherwise)."""
     from fab.emit import check_profile
 
+    from fab.profiles import check_line_fit
+
     profile = load_profile(name_or_path)
     try:
         check_profile(profile)
+        check_line_fit(profile)  # its longest line must fit its own receive buffer
     except BadInput as exc:
         raise BadInput(f"{resolve_profile_path(name_or_path)}: {exc}") from None
     return profile

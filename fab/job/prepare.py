@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 from design.designfile import Design, DesignFileError, load_design
 from fab.emit.header import MARKERS, ProgramHeader, parse_header
 from fab.errors import BadInput
-from fab.profiles import Profile
+from fab.profiles import Profile, check_line_fit
 from fab.toolpath import BeamPlacement, Toolpath
 
 if TYPE_CHECKING:
@@ -190,6 +190,7 @@ def prepare(
             job.toolpath, profile, design_name=job.design_name, estimated_time_s=job.estimated_time_s
         )
         job.header, _ = parse_header(job.lines)
+        check_line_fit(profile, job.lines)  # its longest line must fit the profile's receive buffer
     if program_out is not None:
         from fab.emit import write_program
 
