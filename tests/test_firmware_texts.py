@@ -142,6 +142,7 @@ def test_the_window_halves_on_the_overflow_pattern_and_says_so_once():
     assert "connection.rx_buffer_bytes (127)" in reduced[0].text
 
 
+@pytest.mark.slow  # the CLI's first import
 def test_a_profile_whose_longest_line_cannot_fit_its_buffer_is_refused(tmp_path):
     from fab.cli import main
     from fab.profiles import check_line_fit, longest_wire_line, resolve_profile_path

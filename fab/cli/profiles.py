@@ -29,7 +29,6 @@ profiles_app = typer.Typer(
 def _load_checked(name_or_path: str) -> Profile:
     """Load a profile strictly and check that programs can be emitted for it (BadInput otherwise)."""
     from fab.emit import check_profile
-
     from fab.profiles import check_line_fit
 
     profile = load_profile(name_or_path)
