@@ -103,7 +103,7 @@ def test_a_refusal_names_the_refused_line_not_the_one_after_the_safe_stop():
     finally:
         server.close()
     text = str(err.value)
-    wire_n = 1 + 1 + 39  # M115 is N1, the program starts at N2
+    wire_n = 1 + 39  # the program starts at N1 (M115 goes unnumbered)
     assert f"printer refused program line 40 (wire line N{wire_n}):" in text, text
     assert not any("X9999" in c for c in fw.executed)  # refused as it was parsed: never queued
 

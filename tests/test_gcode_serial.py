@@ -256,10 +256,9 @@ def test_without_keepalives_a_timeout_probes_and_recovers(marlin):
 def test_endless_resends_are_capped(marlin):
     profile = profile_with(resend_limit=4)
     server, fw = marlin(profile, faults=MarlinFaults(resend=1.0))
-    pr = GcodeSerialPrinter(profile, server.path)
-    with pytest.raises(PrinterIOError, match="resent 4 times") as err:
-        pr.connect()  # not even the identity query (M115) gets through: refused at connect
-    pr.close()
+    with GcodeSerialPrinter(profile, server.path) as pr:
+        with pytest.raises(PrinterIOError, match="resent 4 times") as err:
+            pr.run(program(50))
     assert "\n" not in str(err.value)
     assert [c for c in executed_program(fw) if c != "M410"] == []  # only the safe stop's quickstop ran
 
@@ -361,9 +360,9 @@ def test_log_hook_sees_every_line_both_ways(marlin):
         status = pr.status()
     sent = [t for d, t in log if d == ">"]
     received = [t for d, t in log if d == "<"]
-    assert sent[:2] == ["N0 M110 N0*125", "N1 M115*39"]  # synchronise, then ask who it is
+    assert sent[:2] == ["N0 M110 N0*125", "M115"]  # synchronise, then ask who it is (unnumbered)
     assert sent[2:] == [
-        frame(i, c).decode().strip() for i, c in enumerate(["G28", "G0 X20 Y20 Z5 F600", "M114", "M400"], 2)
+        frame(i, c).decode().strip() for i, c in enumerate(["G28", "G0 X20 Y20 Z5 F600", "M114", "M400"], 1)
     ]
     assert received[0] == "start" and received.count("ok") >= 5
     assert any(r.startswith("X:20.00 Y:20.00 Z:5.00") for r in received)

@@ -30,9 +30,11 @@ from fab.printers.gcode_serial import GcodeSerialPrinter  # noqa: E402
 from fab.printers.marlin_link import frame, program_commands  # noqa: E402
 from fab.profiles import load_profile  # noqa: E402
 from fab.virtual.marlin import MarlinFaults, VirtualMarlin  # noqa: E402
+from fab.virtual.pacing import Paced  # noqa: E402
 from fab.virtual.pty import PtyServer  # noqa: E402
 
 TARGET_LINES_S = 2000.0
+WIRE_TARGET = 0.90  # windowed lines/s as a fraction of what the wire carries
 
 
 def make_program(n: int) -> list[str]:
@@ -87,6 +89,8 @@ class Firmware:
         faults: str | None,
         advanced_ok: bool = False,
         latency_s: float = 0.0,
+        rx_buffer_bytes: int | None = None,
+        paced: tuple[int, tuple[float, float]] | None = None,
     ):
         self.where = where
         self.proc: subprocess.Popen | None = None
@@ -103,9 +107,15 @@ class Firmware:
             self.path = self.proc.stdout.readline().strip()
         else:
             fw = VirtualMarlin(
-                load_profile(profile_name), faults=MarlinFaults.parse(faults or ""), advanced_ok=advanced_ok
+                load_profile(profile_name),
+                faults=MarlinFaults.parse(faults or ""),
+                advanced_ok=advanced_ok,
+                rx_buffer_bytes=rx_buffer_bytes,
             )
-            if latency_s > 0:
+            self.fw = fw
+            if paced is not None:  # a 115,200-baud wire and a per-line firmware latency
+                self.server = PtyServer(Paced(fw, paced[0], latency_s=paced[1]), poll_s=0.0005)
+            elif latency_s > 0:
                 self.server = PtyServer(Latency(fw, latency_s), poll_s=0.001)
             else:
                 self.server = PtyServer(fw)
@@ -154,7 +164,7 @@ def windowed(path: str, profile, lines: list[str], advance) -> tuple[float, dict
     t0 = time.perf_counter()
     pr.run(lines, on_progress=lambda p: advance(1))
     dt = time.perf_counter() - t0
-    stats = pr.status().extra
+    stats = {**pr.status().extra, "window_bytes": pr._link.window_bytes}
     pr.close()
     return dt, stats
 
@@ -172,33 +182,70 @@ def _parser() -> argparse.ArgumentParser:
         default=0.0,
         help="one-way link delay, e.g. 1 for USB (in-process firmware)",
     )
+    ap.add_argument("--cases", default="pty,fallback,wire", help="which cases: pty, fallback, wire")
+    ap.add_argument("--fallback-rx", type=int, default=64, help="the firmware's buffer in the fallback case")
+    ap.add_argument("--wire-lines", type=int, default=2_000, help="program length of the wire-rate case")
+    ap.add_argument("--baud", type=int, default=115_200, help="wire-rate case: 10 bits a byte each way")
+    ap.add_argument("--fw-latency-ms", default="1,3", help="wire-rate case: per-line latency, uniform lo,hi")
     ap.add_argument("--json", action="store_true")
     return ap
 
 
-def _measure(args, profile, lines: list[str]) -> list[dict]:
-    """Both senders, each against a fresh firmware: one row each (seconds, and the driver's stats)."""
+def _pair(args, bar, case: str, lines: list[str], profile, saw_fw: dict, win_fw: dict) -> list[dict]:
+    """Stop-and-wait then windowed, each against a fresh firmware made from its kwargs."""
     commands = [c for c, _ in program_commands(lines)]
     rows = []
+    for sender, kw in (("stop-and-wait", saw_fw), ("windowed", win_fw)):
+        if kw is None:
+            continue
+        task = bar.add_task(f"{case}: {sender}", total=len(commands))
+        fw = Firmware(args.profile, **kw)
+        try:
+            if sender == "stop-and-wait":
+                dt, stats = stop_and_wait(fw.path, commands, lambda k: bar.advance(task, k)), {}
+            else:
+                dt, stats = windowed(fw.path, profile, lines, lambda k: bar.advance(task, k))
+        finally:
+            fw.close()
+        rows.append({"case": case, "sender": sender, "lines": len(commands), "seconds": dt, **stats})
+    return rows
+
+
+def wire_limit_lines_s(commands: list[str], baud: int) -> tuple[float, float]:
+    """(mean framed line bytes, lines/s the wire carries at ``baud``, 10 bits a byte) for the program."""
+    mean = sum(len(frame(n, c)) for n, c in enumerate(commands, start=1)) / len(commands)
+    return mean, baud / 10.0 / mean
+
+
+def _measure(args, profile, lines: list[str]) -> list[dict]:
+    """Each case's senders against fresh firmwares, in one run: rows with seconds and the driver's stats."""
+    cases = {c.strip() for c in args.cases.split(",") if c.strip()}
+    rows: list[dict] = []
     latency_s = args.latency_ms / 1000.0
+    base = {"where": args.firmware, "latency_s": latency_s}
     with Progress(console=Console(stderr=True), transient=True) as bar:
-        task = bar.add_task("stop-and-wait", total=len(commands))
-        fw = Firmware(args.profile, args.firmware, None, latency_s=latency_s)
-        try:
-            saw = stop_and_wait(fw.path, commands, lambda k: bar.advance(task, k))
-        finally:
-            fw.close()
-        rows.append({"sender": "stop-and-wait", "lines": len(commands), "seconds": saw})
-        task = bar.add_task("windowed", total=len(commands))
-        fw = Firmware(args.profile, args.firmware, args.faults, args.advanced_ok, latency_s)
-        try:
-            win, stats = windowed(fw.path, profile, lines, lambda k: bar.advance(task, k))
-        finally:
-            fw.close()
-        rows.append({"sender": "windowed", "lines": len(commands), "seconds": win, **stats})
+        if "pty" in cases:
+            rows += _pair(args, bar, "pty", lines, profile, {**base, "faults": None},
+                          {**base, "faults": args.faults, "advanced_ok": args.advanced_ok})  # fmt: skip
+        if "fallback" in cases:  # the profile's 127-byte window against a smaller firmware buffer
+            small = {"where": "inprocess", "faults": None, "rx_buffer_bytes": args.fallback_rx}
+            rows += _pair(args, bar, f"fallback ({args.fallback_rx} B firmware)", lines, profile, None, small)
+        if "wire" in cases:
+            lo, hi = (float(v) / 1000.0 for v in args.fw_latency_ms.split(","))
+            paced = {"where": "inprocess", "faults": None, "paced": (args.baud, (lo, hi))}
+            wire_lines = make_program(args.wire_lines)
+            _, limit = wire_limit_lines_s([c for c, _ in program_commands(wire_lines)], args.baud)
+            wire_rows = _pair(args, bar, f"wire {args.baud} baud", wire_lines, profile, paced, paced)
+            for r in wire_rows:
+                r["wire_limit_lines_s"] = limit
+            rows += wire_rows
     for r in rows:
         r["lines_per_s"] = r["lines"] / r["seconds"]
-        r["ratio_vs_stop_and_wait"] = r["lines_per_s"] / rows[0]["lines_per_s"]
+        if "wire_limit_lines_s" in r:
+            r["fraction_of_wire"] = r["lines_per_s"] / r["wire_limit_lines_s"]
+        same = [q for q in rows if q["case"] == r["case"] and q["sender"] == "stop-and-wait"]
+        if same:
+            r["ratio_vs_stop_and_wait"] = r["lines_per_s"] / (same[0]["lines"] / same[0]["seconds"])
     return rows
 
 
@@ -208,29 +255,35 @@ def _print_table(args, profile, rows: list[dict], meets: bool) -> None:
         f"{profile.connection.rx_buffer_bytes} B, link delay {args.latency_ms:g} ms, "
         f"faults: {args.faults or 'none'})"
     )
-    for col in ("sender", "lines", "seconds", "lines/s", "ratio", "resends", "probes"):
-        table.add_column(col, justify="left" if col == "sender" else "right")
+    cols = ("case", "sender", "lines", "seconds", "lines/s", "vs s&w", "of wire", "window B", "resends")
+    for col in cols:
+        table.add_column(col, justify="left" if col in ("case", "sender") else "right")
     for r in rows:
         table.add_row(
+            r["case"],
             r["sender"],
             str(r["lines"]),
             f"{r['seconds']:.2f}",
             f"{r['lines_per_s']:.0f}",
-            f"{r['ratio_vs_stop_and_wait']:.2f}",
+            f"{r['ratio_vs_stop_and_wait']:.2f}" if "ratio_vs_stop_and_wait" in r else "-",
+            f"{100 * r['fraction_of_wire']:.1f} %" if "fraction_of_wire" in r else "-",
+            str(r.get("window_bytes", "-")),
             str(r.get("resends", "-")),
-            str(r.get("probes", "-")),
         )
-    Console().print(table)
+    Console(width=140).print(table)
+    wire = [r for r in rows if "fraction_of_wire" in r]
+    if wire:
+        print(f"wire limit at {args.baud} baud: {wire[0]['wire_limit_lines_s']:.0f} lines/s for this program's "
+              f"mean line; target windowed >= {100 * WIRE_TARGET:.0f} %")  # fmt: skip
     if args.latency_ms or args.faults:
         print(
             "(the 2,000 lines/s target is for the plain pty without faults; with a link delay the "
             "window's bound is rx_buffer_bytes per round trip)"
         )
-    else:
+    elif any(r["case"] == "pty" for r in rows):
         verdict = "meets" if meets else "MISSES"
-        print(
-            f"windowed {rows[1]['lines_per_s']:.0f} lines/s {verdict} the {TARGET_LINES_S:.0f} lines/s target"
-        )
+        pty = next(r for r in rows if r["case"] == "pty" and r["sender"] == "windowed")
+        print(f"windowed {pty['lines_per_s']:.0f} lines/s {verdict} the {TARGET_LINES_S:.0f} lines/s target")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -243,6 +296,9 @@ def main(argv: list[str] | None = None) -> int:
         profile, connection=dataclasses.replace(profile.connection, kind="gcode-serial", timeout_s=0.5)
     )
     rows = _measure(args, profile, make_program(args.lines))
+    win = {r["case"]: r for r in rows if r["sender"] == "windowed"}
+    pty = win.get("pty")
+    wire = next((r for r in rows if r["sender"] == "windowed" and "fraction_of_wire" in r), None)
     result = {
         "firmware": args.firmware,
         "rx_buffer_bytes": profile.connection.rx_buffer_bytes,
@@ -250,7 +306,9 @@ def main(argv: list[str] | None = None) -> int:
         "advanced_ok": args.advanced_ok,
         "latency_ms": args.latency_ms,
         "target_lines_per_s": TARGET_LINES_S,
-        "meets_target": rows[1]["lines_per_s"] >= TARGET_LINES_S,
+        "meets_target": pty is not None and pty["lines_per_s"] >= TARGET_LINES_S,
+        "wire_target_fraction": WIRE_TARGET,
+        "meets_wire_target": wire is not None and wire["fraction_of_wire"] >= WIRE_TARGET,
         "rows": rows,
     }
     if args.json:

@@ -208,12 +208,12 @@ class GcodeSerialPrinter(Printer):
         self._identify()
 
     def _identify(self) -> None:
-        """``N1 M115``: a printer names itself (``FIRMWARE_NAME``) before its ``ok``. An ``ok`` alone
+        """``M115``: a printer names itself (``FIRMWARE_NAME``) before its ``ok``. An ``ok`` alone
         (a port that answers ok to anything) or no answer is refused: PrinterIOError, exit 3."""
         refusals, lines, oks = 0, [], 0
         while refusals <= self.resend_limit:
-            self._link.restart(1)
-            self._write(frame(1, "M115"))
+            self._link.restart(0)  # unnumbered: the program still starts at N1 after the M110 N0
+            self._write(b"M115\n")
             lines, oks, again, deadline = [], 0, "", time.monotonic() + self.timeout_s
             while time.monotonic() < deadline and oks < 3 and not again:
                 for line in self._read_lines(min(0.1, max(0.0, deadline - time.monotonic()))):

@@ -273,7 +273,12 @@ class VirtualMarlin:
         out = self._emergency_parser(data)
         if self.halted:
             return out
-        room = self.rx_buffer_bytes - len(self._rx) - self._exec_bytes
+        held = len(self._rx)
+        if self._busy_until is None:  # not busy: the main loop has read a trailing part line into its
+            held = max(self._rx.rfind(b"\n"), self._rx.rfind(b"\r")) + 1  # line buffer, out of the ring
+            if len(self._rx) - held > MAX_CMD_SIZE:  # that buffer keeps MAX_CMD_SIZE characters
+                del self._rx[held + MAX_CMD_SIZE :]
+        room = self.rx_buffer_bytes - held - self._exec_bytes
         if len(data) > room:
             self.overflow_bytes += len(data) - max(room, 0)
             data = data[: max(room, 0)]
