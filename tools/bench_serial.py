@@ -1,7 +1,14 @@
 """Streaming throughput to the virtual Marlin over a real pty: the windowed driver vs stop-and-wait.
 
 Both senders number and checksum every line and talk to the same firmware on the same pty, in the
-same run, so the ratio is meaningful on a loaded machine. Target: >= 2,000 lines/s windowed.
+same run, so the ratio is meaningful on a loaded machine. Three cases (``--cases``):
+
+- ``pty``: the bare pty (far faster than any real link). Target: >= 2,000 lines/s windowed.
+- ``fallback``: the profile's 127-byte window against a firmware with a 64-byte receive buffer
+  (OctoPrint's virtual printer's default): the driver must find the overflow and fall back.
+- ``wire``: the virtual Marlin paced to 115,200 baud (10 bits a byte each way) with a per-line
+  firmware latency uniform in 1-3 ms (fab/virtual/pacing.py). Lines/s as a fraction of what the
+  wire carries for the program's mean framed line: windowed >= 90 %, stop-and-wait beside it.
 
     python tools/bench_serial.py                    # 10,000 lines, firmware in this process
     python tools/bench_serial.py --firmware subprocess --faults resend=0.01,drop_ok=0.01 --json
@@ -12,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import subprocess
@@ -200,11 +208,12 @@ def _pair(args, bar, case: str, lines: list[str], profile, saw_fw: dict, win_fw:
             continue
         task = bar.add_task(f"{case}: {sender}", total=len(commands))
         fw = Firmware(args.profile, **kw)
+        advance = functools.partial(bar.advance, task)
         try:
             if sender == "stop-and-wait":
-                dt, stats = stop_and_wait(fw.path, commands, lambda k: bar.advance(task, k)), {}
+                dt, stats = stop_and_wait(fw.path, commands, advance), {}
             else:
-                dt, stats = windowed(fw.path, profile, lines, lambda k: bar.advance(task, k))
+                dt, stats = windowed(fw.path, profile, lines, advance)
         finally:
             fw.close()
         rows.append({"case": case, "sender": sender, "lines": len(commands), "seconds": dt, **stats})
