@@ -161,3 +161,21 @@ def test_a_profile_whose_longest_line_cannot_fit_its_buffer_is_refused(tmp_path)
     check_line_fit(load_profile("marlin-pneumatic"))  # the shipped one fits
     assert main(["profiles", "validate", str(bad)]) == 2
     assert main(["profiles", "validate", "marlin-pneumatic"]) == 0
+
+
+def test_the_paced_wire_takes_the_bytes_time_and_the_firmware_its_latency():
+    import time
+
+    from fab.virtual.pacing import Paced
+
+    wire = Paced(lambda data: b"ok\n", 1000, latency_s=(0.01, 0.01))  # 100 bytes/s each way
+    before = time.monotonic()
+    assert wire(b"N1 G28*18\nN2 G28*17\n") == b""
+    t0 = wire._rx_free - 0.2  # when the write reached the wire (20 bytes take 0.2 s)
+    assert t0 >= before
+    # line 1: 10 bytes in at t0+0.1, done +0.01, its 3-byte ok back by t0+0.14; line 2 in at t0+0.2
+    # (the wire is busy with line 1 first), done at +0.21, ok back at +0.24
+    assert wire.tick(t0 + 0.135) == b""
+    assert wire.tick(t0 + 0.145) == b"ok\n"
+    assert wire.tick(t0 + 0.235) == b""
+    assert wire.tick(t0 + 0.245) == b"ok\n"

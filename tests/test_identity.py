@@ -87,3 +87,19 @@ def test_unrequested_oks_are_ignored_then_a_protocol_fault():
     event = link.receive("ok", 0.0)
     assert isinstance(event, LinkError) and "3 times with no line outstanding" in event.text
     assert link.acked == 1
+
+
+def test_the_a3200_path_names_what_the_controller_answered_to_version():
+    from fab.printers.aerotech import AerotechPrinter
+    from fab.virtual import a3200
+
+    profile = load_profile("aerotech-a3200-dual")
+    server, address, _ = a3200.serve(profile, transport="pty")
+    try:
+        pr = AerotechPrinter(profile, address, "none", timeout_s=0.5)
+        assert pr.kind == "AerotechPrinter"  # nothing known before it answers
+        pr.connect()
+        assert pr.kind == f"AerotechPrinter (A3200 ~VERSION: {a3200.VERSION})"
+        pr.close()
+    finally:
+        server.close()

@@ -141,6 +141,12 @@ class AerotechPrinter(Printer):
 
     # ---- configuration ------------------------------------------------------------------------------
     # ---- connection ---------------------------------------------------------------------------------
+    @property
+    def kind(self) -> str:
+        """The class name and, once connected, what the controller answered to ~VERSION (the log)."""
+        name = type(self).__name__
+        return f"{name} (A3200 {PROBE}: {self.version})" if self.version else name
+
     def connect(self) -> None:
         if self._ser is not None:
             return

@@ -2,11 +2,21 @@
 
 How it streams (the reasoning, so the rules can be checked):
 
-- ``N0 M110 N0`` first; every line goes out as ``N<n> <cmd>*<xor>``.
+- ``N0 M110 N0`` first, then ``M115``: the firmware must name itself (``FIRMWARE_NAME``, and its
+  ``Cap:`` lines) before its ``ok``, or the port is refused (PrinterIOError, exit 3: anything that
+  answers ``ok`` to every line is not a printer). What it said is logged and in ``kind``.
+- Every line goes out as ``N<n> <cmd>*<xor>``.
 - Window: the bytes of lines sent and not yet answered never exceed the firmware's receive
-  buffer (``profile.connection.rx_buffer_bytes``), so its UART ring can never overflow.
+  buffer (``profile.connection.rx_buffer_bytes``), so its UART ring can never overflow. If the
+  firmware's buffer is smaller than the profile says, lines sent behind others are lost and refused
+  while lines alone are not: on that pattern the window halves (down to stop-and-wait), said once
+  (``notify`` and the log, naming ``rx_buffer_bytes``).
+- An ``ok`` with no line outstanding answers nothing; a few of them are a protocol fault.
 - Each answer (``ok``, or a ``Resend:`` that refuses a line) settles the oldest line in flight;
   the firmware executes in order, so a lost ``ok`` only makes the bookkeeping conservative.
+- Any ``Error:`` naming a checksum or a line number (Marlin's, Repetier's and OctoPrint's words:
+  fab/printers/marlin_texts.py) is a communication error whose ``Resend:`` follows; the number in
+  the ``Resend:`` is authoritative. Any other ``Error:`` is a fault naming the line it answers.
 - Resends as OctoPrint's ``comm.py`` handles them: a ``Resend: n`` rewinds to ``n``; the further
   requests for ``n`` caused by lines that were already on the wire (``Line Number is not Last Line
   Number+1``) are ignored, up to the number of such lines; a line resent more than

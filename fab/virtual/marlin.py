@@ -38,8 +38,12 @@ number) are answered ``Error:<text>`` then ``ok``: a host must treat a non-proto
 fault. With ``advanced_ok`` the ``ok`` carries the line number as Marlin's ADVANCED_OK does
 (queue.cpp ``ok_to_send()``: ``ok N<n> P<planner free> B<queue free>``).
 
+``error_texts`` words the line-protocol errors as Marlin, Repetier or OctoPrint's VirtualPrinter
+do (``ERROR_TEXTS``; same protocol); ``M115`` answers ``FIRMWARE_NAME:...`` and ``Cap:`` lines.
+
 The receive buffer is modelled as ``rx_buffer_bytes`` of bytes received and not yet acknowledged
-(the line executing counts until its ``ok``); bytes beyond it are lost, as a real UART ring loses
+(the line executing counts until its ``ok``; a trailing part line, once the firmware is idle, is in
+its line buffer of MAX_CMD_SIZE, not the ring); bytes beyond it are lost, as a real UART ring loses
 them. ``overflow_bytes`` / ``max_fill`` record it, and ``strict_buffer=True`` makes an overflow
 raise inside the firmware, so a test proves a host never overflows it. ``time_scale`` > 0 makes
 commands take their machine time (from the Machine's clock, moves included when they run) in real
