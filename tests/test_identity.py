@@ -103,3 +103,50 @@ def test_the_a3200_path_names_what_the_controller_answered_to_version():
         pr.close()
     finally:
         server.close()
+
+
+DESIGN = """name: qc
+beam: {length_mm: 20, voxel_length_mm: 5, layers: 3}
+levels: [3, -2, 0, 1]
+field: {magnitude_mT: 40}
+"""
+
+
+@pytest.mark.slow
+def test_voxfab_print_to_an_ok_flooding_port_exits_3_with_one_line(tmp_path, capsys):
+    from fab.cli import main
+
+    d = tmp_path / "d.yaml"
+    d.write_text(DESIGN)
+    flood = OkFlood()
+    server = PtyServer(flood)
+    server.start()
+    try:
+        code = main(["print", str(d), "-p", "marlin-pneumatic", "--port", server.path, "-y"])
+    finally:
+        server.close()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 3
+    lines = [t for t in err if "FIRMWARE_NAME" in t]
+    assert len(lines) == 1 and "does not identify itself" in lines[0] and "Traceback" not in "\n".join(err)
+    assert flood.lines_in == 2  # M110 and M115: not one program line was sent
+
+
+@pytest.mark.slow
+def test_a_print_log_names_the_firmware_found(tmp_path):
+    from pathlib import Path
+
+    from fab.job.session import print_job
+
+    profile = load_profile("marlin-pneumatic")
+    d = tmp_path / "d.yaml"
+    d.write_text(DESIGN)
+    server, fw = serve_marlin(profile)
+    try:
+        res = print_job([d], profile.name, port=server.path)
+    finally:
+        server.close()
+    assert res["status"] == "done"
+    log = Path(res["log"]).read_text()
+    assert "connected: GcodeSerialPrinter (Marlin 2.1.2 (voxfab virtual)" in log
+    assert "firmware: Marlin 2.1.2 (voxfab virtual)" in log

@@ -90,6 +90,9 @@ from fab.printers.safety import ctrl_c_deferred
 from fab.profiles import Profile
 
 
+IDENTITY_GRACE_S = 0.5  # after an ok without FIRMWARE_NAME, how long the real M115 answer may take
+
+
 class _Reset(Exception):
     """The firmware printed ``start``: it was reset."""
 
@@ -238,6 +241,9 @@ class GcodeSerialPrinter(Printer):
                         found = parse_m115(lines)
                         if found is not None:
                             return self._identified(found)
+                        # a nameless ok: a stale one (an earlier M110's) is followed at once by the
+                        # real answer; a port that answers ok to anything has none to give
+                        deadline = min(deadline, time.monotonic() + IDENTITY_GRACE_S)
                     else:
                         lines.append(text)
             if not again:
@@ -407,6 +413,7 @@ class GcodeSerialPrinter(Printer):
         ``tolerant`` (the safe-stop sequence) firmware refusals are collected and returned.
         """
         link = self._link
+        link.strict_oks = not tolerant  # stray oks never stop a safe stop
         link.start(commands, time.monotonic())
         refusals: list[str] = []
         while True:

@@ -228,6 +228,7 @@ class MarlinLink:
         self._behind_refusals: deque[int] = deque()  # stats["sent"] at each refusal that fits the pattern
         self._ok_fills: deque[tuple[int, int]] = deque()  # (stats["sent"], fill) of lines answered ok
         self._window_noted = False
+        self.strict_oks = True  # too many unrequested oks end the link (False: the safe stop goes on)
         self.ok_after_resend: bool | None = None  # Marlin <= 2.0.x follows Resend: with ok; learnt
         self.advanced_ok = False  # the firmware numbers its oks (Marlin's ADVANCED_OK)
         self._source: Iterator[tuple[str, int | None]] = iter(())
@@ -548,7 +549,7 @@ class MarlinLink:
     def _unrequested(self) -> Event:
         """An ok with no line outstanding: it answers nothing; a few of them are a protocol fault."""
         self.stats["unrequested_oks"] += 1
-        if self.stats["unrequested_oks"] > UNREQUESTED_OK_LIMIT:
+        if self.strict_oks and self.stats["unrequested_oks"] > UNREQUESTED_OK_LIMIT:
             return LinkError(
                 f"the port answered 'ok' {self.stats['unrequested_oks']} times with no line outstanding "
                 "(a protocol fault: a second host on the port, or no G-code printer)"
