@@ -89,7 +89,6 @@ from fab.printers.marlin_texts import FirmwareIdentity, parse_m115
 from fab.printers.safety import ctrl_c_deferred
 from fab.profiles import Profile
 
-
 IDENTITY_GRACE_S = 0.5  # after an ok without FIRMWARE_NAME, how long the real M115 answer may take
 
 
