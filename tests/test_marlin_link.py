@@ -446,3 +446,27 @@ def test_scripted_faults_never_skip_or_repeat_a_line(script, ok_after_resend, rx
     commands = gcode(40)
     confirmed = drive(make_link(rx=rx, resend_limit=100, max_probes=100), fw, commands)
     _check_exactly_once(commands, confirmed, fw.executed)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    fw_rx=st.sampled_from([48, 64, 100]),
+    ok_after_resend=st.booleans(),
+    noise=st.sampled_from([0.0, 0.02]),
+)
+@pytest.mark.slow
+def test_a_firmware_buffer_smaller_than_the_profile_says_is_found_and_every_line_runs_once(
+    seed, fw_rx, ok_after_resend, noise
+):
+    """The link's window is the profile's 127 bytes; the firmware holds fewer and loses the rest, as a
+    UART ring does. The window falls back to one that fits, every line runs once, in order."""
+    fw = VirtualMarlin(
+        PROFILE, rx_buffer_bytes=fw_rx, ok_after_resend=ok_after_resend,
+        faults=MarlinFaults(seed=seed, resend=noise, drop_ok=noise),
+    )  # fmt: skip
+    commands = gcode(150)
+    link = make_link(rx=127, resend_limit=50, max_probes=50)
+    confirmed = drive(link, fw, commands)
+    _check_exactly_once(commands, confirmed, fw.executed)
+    assert fw.overflow_bytes > 0 and link.window_bytes <= fw_rx

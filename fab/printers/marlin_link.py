@@ -226,7 +226,8 @@ class MarlinLink:
         self.max_in_flight = 0
         self.window_bytes = rx_buffer_bytes  # the byte window in use: rx_buffer_bytes until it overflows
         self._behind_refusals: deque[int] = deque()  # stats["sent"] at each refusal that fits the pattern
-        self._ok_fills: deque[tuple[int, int]] = deque()  # (stats["sent"], fill) of lines answered ok
+        # (stats["sent"], fill) of the last lines answered ok: more than a span's worth is never needed
+        self._ok_fills: deque[tuple[int, int]] = deque(maxlen=2 * OVERFLOW_SPAN)
         self._window_noted = False
         self.strict_oks = True  # too many unrequested oks end the link (False: the safe stop goes on)
         self.ok_after_resend: bool | None = None  # Marlin <= 2.0.x follows Resend: with ok; learnt
@@ -630,15 +631,14 @@ class MarlinLink:
         (below 16 bytes: stop-and-wait, one line at a time)."""
         if refused is None or self.window_bytes == 0:
             return None
-        sent = self.stats["sent"]
-        for q in (self._behind_refusals, self._ok_fills):
-            while q and (q[0] if isinstance(q[0], int) else q[0][0]) < sent - OVERFLOW_SPAN:
-                q.popleft()
-        most_ok = max((f for _, f in self._ok_fills), default=0)
+        since = self.stats["sent"] - OVERFLOW_SPAN
+        while self._behind_refusals and self._behind_refusals[0] < since:
+            self._behind_refusals.popleft()
+        most_ok = max((fill for at, fill in self._ok_fills if at >= since), default=0)
         if not (refused.nbytes < refused.fill and most_ok < refused.fill):
             self._behind_refusals.clear()
             return None
-        self._behind_refusals.append(sent)
+        self._behind_refusals.append(self.stats["sent"])
         if len(self._behind_refusals) < OVERFLOW_REFUSALS:
             return None
         self._behind_refusals.clear()
