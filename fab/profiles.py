@@ -474,10 +474,11 @@ def longest_wire_line(profile: Profile, lines: list[str] | None = None) -> tuple
 
 def check_line_fit(profile: Profile, lines: list[str] | None = None) -> None:
     """BadInput (one line: the profile, the setting, the longest line) when a gcode-serial profile's
-    longest line cannot fit its own receive buffer ``connection.rx_buffer_bytes``: no print could start."""
+    longest line, or the longest of ``lines`` (a program compiled for it), cannot fit its own receive
+    buffer ``connection.rx_buffer_bytes``: no print could start."""
     if profile.connection.kind != "gcode-serial":
         return
-    size, cmd = longest_wire_line(profile, lines)
+    size, cmd = max(longest_wire_line(profile), longest_wire_line(profile, lines) if lines else (0, ""))
     limit = profile.connection.rx_buffer_bytes
     if size > limit:
         raise BadInput(

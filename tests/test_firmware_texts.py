@@ -161,6 +161,13 @@ def test_a_profile_whose_longest_line_cannot_fit_its_buffer_is_refused(tmp_path)
     check_line_fit(load_profile("marlin-pneumatic"))  # the shipped one fits
     assert main(["profiles", "validate", str(bad)]) == 2
     assert main(["profiles", "validate", "marlin-pneumatic"]) == 0
+    # compile refuses it too, before writing anything: the program's own longest line does not fit
+    d = tmp_path / "d.yaml"
+    d.write_text("name: qc\nbeam: {length_mm: 20, voxel_length_mm: 5, layers: 3}\nlevels: [3, -2, 0, 1]\n"
+                 "field: {magnitude_mT: 40}\n")  # fmt: skip
+    out = tmp_path / "beam.gcode"
+    assert main(["compile", str(d), "-p", str(bad), "-o", str(out)]) == 2
+    assert not out.exists()
 
 
 def test_the_paced_wire_takes_the_bytes_time_and_the_firmware_its_latency():
