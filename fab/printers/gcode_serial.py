@@ -222,8 +222,8 @@ class GcodeSerialPrinter(Printer):
     def _identify(self) -> None:
         """``M115``: a printer names itself (``FIRMWARE_NAME``) before its ``ok``. An ``ok`` alone
         (a port that answers ok to anything) or no answer is refused: PrinterIOError, exit 3."""
-        refusals, lines, oks = 0, [], 0
-        while refusals <= self.resend_limit:
+        refusals, resets, lines, oks = 0, 0, [], 0
+        while refusals <= self.resend_limit and resets <= self.max_probes:
             self._link.restart(0)  # unnumbered: the program still starts at N1 after the M110 N0
             self._write(b"M115\n")
             lines, oks, again, deadline = [], 0, "", time.monotonic() + self.timeout_s
@@ -248,10 +248,13 @@ class GcodeSerialPrinter(Printer):
             if not again:
                 break
             refusals += again != "start"
+            resets += again == "start"
             if again == "start":
                 self._sync()
             else:
                 self._read_lines(0.05)  # the refusal's own ok, if the firmware sends one
+        if resets > self.max_probes:
+            raise PrinterIOError(f"{self.port!r} keeps resetting (it printed 'start' {resets} times at connect)")
         if refusals > self.resend_limit:
             raise PrinterIOError(
                 f"M115 (the identity query) resent {self.resend_limit} times without success "
