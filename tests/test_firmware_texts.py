@@ -85,7 +85,7 @@ def test_a_64_byte_firmware_buffer_with_the_default_profile_completes(ok_after_r
     assert profile.connection.rx_buffer_bytes == 127
     fw, stats, notes, log, pr = run_once(profile, program(300), rx_buffer_bytes=64, ok_after_resend=ok_after_resend)
     assert fw.overflow_bytes > 0  # it did overflow at first ...
-    assert pr._link.window_bytes <= 64  # ... and the driver fell back to a window that fits
+    assert stats["window_bytes"] <= 64  # ... and the driver fell back to a window that fits
     assert len(notes) == 2 and "rx_buffer_bytes (127)" in notes[1]  # the identity, then said once
     assert sum("rx_buffer_bytes" in t for d, t in log if d == "!") >= 1
 

@@ -470,3 +470,22 @@ def test_a_firmware_buffer_smaller_than_the_profile_says_is_found_and_every_line
     confirmed = drive(link, fw, commands)
     _check_exactly_once(commands, confirmed, fw.executed)
     assert fw.overflow_bytes > 0 and link.window_bytes <= fw_rx
+
+
+def test_overflow_watch_halves_on_the_pattern_and_not_on_noise():
+    from fab.printers.marlin_window import OverflowWatch
+
+    w = OverflowWatch(127)
+    # noise: a refused line at a fill that lines answered ok also had: no change, and the count restarts
+    w.answered(10, 120)
+    assert w.refused(12, 30, 90) is None and w.refused(14, 30, 100) is None and w.window_bytes == 127
+    # overflow: lines get through only with little in flight; those sent behind them are lost
+    w = OverflowWatch(127)
+    steps = []
+    for sent in range(0, 400, 4):
+        w.answered(sent, 30)
+        steps.append(w.refused(sent + 1, 30, 60 if w.window_bytes >= 60 else w.window_bytes + 1))
+    sizes = [e.new_bytes for e in steps if e is not None]
+    assert sizes == [63, 31, 0]  # halved each time the pattern repeats, down to stop-and-wait
+    assert [e.first for e in steps if e is not None] == [True, False, False]
+    assert w.refused(999, 30, 31) is None  # stop-and-wait is the floor

@@ -172,7 +172,7 @@ def windowed(path: str, profile, lines: list[str], advance) -> tuple[float, dict
     t0 = time.perf_counter()
     pr.run(lines, on_progress=lambda p: advance(1))
     dt = time.perf_counter() - t0
-    stats = {**pr.status().extra, "window_bytes": pr._link.window_bytes}
+    stats = pr.status().extra
     pr.close()
     return dt, stats
 

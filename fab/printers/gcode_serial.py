@@ -656,7 +656,13 @@ class GcodeSerialPrinter(Printer):
             tool=self._host.tool,
             valves_open=tuple(sorted(self._host.valves_open)),
             last_error=self._last_error,
-            extra={**self.stats, "max_in_flight_bytes": self.max_in_flight, "line": self._link.acked},
+            extra={
+                **self.stats,
+                "max_in_flight_bytes": self.max_in_flight,
+                "window_bytes": self._link.window_bytes,
+                "line": self._link.acked,
+                **({"firmware": self.identity.name} if self.identity is not None else {}),
+            },
         )
 
 

@@ -20,14 +20,11 @@ from typing import NamedTuple
 from fab.emit.dialect import GCODE
 from fab.errors import BadInput, PrinterIOError
 from fab.printers.marlin_texts import protocol_error_kind
+from fab.printers.marlin_window import OverflowWatch, WindowReduced
 from fab.profiles import Profile
 
 _RESEND = re.compile(r"(?:Resend|rs)[: ]\s*N?:?(\d+)\s*\Z", re.IGNORECASE)
 MAX_LINE_BYTES = 96  # Marlin's MAX_CMD_SIZE: a longer line loses its tail (and checksum)
-# the overflow pattern: OVERFLOW_REFUSALS refusals within OVERFLOW_SPAN lines sent, each of a line sent
-# behind others with more bytes in flight than any line answered ok within the span
-OVERFLOW_REFUSALS = 2
-OVERFLOW_SPAN = 24
 UNREQUESTED_OK_LIMIT = 2  # more bare oks than lines ever in flight: no printer's protocol does that
 HISTORY_KEEP = 256  # confirmed lines kept for the log/status; resends only ever ask for unconfirmed ones
 PAUSE_WORDS = ("M0", "M1")  # operator pause: Marlin waits for the LCD button or M108
@@ -124,28 +121,6 @@ class LinkError:
 
 
 @dataclass(frozen=True)
-class WindowReduced:
-    """Lines sent behind others keep being refused (a receive buffer smaller than the profile's
-    ``rx_buffer_bytes``): the window is now ``new_bytes`` (0: stop-and-wait); ``first`` once per link."""
-
-    old_bytes: int
-    new_bytes: int
-    configured_bytes: int
-    first: bool
-
-    @property
-    def text(self) -> str:
-        """The operator's line: what happened, what the host does now, which setting to change."""
-        now = "stop-and-wait (one line at a time)" if self.new_bytes == 0 else f"{self.new_bytes} bytes"
-        return (
-            f"the firmware keeps refusing lines sent behind others, the pattern of a receive buffer "
-            f"smaller than connection.rx_buffer_bytes ({self.configured_bytes}): window reduced from "
-            f"{self.old_bytes} to {now}; set connection.rx_buffer_bytes to this firmware's buffer "
-            "(Marlin's RX_BUFFER_SIZE, OctoPrint's virtual printer: 64) to stream at full speed"
-        )
-
-
-@dataclass(frozen=True)
 class Probing:
     """Silence with lines in flight: an M105 probe goes out (the ``count``-th unanswered one)."""
 
@@ -224,11 +199,7 @@ class MarlinLink:
             "sent": 0, "resends": 0, "ignored_resends": 0, "probes": 0, "garbled": 0, "unrequested_oks": 0,
         }  # fmt: skip
         self.max_in_flight = 0
-        self.window_bytes = rx_buffer_bytes  # the byte window in use: rx_buffer_bytes until it overflows
-        self._behind_refusals: deque[int] = deque()  # stats["sent"] at each refusal that fits the pattern
-        # (stats["sent"], fill) of the last lines answered ok: more than a span's worth is never needed
-        self._ok_fills: deque[tuple[int, int]] = deque(maxlen=2 * OVERFLOW_SPAN)
-        self._window_noted = False
+        self.window = OverflowWatch(rx_buffer_bytes)  # the byte window, halved on the overflow pattern
         self.strict_oks = True  # too many unrequested oks end the link (False: the safe stop goes on)
         self.ok_after_resend: bool | None = None  # Marlin <= 2.0.x follows Resend: with ok; learnt
         self.advanced_ok = False  # the firmware numbers its oks (Marlin's ADVANCED_OK)
@@ -277,6 +248,11 @@ class MarlinLink:
     def heard(self, now: float) -> None:
         """The firmware (or the operator) was heard from at ``now``: the silence timer restarts."""
         self.last_heard = now
+
+    @property
+    def window_bytes(self) -> int:
+        """The byte window in use (the profile's rx_buffer_bytes until the overflow pattern; 0: stop-and-wait)."""
+        return self.window.window_bytes
 
     @property
     def busy(self) -> bool:
@@ -367,7 +343,7 @@ class MarlinLink:
         firmware's receive buffer); a line alone on the wire always goes. Books them as in flight."""
         if self.await_mode_until is not None:
             return b""  # learning whether the firmware follows Resend: with ok: nothing goes meanwhile
-        budget = self.window_bytes if budget is None else budget
+        budget = self.window.window_bytes if budget is None else budget
         batch: list[bytes] = []
         while True:
             if self.send_n > self.last_assigned and not self._assign_next():
@@ -540,7 +516,7 @@ class MarlinLink:
             self._swallow_ok = False
             return None
         if self._ledger and not self.advanced_ok:  # with ADVANCED_OK a bare ok is an error's
-            self._ok_fills.append((self.stats["sent"], self._ledger[0].fill))
+            self.window.answered(self.stats["sent"], self._ledger[0].fill)
             self._settle(self._ledger.popleft())
             self._drop_stale()  # the firmware answered a line sent after the stale ones
         elif not self._ledger and not self._stale and not self.advanced_ok:
@@ -622,30 +598,9 @@ class MarlinLink:
         self.stats["resends"] += 1
         refused = next((e for e in self._ledger if e.n == n), None)
         self._rewind(n)
-        return self._overflow_pattern(refused)
-
-    def _overflow_pattern(self, refused: _InFlight | None) -> WindowReduced | None:
-        """Refused lines, close together, each sent with more bytes in flight than any line answered
-        ok meanwhile: bytes beyond the firmware's buffer are lost (noise hits lines at any fill, and
-        a refusal that does not fit the pattern starts the count again). Halve the window then
-        (below 16 bytes: stop-and-wait, one line at a time)."""
-        if refused is None or self.window_bytes == 0:
+        if refused is None:
             return None
-        since = self.stats["sent"] - OVERFLOW_SPAN
-        while self._behind_refusals and self._behind_refusals[0] < since:
-            self._behind_refusals.popleft()
-        most_ok = max((fill for at, fill in self._ok_fills if at >= since), default=0)
-        if not (refused.nbytes < refused.fill and most_ok < refused.fill):
-            self._behind_refusals.clear()
-            return None
-        self._behind_refusals.append(self.stats["sent"])
-        if len(self._behind_refusals) < OVERFLOW_REFUSALS:
-            return None
-        self._behind_refusals.clear()
-        old = self.window_bytes
-        self.window_bytes = old // 2 if old // 2 >= 16 else 0  # no command line fits in under 16 bytes
-        first, self._window_noted = not self._window_noted, True
-        return WindowReduced(old, self.window_bytes, self.rx_buffer_bytes, first)
+        return self.window.refused(self.stats["sent"], refused.nbytes, refused.fill)
 
     def _rewind(self, n: int) -> None:
         """Resend from line ``n``: what was before it is settled, what was after it goes stale."""

@@ -1,0 +1,77 @@
+"""The byte window of a Marlin link, and how it falls back when the firmware's buffer is smaller.
+
+The host keeps at most ``window_bytes`` unanswered bytes on the wire (initially the profile's
+``connection.rx_buffer_bytes``). If the firmware really holds fewer, the bytes past its buffer are
+lost, as a UART ring loses them, and the lines they belonged to come back refused, while lines sent
+with little in flight get through. Noise hits lines at any fill. ``OverflowWatch`` looks for that
+pattern: ``OVERFLOW_REFUSALS`` refusals within ``OVERFLOW_SPAN`` lines sent, each of a line that was
+sent behind others with more bytes in flight than any line answered ok within the span (a refusal
+that does not fit starts the count again). Then the window halves, down to stop-and-wait (0: one
+line at a time, since no command line fits in under 16 bytes); the first time is said to the
+operator, every time to the log.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+OVERFLOW_REFUSALS = 2
+OVERFLOW_SPAN = 24
+MIN_WINDOW_BYTES = 16  # below this no command line fits: stop-and-wait
+
+
+@dataclass(frozen=True)
+class WindowReduced:
+    """The overflow pattern was seen: the window is now ``new_bytes`` (0: stop-and-wait)."""
+
+    old_bytes: int
+    new_bytes: int
+    configured_bytes: int
+    first: bool  # the first reduction on this link (the one the operator is told about)
+
+    @property
+    def text(self) -> str:
+        """The operator's line: what happened, what the host does now, which setting to change."""
+        now = "stop-and-wait (one line at a time)" if self.new_bytes == 0 else f"{self.new_bytes} bytes"
+        return (
+            f"the firmware keeps refusing lines sent behind others, the pattern of a receive buffer "
+            f"smaller than connection.rx_buffer_bytes ({self.configured_bytes}): window reduced from "
+            f"{self.old_bytes} to {now}; set connection.rx_buffer_bytes to this firmware's buffer "
+            "(Marlin's RX_BUFFER_SIZE, OctoPrint's virtual printer: 64) to stream at full speed"
+        )
+
+
+class OverflowWatch:
+    """The window in use and the evidence for shrinking it (see the module doc)."""
+
+    def __init__(self, configured_bytes: int):
+        self.configured_bytes = configured_bytes
+        self.window_bytes = configured_bytes
+        self._refusals: deque[int] = deque()  # lines sent so far, at each refusal fitting the pattern
+        self._ok_fills: deque[tuple[int, int]] = deque(maxlen=2 * OVERFLOW_SPAN)  # (lines sent, fill)
+        self._said = False
+
+    def answered(self, sent: int, fill: int) -> None:
+        """A line sent with ``fill`` bytes in flight (itself included) was answered ok."""
+        self._ok_fills.append((sent, fill))
+
+    def refused(self, sent: int, nbytes: int, fill: int) -> WindowReduced | None:
+        """A line of ``nbytes`` sent with ``fill`` bytes in flight was refused (a resend request)."""
+        if self.window_bytes == 0:
+            return None
+        since = sent - OVERFLOW_SPAN
+        while self._refusals and self._refusals[0] < since:
+            self._refusals.popleft()
+        most_ok = max((f for at, f in self._ok_fills if at >= since), default=0)
+        if not (nbytes < fill and most_ok < fill):
+            self._refusals.clear()
+            return None
+        self._refusals.append(sent)
+        if len(self._refusals) < OVERFLOW_REFUSALS:
+            return None
+        self._refusals.clear()
+        old = self.window_bytes
+        self.window_bytes = old // 2 if old // 2 >= MIN_WINDOW_BYTES else 0
+        first, self._said = not self._said, True
+        return WindowReduced(old, self.window_bytes, self.configured_bytes, first)
