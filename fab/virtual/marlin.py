@@ -113,6 +113,7 @@ FIRMWARE_LINES = {
     "PROTOCOL_VERSION:1.0 MACHINE_TYPE:voxfab virtual EXTRUDER_COUNT:1 REPETIER_PROTOCOL:3",
     "octoprint": "FIRMWARE_NAME:Virtual Marlin 1.0 PROTOCOL_VERSION:1.0",
 }
+REPORTS_CAPABILITIES = frozenset({"marlin", "octoprint"})  # Cap: lines (Repetier prints none)
 STR_START = "start"
 BOOT_LINES = ("start", "echo:voxfab virtual Marlin (Marlin 2.x serial protocol)")
 
@@ -461,7 +462,7 @@ class VirtualMarlin:
     def _m115(self) -> list[str]:
         """The M115 answer: the FIRMWARE_NAME line, then Marlin's Cap: lines (OctoPrint's and Marlin's)."""
         lines = [FIRMWARE_LINES[self.error_texts]]
-        if self.error_texts != "repetier":
+        if self.error_texts in REPORTS_CAPABILITIES:
             caps = {"EEPROM": 0, "AUTOREPORT_TEMP": 0, "PROGRESS": 0, "PRINT_JOB": 1, "SDCARD": 0}
             caps |= {"EMERGENCY_PARSER": 1, "ADVANCED_OK": int(self.advanced_ok)}
             lines += [f"Cap:{k}:{v}" for k, v in caps.items()]
