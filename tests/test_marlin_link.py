@@ -473,19 +473,26 @@ def test_a_firmware_buffer_smaller_than_the_profile_says_is_found_and_every_line
 
 
 def test_overflow_watch_halves_on_the_pattern_and_not_on_noise():
-    from fab.printers.marlin_window import OverflowWatch
+    import random
 
-    w = OverflowWatch(127)
-    # noise: a refused line at a fill that lines answered ok also had: no change, and the count restarts
-    w.answered(10, 120)
-    assert w.refused(12, 30, 90) is None and w.refused(14, 30, 100) is None and w.window_bytes == 127
-    # overflow: lines get through only with little in flight; those sent behind them are lost
-    w = OverflowWatch(127)
-    steps = []
-    for sent in range(0, 400, 4):
-        w.answered(sent, 30)
-        steps.append(w.refused(sent + 1, 30, 60 if w.window_bytes >= 60 else w.window_bytes + 1))
-    sizes = [e.new_bytes for e in steps if e is not None]
-    assert sizes == [63, 31, 0]  # halved each time the pattern repeats, down to stop-and-wait
-    assert [e.first for e in steps if e is not None] == [True, False, False]
-    assert w.refused(999, 30, 31) is None  # stop-and-wait is the floor
+    from fab.printers.marlin_window import OverflowWatch, WindowRestored
+
+    # noise: 20 % of lines refused whatever their fill (a quarter of them sent alone): reductions it
+    # sets off are taken back once lines sent alone are refused too, so it never settles small
+    # (at this extreme rate the window is reduced about half the time)
+    rng, w, windows, events = random.Random(1), OverflowWatch(127), [], []
+    for sent in range(2000):
+        fill = 30 if rng.random() < 0.25 else rng.randrange(31, w.window_bytes + 31)
+        events.append(w.refused(sent, 30, fill) if rng.random() < 0.2 else w.answered(sent, fill))
+        windows.append(w.window_bytes)
+    assert sum(windows) / len(windows) > 48 and windows[-200:].count(0) < 200
+    assert sum(isinstance(e, WindowRestored) for e in events) >= 3
+    # overflow: a 40-byte buffer refuses exactly the lines sent with more than 40 bytes in flight
+    w, steps = OverflowWatch(127), []
+    for sent in range(2000):
+        fill = [30, 60, 90, 120][sent % 4] % (w.window_bytes + 1) or 30
+        steps.append(w.refused(sent, 30, fill) if fill > 40 else w.answered(sent, fill))
+    reduced = [e for e in steps if e is not None]
+    assert [e.new_bytes for e in reduced] == [63, 31]  # halved while lines still overflow, then they fit
+    assert [e.first for e in reduced] == [True, False] and w.window_bytes == 31
+    assert "rx_buffer_bytes (127)" in reduced[0].text and "from 127 to 63 bytes" in reduced[0].text

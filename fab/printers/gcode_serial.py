@@ -78,6 +78,7 @@ from fab.printers.marlin_link import (  # noqa: F401  (SYNC_WORDS, frame, ...: i
     Silent,
     StillPaused,
     WindowReduced,
+    WindowRestored,
     frame,
     is_sync,
     line_name,
@@ -486,6 +487,8 @@ class GcodeSerialPrinter(Printer):
             raise _Reset(event.text)
         elif isinstance(event, LinkError):
             raise PrinterIOError(event.text)
+        elif isinstance(event, WindowRestored):
+            self._note("!", event.text)
         elif isinstance(event, WindowReduced):
             self._note("!", event.text)
             if event.first and self.notify is not None:

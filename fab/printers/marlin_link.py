@@ -20,7 +20,7 @@ from typing import NamedTuple
 from fab.emit.dialect import GCODE
 from fab.errors import BadInput, PrinterIOError
 from fab.printers.marlin_texts import protocol_error_kind
-from fab.printers.marlin_window import OverflowWatch, WindowReduced
+from fab.printers.marlin_window import OverflowWatch, WindowReduced, WindowRestored
 from fab.profiles import Profile
 
 _RESEND = re.compile(r"(?:Resend|rs)[: ]\s*N?:?(\d+)\s*\Z", re.IGNORECASE)
@@ -142,7 +142,7 @@ class StillPaused:
     count: int
 
 
-Event = Note | Fault | Reset | LinkError | Probing | Silent | StillPaused | WindowReduced
+Event = Note | Fault | Reset | LinkError | Probing | Silent | StillPaused | WindowReduced | WindowRestored
 
 
 class Confirmed(NamedTuple):
@@ -159,6 +159,7 @@ class _InFlight:
     nbytes: int
     probe: bool = False
     fill: int = 0  # bytes in flight since the last rewind, itself included, when it was sent
+    after_rewind: bool = False  # the first line written after a rewind
 
 
 class Execution:
@@ -353,7 +354,8 @@ class MarlinLink:
                 break
             self.in_flight += len(wire)
             fill = self.in_flight - sum(e.nbytes for e in self._stale)  # a drained (2.0.9+) stale line holds none
-            self._ledger.append(_InFlight(self.send_n, len(wire), self.send_n in self._probes, fill))
+            first = self._quiet_since_resend and not batch
+            self._ledger.append(_InFlight(self.send_n, len(wire), self.send_n in self._probes, fill, first))
             self.sent_max = max(self.sent_max, self.send_n)
             self.max_in_flight = max(self.max_in_flight, self.in_flight)
             batch.append(wire)
@@ -497,6 +499,7 @@ class MarlinLink:
             n = int(numbered.group(1))
             self.advanced_ok = True
             while self._ledger and self._ledger[0].n <= n:
+                self.window.answered(self.stats["sent"], self._ledger[0].fill)
                 self._settle(self._ledger.popleft())
             self.acked = max(self.acked, min(n, self.send_n - 1))
             self._drop_stale()
@@ -600,7 +603,7 @@ class MarlinLink:
         self._rewind(n)
         if refused is None:
             return None
-        return self.window.refused(self.stats["sent"], refused.nbytes, refused.fill)
+        return self.window.refused(self.stats["sent"], refused.nbytes, refused.fill, refused.after_rewind)
 
     def _rewind(self, n: int) -> None:
         """Resend from line ``n``: what was before it is settled, what was after it goes stale."""

@@ -3,12 +3,16 @@
 The host keeps at most ``window_bytes`` unanswered bytes on the wire (initially the profile's
 ``connection.rx_buffer_bytes``). If the firmware really holds fewer, the bytes past its buffer are
 lost, as a UART ring loses them, and the lines they belonged to come back refused, while lines sent
-with little in flight get through. Noise hits lines at any fill. ``OverflowWatch`` looks for that
-pattern: ``OVERFLOW_REFUSALS`` refusals within ``OVERFLOW_SPAN`` lines sent, each of a line that was
-sent behind others with more bytes in flight than any line answered ok within the span (a refusal
-that does not fit starts the count again). Then the window halves, down to stop-and-wait (0: one
-line at a time, since no command line fits in under 16 bytes); the first time is said to the
-operator, every time to the log.
+with little in flight get through. Noise refuses lines whatever the fill. ``OverflowWatch`` acts
+fast, because each lost byte risks a merged line whose checksum happens to match (1 in 256):
+``OVERFLOW_REFUSALS`` refusals within ``OVERFLOW_SPAN`` lines sent, each of a line sent behind others
+with more bytes in flight than any line answered ok within the span (a refusal that does not fit
+starts the count again), halve the window, down to stop-and-wait (0: one line at a time, since no
+command line fits in under 16 bytes). Overflow never refuses a line that was alone on the wire (but
+for the first line after a rewind, which may meet the part line an overflow left), so
+``NOISE_REFUSALS`` such refusals within ``NOISE_SPAN`` lines after a reduction mean it was noise: the
+window goes back to what it was and no reduction is tried for ``BACKOFF`` lines. The first
+reduction is said to the operator, every change to the log.
 """
 
 from __future__ import annotations
@@ -18,6 +22,9 @@ from dataclasses import dataclass
 
 OVERFLOW_REFUSALS = 2
 OVERFLOW_SPAN = 24
+NOISE_REFUSALS = 4
+NOISE_SPAN = 64
+BACKOFF = 256
 MIN_WINDOW_BYTES = 16  # below this no command line fits: stop-and-wait
 
 
@@ -42,6 +49,17 @@ class WindowReduced:
         )
 
 
+@dataclass(frozen=True)
+class WindowRestored:
+    """Lines alone on the wire were refused after a reduction: noise, not overflow; the window is back."""
+
+    window_bytes: int
+
+    @property
+    def text(self) -> str:
+        return f"refusals of lines sent alone: the link is noisy, not overflowing; window back to {self.window_bytes} bytes"
+
+
 class OverflowWatch:
     """The window in use and the evidence for shrinking it (see the module doc)."""
 
@@ -50,15 +68,28 @@ class OverflowWatch:
         self.window_bytes = configured_bytes
         self._refusals: deque[int] = deque()  # lines sent so far, at each refusal fitting the pattern
         self._ok_fills: deque[tuple[int, int]] = deque(maxlen=2 * OVERFLOW_SPAN)  # (lines sent, fill)
+        self._reduced: tuple[int, int] | None = None  # (lines sent, window before) of the last reduction
+        self._alone: list[int] = []  # lines sent so far, at each refusal of a line alone since then
+        self._quiet_until = -1  # no reduction before this many lines sent (after a restore)
         self._said = False
 
     def answered(self, sent: int, fill: int) -> None:
         """A line sent with ``fill`` bytes in flight (itself included) was answered ok."""
         self._ok_fills.append((sent, fill))
 
-    def refused(self, sent: int, nbytes: int, fill: int) -> WindowReduced | None:
-        """A line of ``nbytes`` sent with ``fill`` bytes in flight was refused (a resend request)."""
-        if self.window_bytes == 0:
+    def refused(
+        self, sent: int, nbytes: int, fill: int, after_rewind: bool = False
+    ) -> WindowReduced | WindowRestored | None:
+        """A line of ``nbytes`` sent with ``fill`` bytes in flight was refused (a resend request);
+        ``after_rewind``: it was the first line written after a rewind."""
+        if self._reduced is not None and sent - self._reduced[0] <= NOISE_SPAN:
+            if fill <= nbytes and not after_rewind:
+                self._alone.append(sent)
+                if len(self._alone) >= NOISE_REFUSALS:  # overflow never refuses a line sent alone
+                    self.window_bytes, self._reduced, self._alone = self._reduced[1], None, []
+                    self._quiet_until = sent + BACKOFF
+                    return WindowRestored(self.window_bytes)
+        if self.window_bytes == 0 or sent < self._quiet_until:
             return None
         since = sent - OVERFLOW_SPAN
         while self._refusals and self._refusals[0] < since:
@@ -73,5 +104,9 @@ class OverflowWatch:
         self._refusals.clear()
         old = self.window_bytes
         self.window_bytes = old // 2 if old // 2 >= MIN_WINDOW_BYTES else 0
+        if self._reduced is None or sent - self._reduced[0] > NOISE_SPAN:
+            self._reduced, self._alone = (sent, old), []
+        else:
+            self._reduced = (sent, self._reduced[1])  # a further step: a restore goes back to the start
         first, self._said = not self._said, True
         return WindowReduced(old, self.window_bytes, self.configured_bytes, first)
