@@ -10,8 +10,8 @@ with more bytes in flight than any line answered ok within the span (a refusal t
 starts the count again), halve the window, down to stop-and-wait (0: one line at a time, since no
 command line fits in under 16 bytes). Overflow never refuses a line that was alone on the wire (but
 for the first line after a rewind, which may meet the part line an overflow left), so
-``NOISE_REFUSALS`` such refusals within ``NOISE_SPAN`` lines after a reduction mean it was noise: the
-window goes back to what it was and no reduction is tried for ``BACKOFF`` lines. The first
+``NOISE_REFUSALS`` such refusals within ``NOISE_SPAN`` lines while the window is reduced mean it was
+noise: the window goes back to the profile's and no reduction is tried for ``BACKOFF`` lines. The first
 reduction is said to the operator, every change to the log.
 """
 
@@ -66,10 +66,10 @@ class OverflowWatch:
     def __init__(self, configured_bytes: int):
         self.configured_bytes = configured_bytes
         self.window_bytes = configured_bytes
+        self.smallest_bytes = configured_bytes  # the smallest window used so far
         self._refusals: deque[int] = deque()  # lines sent so far, at each refusal fitting the pattern
         self._ok_fills: deque[tuple[int, int]] = deque(maxlen=2 * OVERFLOW_SPAN)  # (lines sent, fill)
-        self._reduced: tuple[int, int] | None = None  # (lines sent, window before) of the last reduction
-        self._alone: list[int] = []  # lines sent so far, at each refusal of a line alone since then
+        self._alone: deque[int] = deque()  # lines sent so far, at each refusal of a line sent alone
         self._quiet_until = -1  # no reduction before this many lines sent (after a restore)
         self._said = False
 
@@ -82,13 +82,15 @@ class OverflowWatch:
     ) -> WindowReduced | WindowRestored | None:
         """A line of ``nbytes`` sent with ``fill`` bytes in flight was refused (a resend request);
         ``after_rewind``: it was the first line written after a rewind."""
-        if self._reduced is not None and sent - self._reduced[0] <= NOISE_SPAN:
-            if fill <= nbytes and not after_rewind:
-                self._alone.append(sent)
-                if len(self._alone) >= NOISE_REFUSALS:  # overflow never refuses a line sent alone
-                    self.window_bytes, self._reduced, self._alone = self._reduced[1], None, []
-                    self._quiet_until = sent + BACKOFF
-                    return WindowRestored(self.window_bytes)
+        if self.window_bytes < self.configured_bytes and fill <= nbytes and not after_rewind:
+            self._alone.append(sent)
+            while self._alone[0] < sent - NOISE_SPAN:
+                self._alone.popleft()
+            if len(self._alone) >= NOISE_REFUSALS:  # overflow never refuses a line sent alone
+                self.window_bytes = self.configured_bytes
+                self._alone.clear()
+                self._quiet_until = sent + BACKOFF
+                return WindowRestored(self.window_bytes)
         if self.window_bytes == 0 or sent < self._quiet_until:
             return None
         since = sent - OVERFLOW_SPAN
@@ -104,9 +106,6 @@ class OverflowWatch:
         self._refusals.clear()
         old = self.window_bytes
         self.window_bytes = old // 2 if old // 2 >= MIN_WINDOW_BYTES else 0
-        if self._reduced is None or sent - self._reduced[0] > NOISE_SPAN:
-            self._reduced, self._alone = (sent, old), []
-        else:
-            self._reduced = (sent, self._reduced[1])  # a further step: a restore goes back to the start
+        self.smallest_bytes = min(self.smallest_bytes, self.window_bytes)
         first, self._said = not self._said, True
         return WindowReduced(old, self.window_bytes, self.configured_bytes, first)
