@@ -229,10 +229,11 @@ def test_start_is_a_reset_an_error_a_fault_noise_a_note():
     link.start(gcode(3), 0.0)
     link.next_bytes()
     assert isinstance(link.receive("start", 0.0), Reset)
+    # a refusal names the line it answers: the oldest in flight (N1, program index 0)
     assert link.receive("Error:Printer halted. kill() called!", 0.0) == Fault(
-        "Printer halted. kill() called!"
+        "Printer halted. kill() called!", 1, 0
     )
-    assert link.receive('echo:Unknown command: "G99"', 0.0) == Fault('Unknown command: "G99"')
+    assert link.receive('echo:Unknown command: "G99"', 0.0) == Fault('Unknown command: "G99"', 1, 0)
     assert link.receive("o\x8bk", 0.0) == Note("garbled reply ignored") and link.stats["garbled"] == 1
     assert link.receive("hello", 0.0) == Note("unrecognised reply ignored")
     assert link.receive("echo:busy: processing", 0.0) is None
@@ -445,3 +446,53 @@ def test_scripted_faults_never_skip_or_repeat_a_line(script, ok_after_resend, rx
     commands = gcode(40)
     confirmed = drive(make_link(rx=rx, resend_limit=100, max_probes=100), fw, commands)
     _check_exactly_once(commands, confirmed, fw.executed)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 10_000),
+    fw_rx=st.sampled_from([48, 64, 100]),
+    ok_after_resend=st.booleans(),
+    noise=st.sampled_from([0.0, 0.02]),
+)
+@pytest.mark.slow
+def test_a_firmware_buffer_smaller_than_the_profile_says_is_found_and_every_line_runs_once(
+    seed, fw_rx, ok_after_resend, noise
+):
+    """The link's window is the profile's 127 bytes; the firmware holds fewer and loses the rest, as a
+    UART ring does. The window falls back to one that fits, every line runs once, in order."""
+    fw = VirtualMarlin(
+        PROFILE, rx_buffer_bytes=fw_rx, ok_after_resend=ok_after_resend,
+        faults=MarlinFaults(seed=seed, resend=noise, drop_ok=noise),
+    )  # fmt: skip
+    commands = gcode(150)
+    link = make_link(rx=127, resend_limit=50, max_probes=50)
+    confirmed = drive(link, fw, commands)
+    _check_exactly_once(commands, confirmed, fw.executed)
+    assert fw.overflow_bytes > 0 and link.window.smallest_bytes <= fw_rx  # found (noise may restore it)
+
+
+def test_overflow_watch_halves_on_the_pattern_and_not_on_noise():
+    import random
+
+    from fab.printers.marlin_window import OverflowWatch, WindowRestored
+
+    # noise: 20 % of lines refused whatever their fill (a quarter of them sent alone): reductions it
+    # sets off are taken back once lines sent alone are refused too, so it never settles small
+    # (at this extreme rate the window is reduced about half the time)
+    rng, w, windows, events = random.Random(1), OverflowWatch(127), [], []
+    for sent in range(2000):
+        fill = 30 if rng.random() < 0.25 else rng.randrange(31, w.window_bytes + 31)
+        events.append(w.refused(sent, 30, fill) if rng.random() < 0.2 else w.answered(sent, fill))
+        windows.append(w.window_bytes)
+    assert sum(windows) / len(windows) > 48 and windows[-200:].count(0) < 200
+    assert any(isinstance(e, WindowRestored) for e in events)
+    # overflow: a 40-byte buffer refuses exactly the lines sent with more than 40 bytes in flight
+    w, steps = OverflowWatch(127), []
+    for sent in range(2000):
+        fill = [30, 60, 90, 120][sent % 4] % (w.window_bytes + 1) or 30
+        steps.append(w.refused(sent, 30, fill) if fill > 40 else w.answered(sent, fill))
+    reduced = [e for e in steps if e is not None]
+    assert [e.new_bytes for e in reduced] == [63, 31]  # halved while lines still overflow, then they fit
+    assert [e.first for e in reduced] == [True, False] and w.window_bytes == 31
+    assert "rx_buffer_bytes (127)" in reduced[0].text and "from 127 to 63 bytes" in reduced[0].text

@@ -2,11 +2,21 @@
 
 How it streams (the reasoning, so the rules can be checked):
 
-- ``N0 M110 N0`` first; every line goes out as ``N<n> <cmd>*<xor>``.
+- ``N0 M110 N0`` first, then ``M115``: the firmware must name itself (``FIRMWARE_NAME``, and its
+  ``Cap:`` lines) before its ``ok``, or the port is refused (PrinterIOError, exit 3: anything that
+  answers ``ok`` to every line is not a printer). What it said is logged and in ``kind``.
+- Every line goes out as ``N<n> <cmd>*<xor>``.
 - Window: the bytes of lines sent and not yet answered never exceed the firmware's receive
-  buffer (``profile.connection.rx_buffer_bytes``), so its UART ring can never overflow.
+  buffer (``profile.connection.rx_buffer_bytes``), so its UART ring can never overflow. If the
+  firmware's buffer is smaller than the profile says, lines sent behind others are lost and refused
+  while lines alone are not: on that pattern the window halves (down to stop-and-wait), said once
+  (``notify`` and the log, naming ``rx_buffer_bytes``).
+- An ``ok`` with no line outstanding answers nothing; a few of them are a protocol fault.
 - Each answer (``ok``, or a ``Resend:`` that refuses a line) settles the oldest line in flight;
   the firmware executes in order, so a lost ``ok`` only makes the bookkeeping conservative.
+- Any ``Error:`` naming a checksum or a line number (Marlin's, Repetier's and OctoPrint's words:
+  fab/printers/marlin_texts.py) is a communication error whose ``Resend:`` follows; the number in
+  the ``Resend:`` is authoritative. Any other ``Error:`` is a fault naming the line it answers.
 - Resends as OctoPrint's ``comm.py`` handles them: a ``Resend: n`` rewinds to ``n``; the further
   requests for ``n`` caused by lines that were already on the wire (``Line Number is not Last Line
   Number+1``) are ignored, up to the number of such lines; a line resent more than
@@ -67,6 +77,8 @@ from fab.printers.marlin_link import (  # noqa: F401  (SYNC_WORDS, frame, ...: i
     Reset,
     Silent,
     StillPaused,
+    WindowReduced,
+    WindowRestored,
     frame,
     is_sync,
     line_name,
@@ -74,8 +86,11 @@ from fab.printers.marlin_link import (  # noqa: F401  (SYNC_WORDS, frame, ...: i
     sync_words,
     xor_checksum,
 )
+from fab.printers.marlin_texts import FirmwareIdentity, parse_m115
 from fab.printers.safety import ctrl_c_deferred
 from fab.profiles import Profile
+
+IDENTITY_GRACE_S = 0.5  # after an ok without FIRMWARE_NAME, how long the real M115 answer may take
 
 
 class _Reset(Exception):
@@ -83,7 +98,11 @@ class _Reset(Exception):
 
 
 class _Fault(Exception):
-    """The firmware refused a line or halted."""
+    """The firmware refused a line or halted: its text, the wire line and program index it answers."""
+
+    def __init__(self, text: str, n: int | None = None, index: int | None = None):
+        super().__init__(text)
+        self.n, self.index = n, index
 
 
 class _Aborted(Exception):
@@ -123,6 +142,7 @@ class GcodeSerialPrinter(Printer):
         # None: wait for the operator to continue on the printer itself
         self.operator = operator
         self._ser: serial.SerialBase | None = None
+        self.identity: FirmwareIdentity | None = None  # what the firmware said to M115 at connect
         self._rxbuf = bytearray()
         self._state = "idle"
         self._last_error: str | None = None
@@ -151,6 +171,12 @@ class GcodeSerialPrinter(Printer):
     def max_in_flight(self) -> int:
         """The most bytes ever in flight (never more than the firmware's receive buffer)."""
         return self._link.max_in_flight
+
+    @property
+    def kind(self) -> str:
+        """The class name and, once connected, the firmware it found (for the ``connected:`` log line)."""
+        name = type(self).__name__
+        return f"{name} ({self.identity.describe()})" if self.identity is not None else name
 
     # ---- connection ----------------------------------------------------------------------------
     def connect(self) -> None:
@@ -192,6 +218,63 @@ class GcodeSerialPrinter(Printer):
                 heard += self._read_lines(0.05)  # the boot messages that follow "start"
                 break
         self._sync(heard)
+        self._identify()
+
+    def _identify(self) -> None:
+        """``M115``: a printer names itself (``FIRMWARE_NAME``) before its ``ok``. An ``ok`` alone
+        (a port that answers ok to anything) or no answer is refused: PrinterIOError, exit 3."""
+        refusals, resets, lines, oks = 0, 0, [], 0
+        while refusals <= self.resend_limit and resets <= self.max_probes:
+            self._link.restart(0)  # unnumbered: the program still starts at N1 after the M110 N0
+            self._write(b"M115\n")
+            lines, oks, again, deadline = [], 0, "", time.monotonic() + self.timeout_s
+            while time.monotonic() < deadline and oks < 3 and not again:
+                for line in self._read_lines(min(0.1, max(0.0, deadline - time.monotonic()))):
+                    text = line.strip()
+                    if text.startswith("echo:busy") or text.startswith("busy:"):
+                        deadline = time.monotonic() + self.timeout_s
+                    elif text == "start" or _RESEND.match(text):
+                        again = text  # reset, or the line was refused: ask again
+                        break
+                    elif text == "ok" or text.startswith("ok "):
+                        oks += 1
+                        found = parse_m115(lines)
+                        if found is not None:
+                            return self._identified(found)
+                        # a nameless ok: a stale one (an earlier M110's) is followed at once by the
+                        # real answer; a port that answers ok to anything has none to give
+                        deadline = min(deadline, time.monotonic() + IDENTITY_GRACE_S)
+                    else:
+                        lines.append(text)
+            if not again:
+                break
+            refusals += again != "start"
+            resets += again == "start"
+            if again == "start":
+                self._sync()
+            else:
+                self._read_lines(0.05)  # the refusal's own ok, if the firmware sends one
+        if resets > self.max_probes:
+            raise PrinterIOError(f"{self.port!r} keeps resetting (it printed 'start' {resets} times at connect)")
+        if refusals > self.resend_limit:
+            raise PrinterIOError(
+                f"M115 (the identity query) resent {self.resend_limit} times without success "
+                "(connection.resend_limit); the serial link is too noisy"
+            )
+        got = f"got {lines[0][:40]!r}" if lines else ("it answered only 'ok'" if oks else "no answer")
+        raise PrinterIOError(
+            f"{self.port!r} does not identify itself: no FIRMWARE_NAME in its answer to M115 ({got}); "
+            "not a Marlin-like printer (a port that answers 'ok' to anything is refused)"
+        )
+
+    def _identified(self, found: FirmwareIdentity) -> None:
+        """Keep and report what the firmware said of itself (log; the operator's note if any)."""
+        self.identity = found
+        self._rxbuf.clear()
+        text = f"firmware: {found.describe()}"
+        self._note("!", text)
+        if self.notify is not None:
+            self.notify(text)
 
     def _sync(self, heard: list[str] | None = None) -> None:
         """``N0 M110 N0`` until an ``ok`` (M110 is accepted whatever the firmware's line number)."""
@@ -333,6 +416,7 @@ class GcodeSerialPrinter(Printer):
         ``tolerant`` (the safe-stop sequence) firmware refusals are collected and returned.
         """
         link = self._link
+        link.strict_oks = not tolerant  # stray oks never stop a safe stop
         link.start(commands, time.monotonic())
         refusals: list[str] = []
         while True:
@@ -397,12 +481,18 @@ class GcodeSerialPrinter(Printer):
                 refusals.append(event.text)
                 return
             self._report(on_confirm)
-            raise _Fault(event.text)
+            raise _Fault(event.text, event.n, event.index)
         elif isinstance(event, Reset):
             self._report(on_confirm)  # the oks read with the "start": they tell what was queued and run
             raise _Reset(event.text)
         elif isinstance(event, LinkError):
             raise PrinterIOError(event.text)
+        elif isinstance(event, WindowRestored):
+            self._note("!", event.text)
+        elif isinstance(event, WindowReduced):
+            self._note("!", event.text)
+            if event.first and self.notify is not None:
+                self.notify(event.text)  # once: the operator sees it, the log has every step
         elif isinstance(event, Probing):
             self._note("!", f"timeout: probing with M105 (probe {event.count})")
         elif isinstance(event, Silent):
@@ -473,12 +563,11 @@ class GcodeSerialPrinter(Printer):
             msg = str(exc) or "printer reset (it printed 'start') mid-print"
             self._last_error = f"{msg} {where}; job stopped, valves closed"
             raise MachineFault(self._last_error) from None
+        refused = _refused_line(exc) if isinstance(exc, _Fault) else ""  # before the stop renumbers
         self._safe_stop(reset=False)
         if isinstance(exc, _Fault):
             self._state = "fault"
-            self._last_error = (
-                f"printer refused a line {self._index_of_acked(1)}: {exc}; job stopped, valves closed"
-            )
+            self._last_error = f"printer refused {refused}: {exc}; job stopped, valves closed"
             raise MachineFault(self._last_error) from None
         if isinstance(exc, PrinterIOError):
             self._state = "fault"
@@ -570,8 +659,23 @@ class GcodeSerialPrinter(Printer):
             tool=self._host.tool,
             valves_open=tuple(sorted(self._host.valves_open)),
             last_error=self._last_error,
-            extra={**self.stats, "max_in_flight_bytes": self.max_in_flight, "line": self._link.acked},
+            extra={
+                **self.stats,
+                "max_in_flight_bytes": self.max_in_flight,
+                "window_bytes": self._link.window_bytes,
+                "line": self._link.acked,
+                **({"firmware": self.identity.name} if self.identity is not None else {}),
+            },
         )
+
+
+def _refused_line(exc: _Fault) -> str:
+    """The line a refusal answers, as the operator counts it, with its wire number."""
+    if exc.n is None:
+        return "a line"
+    if exc.index is None:
+        return f"a driver command (wire line N{exc.n})"
+    return f"{line_name(exc.index)} (wire line N{exc.n})"
 
 
 def _comments(lines: list[str], start_at: int) -> dict[int, str | None]:
