@@ -247,6 +247,7 @@ class PrintSession:
         self.plate = PlateLog(plate_path) if simulated else None
         self.clock = rs.line_clock(job.lines, job.profile)
         printer.log, printer.operator = self.log, self._operator
+        printer.notify = lambda text: self.ui.note(text, "warning")  # e.g. the rx window fell back
         self.result = {"program": str(job.program), "journal": str(job.journal_path), "log": str(job.log_path),
                        "profile": job.profile.name}  # fmt: skip
         self.r = _Run(last=job.at - 1, queued=job.at - 1, start=job.at, t0=time.monotonic())
