@@ -1,5 +1,6 @@
-"""The voxel-length sweep of `voxfab estimate`: one beam recompiled at several voxel lengths, and the
-ratio of print times set beside the paper's (Fig. 4f).
+"""`voxfab estimate --resample-voxel-length`: ONE design's levels resampled to several voxel lengths and
+recompiled, and the ratio of print times. This is not the paper's Fig. 4f, where each length is
+designed anew: that is `voxfab study voxel-length` (fab.study.voxel_length).
 
 The beam's levels are resampled to each new voxel count by *nearest* sampling (a new voxel takes the
 level of the old voxel that holds its centre), so a coarse sweep point is not an optimised design,
@@ -38,16 +39,16 @@ MAX_SWEEP_VOXELS = MAX_VOXELS_PER_BEAM  # what the compiler accepts: a typo (1e-
 
 def voxel_count(length_mm: float, voxel_mm: float) -> int:
     if not (math.isfinite(voxel_mm) and voxel_mm > 0):
-        raise BadInput(f"--sweep-voxel-length: {voxel_mm!r} must be a positive number of mm")
+        raise BadInput(f"--resample-voxel-length: {voxel_mm!r} must be a positive number of mm")
     m = length_mm / voxel_mm
     if m > MAX_SWEEP_VOXELS:
         raise BadInput(
-            f"--sweep-voxel-length: {voxel_mm:g} mm makes {m:.0f} voxels of the {length_mm:g} mm beam "
+            f"--resample-voxel-length: {voxel_mm:g} mm makes {m:.0f} voxels of the {length_mm:g} mm beam "
             f"(at most {MAX_SWEEP_VOXELS})"
         )
     if abs(m - round(m)) > 1e-6 or round(m) < 1:
         raise BadInput(
-            f"--sweep-voxel-length: {voxel_mm:g} mm does not divide the beam length {length_mm:g} mm"
+            f"--resample-voxel-length: {voxel_mm:g} mm does not divide the beam length {length_mm:g} mm"
         )
     return int(round(m))
 
@@ -59,12 +60,12 @@ def parse_lengths(text: str) -> list[float]:
         try:
             v = float(part)
         except ValueError:
-            raise BadInput(f"--sweep-voxel-length: {part!r} is not a number (example: 1,2,5,10)") from None
+            raise BadInput(f"--resample-voxel-length: {part!r} is not a number (example: 1,2,5,10)") from None
         if not (math.isfinite(v) and v > 0):
-            raise BadInput(f"--sweep-voxel-length: {part!r} must be a positive number of mm")
+            raise BadInput(f"--resample-voxel-length: {part!r} must be a positive number of mm")
         out.append(v)
     if not out:
-        raise BadInput("--sweep-voxel-length: give at least one voxel length (example: 1,2,5,10)")
+        raise BadInput("--resample-voxel-length: give at least one voxel length (example: 1,2,5,10)")
     return sorted(set(out))
 
 
@@ -197,7 +198,7 @@ def ratio_note(points: Sequence[SweepPoint], design: Design, profile: Profile) -
             f" The paper's ~{PAPER_FIG4F_RATIO:.0f}x is above the {hi / lo:.0f}x segment ratio, so its per-voxel "
             f"cost must also grow for short voxels (slower moves and settling, pressure re-equilibration, "
             f"operator handling), none of which the paper quantifies; our model charges only the profile's "
-            f"stated dwells, speeds and accelerations. The sweep's coarse designs are the same levels resampled "
-            f"(nearest), not re-optimised designs as in the paper."
+            f"stated dwells, speeds and accelerations. The resampled designs are the same levels "
+            f"(nearest), not re-optimised designs as in the paper: see voxfab study voxel-length."
         )
     return data, head + "\n\n" + why

@@ -198,7 +198,7 @@ def test_good_input_succeeds_for_every_command(work, capsys, monkeypatch):
         ["compile", "good.yaml", "-p", "prof.yaml", "-o", "o.gcode", "--plot", "o.png"],
         ["check", "good.yaml", "-p", "simulated"],
         ["check", "good.gcode", "-p", "simulated", "--design", "good.yaml"],
-        ["estimate", "good.yaml", "-p", "simulated", "--sweep-voxel-length", "5,10", "--report", "r.md"],
+        ["estimate", "good.yaml", "-p", "simulated", "--resample-voxel-length", "5,10", "--report", "r.md"],
         ["estimate", "good.gcode", "-p", "simulated"],
         ["profiles", "validate", "prof.yaml"],
         ["profiles", "show", "prof.yaml", "--json"],
@@ -349,7 +349,7 @@ CASES += [
     ("estimate-report-pdf", [*E, "--report", "x.pdf"], 2, "x.pdf"),
     (
         "estimate-sweep-program",
-        ["estimate", "good.gcode", "-p", "simulated", "--sweep-voxel-length", "5"],
+        ["estimate", "good.gcode", "-p", "simulated", "--resample-voxel-length", "5"],
         2,
         "one design",
     ),
@@ -364,7 +364,7 @@ CASES += [
     ("estimate-fifo", ["estimate", "fifo.gcode", "-p", "simulated"], 2, "not a regular file"),
     (
         "estimate-sweep-two",
-        ["estimate", "good.yaml", "good.yaml", "-p", "simulated", "--sweep-voxel-length", "5"],
+        ["estimate", "good.yaml", "good.yaml", "-p", "simulated", "--resample-voxel-length", "5"],
         2,
         "one design",
     ),
@@ -383,7 +383,7 @@ for v, text in [
     ("5,,10", "''"),
     ("1;2", "'1;2'"),
 ]:
-    CASES.append((f"estimate-sweep={v!r}", [*E, "--sweep-voxel-length", v], 2, text))
+    CASES.append((f"estimate-sweep={v!r}", [*E, "--resample-voxel-length", v], 2, text))
 S = ["simulator", "serve", "-p", "simulated"]
 CASES += [
     ("serve-kind", [*S, "--kind", "foo"], 2, "'foo'"),
@@ -619,6 +619,8 @@ def _commands() -> list[list[str]]:
         ["profiles", "validate"],
         ["simulator"],
         ["simulator", "serve"],
+        ["study"],
+        ["study", "voxel-length"],
     ]
 
 
@@ -639,7 +641,7 @@ def test_every_help_has_an_example_and_result_commands_have_json(cmd, capsys):
     assert main([*cmd, "--help"]) == 0
     text = capsys.readouterr().out
     assert "Example: voxfab " in text, text
-    groups = (["profiles"], ["simulator"])
+    groups = (["profiles"], ["simulator"], ["study"])
     if list(cmd) not in groups:
         assert "--json" in text, f"{' '.join(cmd)} has no --json"
 
@@ -650,7 +652,7 @@ SUBPROCESS_CASES = [
     (["compile", "binary.yaml", "-p", "simulated", "-o", "o.gcode"], 2, "binary.yaml"),
     (["compile", "good.yaml", "-p", "simulated", "-o", "o.gcode", "--bogus"], 2, "--bogus"),
     (["print", "good.yaml", "-y", "--program", "pp.gcode", "--journal", "/proc/j.jsonl"], 2, "/proc/j.jsonl"),
-    (["estimate", "good.yaml", "-p", "simulated", "--sweep-voxel-length", "a,b"], 2, "'a'"),
+    (["estimate", "good.yaml", "-p", "simulated", "--resample-voxel-length", "a,b"], 2, "'a'"),
     (["profiles", "validate", "p0.yaml"], 2, "max_speed_mm_s"),
 ]
 

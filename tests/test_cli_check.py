@@ -188,7 +188,7 @@ def test_estimate_sweep_html_report(tmp_path, capsys):
         str(path),
         "--profile",
         "simulated",
-        "--sweep-voxel-length",
+        "--resample-voxel-length",
         "1,2,5,10",
         "--report",
         str(out_html),
@@ -230,9 +230,9 @@ def test_estimate_markdown_report_with_pngs_beside(tmp_path, capsys):
 @pytest.mark.parametrize(
     "extra, needle",
     [
-        (["--sweep-voxel-length", "1,x"], "'x' is not a number"),
-        (["--sweep-voxel-length", "3"], "does not divide"),
-        (["--sweep-voxel-length", "-1"], "positive"),
+        (["--resample-voxel-length", "1,x"], "'x' is not a number"),
+        (["--resample-voxel-length", "3"], "does not divide"),
+        (["--resample-voxel-length", "-1"], "positive"),
         (["--report", "r.txt"], ".html or .md"),
     ],
 )
@@ -250,7 +250,7 @@ def test_estimate_sweep_needs_a_design(tmp_path, capsys):
     d, _ = make_design(tmp_path)
     prog, _ = make_program(tmp_path, d)
     code, _, err = run(
-        capsys, "estimate", str(prog), "--profile", "simulated", "--sweep-voxel-length", "1,10"
+        capsys, "estimate", str(prog), "--profile", "simulated", "--resample-voxel-length", "1,10"
     )
     assert code == 2 and "needs exactly one design file" in one_error_line(err)
 

@@ -40,9 +40,9 @@ def _root(
 
 
 def _register_all() -> None:
-    from fab.cli import check, compile, design, print, profiles, run, simulate, simulator
+    from fab.cli import check, compile, design, print, profiles, run, simulate, simulator, study
 
-    for mod in (design, compile, profiles, check, simulator, print, run, simulate):
+    for mod in (design, compile, profiles, check, simulator, print, run, simulate, study):
         mod.register(app)
 
 

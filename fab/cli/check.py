@@ -1,5 +1,5 @@
 """`voxfab check` (collisions, travel, coverage, magnetization audit) and `voxfab estimate` (print time,
-breakdown, voxel-length sweep and an HTML/Markdown report): parse, fab.job.prepare, render.
+breakdown, one design resampled to other voxel lengths and an HTML/Markdown report): parse, fab.job.prepare, render.
 
 Input is one or more design files (``.yaml``/``.yml``: compiled first) or one program file (read back
 strictly; ``--design`` gives the beams it was compiled from, for the coverage check and the
@@ -30,10 +30,19 @@ from fab.report import breakdown_rows, build_report
 
 
 def _lengths(value: str | None) -> list[float] | None:
-    """--sweep-voxel-length: comma-separated mm, e.g. 1,2,5,10 (sorted, duplicates dropped)."""
+    """--resample-voxel-length: comma-separated mm, e.g. 1,2,5,10 (sorted, duplicates dropped)."""
     from fab.sweep import parse_lengths
 
     return parse_lengths(value) if value is not None else None
+
+
+def _renamed(value: str | None) -> None:
+    """--sweep-voxel-length, renamed: it resampled one design, which is not the paper's Fig. 4f."""
+    if value is not None:
+        raise BadInput(
+            "--sweep-voxel-length is now --resample-voxel-length (it resamples one design's levels); "
+            "for the paper's Fig. 4f, each length designed anew, use voxfab study voxel-length"
+        )
 
 
 def _report_path(value: Path | None) -> Path | None:
@@ -104,17 +113,17 @@ def check_cmd(
 
 
 def _sweep(job, prof, lengths: list[float] | None, policy: str, progress: bool):
-    """The voxel-length sweep of the job's one design (None without --sweep-voxel-length)."""
+    """The job's one design resampled to other voxel lengths (None without --resample-voxel-length)."""
     from fab.sweep import sweep, voxel_count
 
     if lengths is None:
         return None
     if job.kind != "design" or len(job.designs) != 1:
-        raise BadInput("--sweep-voxel-length needs exactly one design file")
+        raise BadInput("--resample-voxel-length needs exactly one design file")
     for lv in lengths:
         voxel_count(job.designs[0].beam.length_mm, lv)
     with Progress(console=Console(stderr=True), transient=True, disable=not progress) as bar:
-        task = bar.add_task("sweeping voxel lengths", total=len(lengths))
+        task = bar.add_task("resampling voxel lengths", total=len(lengths))
         return sweep(job.designs[0], prof, lengths, policy, on_point=lambda: bar.advance(task))
 
 
@@ -142,7 +151,7 @@ def _render_estimate(job, prof, est, points, ratio_text: str | None, written: li
             for p in points
         ]
         print_table(
-            "voxel-length sweep (levels resampled, nearest)",
+            "one design resampled to other voxel lengths (nearest; not Fig. 4f: voxfab study voxel-length)",
             ["voxel length (mm)", "voxels", "time", "naive time", "filaments", "lifts"],
             rows,
             con,
@@ -160,18 +169,21 @@ def estimate_cmd(
     policy: str = policy_option(),
     sweep_lengths: str = typer.Option(
         None,
-        "--sweep-voxel-length",
+        "--resample-voxel-length",
         callback=_lengths,
-        help="Recompile at these voxel lengths (mm), e.g. 1,2,5,10.",
+        help="Resample THIS design's levels to these voxel lengths (mm), e.g. 1,2,5,10, and recompile "
+        "(not the paper's Fig. 4f, which designs each length anew: voxfab study voxel-length).",
     ),
+    _old: str = typer.Option(None, "--sweep-voxel-length", callback=_renamed, hidden=True),
     report: Path = typer.Option(
         None, "--report", callback=_report_path, help="Write a report: out.html (self-contained) or out.md."
     ),
     json_out: bool = json_option("the estimate"),
 ) -> None:
-    """Estimate the print time with its breakdown (by category and layer); optionally sweep voxel lengths.
+    """Estimate the print time with its breakdown (by category and layer); optionally resample the
+    design to other voxel lengths.
 
-    Example: voxfab estimate beam.yaml --profile simulated --sweep-voxel-length 1,2,5,10 --report t.html
+    Example: voxfab estimate beam.yaml --profile simulated --resample-voxel-length 1,2,5,10 --report t.html
     """
     from fab.job.prepare import prepare
     from fab.sweep import ratio_note

@@ -1,0 +1,117 @@
+"""`voxfab study voxel-length` (the paper's Fig. 4f: fitness and print time against voxel length, each
+length designed anew) and `voxfab study grid` (a grid of design jobs on dask.distributed): parse,
+call fab.study, render."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+from design.request import DesignOptions, NotConvergedError, RequestError
+from fab.cli.common import (
+    FieldMT,
+    Generations,
+    JsonOut,
+    Layers,
+    Method,
+    Population,
+    Seed,
+    policy_option,
+    print_table,
+    profile_option,
+    step_progress,
+)
+from fab.errors import BadInput, VoxfabError
+
+study_app = typer.Typer(
+    help="Design studies: Fig. 4f (voxel length) and grids of design jobs on Dask.", no_args_is_help=True
+)
+
+Restarts = Annotated[
+    int, typer.Option("--restarts", min=0, help="Random restarts climbed at each length (seeded).")
+]
+
+
+@study_app.command("voxel-length")
+def voxel_length_cmd(
+    target: str = typer.Argument(..., help="A paper target name or a curve file."),
+    lengths: str = typer.Option("1,2,5,10", "--lengths", help="Voxel lengths (mm), comma-separated."),
+    profile: str = profile_option(),
+    policy: str = policy_option(),
+    out: Path = typer.Option(Path("voxel-length-study"), "--out", "-o", help="Folder for the outputs."),
+    layers: Layers = None,
+    field_mT: FieldMT = None,
+    method: Method = "auto",
+    seed: Seed = 0,
+    generations: Generations = None,
+    population: Population = None,
+    restarts: Restarts = 0,
+    json_out: JsonOut = False,
+) -> None:
+    """Design TARGET anew at each voxel length, compile, check and time each design (merged and one
+    voxel at a time): the paper's Fig. 4f. Writes voxel_length.png/.csv/.json, report.html and each
+    length's design file into --out.
+
+    Example: voxfab study voxel-length quarter_circle --lengths 1,2,5,10 --profile marlin-pneumatic
+    """
+    from fab.profiles import load_profile
+    from fab.study.voxel_length import (
+        check_out_dir,
+        parse_lengths,
+        run_study,
+        table_rows,
+        to_json,
+        write_outputs,
+    )
+
+    prof = load_profile(profile)
+    wanted = parse_lengths(lengths)
+    check_out_dir(out)
+    try:
+        opts = DesignOptions(
+            layers=layers, field_mT=field_mT, method=method, seed=seed, generations=generations,
+            population=population,
+        )  # fmt: skip
+        con = Console(stderr=True)
+        with step_progress(con, disable=json_out) as bar:
+            task = bar.add_task("designing", total=None)
+            study = run_study(
+                target,
+                wanted,
+                prof,
+                opts,
+                policy,
+                restarts,
+                progress=lambda s: bar.update(task, description=s),
+            )
+    except RequestError as exc:
+        raise BadInput(str(exc)) from None
+    except NotConvergedError as exc:
+        raise VoxfabError(str(exc)) from None
+    written = write_outputs(study, out)
+    if json_out:
+        typer.echo(json.dumps(to_json(study, written), indent=2))
+        return
+    from fab.study.voxel_length import TABLE_COLUMNS
+
+    con, cols = Console(), [0, 1, 2, 3, 4, 7, 8]  # the terminal table; the origin goes below it
+    rows = [[r[i] for i in cols] for r in table_rows(study)]
+    print_table(
+        f"voxfab study voxel-length: {target} on {prof.name}", [TABLE_COLUMNS[i] for i in cols], rows, con
+    )
+    for p in study.points:
+        con.print(
+            f"{p.voxel_length_mm:g} mm: {p.nested.origin}; checks {p.errors} errors, {p.warnings} warnings"
+        )
+    con.print(study.explanation())
+    for p in written:
+        con.print(f"wrote {p}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add `voxfab study ...` to the voxfab app."""
+    app.add_typer(study_app, name="study")
