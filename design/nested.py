@@ -4,13 +4,14 @@ one whose voxel length is an integer multiple of its own.
 ``design_lengths`` designs the coarsest length first, as `voxfab design` does (``design()``: EA or
 exhaustive search). At each finer length it then copies every coarser result whose voxel length is
 k times this one exactly into this length (each coarse voxel becomes k equal voxels: the same
-magnetization profile, so the same shape up to the rod mesh), evaluates those seeds with the same
-batched Evaluator as the search, keeps the best of them, the search's own result and its runners-up (its hall of fame), and climbs
-from it to a local optimum under single-voxel changes and level transfers between adjacent voxels (the
-moves of search._neighbours, reimplemented here: steepest descent, one batched rod call per step for
-all climbers). ``restarts`` random starts (seeded) are climbed too, in the same batches: on a rugged
-small space (quarter circle, 5 voxels x 2 layers) they take a small EA from 4 (7 with the climb) to
-20 of 20 seeds reaching the exhaustive optimum. The same seed gives the same results.
+magnetization profile, so the same shape up to the rod mesh) and evaluates those seeds with the same
+batched Evaluator as the search. It climbs from the search's result and from every seed to a local
+optimum under single-voxel changes and level transfers between adjacent voxels (the moves of
+search._neighbours, reimplemented here: steepest descent, one batched rod call per step for all
+climbers) and keeps the best, so the result is never worse than a seed. Optionally it also climbs
+the search's runners-up (``runner_ups``) and ``restarts`` random starts (seeded): on a rugged small
+space (quarter circle, 5 voxels x 2 layers) 8 restarts take a small EA from 4 to 20 of 20 seeds
+reaching the exhaustive optimum. The same seed gives the same results.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from design.search import Evaluator
 
 MAX_CLIMB_STEPS = 10_000  # a bound, never reached in practice (each step strictly lowers the fitness)
 IMPROVE_TOL = 1e-12
-CLIMB_STARTS = 1  # climb from the best start only (plus every random restart): the rest climb long for little
+RUNNER_UPS = 0  # hall-of-fame runners-up climbed too: a poor EA's runners-up climb long for little
 
 
 @dataclass(frozen=True)
@@ -172,13 +173,14 @@ def design_lengths(
     options: DesignOptions | None = None,
     seed: int | None = None,
     progress: ProgressFn | None = None,
-    climb_starts: int = CLIMB_STARTS,
+    runner_ups: int = RUNNER_UPS,
     restarts: int = 0,
 ) -> list[NestedResult]:
     """Design ``target`` at each voxel length (coarsest first), each never worse than the coarser
     designs it nests (see the module docstring). ``options``: as `voxfab design` (voxel length and
     voxel count are set per length); ``seed`` overrides options.seed. Raises RequestError for a bad
-    option or length, NotConvergedError when nothing converges at a length."""
+    option or length, NotConvergedError when nothing converges at a length. ``runner_ups``: the
+    search's runners-up climbed too; ``restarts``: random starts climbed too (seeded by the seed)."""
     o = options if options is not None else DesignOptions()
     if o.co_design_field:
         raise RequestError("--co-design-field: not with nested voxel lengths (the seeds share one field)")
@@ -190,7 +192,7 @@ def design_lengths(
     done: list[NestedResult] = []
     for vl in lengths:
         rq = DesignRequest.resolve(target, dataclasses.replace(o, voxel_length_mm=vl, voxels=None))
-        done.append(_one_length(rq, done, progress, climb_starts, restarts))
+        done.append(_one_length(rq, done, progress, runner_ups, restarts))
     return done
 
 
@@ -198,7 +200,7 @@ def _one_length(
     rq: DesignRequest,
     coarser: list[NestedResult],
     progress: ProgressFn | None,
-    climb_starts: int,
+    runner_ups: int,
     restarts: int,
 ) -> NestedResult:
     from design.evaluate import predict
@@ -215,7 +217,7 @@ def _one_length(
     starts: list[tuple[str, tuple[int, ...], float | None]] = []  # (label, levels, coarse length)
     if found is not None:
         starts.append((method, tuple(found.design.levels), None))
-        for lv, _f, _b in found.search.hall_of_fame:  # restarts: the search's runners-up
+        for lv, _f, _b in found.search.hall_of_fame:  # the search's runners-up
             if tuple(lv) != starts[0][1]:
                 starts.append(("runner-up", tuple(lv), None))
     rng = np.random.default_rng([rq.settings.seed, round(vl * 1e6)])  # reproducible by seed
@@ -239,8 +241,11 @@ def _one_length(
         progress(vl, "climb")
     before = ev.solves
     ok = [i for i in order if math.isfinite(f[i])]
-    picked = [i for i in ok if starts[i][0] != "restart"][:climb_starts]
-    picked += [i for i in ok if starts[i][0] == "restart"]  # every random restart is climbed
+    # climbed: the search's result, every coarse seed (a copy may climb lower than the search's own
+    # optimum: quarter circle at 2 mm, 0.171 % from the 10 mm copy against 0.185 % from the EA's),
+    # the best ``runner_ups`` runners-up and every random restart
+    runners = [i for i in ok if starts[i][0] == "runner-up"][:runner_ups]
+    picked = [i for i in ok if starts[i][0] != "runner-up" or i in runners]
     climbed = climb_many(ev, [starts[i][1] for i in picked], [float(f[i]) for i in picked])
     best = min(range(len(picked)), key=lambda r: (climbed[r][1], r))  # ties: the better start
     j = picked[best]

@@ -621,6 +621,7 @@ def _commands() -> list[list[str]]:
         ["simulator", "serve"],
         ["study"],
         ["study", "voxel-length"],
+        ["study", "grid"],
     ]
 
 

@@ -112,6 +112,60 @@ def voxel_length_cmd(
         con.print(f"wrote {p}")
 
 
+@study_app.command("grid")
+def grid_cmd(
+    spec: Path = typer.Argument(..., help="The study spec (YAML): targets, voxel_lengths_mm, layers, ..."),
+    store: Path = typer.Option(None, "--store", help="Results folder (default: SPEC's name + '-results')."),
+    scheduler: str = typer.Option(None, "--scheduler", help="A running Dask scheduler (tcp://HOST:8786)."),
+    serial: bool = typer.Option(False, "--serial", help="Run the jobs one after another in this process."),
+    workers: int = typer.Option(2, "--workers", min=1, help="Worker processes of the local cluster."),
+    yes: bool = typer.Option(False, "--yes", help="Run a grid of over 100,000 jobs."),
+    json_out: JsonOut = False,
+) -> None:
+    """Run a grid of design jobs (targets x voxel lengths x layers x fields x seeds) on Dask: a local
+    cluster by default, or --scheduler. Results are stored by a key of each job's inputs: a rerun
+    skips what is done, a killed study resumes. Writes summary.csv and summary.png in --store.
+
+    Example: voxfab study grid study.yaml --store study-results
+    Example: voxfab study grid study.yaml --scheduler tcp://10.0.0.5:8786
+    """
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from fab.study.grid import SUMMARY_COLUMNS, load_spec, run_grid, summary_rows, write_summary
+    from fab.study.store import ResultStore
+
+    if serial and scheduler is not None:
+        raise BadInput("--serial and --scheduler: give one")
+    grid = load_spec(spec, yes=yes)
+    rs = ResultStore(store if store is not None else spec.with_name(spec.stem + "-results"))
+    rs.check()
+    con = Console(stderr=True)
+    cols = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"))
+    with Progress(*cols, TimeElapsedColumn(), console=con, transient=True, disable=json_out) as bar:
+        task = bar.add_task("design jobs", total=None)
+        run = run_grid(
+            grid, rs, scheduler=scheduler, serial=serial, n_workers=workers,
+            progress=lambda done, total: bar.update(task, completed=done, total=total),
+        )  # fmt: skip
+    written = write_summary(run, rs)
+    if json_out:
+        doc = {
+            "spec": str(spec), "store": str(rs.root), "jobs": len(run.rows), "computed": run.computed,
+            "skipped": run.skipped, "wall_s": round(run.wall_s, 3), "where": run.where,
+            "results": [{"job": j, "result": r} for j, r in run.rows], "written": [str(p) for p in written],
+        }  # fmt: skip
+        typer.echo(json.dumps(doc, indent=2))
+        return
+    out = Console()
+    print_table(f"voxfab study grid: {spec}", SUMMARY_COLUMNS, summary_rows(run), out)
+    out.print(
+        f"{len(run.rows)} jobs: {run.computed} computed ({run.where}), {run.skipped} already stored; "
+        f"{run.wall_s:.1f} s"
+    )
+    for p in written:
+        out.print(f"wrote {p}")
+
+
 def register(app: typer.Typer) -> None:
     """Add `voxfab study ...` to the voxfab app."""
     app.add_typer(study_app, name="study")

@@ -1,0 +1,337 @@
+"""A grid of design jobs (targets x voxel lengths x layers x fields x seeds) on dask.distributed.
+
+By default a LocalCluster on this machine (worker processes, ``n_workers`` 2, one thread each: the
+rod model is numpy-bound and the GIL would serialise threads), or an existing cluster by its
+scheduler address. Each job's result is stored under a key made from its inputs (fab.study.store)
+by the client as it arrives, so a rerun skips what is done and a killed study resumes; workers
+need no shared folder. Each job is `voxfab design` with its seed, so a Dask run gives the same
+results as ``serial=True``.
+
+The spec (YAML)::
+
+    targets: [quarter_circle]        # paper target names or curve files (relative to the spec)
+    voxel_lengths_mm: [5, 10]
+    layers: [3]                      # optional: the paper case's
+    fields_mT: [40]                  # optional: the paper case's
+    seeds: [0, 1]                    # optional: [0]
+    method: auto                     # optional: auto | ea | exhaustive
+    generations: 20                  # optional: EA budget (default 60)
+    population: 30                   # optional: EA mu (default 80)
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from fab.errors import EXIT_PRINTER, BadInput, VoxfabError
+from fab.study.store import ResultStore, job_key
+
+JOB_VERSION = 1  # in every job's key: bump when a job's meaning changes, so old results are not reused
+MAX_JOBS = 100_000  # above this a grid needs yes=True (--yes): hours of work from a typo
+LIST_KEYS = ("targets", "voxel_lengths_mm", "layers", "fields_mT", "seeds")
+SCALAR_KEYS = ("method", "generations", "population")
+SCHEDULER_TIMEOUT_S = 5.0
+
+GridProgress = Callable[[int, int], None]  # (jobs done, jobs to do)
+
+
+class SchedulerUnreachable(VoxfabError):
+    """The --scheduler address did not answer. Exit code 3 (I/O with an outside machine)."""
+
+    exit_code = EXIT_PRINTER
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """A checked study spec: the lists to cross and the search settings shared by every job."""
+
+    targets: tuple[str, ...]
+    voxel_lengths_mm: tuple[float, ...]
+    layers: tuple[int | None, ...] = (None,)
+    fields_mT: tuple[float | None, ...] = (None,)
+    seeds: tuple[int, ...] = (0,)
+    method: str = "auto"
+    generations: int | None = None
+    population: int | None = None
+
+    @property
+    def size(self) -> int:
+        return math.prod(len(getattr(self, k)) for k in LIST_KEYS)
+
+    def jobs(self) -> list[dict[str, Any]]:
+        """Every job as plain data (its key is the hash of this dict), in a fixed order."""
+        return [
+            {
+                "version": JOB_VERSION, "target": t, "voxel_length_mm": float(v), "layers": n,
+                "field_mT": None if b is None else float(b), "seed": s, "method": self.method,
+                "generations": self.generations, "population": self.population,
+            }
+            for t, v, n, b, s in itertools.product(
+                self.targets, self.voxel_lengths_mm, self.layers, self.fields_mT, self.seeds
+            )
+        ]  # fmt: skip
+
+
+def _list(doc: dict, key: str, where: str, kind: type, default: Any) -> tuple:
+    if key not in doc:
+        return default
+    v = doc[key]
+    if not isinstance(v, list):
+        v = [v]
+    out = []
+    for x in v:
+        ok = isinstance(x, kind) and not isinstance(x, bool) or (kind is float and isinstance(x, int))
+        if not ok or (kind is float and not (math.isfinite(x) and x > 0)):
+            raise BadInput(
+                f"{where}: {key}: {x!r} is not a {'positive number' if kind is float else kind.__name__}"
+            )
+        out.append(x)
+    return tuple(out)
+
+
+def load_spec(path: Path, *, yes: bool = False) -> GridSpec:
+    """Read and check a spec file; BadInput (one line naming the file and key) for a bad one."""
+    path = Path(path)
+    if not path.is_file():
+        raise BadInput(f"{path}: no such file" if not path.exists() else f"{path}: not a regular file")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise BadInput(f"{path}: not YAML ({' '.join(str(exc).split())[:120]})") from None
+    if not isinstance(doc, dict):
+        raise BadInput(f"{path}: a study spec is a mapping (targets:, voxel_lengths_mm:, ...)")
+    unknown = sorted(set(map(str, doc)) - set(LIST_KEYS) - set(SCALAR_KEYS))
+    if unknown:
+        raise BadInput(f"{path}: unknown key {unknown[0]!r} (known: {', '.join(LIST_KEYS + SCALAR_KEYS)})")
+    for key in ("targets", "voxel_lengths_mm"):
+        if key not in doc:
+            raise BadInput(f"{path}: {key}: required")
+    targets = tuple(
+        str(t) for t in (doc["targets"] if isinstance(doc["targets"], list) else [doc["targets"]])
+    )
+    targets = tuple(t if Path(t).suffix == "" else str((path.parent / t).resolve()) for t in targets)
+    spec = GridSpec(
+        targets=targets,
+        voxel_lengths_mm=tuple(float(v) for v in _list(doc, "voxel_lengths_mm", str(path), float, ())),
+        layers=_list(doc, "layers", str(path), int, (None,)),
+        fields_mT=tuple(
+            None if b is None else float(b) for b in _list(doc, "fields_mT", str(path), float, (None,))
+        ),
+        seeds=_list(doc, "seeds", str(path), int, (0,)),
+        method=str(doc.get("method", "auto")),
+        generations=doc.get("generations"),
+        population=doc.get("population"),
+    )
+    if spec.size == 0:
+        empty = [k for k in LIST_KEYS if not getattr(spec, k)]
+        raise BadInput(f"{path}: empty grid ({', '.join(empty)}: no values)")
+    if spec.size > MAX_JOBS and not yes:
+        raise BadInput(f"{path}: {spec.size:,} jobs (over {MAX_JOBS:,}); give --yes to run them")
+    _check_jobs(spec, str(path))
+    return spec
+
+
+def _check_jobs(spec: GridSpec, where: str) -> None:
+    """Resolve a job for every (target, length) pair, every layer count and every field: a bad target,
+    length or setting is refused before any work (each list's values are checked once)."""
+    t0, v0, n0, b0 = spec.targets[0], spec.voxel_lengths_mm[0], spec.layers[0], spec.fields_mT[0]
+    combos = [(t, v, n0, b0) for t in spec.targets for v in spec.voxel_lengths_mm]
+    combos += [(t0, v0, n, b0) for n in spec.layers] + [(t0, v0, n0, b) for b in spec.fields_mT]
+    base = spec.jobs()[0]
+    for t, v, n, b in combos:
+        _request({**base, "target": t, "voxel_length_mm": v, "layers": n, "field_mT": b}, where)
+
+
+def _request(job: dict[str, Any], where: str | None = None):
+    from design.request import DesignOptions, DesignRequest, RequestError
+
+    try:
+        opts = DesignOptions(
+            voxel_length_mm=job["voxel_length_mm"], layers=job["layers"], field_mT=job["field_mT"],
+            seed=job["seed"], method=job["method"], generations=job["generations"],
+            population=job["population"],
+        )  # fmt: skip
+        return DesignRequest.resolve(job["target"], opts)
+    except RequestError as exc:
+        prefix = f"{where}: {job['target']} at {job['voxel_length_mm']:g} mm: " if where else ""
+        raise BadInput(f"{prefix}{exc}") from None
+
+
+def run_job(job: dict[str, Any]) -> dict[str, Any]:
+    """One design job (on a worker): the search's result as plain data; a design that does not
+    converge is a result too (converged False), so it is stored and not retried."""
+    from design.request import NotConvergedError, design
+
+    rq = _request(job)
+    t0 = time.perf_counter()
+    try:
+        r = design(rq)
+    except NotConvergedError as exc:
+        return {"converged": False, "error": str(exc), "wall_s": time.perf_counter() - t0}
+    return {
+        "converged": True, "levels": list(r.design.levels), "fitness": r.design.fitness,
+        "method": r.search.method, "evaluations": r.search.evaluations, "voxels": rq.beam.voxels,
+        "layers": rq.beam.layers, "field_mT": rq.field.magnitude_mT, "wall_s": time.perf_counter() - t0,
+    }  # fmt: skip
+
+
+@dataclass(frozen=True)
+class GridRun:
+    """What a run did: every job with its stored result, and how many were computed now."""
+
+    rows: tuple[tuple[dict[str, Any], dict[str, Any]], ...]  # (job, result) in spec order
+    computed: int
+    skipped: int
+    wall_s: float
+    where: str  # "serial", "local cluster (2 workers)" or the scheduler address
+
+
+def _dask_client(scheduler: str | None, n_workers: int, timeout_s: float):
+    import logging
+
+    import dask
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler is None:
+        # forkserver: workers start in ~3 s instead of ~7 s (spawn) on this 2-core machine; the
+        # dashboard on a free port (":0"), so a second study never collides with the first
+        with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+            cluster = LocalCluster(
+                n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                silence_logs=logging.ERROR,
+            )  # fmt: skip
+        return Client(cluster), cluster, f"local cluster ({n_workers} workers)"
+    try:
+        client = Client(scheduler, timeout=f"{timeout_s}s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise SchedulerUnreachable(f"--scheduler {scheduler}: no scheduler answers ({exc})") from None
+    return client, None, f"scheduler {scheduler}"
+
+
+def run_grid(
+    spec: GridSpec,
+    store: ResultStore,
+    *,
+    scheduler: str | None = None,
+    serial: bool = False,
+    n_workers: int = 2,
+    progress: GridProgress | None = None,
+    timeout_s: float = SCHEDULER_TIMEOUT_S,
+) -> GridRun:
+    """Run every job not in ``store`` (serially, on a LocalCluster, or on ``scheduler``), storing each
+    result as it arrives; a job already stored is skipped (not even a cluster is started for none).
+    Raises SchedulerUnreachable (exit 3) when ``scheduler`` does not answer within ``timeout_s``."""
+    t0 = time.perf_counter()
+    jobs = spec.jobs()
+    keys = [job_key(j) for j in jobs]
+    todo = [(k, j) for k, j in zip(keys, jobs) if not store.has(k)]
+    todo = list(dict(todo).items())  # a job listed twice is computed once
+    tick = progress or (lambda _d, _t: None)
+    tick(0, len(todo))
+    where = "serial"
+    if todo and serial:
+        for i, (k, j) in enumerate(todo, 1):
+            store.put(k, j, run_job(j))
+            tick(i, len(todo))
+    elif todo:
+        where = _run_dask(todo, store, scheduler, n_workers, tick, timeout_s)
+    rows = tuple((j, store.get(k)["result"]) for k, j in zip(keys, jobs))
+    return GridRun(rows, len(todo), len(jobs) - len(todo), time.perf_counter() - t0, where)
+
+
+def _run_dask(
+    todo: list,
+    store: ResultStore,
+    scheduler: str | None,
+    n_workers: int,
+    tick: GridProgress,
+    timeout_s: float,
+) -> str:
+    from dask.distributed import as_completed
+
+    client, cluster, where = _dask_client(scheduler, n_workers, timeout_s)
+    try:
+        by_key = dict(todo)
+        futures = [client.submit(run_job, j, key=f"voxfab-job-{k}", pure=False) for k, j in todo]
+        for done, (fut, result) in enumerate(as_completed(futures, with_results=True), 1):
+            k = fut.key.removeprefix("voxfab-job-")
+            store.put(k, by_key[k], result)
+            tick(done, len(todo))
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return where
+
+
+SUMMARY_COLUMNS = [
+    "target",
+    "voxel (mm)",
+    "layers",
+    "field (mT)",
+    "seed",
+    "fitness (% RMS/L)",
+    "method",
+    "evals",
+]
+
+
+def summary_rows(run: GridRun) -> list[list]:
+    out = []
+    for job, r in run.rows:
+        fit = f"{100 * r['fitness']:.3f}" if r.get("converged") else "not converged"
+        out.append([
+            Path(job["target"]).name, f"{job['voxel_length_mm']:g}", r.get("layers", job["layers"]),
+            r.get("field_mT", job["field_mT"]), job["seed"], fit, r.get("method", ""), r.get("evaluations", ""),
+        ])  # fmt: skip
+    return out
+
+
+def summary_png(run: GridRun) -> bytes:
+    """Fitness against voxel length: one line per (target, layers, field), each seed a point."""
+    import matplotlib.pyplot as plt
+
+    from fab.report import _png
+
+    fig, ax = plt.subplots(figsize=(7.0, 4.2))
+    groups: dict[tuple, list[tuple[float, float]]] = {}
+    for job, r in run.rows:
+        if r.get("converged"):
+            g = (Path(job["target"]).name, r.get("layers"), r.get("field_mT"))
+            groups.setdefault(g, []).append((job["voxel_length_mm"], 100 * r["fitness"]))
+    for (t, n, b), pts in sorted(groups.items(), key=str):
+        xs = sorted({x for x, _ in pts})
+        best = [min(y for x, y in pts if x == v) for v in xs]
+        line = ax.plot(xs, best, "o-", label=f"{t}, {n} layers, {b:g} mT (best seed)")[0]
+        ax.scatter([x for x, _ in pts], [y for _, y in pts], s=12, color=line.get_color(), alpha=0.5)
+    ax.set(xlabel="voxel length (mm)", ylabel="fitness (% RMS/L)", title="Design study: fitness per job")
+    ax.grid(alpha=0.3)
+    if groups:
+        ax.legend(fontsize=8)
+    return _png(fig)
+
+
+def write_summary(run: GridRun, store: ResultStore) -> list[Path]:
+    """summary.csv and summary.png in the store folder (atomically)."""
+    import csv
+    import io
+
+    from design.fileio import write_atomic
+
+    png = summary_png(run)
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow([*SUMMARY_COLUMNS, "levels", "key"])
+    for (job, r), row in zip(run.rows, summary_rows(run)):
+        w.writerow([*row, " ".join(map(str, r.get("levels", []))), job_key(job)])
+    write_atomic(store.root / "summary.csv", buf.getvalue())
+    write_atomic(store.root / "summary.png", png)
+    return [store.root / "summary.csv", store.root / "summary.png"]
