@@ -28,7 +28,9 @@ from fab.cli.common import (
 from fab.errors import BadInput, VoxfabError
 
 study_app = typer.Typer(
-    help="Design studies: Fig. 4f (voxel length) and grids of design jobs on Dask.", no_args_is_help=True
+    help="Design studies: Fig. 4f (voxel length) and grids of design jobs on Dask.\n\n"
+    "Example: voxfab study voxel-length quarter_circle --lengths 1,2,5,10 --profile marlin-pneumatic",
+    no_args_is_help=True,
 )
 
 Restarts = Annotated[
