@@ -622,6 +622,7 @@ def _commands() -> list[list[str]]:
         ["study"],
         ["study", "voxel-length"],
         ["study", "grid"],
+        ["study", "pareto"],
     ]
 
 

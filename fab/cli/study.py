@@ -20,6 +20,7 @@ from fab.cli.common import (
     Method,
     Population,
     Seed,
+    VoxelLength,
     policy_option,
     print_table,
     profile_option,
@@ -166,6 +167,64 @@ def grid_cmd(
     )
     for p in written:
         out.print(f"wrote {p}")
+
+
+@study_app.command("pareto")
+def pareto_cmd(
+    target: str = typer.Argument(..., help="A paper target name or a curve file."),
+    profile: str = profile_option(),
+    policy: str = policy_option(),
+    out: Path = typer.Option(Path("pareto-study"), "--out", "-o", help="Folder for the outputs."),
+    voxel_length_mm: VoxelLength = None,
+    layers: Layers = None,
+    field_mT: FieldMT = None,
+    seed: Seed = 0,
+    generations: int = typer.Option(30, "--generations", min=0, help="NSGA-II generations."),
+    population: int = typer.Option(40, "--population", min=4, help="NSGA-II population."),
+    max_print_time: float = typer.Option(
+        None, "--max-print-time", min=0, help="Pick the lowest-error design printing within S seconds."
+    ),
+    json_out: JsonOut = False,
+) -> None:
+    """Shape error against print time: NSGA-II over the levels with the estimated print time on
+    --profile as the second objective; the Pareto front as a table, pareto.png and pareto.csv, and
+    with --max-print-time the picked design file.
+
+    Example: voxfab study pareto quarter_circle --profile marlin-pneumatic --max-print-time 600
+    """
+    from fab.profiles import load_profile
+    from fab.study.pareto import COLUMNS, pick, rows, run_pareto, to_json, write_outputs
+    from fab.study.voxel_length import check_out_dir
+
+    prof = load_profile(profile)
+    check_out_dir(out)
+    try:
+        opts = DesignOptions(voxel_length_mm=voxel_length_mm, layers=layers, field_mT=field_mT, seed=seed)
+        with step_progress(Console(stderr=True), disable=json_out) as bar:
+            task = bar.add_task("NSGA-II generations", total=generations)
+            res = run_pareto(
+                target, opts, prof, policy, generations, population,
+                progress=lambda g, _t: bar.update(task, completed=g),
+            )  # fmt: skip
+    except RequestError as exc:
+        raise BadInput(str(exc)) from None
+    except NotConvergedError as exc:
+        raise VoxfabError(str(exc)) from None
+    chosen = pick(res, max_print_time)
+    written = write_outputs(res, chosen, out, prof.name)
+    if json_out:
+        typer.echo(json.dumps(to_json(res, chosen, written), indent=2))
+        return
+    con = Console()
+    print_table(f"voxfab study pareto: {res.request.name} on {prof.name}", COLUMNS, rows(res), con)
+    s = res.single
+    con.print(f"single-objective design: {100 * s.fitness:.3f} % RMS/L, {s.cost:.0f} s")
+    if chosen is not None:
+        con.print(
+            f"picked within {max_print_time:g} s: {100 * chosen.fitness:.3f} % RMS/L, {chosen.cost:.0f} s"
+        )
+    for p in written:
+        con.print(f"wrote {p}")
 
 
 def register(app: typer.Typer) -> None:
