@@ -5,6 +5,8 @@ run bit for bit, bad specs exit 2 with one line and an unreachable scheduler exi
 from __future__ import annotations
 
 import json
+import random
+import threading
 
 import pytest
 
@@ -80,6 +82,36 @@ def test_missing_spec_and_store_that_is_a_file(tmp_path, capsys):
     f.write_text("x")
     assert main(["study", "grid", str(_spec(tmp_path)), "--store", str(f), "--serial"]) == 2
     assert "not a folder" in capsys.readouterr().err
+
+
+def _noisy(call):
+    """call() while another thread draws from the random module (as a Dask worker's event loop does)."""
+    stop = threading.Event()
+
+    def noise():
+        while not stop.is_set():
+            random.random()
+
+    t = threading.Thread(target=noise)
+    t.start()
+    try:
+        return call()
+    finally:
+        stop.set()
+        t.join()
+
+
+@pytest.mark.slow
+def test_a_job_is_reproducible_while_other_threads_draw_from_random(tmp_path):
+    job = {**load_spec(_spec(tmp_path)).jobs()[0], "generations": 4}
+    ref = run_job(job)
+    for _ in range(2):
+        got = _noisy(lambda: run_job(job))
+        assert (got["levels"], got["fitness"], got["evaluations"]) == (
+            ref["levels"],
+            ref["fitness"],
+            ref["evaluations"],
+        )
 
 
 @pytest.mark.slow

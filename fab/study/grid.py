@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import itertools
 import math
+import random
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -165,17 +167,53 @@ def _request(job: dict[str, Any], where: str | None = None):
         raise BadInput(f"{prefix}{exc}") from None
 
 
+_LOCAL = threading.local()
+_RANDOM_FUNCS = (
+    "random", "randint", "randrange", "choice", "choices", "sample", "shuffle", "uniform", "gauss",
+    "normalvariate", "getrandbits", "seed", "getstate", "setstate",
+)  # fmt: skip
+
+
+def _thread_private_random() -> None:
+    """Make the ``random`` module's functions use a per-thread generator where one is set.
+
+    The EA (DEAP) draws from the ``random`` module's one global generator, seeded per search. In a
+    Dask worker the task runs in a thread beside the worker's event loop, which draws from the same
+    generator (jittered periodic callbacks, random peer choice): a job then consumed a perturbed
+    stream and evaluated 71 designs where the serial run evaluated 73. With this dispatch the job's
+    thread has its own generator and every other thread keeps the global one. Installed once.
+    """
+    if getattr(random, "_voxfab_private", False):
+        return
+    shared = random._inst  # type: ignore[attr-defined]
+
+    def dispatch(name: str) -> Callable[..., Any]:
+        def call(*args: Any, **kw: Any) -> Any:
+            return getattr(getattr(_LOCAL, "rng", None) or shared, name)(*args, **kw)
+
+        return call
+
+    for name in _RANDOM_FUNCS:
+        setattr(random, name, dispatch(name))
+    random._voxfab_private = True  # type: ignore[attr-defined]
+
+
 def run_job(job: dict[str, Any]) -> dict[str, Any]:
     """One design job (on a worker): the search's result as plain data; a design that does not
-    converge is a result too (converged False), so it is stored and not retried."""
+    converge is a result too (converged False), so it is stored and not retried. The search draws
+    from a generator private to this thread (see _thread_private_random)."""
     from design.request import NotConvergedError, design
 
     rq = _request(job)
+    _thread_private_random()
+    _LOCAL.rng = random.Random()
     t0 = time.perf_counter()
     try:
         r = design(rq)
     except NotConvergedError as exc:
         return {"converged": False, "error": str(exc), "wall_s": time.perf_counter() - t0}
+    finally:
+        _LOCAL.rng = None
     return {
         "converged": True, "levels": list(r.design.levels), "fitness": r.design.fitness,
         "method": r.search.method, "evaluations": r.search.evaluations, "voxels": rq.beam.voxels,
