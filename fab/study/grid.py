@@ -240,8 +240,13 @@ def _dask_client(scheduler: str | None, n_workers: int, timeout_s: float):
 
     if scheduler is None:
         # forkserver: workers start in ~3 s instead of ~7 s (spawn) on this 2-core machine; the
-        # dashboard on a free port (":0"), so a second study never collides with the first
-        with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+        # dashboard on a free port (":0"), so a second study never collides with the first; the
+        # worker's sampling profiler off: it cost 40 % here (8 jobs on 1 worker: 29.5 s -> 21.1 s)
+        cfg = {
+            "distributed.worker.multiprocessing-method": "forkserver",
+            "distributed.worker.profile.enabled": False,
+        }
+        with dask.config.set(cfg):
             cluster = LocalCluster(
                 n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                 silence_logs=logging.ERROR,
