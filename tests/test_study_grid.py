@@ -89,7 +89,7 @@ def _noisy(call):
     stop = threading.Event()
 
     def noise():
-        while not stop.is_set():
+        while not stop.wait(0.0001):  # a draw every 0.1 ms, as a loop's timers do (not a GIL hog)
             random.random()
 
     t = threading.Thread(target=noise)
