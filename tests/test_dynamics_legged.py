@@ -105,6 +105,19 @@ def test_half_cycle_timeline_finds_the_lifted_diagonal_pair():
     assert [h.pair_lifted for h in halves] == ["FR+RL", None]
 
 
+def test_half_cycle_reports_the_pair_that_held_longer():
+    """After a reversal the old pair may still be up for a moment while the new one touches: the half
+    cycle's pair is the one that was up (the other pair down) for the longer time, not the last checked."""
+    ts = np.linspace(0.0, 1.0, 101)
+    names, diags = ("FR", "FL", "RR", "RL"), ("FR+RL", "FL+RR", "FL+RR", "FR+RL")
+    clr = np.zeros((ts.size, 4))
+    clr[(ts > 0.5) & (ts < 0.55), 1] = clr[(ts > 0.5) & (ts < 0.55), 2] = 3.0  # FL + RR still landing
+    late = (ts > 0.6) & (ts < 0.98)
+    clr[late, 0] = clr[late, 3] = 3.0  # FR + RL up for most of the second half
+    halves = _half_cycles(ts, names, diags, clr, clr < 0.05, alternating_field(75.0, 1.0, 1), LeggedSettings())
+    assert [h.pair_lifted for h in halves] == [None, "FR+RL"]
+
+
 def test_frames_and_bad_input():
     assert leg_field_angle_deg(0.0) == 90.0 and leg_field_angle_deg(180.0) == 270.0
     assert leg_field_angle_deg(0.0, tilt_deg=30.0) == 60.0

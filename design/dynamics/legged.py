@@ -484,7 +484,7 @@ def _half_cycles(ts, names, diagonals, clearance, contact, program, s) -> tuple[
                 down = np.nonzero(c[up[0] :])[0]
                 if down.size:
                     strike_s[name] = float(ts[sel[up[0] + down[0]]])
-        pair = None
+        pair, held = None, 0  # both pairs may qualify (the old pair lands after a reversal): the longer wins
         for p in ("FR+RL", "FL+RR"):
             mine = [j for j, d in enumerate(diagonals) if d == p]
             other = [j for j, d in enumerate(diagonals) if d != p]
@@ -493,8 +493,8 @@ def _half_cycles(ts, names, diagonals, clearance, contact, program, s) -> tuple[
             ok = np.all(clearance[np.ix_(sel, mine)] >= s.lift_clearance_mm, axis=1) & np.all(
                 contact[np.ix_(sel, other)], axis=1
             )
-            if np.any(ok):
-                pair = p
+            if np.count_nonzero(ok) > held:
+                pair, held = p, int(np.count_nonzero(ok))
         out.append(HalfCycle(i, a, b, sign, tuple(lifted), lift_s, strike_s, cmax, pair))
     return tuple(out)
 
