@@ -4,9 +4,10 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 rm -rf quarter_circle_2mm quarter_circle_5mm quarter_circle_10mm parabola cosine half_circle
-# the body files are inputs written by hand (docs/body-file.md): kept; all else in these folders is rebuilt
+# the body and states files and the READMEs are inputs written by hand (docs/body-file.md,
+# docs/multistate.md): kept; every other file in these folders is rebuilt
 for d in inchworm dog_trot; do
-  if [ -d "$d" ]; then find "$d" -mindepth 1 ! -name body.yaml -delete; fi
+  if [ -d "$d" ]; then find "$d" -mindepth 1 -type f ! -name body.yaml ! -name 'states*.yaml' ! -name README.md -delete; fi
 done
 
 # Fig. 4: the quarter circle (50 mm beam, 3 layers, 40 mT up) with 2, 5 and 10 mm voxels
@@ -23,8 +24,8 @@ voxfab run inchworm_half --out inchworm
 voxfab compile inchworm/body.yaml --profile aerotech-a3200-dual -o inchworm/full_body.pgm \
   --plot inchworm/full_body.png
 # Fig. 7: the four dog-trot legs (20 mm, 6 voxels x 2 layers, 75 mT) printed as one plate on the
-# two-nozzle Aerotech. The left legs are designed for the reversed field, so the diagonal pairs
-# lift in turn as the field alternates.
+# two-nozzle Aerotech. The left legs are designed for the reversed field (the paper's intent: the
+# diagonal pairs lift in turn; the gait model finds they do not, see dog_trot/README.md).
 mkdir -p dog_trot
 voxfab design dog_front -o dog_trot/front_right.yaml --plot dog_trot/front_right.png
 voxfab design dog_front --field-angle-deg -90 -o dog_trot/front_left.yaml --plot dog_trot/front_left.png
@@ -33,5 +34,10 @@ voxfab design dog_rear --field-angle-deg -90 -o dog_trot/rear_left.yaml --plot d
 # The plate is the body's four legs (dog_trot/body.yaml: their places under the thick-paper body)
 voxfab compile dog_trot/body.yaml --profile aerotech-a3200-dual -o dog_trot/legs.pgm --plot dog_trot/legs.png
 voxfab print dog_trot/body.yaml --profile aerotech-a3200-dual --program dog_trot/legs.pgm --yes
+# Two-state legs (docs/multistate.md; dog_trot/README.md): lift under +75 mT at 10 deg to the leg, flat
+# under -75 mT; dog_trot/trot/body.yaml puts them on FR + RL and their negation on FL + RR
+mkdir -p dog_trot/trot
+voxfab design dog_front --states dog_trot/states_theta10_flat.yaml -o dog_trot/trot/front.yaml --plot dog_trot/trot/front.png
+voxfab design dog_rear --states dog_trot/states_theta10_flat.yaml -o dog_trot/trot/rear.yaml --plot dog_trot/trot/rear.png
 # The table of examples/README.md, from the design files just made (so it cannot go stale)
 python ../tools/examples_table.py --write
