@@ -39,5 +39,10 @@ voxfab print dog_trot/body.yaml --profile aerotech-a3200-dual --program dog_trot
 mkdir -p dog_trot/trot
 voxfab design dog_front --states dog_trot/states_theta10_flat.yaml -o dog_trot/trot/front.yaml --plot dog_trot/trot/front.png
 voxfab design dog_rear --states dog_trot/states_theta10_flat.yaml -o dog_trot/trot/rear.yaml --plot dog_trot/trot/rear.png
+# Gait simulations on PyElastica (pip install 'voxfab[dynamics]'): the full inchworm crawling under
+# 0 -> 150 mT -> 0 (paper Fig. 6e-f), the dog under the alternating +-75 mT field (Fig. 7e)
+voxfab simulate inchworm/body.yaml --field triangle:B=150mT,period=2s,cycles=3 --out inchworm/gait
+voxfab simulate dog_trot/body.yaml --field square:B=75mT,period=1s,cycles=2,rise=0.05s,angle=0deg \
+  --out dog_trot/gait
 # The table of examples/README.md, from the design files just made (so it cannot go stale)
 python ../tools/examples_table.py --write
