@@ -223,7 +223,7 @@ class GcodeSerialPrinter(Printer):
     def _identify(self) -> None:
         """``M115``: a printer names itself (``FIRMWARE_NAME``) before its ``ok``. An ``ok`` alone
         (a port that answers ok to anything) or no answer is refused: PrinterIOError, exit 3."""
-        refusals, resets, lines, oks = 0, 0, [], 0
+        refusals, resets, silent, lines, oks = 0, 0, 0, [], 0
         while refusals <= self.resend_limit and resets <= self.max_probes:
             self._link.restart(0)  # unnumbered: the program still starts at N1 after the M110 N0
             self._write(b"M115\n")
@@ -246,8 +246,14 @@ class GcodeSerialPrinter(Printer):
                         deadline = min(deadline, time.monotonic() + IDENTITY_GRACE_S)
                     else:
                         lines.append(text)
+            found = parse_m115(lines)
+            if found is not None:  # it named itself; its ok was lost on the wire
+                return self._identified(found)
             if not again:
-                break
+                if oks or silent >= self.max_probes:  # only oks (an ok flood), or silent throughout
+                    break
+                silent += 1  # no answer at all: a noisy link may have eaten it; ask again
+                continue
             refusals += again != "start"
             resets += again == "start"
             if again == "start":
