@@ -21,6 +21,10 @@ from design.targets import PAPER_CASES, Target, TargetError, TargetWarning, pape
 
 BOUNDARY_CHOICES = ("cantilever", "inchworm_half")
 _WHY_VOXELS = " voxels per beam, the most the compiler prints"
+# --layer-height-mm and --width-mm: 10 um (a profile's finest filament) .. 10 mm / 1 m; beyond them
+# a typo (1e-9 mm layers: q ~ 1e19) would only break the rod model after a long search.
+LAYER_HEIGHT_RANGE_MM = (0.01, 10.0)
+WIDTH_RANGE_MM = (0.01, 1000.0)
 SUPPORT_CHOICES = ("ground", "roller")
 
 
@@ -81,6 +85,25 @@ def parse_field_mT(value: Any) -> float | None:
     return b
 
 
+def parse_range_mm(value: Any, option: str, bounds: tuple[float, float]) -> float | None:
+    """A positive length in mm within ``bounds`` (None stays None): --layer-height-mm, --width-mm."""
+    v = parse_number(value, option, positive=True)
+    lo, hi = bounds
+    if v is not None and not lo <= v <= hi:
+        raise RequestError(f"{option}: must be within {lo:g}..{hi:g} mm, got {v:g}")
+    return v
+
+
+def parse_layer_height_mm(value: Any) -> float | None:
+    """--layer-height-mm: the printed layer's height (the beam's thickness is layers x it)."""
+    return parse_range_mm(value, "--layer-height-mm", LAYER_HEIGHT_RANGE_MM)
+
+
+def parse_width_mm(value: Any) -> float | None:
+    """--width-mm: the beam's width (across the bending plane)."""
+    return parse_range_mm(value, "--width-mm", WIDTH_RANGE_MM)
+
+
 def parse_choice(value: Any, option: str, choices: tuple[str, ...]) -> str | None:
     """One of ``choices`` (None stays None)."""
     if value is None or value in choices:
@@ -123,6 +146,8 @@ class DesignOptions:
     field_max_mT: float | None = None  # co-design; default 1.5 B
     nodes: int = 101
     support: str | None = None  # inchworm_half only; default ground
+    layer_height_mm: float | None = None  # default: designfile.DEFAULT_LAYER_HEIGHT_MM (0.3)
+    width_mm: float | None = None  # default: designfile.DEFAULT_WIDTH_MM (4.8)
 
     def __post_init__(self) -> None:
         checked = {
@@ -140,6 +165,8 @@ class DesignOptions:
             "field_max_mT": parse_number(self.field_max_mT, "--field-max-mT", positive=True),
             "method": parse_choice(self.method, "--method", METHODS),
             "boundary": parse_choice(self.boundary, "--boundary", BOUNDARY_CHOICES),
+            "layer_height_mm": parse_layer_height_mm(self.layer_height_mm),
+            "width_mm": parse_width_mm(self.width_mm),
         }
         for name, value in checked.items():
             object.__setattr__(self, name, value)
@@ -256,7 +283,8 @@ def _check_size(voxels: float, layers: int, option: str) -> None:
 
 
 def _beam(o: DesignOptions, case: Any, length: float) -> Beam:
-    """The beam: length, voxel length (from --voxels, the paper case's, or its voxel count) and layers."""
+    """The beam: length, voxel length (from --voxels, the paper case's, or its voxel count), layers,
+    and the layer height and width when given (else the design file's defaults)."""
     n = o.layers if o.layers is not None else _paper(case, "layers", "--layers")
     if o.field_mT is None:
         _paper(case, "field_mT", "--field-mT")  # reported before the voxels, as the CLI always did
@@ -276,7 +304,8 @@ def _beam(o: DesignOptions, case: Any, length: float) -> Beam:
             raise RequestError("--voxels or --voxel-length-mm: one is required for a curve target")
     _check_size(length / vl, n, "--voxels" if o.voxels is not None else "--voxel-length-mm")
     try:
-        return Beam(length_mm=length, voxel_length_mm=vl, layers=n)
+        given = {k: v for k in ("layer_height_mm", "width_mm") if (v := getattr(o, k)) is not None}
+        return Beam(length_mm=length, voxel_length_mm=vl, layers=n, **given)
     except ValueError as exc:
         raise RequestError(f"beam: {exc}") from None
 
@@ -362,6 +391,7 @@ class DesignResult:
             "evaluations": r.evaluations, "space_size": r.space_size, "wall_s": round(r.wall_s, 3),
             "field_mT": d.field.magnitude_mT, "field_angle_deg": d.field.angle_deg, "length_mm": b.length_mm,
             "voxels": b.voxels, "voxel_length_mm": b.voxel_length_mm, "layers": b.layers,
+            "layer_height_mm": b.layer_height_mm, "width_mm": b.width_mm, "thickness_mm": b.thickness_mm,
             "boundary": d.boundary, "support": d.support, "q": sh.problem.q_full,
             "tip_x_mm": float(sh.x_mm[-1]), "tip_y_mm": float(sh.y_mm[-1]),
             **({} if sh.contact is None else {"contact": sh.contact}),

@@ -22,7 +22,9 @@ from design.request import (
     parse_choice,
     parse_field_mT,
     parse_int,
+    parse_layer_height_mm,
     parse_number,
+    parse_width_mm,
 )
 from design.search import METHODS
 from fab.emit.dialect import DIALECTS
@@ -186,6 +188,8 @@ FIELD_PARSER = typed_parser(parse_field_mT)
 ANGLE_PARSER = number_parser("--field-angle-deg")
 NODES_PARSER = int_parser("--nodes", minimum=3, maximum=MAX_NODES, why=" rod-model nodes")
 SUPPORT_PARSER = choice_parser("--support", SUPPORT_CHOICES)
+LAYER_HEIGHT_PARSER = typed_parser(parse_layer_height_mm)
+WIDTH_PARSER = typed_parser(parse_width_mm)
 
 
 def _opt(*decls: str, **kw: Any) -> Any:
@@ -210,6 +214,20 @@ Layers = Annotated[
         help=f"Layers per voxel n (levels -n..n; at most {MAX_LAYERS}, and a search at most voxels^2 x layers "
         f"= {MAX_SEARCH_SIZE:,}; docs/limits.md).",
     ),  # fmt: skip,
+]
+LayerHeightMM = Annotated[
+    float | None,
+    _opt(
+        "--layer-height-mm", metavar="MM", parser=LAYER_HEIGHT_PARSER,
+        help="Printed layer height (mm; thickness = layers x it; default 0.3, voxfab run: the profile's).",
+    ),  # fmt: skip
+]
+WidthMM = Annotated[
+    float | None,
+    _opt(
+        "--width-mm", metavar="MM", parser=WIDTH_PARSER,
+        help="Beam width (mm; default 4.8, voxfab run: whole filaments of the profile's width).",
+    ),  # fmt: skip
 ]
 FieldMT = Annotated[
     float | None, _opt("--field-mT", metavar="MT", parser=number_parser("--field-mT"), help="Field magnitude (mT).")

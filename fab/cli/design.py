@@ -9,6 +9,7 @@ and any plot have succeeded; each file is written atomically.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -34,9 +35,11 @@ from design.targets import PAPER_TARGETS
 from fab.cli.common import (
     ANGLE_PARSER,
     FIELD_PARSER,
+    LAYER_HEIGHT_PARSER,
     NODES_PARSER,
     SUPPORT_HELP,
     SUPPORT_PARSER,
+    WIDTH_PARSER,
     BoundaryOpt,
     CoDesign,
     FieldAngle,
@@ -46,6 +49,7 @@ from fab.cli.common import (
     Generations,
     HistoryPlot,
     JsonOut,
+    LayerHeightMM,
     Layers,
     LengthMM,
     Method,
@@ -60,6 +64,7 @@ from fab.cli.common import (
     SupportOpt,
     VoxelLength,
     Voxels,
+    WidthMM,
     check_output,
     check_plot_path,
     print_table,
@@ -75,6 +80,7 @@ DESIGN_HELP = (
     "Example: voxfab design quarter_circle -o d.yaml --plot shape.png\n\n"
     "Example: voxfab design curve.csv --voxels 8 --layers 2 --field-mT 30 -o d.yaml --json\n\n"
     "Example: voxfab design inchworm_half --support roller -o iw.yaml   # the paper's FEM foot\n\n"
+    "Example: voxfab design quarter_circle --layer-height-mm 0.4 --width-mm 4.8 -o d.yaml   # 3 x 0.4 mm thick\n\n"
     "Example: voxfab design dog_front --state 'field=75mT,angle=10deg,goal=clearance>=1mm' "
     "--state 'field=-75mT,angle=10deg,goal=clearance<=0.2mm' -o leg.yaml --plot states.png   # multi-state\n\n"
     "Example: voxfab design dog_front --states examples/dog_trot/states_theta10_flat.yaml --pareto -o front.json "
@@ -87,7 +93,8 @@ EVALUATE_HELP = (
     "Prints the tip position and angle, the dimensionless load q = A*M*B*L^2/(EI) of a fully magnetised "
     "voxel, and the fitness when the design has a target; --json adds every node.\n\n"
     "Example: voxfab evaluate d.yaml --field-mT 30 --json --plot shape.png\n\n"
-    "Example: voxfab evaluate iw.yaml --support roller --json   # the inchworm on the paper's roller"
+    "Example: voxfab evaluate iw.yaml --support roller --json   # the inchworm on the paper's roller\n\n"
+    "Example: voxfab evaluate d.yaml --layer-height-mm 0.33   # the same levels on 10 % thicker layers"
 )
 
 
@@ -220,6 +227,8 @@ def design_cmd(
     states: StatesOpt = None,
     state: StateOpt = None,
     pareto: ParetoOpt = False,
+    layer_height_mm: LayerHeightMM = None,
+    width_mm: WidthMM = None,
 ) -> None:
     """voxfab design: options -> DesignRequest -> design() -> files and a report. Also callable as a
     function with the options as strings (``voxfab run`` does, until it calls the library)."""
@@ -228,7 +237,7 @@ def design_cmd(
         field_angle_deg=field_angle_deg, length_mm=length_mm, boundary=boundary, method=method, seed=seed,
         generations=generations, population=population, co_design_field=co_design_field,
         field_min_mT=field_min_mT, field_max_mT=field_max_mT, nodes=nodes,
-        support=support,
+        support=support, layer_height_mm=layer_height_mm, width_mm=width_mm,
     ))  # fmt: skip
     for path, opt in ((output, "-o"), (plot, "--plot"), (history_plot, "--history-plot")):
         _check_output(path, opt)
@@ -287,11 +296,23 @@ def evaluate_cmd(
             "--support", parser=SUPPORT_PARSER, help=SUPPORT_HELP.replace("default", "default: the design's")
         ),
     ] = None,
+    layer_height_mm: Annotated[
+        float | None,
+        typer.Option("--layer-height-mm", metavar="MM", parser=LAYER_HEIGHT_PARSER,
+                     help="Evaluate on this layer height (mm; default: the design's)."),
+    ] = None,
+    width_mm: Annotated[
+        float | None,
+        typer.Option("--width-mm", metavar="MM", parser=WIDTH_PARSER, help="Beam width (mm; default: the design's)."),
+    ] = None,
 ) -> None:
     """voxfab evaluate: a design file -> evaluate() -> a line or JSON, and the picture."""
     field_mT, field_angle_deg, nodes = FIELD_PARSER(field_mT), ANGLE_PARSER(field_angle_deg), NODES_PARSER(nodes)
+    beam_given = {"layer_height_mm": LAYER_HEIGHT_PARSER(layer_height_mm), "width_mm": WIDTH_PARSER(width_mm)}
     _check_output(plot, "--plot")
     d = load_design(design_file)  # DesignFileError -> exit 2 (fab.cli)
+    if given := {k: v for k, v in beam_given.items() if isinstance(v, float)}:  # the same levels, another beam
+        d = dataclasses.replace(d, beam=dataclasses.replace(d.beam, **given))
     sup = support if isinstance(support, str) else None
     ev = _library(
         lambda: evaluate(

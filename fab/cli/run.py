@@ -13,12 +13,14 @@ from fab.cli.common import (
     FieldAngle,
     FieldMT,
     Generations,
+    LayerHeightMM,
     Layers,
     Method,
     Population,
     Seed,
     VoxelLength,
     Voxels,
+    WidthMM,
     json_option,
     policy_option,
 )
@@ -47,6 +49,8 @@ def run_cmd(
     voxels: Voxels = None,
     voxel_length_mm: VoxelLength = None,
     layers: Layers = None,
+    layer_height_mm: LayerHeightMM = None,
+    width_mm: WidthMM = None,
     field_mT: FieldMT = None,
     field_angle_deg: FieldAngle = None,
     method: Method = "auto",
@@ -63,16 +67,19 @@ def run_cmd(
     """The main job in one command: design, compile, check, estimate and print.
 
     Leaves in OUT: design.yaml, shape.png, fitness.png, beam.gcode (or .pgm), toolpath.png,
-    report.html, print.log and the print journal.
+    report.html, print.log and the print journal. The design is made for the profile's layer height
+    and whole filaments of its filament width (--layer-height-mm and --width-mm override them).
 
     Example: voxfab run quarter_circle --out run/
     Example: voxfab run dog_front --profile aerotech-a3200-dual --out legs/ --json
+    Example: voxfab run quarter_circle --profile my-0.4mm-layers.yaml --out run04/
     """
     ui = TerminalUI(yes=not ask, quiet=as_json)
     result = run_job(
         target, out, profile_name=profile, port=port, dispenser_port=dispenser_port, ui=ui,
         design_options={
             "voxels": voxels, "voxel_length_mm": voxel_length_mm, "layers": layers, "field_mT": field_mT,
+            "layer_height_mm": layer_height_mm, "width_mm": width_mm,
             "field_angle_deg": field_angle_deg, "method": method, "seed": seed,
             "generations": generations, "population": population,
         },

@@ -9,7 +9,22 @@ from fab.emit.dialect import dialect_of
 from fab.errors import EXIT_FAILED, BadInput, VoxfabError
 from fab.job.session import PrintOptions, PrintSession, check_writable
 from fab.job.ui import HeadlessUI, JobUI, ProgressEvent
-from fab.profiles import load_profile
+from fab.profiles import Profile, load_profile
+from fab.voxel import filament_rows
+
+
+def profile_beam(profile: Profile, options: dict) -> dict:
+    """``options`` with the beam the profile prints where not given: its layer height, and a width of
+    whole filaments (the default 4.8 mm becomes ceil(W / filament width) rows, each one filament wide:
+    what the compiler lays down). An explicit --layer-height-mm or --width-mm is kept as given."""
+    from design.designfile import DEFAULT_WIDTH_MM
+
+    p, out = profile.process, dict(options)
+    if out.get("layer_height_mm") is None:
+        out["layer_height_mm"] = p.layer_height_mm
+    if out.get("width_mm") is None:
+        out["width_mm"] = round(filament_rows(DEFAULT_WIDTH_MM, p.filament_width_mm) * p.filament_width_mm, 9)
+    return out
 
 
 def design_step(target: str, options: dict, ui: JobUI):
@@ -74,7 +89,7 @@ def run_job(
     profile = load_profile(profile_name)  # files are written atomically, folders made as needed
     design_path, shape_png, history_png = out / "design.yaml", out / "shape.png", out / "fitness.png"
     ui.note(f"1/5 design {target}", "step")
-    result = design_step(target, design_options or {}, ui)
+    result = design_step(target, profile_beam(profile, design_options or {}), ui)
     plots = result.write(design_path, plot=shape_png, history_plot=history_png)
     ui.note(result.text(design_path, plots))
     ui.note("2/5 compile", "step")
@@ -102,7 +117,7 @@ def run_job(
     intro = [
         Text(
             f"Design {d.name}: {d.beam.voxels} voxels of {d.beam.voxel_length_mm:g} mm x {d.beam.layers} layers, "
-            f"{d.beam.length_mm:g} x {d.beam.width_mm:g} mm, field {d.field.magnitude_mT:g} mT at "
+            f"{d.beam.length_mm:g} x {d.beam.width_mm:g} mm, layers {d.beam.layer_height_mm:g} mm, field {d.field.magnitude_mT:g} mT at "
             f"{d.field.angle_deg:g} deg. Levels (root first): {list(d.levels)}. Fitness (RMS distance / L): "
             f"{d.fitness:.5f}; method {d.method}, seed {d.seed}."
         ),
@@ -125,7 +140,7 @@ def run_job(
     ui.note(f"5/5 print on {'the simulated printer' if port is None else port}", "step")
     options = PrintOptions(port=port, dispenser_port=dispenser_port, force=force, program=program,
                            journal_path=out / "print.journal.jsonl", log_path=out / "print.log")  # fmt: skip
-    printed = PrintSession(ui, options).run([design_path], profile.name, prepared=job)
+    printed = PrintSession(ui, options).run([design_path], profile_name, prepared=job)  # a path stays a path
     rep.add(
         Table(
             "Print",
@@ -142,6 +157,8 @@ def run_job(
         "report": str(report),
         "log": str(out / "print.log"),
         "levels": list(d.levels),
+        "layer_height_mm": d.beam.layer_height_mm,
+        "width_mm": d.beam.width_mm,
         "fitness": d.fitness,
         "estimated_time_s": round(est.total_s, 2),
         "compiled": comp,
