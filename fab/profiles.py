@@ -86,6 +86,11 @@ class Motion:
     junction_deviation_mm: float = 0.013
     square_corner_velocity_mm_s: float = 5.0
     command_overhead_s: float = 0.0  # fixed per-command cost where the controller has one
+    # Klipper's minimum_cruise_ratio (0 = plain trapezoids; Klipper's own default is 0.5): each move's
+    # cruise speed is capped by a lookahead at max_accel * (1 - ratio), see fab/timing.py
+    minimum_cruise_ratio: float = 0.0
+    # fixed wait each time motion restarts after a synchronising command (Klipper ~0.25 s, Marlin ~0.1 s)
+    sync_delay_s: float = 0.0
     # Where homing leaves the machine (machine coordinates). None: (x.min, y.min, z.max), a DIW
     # gantry homing with the nozzle up; a Marlin homing Z onto the bed sets e.g. [0, 0, 0].
     home_mm: tuple[float, float, float] | None = None
@@ -100,7 +105,9 @@ class Motion:
         _require(self, positive=("max_accel_mm_s2",), limit=MAX_ACCEL_MM_S2)
         _require(self, non_negative=("junction_deviation_mm",), limit=MAX_LENGTH_MM)
         _require(self, non_negative=("square_corner_velocity_mm_s",), limit=MAX_SPEED_MM_S)
-        _require(self, non_negative=("command_overhead_s",), limit=MAX_TIME_S)
+        _require(self, non_negative=("command_overhead_s", "sync_delay_s"), limit=MAX_TIME_S)
+        if not 0.0 <= self.minimum_cruise_ratio < 1.0:
+            raise ValueError(f"minimum_cruise_ratio must be in [0, 1), got {self.minimum_cruise_ratio!r}")
 
 
 @dataclass(frozen=True)

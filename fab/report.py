@@ -241,6 +241,7 @@ LABELS = {
     "operator_s": "operator (ink swaps)",
     "valve_s": "valve switching",
     "overhead_s": "command overhead",
+    "sync_delays_s": "sync delays",
 }
 
 

@@ -15,7 +15,13 @@ Motion model (after Klipper's ``toolhead.py``, written independently here, vecto
   loop), so 10^6 moves take well under a second;
 - each move is then a trapezoid (or a triangle when it cannot reach cruise speed).
 
-Klipper's "smoothed" accel-to-decel limit is not modelled (the profiles do not carry it).
+Klipper's ``minimum_cruise_ratio`` (``motion.minimum_cruise_ratio`` r, default 0: plain trapezoids):
+a second lookahead at the pseudo acceleration ``a (1 - r)`` gives each hump of the speed profile a
+peak, and every move's cruise speed is capped by the peak of the hump it belongs to, so a short move
+cruises over at least about r of its length (``cruise_cap_v2``; Klipper's own default is 0.5).
+Sync delays: ``motion.sync_delay_s`` each time motion starts from rest after a synchronising op (and
+for the first move): Klipper schedules the next move ~0.25 s ahead after a wait, Marlin holds a first
+move ~0.1 s while its queue is short (docs/profiles.md). The machine model charges it the same way.
 Non-motion time: dwells (their seconds), valve switching (the tool's ``valve.switch_s`` per
 DispenseOn/Off), tool changes (``process.tool_change_s``), operator pauses (``process.ink_swap_s``),
 and ``motion.command_overhead_s`` for every op that becomes a command (all but comments), twice for a
@@ -59,6 +65,7 @@ class MoveTimes:
     v_peak_mm_s: np.ndarray  # highest speed reached in the move
     v_max_mm_s: np.ndarray  # cruise limit (feed and axis limits)
     accel_mm_s2: np.ndarray
+    from_rest: np.ndarray | None = None  # bool: a real move that starts at rest (first, or after a stop)
 
     @property
     def total_s(self) -> float:
@@ -147,6 +154,67 @@ def trapezoid_times(
     return np.where(length > 0, t, 0.0), vp
 
 
+def cruise_cap_v2(
+    cap_v2: np.ndarray, length: np.ndarray, accel: np.ndarray, v_max: np.ndarray, ratio: float
+) -> np.ndarray:
+    """Klipper's minimum_cruise_ratio: the squared cruise cap of each move (toolhead.py's flush).
+
+    A lookahead at pseudo acceleration a (1 - ratio) over the same junction caps; a move that can
+    accelerate in it and is not a full acceleration (or that precedes a fully decelerating one) sets
+    the peak (s' + e')/2 + a' d; a full-acceleration move takes the next peak, a fully decelerating
+    one the previous peak (and never more than the starts of its run). Vectorised.
+    """
+    k = len(length)
+    dp = 2.0 * accel * (1.0 - ratio) * length
+    ps, pe = plan_v2(cap_v2, dp)
+    reach = pe + dp
+    tol = 1e-9 * (reach + 1e-300)
+    can_accel = ps < reach - tol
+    delayed = ~can_accel
+    sets = can_accel & ((ps + dp > pe + tol) | np.concatenate((delayed[1:], [False])))
+    own = np.minimum(v_max**2, 0.5 * (ps + reach))
+    pos = np.arange(k)
+    # full-acceleration moves: the peak of the next peak-setting move (one always follows: the last
+    # move ends at rest, so it decelerates); decelerating moves: the previous one (the first move
+    # starts at rest, so it can accelerate)
+    nxt = np.minimum.accumulate(np.where(sets, pos, k)[::-1])[::-1]
+    prv = np.maximum.accumulate(np.where(sets, pos, -1))
+    own_ext = np.concatenate((own, [np.inf]))
+    peak = np.where(sets, own, np.where(delayed, own_ext[prv], own_ext[np.minimum(nxt, k)]))
+    return peak, delayed
+
+
+def _run_cummin(values: np.ndarray, run: np.ndarray) -> np.ndarray:
+    """Cumulative minimum restarting at each new ``run`` id (ids non-decreasing): log2(k) doubling passes."""
+    c = values.copy()
+    shift = 1
+    while shift < len(c):
+        same = run[shift:] == run[:-shift]
+        c[shift:] = np.where(same, np.minimum(c[shift:], c[:-shift]), c[shift:])
+        shift *= 2
+    return c
+
+
+def _klipper_times(length, v_max, accel, s2, e2, cap, ratio) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(time, start v^2, end v^2, peak speed) with the minimum_cruise_ratio cruise caps (set_junction)."""
+    peak, delayed = cruise_cap_v2(cap, length, accel, v_max, ratio)
+    cruise = np.minimum.reduce([0.5 * (s2 + e2) + accel * length, v_max**2, peak])
+    if delayed.any():  # a decelerating run: cruise no faster than any start so far in the run
+        j = np.flatnonzero(delayed)
+        cruise[j] = np.minimum(peak[j], _run_cummin(s2[j], np.cumsum(~delayed)[j]))
+    v0_2, v1_2 = np.minimum(s2, cruise), np.minimum(e2, cruise)
+    v0, v1, vc = np.sqrt(v0_2), np.sqrt(v1_2), np.sqrt(cruise)
+    accel_d = (cruise - v0_2) / (2.0 * accel)
+    decel_d = (cruise - v1_2) / (2.0 * accel)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (
+            np.where(vc + v0 > 0, accel_d / (0.5 * (v0 + vc)), 0.0)
+            + np.where(vc > 0, (length - accel_d - decel_d) / vc, 0.0)
+            + np.where(vc + v1 > 0, decel_d / (0.5 * (v1 + vc)), 0.0)
+        )
+    return t, v0_2, v1_2, vc
+
+
 def estimate_moves(
     starts: np.ndarray,
     ends: np.ndarray,
@@ -195,10 +263,18 @@ def estimate_moves(
         cap[stop_nz] = 0.0
         cap[0] = 0.0
         s2, e2 = plan_v2(cap, 2.0 * a * ln)
-        t, peak = trapezoid_times(ln, vm, a, s2, e2)
+        if motion.minimum_cruise_ratio > 0:
+            t, s2, e2, peak = _klipper_times(ln, vm, a, s2, e2, cap, motion.minimum_cruise_ratio)
+        else:
+            t, peak = trapezoid_times(ln, vm, a, s2, e2)
         time_s[nz], vp[nz], v_max[nz], acc[nz] = t, peak, vm, a
         v0[nz], v1[nz] = np.sqrt(s2), np.sqrt(e2)
-    return MoveTimes(time_s, length, v0, v1, vp, v_max, acc)
+        from_rest = np.zeros(k, dtype=bool)
+        from_rest[nz] = stop_nz
+        from_rest[nz[0]] = True
+    else:
+        from_rest = np.zeros(k, dtype=bool)
+    return MoveTimes(time_s, length, v0, v1, vp, v_max, acc, from_rest)
 
 
 @dataclass
@@ -219,6 +295,7 @@ class TimeEstimate:
     moves: int
     stops: int  # junctions where the machine comes to rest because of a non-motion op
     per_op_s: np.ndarray = field(repr=False)  # time of each op, in toolpath order
+    sync_delays_s: float = 0.0  # motion.sync_delay_s each time motion starts from rest
 
     CATEGORIES = (
         "printing_s",
@@ -229,6 +306,7 @@ class TimeEstimate:
         "operator_s",
         "valve_s",
         "overhead_s",
+        "sync_delays_s",
     )
 
     def breakdown(self) -> dict[str, float]:
@@ -322,6 +400,7 @@ def estimate(toolpath: Toolpath, profile: Profile) -> TimeEstimate:
     own[cat == 6] = proc.ink_swap_s
     printing = travel = lifts_s = 0.0
     stops = 0
+    sync = np.zeros(n)  # motion.sync_delay_s on each move that starts from rest
     if idx.size:
         # the active tool of each move (machine = plate + its offset) and where the machine must stop
         tool_seq = np.array([toolpath.start_tool, *to_tool], dtype=np.int64)
@@ -337,6 +416,7 @@ def estimate(toolpath: Toolpath, profile: Profile) -> TimeEstimate:
         stops = int(stop_before.sum())
         mt = estimate_moves(mach_start, mach_end, feeds, motion, stop_before)
         own[idx] = mt.time_s
+        sync[idx[mt.from_rest]] = motion.sync_delay_s
         mc = cat[idx]
         printing = float(mt.time_s[mc == 1].sum())
         travel = float(mt.time_s[mc == 2].sum())
@@ -349,7 +429,7 @@ def estimate(toolpath: Toolpath, profile: Profile) -> TimeEstimate:
         synced = np.array([valve_sync_command(profile, t) is not None for t in range(nt)])
         cmds[vv] += synced[vtool]
     n_cmd = int(cmds.sum())
-    per_op = own + overhead * cmds
+    per_op = own + overhead * cmds + sync
     dwells = float(own[cat == 4].sum())
     valve = float(own[cat == 7].sum())
     tools = float(own[cat == 5].sum())
@@ -368,12 +448,14 @@ def estimate(toolpath: Toolpath, profile: Profile) -> TimeEstimate:
             for code, c in _CAT.items()
         }
         ovh = np.bincount(slot, weights=overhead * cmds, minlength=len(present))
+        syn = np.bincount(slot, weights=sync, minlength=len(present))
         for lay in order:
             j = int(np.searchsorted(present, lay))
             key = "other" if lay < 0 else str(lay)
             by_layer[key] = float(tot[j])
             row = {c: float(per_cat[c][j]) for c in _CAT.values()}
             row["overhead_s"] = float(ovh[j])
+            row["sync_delays_s"] = float(syn[j])
             by_layer_cat[key] = {c: row[c] for c in TimeEstimate.CATEGORIES}
     return TimeEstimate(
         total_s=float(per_op.sum()),
@@ -390,6 +472,7 @@ def estimate(toolpath: Toolpath, profile: Profile) -> TimeEstimate:
         moves=int(idx.size),
         stops=stops,
         per_op_s=per_op,
+        sync_delays_s=float(sync.sum()),
     )
 
 

@@ -19,6 +19,9 @@ motion:
   junction_deviation_mm: 0.013
   square_corner_velocity_mm_s: 5.0
   command_overhead_s: 0.0
+  # Marlin holds the first move up to ~0.1 s after its queue ran empty (fewer than 3 blocks queued):
+  # charged each time motion restarts after a sync (M400, G4, M0). docs/profiles.md has its cost.
+  sync_delay_s: 0.1
 process:
   filament_width_mm: 0.48
   layer_height_mm: 0.3

@@ -465,7 +465,9 @@ class Machine:
         seg = _segment(move, self.motion)
         if seg is None:
             return
-        if self._last_seg is not None:
+        if self._last_seg is None:  # motion starts from rest: the firmware's fixed delay (fab/timing.py)
+            self._committed_s += self.motion.sync_delay_s
+        else:
             seg = seg._replace(
                 junction2=_junction2(self._last_seg, seg, self.motion, not self.velocity_blending)
             )
