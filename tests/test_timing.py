@@ -354,6 +354,8 @@ def test_compiled_toolpath_equals_machine_frame_reconstruction(name):
             end = op.to if isinstance(op, Travel) else op.end
             end = tuple(a + b for a, b in zip(end, off))
             s.append(pos), e.append(end), f.append(op.feed_mm_s), stop.append(halt)
+            if (halt or not s[:-1]) and end != pos:  # motion starts from rest: the sync delay
+                fixed += prof.motion.sync_delay_s
             pos, halt = end, False
         elif isinstance(op, ToolChange):
             off = prof.tools[op.to_tool].offset_mm
