@@ -2,7 +2,9 @@
 
 The key is a hash of the job's canonical JSON (sorted keys, no spaces), so the same inputs always
 map to the same file: a rerun skips what is stored and a killed study resumes where it stopped. Each
-file is written atomically (temp file + rename), so a killed writer leaves no half-written result.
+file is written atomically (temp file + rename), so a killed writer leaves no half-written result;
+a file torn anyway (a crash before the data reached the disk, a copy cut short) does not parse or
+does not hold its own key and a result, so the store treats it as missing and the job is run again.
 """
 
 from __future__ import annotations
@@ -52,11 +54,25 @@ class ResultStore:
     def path(self, key: str) -> Path:
         return self.results / f"{key}.json"
 
+    def load(self, key: str) -> dict[str, Any] | None:
+        """The stored {"key", "job", "result"}, or None when there is none or the file is torn
+        (not JSON, not UTF-8, or not a record of this key with a result)."""
+        try:
+            doc = json.loads(self.path(key).read_text())
+        except (OSError, UnicodeDecodeError, ValueError):
+            return None
+        ok = isinstance(doc, dict) and doc.get("key") == key and isinstance(doc.get("result"), dict)
+        return doc if ok else None
+
     def has(self, key: str) -> bool:
-        return self.path(key).is_file()
+        """True when a whole result is stored under ``key`` (a torn file is not one)."""
+        return self.load(key) is not None
 
     def get(self, key: str) -> dict[str, Any]:
-        return json.loads(self.path(key).read_text())
+        doc = self.load(key)
+        if doc is None:
+            raise KeyError(f"{self.path(key)}: no whole result stored")
+        return doc
 
     def put(self, key: str, job: dict[str, Any], result: dict[str, Any]) -> Path:
         path = self.path(key)
