@@ -41,6 +41,9 @@ MAX_JOBS = 100_000  # above this a grid needs yes=True (--yes): hours of work fr
 LIST_KEYS = ("targets", "voxel_lengths_mm", "layers", "fields_mT", "seeds")
 SCALAR_KEYS = ("method", "generations", "population")
 SCHEDULER_TIMEOUT_S = 5.0
+# a worker killed mid-run: dask reruns its job, but as_completed was seen to report another job twice
+# and never report the lost one (distributed 2026.11); the missing jobs are then submitted again
+DASK_ROUNDS = 3
 
 GridProgress = Callable[[int, int], None]  # (jobs done, jobs to do)
 
@@ -301,17 +304,29 @@ def _run_dask(
     from dask.distributed import as_completed
 
     client, cluster, where = _dask_client(scheduler, n_workers, timeout_s)
+    pending = dict(todo)
     try:
-        by_key = dict(todo)
-        futures = [client.submit(run_job, j, key=f"voxfab-job-{k}", pure=False) for k, j in todo]
-        for done, (fut, result) in enumerate(as_completed(futures, with_results=True), 1):
-            k = fut.key.removeprefix("voxfab-job-")
-            store.put(k, by_key[k], result)
-            tick(done, len(todo))
+        for attempt in range(DASK_ROUNDS):
+            futures = [
+                client.submit(run_job, j, key=f"voxfab-job-{k}-{attempt}", pure=False)
+                for k, j in pending.items()
+            ]
+            for fut, result in as_completed(futures, with_results=True):
+                k = fut.key.split("-")[2]
+                if k not in pending or not isinstance(result, dict):
+                    continue  # a duplicate report, or a job lost with its worker: submitted again below
+                store.put(k, pending.pop(k), result)
+                tick(len(todo) - len(pending), len(todo))
+                if not pending:
+                    break
+            if not pending:
+                break
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+    if pending:
+        raise VoxfabError(f"{len(pending)} jobs lost {DASK_ROUNDS} times (workers dying?); rerun to resume")
     return where
 
 
