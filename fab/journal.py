@@ -87,6 +87,7 @@ class Journal:
         defer_job: bool = False,
     ):
         self.path = Path(path)
+        self.last_confirmed: int | None = None  # the last line this process journaled as confirmed
         self._fsync_every = fsync_every
         self._since_sync = 0
         self._job: JobInfo | None = None
@@ -166,6 +167,7 @@ class Journal:
     def confirmed(self, line_index: int) -> None:
         """The machine confirmed program line ``line_index`` (0-based)."""
         self._write({"type": "ok", "line": line_index})
+        self.last_confirmed = line_index
 
     def queued(self, line_index: int) -> None:
         """gcode-serial: the printer took (ok'd, queued in its planner) print move ``line_index``,

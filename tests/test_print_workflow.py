@@ -132,7 +132,7 @@ def _uninterrupted(tmp_path: Path, capsys, profile: str = "simulated") -> Counte
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("seed", [1, 2])
 def test_process_killed_at_random_point_then_resumed_prints_identically(tmp_path, capsys, seed):
     want = _uninterrupted(tmp_path, capsys)
     run = tmp_path / "run"

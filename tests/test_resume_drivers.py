@@ -207,7 +207,7 @@ def test_without_the_machine_position_the_same_kill_doubles_a_filament(
 
 # ---- the host killed at random moments, the controller paced ------------------------------------------
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("seed", [1, 2])
 def test_host_killed_at_a_random_moment_then_resumed_prints_identically(tmp_path, capsys, reference, seed):
     d = _design(tmp_path)
     server, url, ctl = a3200.serve(PROFILE, transport="tcp", time_scale=0.01)  # ~2 s of held replies

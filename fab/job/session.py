@@ -427,6 +427,7 @@ class PrintSession:
             self.journal.confirmed(i)
         except OSError as exc:  # resume needs the record
             raise file_error(self.job.journal_path, "the journal", exc, self.job.journal_path) from None
+        self.r.last = i  # at once: a Ctrl-C landing in the logging below must not lose it
         if not self.printer.logs_lines:  # the simulated printer: no wire, the session logs the lines
             self.log(">", self.job.lines[i])
             self.log("<", "ok")
@@ -466,6 +467,8 @@ class PrintSession:
         )
         job = self.job
         with ctrl_c_deferred(self.log.note):
+            if self.journal is not None and self.journal.last_confirmed is not None:
+                self.r.last = max(self.r.last, self.journal.last_confirmed)  # what the journal holds
             maybe = rs.maybe_deposited(job.lines, self.r.last, self.r.queued, job.profile)
             self._safe_stop(exc, interrupted, maybe)
         if not interrupted:
