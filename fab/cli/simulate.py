@@ -58,60 +58,19 @@ Elements = Annotated[
     int | None,
     _opt("--elements", metavar="N", parser=int_parser("--elements", minimum=4), help="Rod elements."),
 ]
-MuFwd = Annotated[
-    float | None,
-    _opt(
-        "--mu-forward",
-        metavar="MU",
-        parser=number_parser("--mu-forward", nonneg=True),
-        help="Friction sliding +X.",
-    ),
-]
-MuBack = Annotated[
-    float | None,
-    _opt(
-        "--mu-backward",
-        metavar="MU",
-        parser=number_parser("--mu-backward", nonneg=True),
-        help="Friction sliding -X.",
-    ),
-]
-MuSide = Annotated[
-    float | None,
-    _opt(
-        "--mu-sideways",
-        metavar="MU",
-        parser=number_parser("--mu-sideways", nonneg=True),
-        help="Friction sideways.",
-    ),
-]
-Damping = Annotated[
-    float | None,
-    _opt(
-        "--damping-per-s",
-        metavar="RATE",
-        parser=number_parser("--damping-per-s", positive=True),
-        help="Damping rate (1/s).",
-    ),
-]
-Duration = Annotated[
-    float | None,
-    _opt(
-        "--duration-s",
-        metavar="S",
-        parser=number_parser("--duration-s", positive=True),
-        help="Simulated time (default: the program's).",
-    ),
-]
-DtFactor = Annotated[
-    float | None,
-    _opt(
-        "--dt-factor",
-        metavar="F",
-        parser=number_parser("--dt-factor", positive=True),
-        help="Time step as a fraction of the stable estimate (default 0.4; numerics only).",
-    ),
-]
+def _number(option: str, metavar: str, help: str, **bounds: bool) -> Any:
+    """An optional number option parsed by the library's parser (bad value: one line, exit 2)."""
+    return Annotated[float | None, _opt(option, metavar=metavar, parser=number_parser(option, **bounds), help=help)]
+
+
+MuFwd = _number("--mu-forward", "MU", "Friction sliding +X.", nonneg=True)
+MuBack = _number("--mu-backward", "MU", "Friction sliding -X.", nonneg=True)
+MuSide = _number("--mu-sideways", "MU", "Friction sideways.", nonneg=True)
+Damping = _number("--damping-per-s", "RATE", "Damping rate (1/s).", positive=True)
+Duration = _number("--duration-s", "S", "Simulated time (default: the program's).", positive=True)
+DtFactor = _number(
+    "--dt-factor", "F", "Time step as a fraction of the stable estimate (default 0.4; numerics only).", positive=True
+)
 NoGif = Annotated[bool, _opt("--no-gif", help="Skip the GIF animation (a few seconds to draw).")]
 JsonOut = Annotated[bool, _opt("--json", help="Print the result as JSON.")]
 
