@@ -43,7 +43,7 @@ class BodyFileError(SchemaError):
 # --------------------------------------------------------------------------- frames
 
 
-def _wrap_deg(angle_deg: float) -> float:
+def wrap_deg(angle_deg: float) -> float:
     """The angle in (-180, 180]."""
     a = math.fmod(float(angle_deg), 360.0)
     if a <= -180.0:
@@ -58,12 +58,12 @@ def beam_field_angle_deg(world_angle_deg: float, axis_angle_deg: float) -> float
     axis (root -> tip) points at ``axis_angle_deg``: the beam frame is the world frame turned by the
     axis angle, so the beam angle is the difference, in (-180, 180]. A leg hanging down (-90 deg) sees
     the world +X field (0 deg) at +90 deg."""
-    return _wrap_deg(world_angle_deg - axis_angle_deg)
+    return wrap_deg(world_angle_deg - axis_angle_deg)
 
 
 def world_field_angle_deg(beam_angle_deg: float, axis_angle_deg: float) -> float:
     """The inverse of beam_field_angle_deg: a beam-frame field angle in the world, in (-180, 180]."""
-    return _wrap_deg(beam_angle_deg + axis_angle_deg)
+    return wrap_deg(beam_angle_deg + axis_angle_deg)
 
 
 # --------------------------------------------------------------------------- the model
@@ -257,7 +257,7 @@ class _Reader:
                     key, f"must be one of {', '.join(ORIENTATIONS)} or an angle in deg, got {value!r}"
                 )
             return ORIENTATIONS[value]
-        return _wrap_deg(self.number(value, key))
+        return wrap_deg(self.number(value, key))
 
 
 def _read_yaml(path: Path) -> Any:
@@ -327,7 +327,7 @@ def _transformed(d: Design, name: str, reverse: bool, negate: bool) -> Design:
     changes: dict[str, Any] = {"name": name}
     if negate:
         levels = tuple(-k for k in levels)
-        changes["field"] = Field(d.field.magnitude_mT, _wrap_deg(d.field.angle_deg + 180.0))
+        changes["field"] = Field(d.field.magnitude_mT, wrap_deg(d.field.angle_deg + 180.0))
     if reverse:
         changes.update(target=None, fitness=None, converged=None, method="manual", seed=None, search=None)
     return dataclasses.replace(d, levels=levels, **changes)
@@ -456,6 +456,7 @@ def load_body(path: str | Path) -> Body:
 
 __all__ = [
     "BODY_FORMAT",
+    "wrap_deg",
     "Body",
     "BodyBeam",
     "BodyFileError",

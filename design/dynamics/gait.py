@@ -140,7 +140,7 @@ def _run_legged(path, body, program, options, progress) -> GaitRun:
     """A rigid body on its legs (design.dynamics.legged), each leg placed as the body file says."""
     import dataclasses
 
-    from design.body import body_to_sim
+    from design.body import body_to_sim, wrap_deg
     from design.dynamics.cantilever import CosseratBeam
     from design.dynamics.legged import LeggedSettings, LegMount, RigidBodySpec, simulate_legged
 
@@ -148,7 +148,7 @@ def _run_legged(path, body, program, options, progress) -> GaitRun:
     try:
         legs = [
             LegMount(b.name, CosseratBeam.from_design(b.design), b.x_mm, b.z_mm,
-                     tilt_deg=_wrap_deg(b.axis_angle_deg + 90.0))  # fmt: skip
+                     tilt_deg=wrap_deg(b.axis_angle_deg + 90.0))  # fmt: skip
             for b in sim.beams
         ]
         spec = RigidBodySpec(sim.mass_g, sim.length_mm, sim.width_mm, sim.thickness_mm)
@@ -182,10 +182,6 @@ def _run_legged(path, body, program, options, progress) -> GaitRun:
         "total_weight_mN": round(res.total_weight_N * 1e3, 4),
     }
     return GaitRun("legged", Path(path), program, res, measures)
-
-
-def _wrap_deg(a: float) -> float:
-    return (a + 180.0) % 360.0 - 180.0
 
 
 def static_height_mm(design, field_mT: float) -> float:
