@@ -21,6 +21,7 @@ MAX_DESIGN_FILE_BYTES = 1 * MiB  # a design file is ~2 KB; a 2000-voxel one with
 MAX_CURVE_FILE_BYTES = 1 * MiB  # 10,000 points of CSV are ~0.4 MB
 MAX_PROFILE_FILE_BYTES = 256 * 1024  # a printer profile is ~3 KB
 MAX_FIELD_PROGRAM_BYTES = 1 * MiB  # a field program is a few keyframes
+MAX_MATERIAL_FILE_BYTES = 256 * 1024  # a material file is ~1 KB (a calibrated one with residuals ~20 KB)
 # fab's inputs, here so that every limit is in one place: a program of the largest plate is ~30 MB
 MAX_PROGRAM_FILE_BYTES = 512 * MiB
 MAX_JOURNAL_FILE_BYTES = 1024 * MiB  # and its journal (an "ok" record per line) and plate log
