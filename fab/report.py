@@ -308,7 +308,7 @@ def _sweep_sections(rep: Report, job, profile: Profile, points: list[SweepPoint]
     xs = [p.voxel_length_mm for p in points]
     rep.add(
         Chart(
-            "Print time against voxel length",
+            "Print time against voxel length (one design, resampled)",
             line_chart(
                 xs,
                 {
@@ -324,7 +324,7 @@ def _sweep_sections(rep: Report, job, profile: Profile, points: list[SweepPoint]
             "old voxel holding its centre).",
         ),
         Table(
-            "Voxel-length sweep",
+            "Voxel-length resampling (one design's levels; voxfab study voxel-length designs each length)",
             [
                 "voxel length (mm)",
                 "voxels",
