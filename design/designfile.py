@@ -140,6 +140,19 @@ class Field:
 
 
 @dataclass(frozen=True)
+class MaterialRef:
+    """Which material file a design was made with: its name and the sha256 of its values
+    (design.materialfile.material_sha256), so a design says which ink it is for."""
+
+    name: str
+    sha256: str
+
+    def __post_init__(self) -> None:
+        if not (len(self.sha256) == 64 and all(c in "0123456789abcdef" for c in self.sha256)):
+            raise ValueError(f"sha256 must be 64 lowercase hex digits, got {self.sha256!r}")
+
+
+@dataclass(frozen=True)
 class Design:
     """A complete design: what to print (beam, levels) and what it should do (field, target)."""
 
@@ -162,6 +175,11 @@ class Design:
     # a multi-state design (docs/multistate.md): each state's field, goal, weight and result; None
     # (a one-state design, as every file before it) is not written, so such a file is today's
     states: tuple[State, ...] | None = None
+    # the material file the design was made with (None: the material block alone; not written)
+    material_file: MaterialRef | None = None
+    # with material.gravity: gravity along -Y ("down", also when None) or +Y ("up": the beam upside
+    # down); the rod model has -Y only, "up" is solved mirrored (design/inputs.py). None: not written
+    gravity_direction: Literal["down", "up"] | None = None
 
     def __post_init__(self) -> None:
         if len(self.levels) != self.beam.voxels:
@@ -179,6 +197,8 @@ class Design:
             raise ValueError(
                 f"schema_version {self.schema_version} is not supported (expected {SCHEMA_VERSION})"
             )
+        if self.gravity_direction is not None and not self.material.gravity:
+            raise ValueError("gravity_direction applies with material.gravity true only (set it null)")
 
 
 def support_of(design: Design) -> str | None:
@@ -223,6 +243,9 @@ def load_design(path: str | Path) -> Design:
 
 def design_to_yaml(design: Design) -> str:
     data = to_dict(design)
+    for key in ("material_file", "gravity_direction"):  # optional: absent, the file is as before them
+        if data[key] is None:
+            del data[key]
     if design.states is None:
         del data["states"]
     else:
@@ -248,6 +271,7 @@ __all__ = [
     "DesignFileError",
     "Field",
     "Material",
+    "MaterialRef",
     "PAPER_M_CALIBRATION",
     "design_from_dict",
     "design_to_yaml",

@@ -86,13 +86,10 @@ def predict(
     support: str | None = None,
 ) -> ShapePrediction:
     """Solve one design (its field unless overridden); RequestError ("rod model: ...") if refused."""
-    from design import rod
+    from design.inputs import solve_design  # gravity up: solved mirrored
 
     try:
-        problem = rod.RodProblem.from_design(
-            design, nodes=nodes, field_mT=field_mT, field_angle_deg=field_angle_deg, support=support
-        )
-        sol = rod.solve_levels(problem, np.array([design.levels], dtype=int), design.beam.layers)
+        problem, sol = solve_design(design, nodes, field_mT, field_angle_deg, support)
     except (ValueError, NotImplementedError) as exc:
         raise RequestError(f"rod model: {exc}") from None
     return ShapePrediction(problem, sol)
@@ -142,6 +139,8 @@ def evaluate(
     relative target curve is found). Raises RequestError for a bad option or a problem the rod model
     refuses, DesignFileError for an unreadable target; a shape that did not converge is reported
     (``converged`` False), not raised."""
+    from design.inputs import gravity_notes, inputs_report
+
     design_file = Path(design_file)
     sup = check_support(support, design.boundary)
     shape = predict(design, nodes, field_mT, field_angle_deg, sup)
@@ -177,6 +176,8 @@ def evaluate(
         f = centreline_fitness(tgt, sol.x_m, sol.y_m, sol.converged, design.beam.length_mm)[0]
         out["target"] = tgt.spec.get("name") or tgt.spec.get("file")
         out["fitness"] = float(f) if shape.converged else None
+    notes += gravity_notes(design, problem)  # gravity off, and the weight is not negligible
+    out.update(inputs_report(design))
     out["warnings"] = notes
     return Evaluation(design, shape, tgt, out, tuple(notes))
 

@@ -7,17 +7,21 @@ the command-line option (``--voxels: must be >= 1, got 0``), the same line the C
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import warnings
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from design.designfile import MAX_FIELD_MT, Beam, Design, Field, Material, save_design, support_of
 from design.limits import MAX_GENERATIONS, MAX_LAYERS, MAX_NODES, MAX_POPULATION, MAX_SEARCH_SIZE, MAX_VOXELS
 from design.search import METHODS, ProgressCallback, SearchError, SearchResult, SearchSettings, search
 from design.targets import PAPER_CASES, Target, TargetError, TargetWarning, paper_name, resolve_target
+
+if TYPE_CHECKING:  # pragma: no cover
+    from design.designfile import MaterialRef
 
 BOUNDARY_CHOICES = ("cantilever", "inchworm_half")
 _WHY_VOXELS = " voxels per beam, the most the compiler prints"
@@ -148,6 +152,9 @@ class DesignOptions:
     support: str | None = None  # inchworm_half only; default ground
     layer_height_mm: float | None = None  # default: designfile.DEFAULT_LAYER_HEIGHT_MM (0.3)
     width_mm: float | None = None  # default: designfile.DEFAULT_WIDTH_MM (4.8)
+    material: Any = None  # --material: a shipped material name, a material file, or a MaterialFile
+    gravity: str | None = None  # --gravity off | down | up (design/inputs.py); default off
+    magnetization_kA_m: float | None = None  # M of one filament without a material (voxfab run: the ink's)
 
     def __post_init__(self) -> None:
         checked = {
@@ -167,6 +174,7 @@ class DesignOptions:
             "boundary": parse_choice(self.boundary, "--boundary", BOUNDARY_CHOICES),
             "layer_height_mm": parse_layer_height_mm(self.layer_height_mm),
             "width_mm": parse_width_mm(self.width_mm),
+            **_parse_inputs(self),
         }
         for name, value in checked.items():
             object.__setattr__(self, name, value)
@@ -176,6 +184,42 @@ class DesignOptions:
         """From keyword options where None means "not given" (as `voxfab run` passes them)."""
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in options.items() if k in known and v is not None})
+
+
+def _parse_inputs(o: DesignOptions) -> dict[str, Any]:
+    """--gravity and the library's magnetization_kA_m checked (the material file is read by resolve)."""
+    from design.inputs import GRAVITY_CHOICES
+
+    if o.material is not None and isinstance(o.material, (str, Path)) and not str(o.material).strip():
+        raise RequestError("--material: expected a shipped material name or a material file, got ''")
+    return {
+        "gravity": parse_choice(o.gravity, "--gravity", GRAVITY_CHOICES),
+        "magnetization_kA_m": parse_number(o.magnetization_kA_m, "magnetization_kA_m", positive=True),
+    }
+
+
+def _ink_and_gravity(o: DesignOptions, boundary: str) -> tuple[DesignOptions, Material, MaterialRef | None, str]:
+    """--material (its Material, and its layer height and width where --layer-height-mm / --width-mm
+    are not given), or the library's magnetization_kA_m, then --gravity on it: (options with the
+    material's beam, material, its record, gravity)."""
+    from design.inputs import check_gravity, load_material_option, material_ref, material_with_gravity
+
+    check_gravity(o.gravity, boundary, o.co_design_field)
+    material, ref = Material(), None
+    if o.material is not None:
+        if o.magnetization_kA_m is not None:
+            raise RequestError("magnetization_kA_m: not with --material (the material file gives M)")
+        mf = load_material_option(o.material)
+        material, ref = mf.material, material_ref(mf)
+        beam = {k: v for k in ("layer_height_mm", "width_mm") if getattr(o, k) is None and (v := getattr(mf, k))}
+        try:
+            o = dataclasses.replace(o, **beam)
+        except RequestError as exc:
+            raise RequestError(f"--material {mf.name}: {exc}") from None
+    elif o.magnetization_kA_m is not None:
+        material = Material(magnetization_kA_m=o.magnetization_kA_m)
+    gravity = o.gravity or "off"
+    return o, material_with_gravity(material, gravity) if gravity != "off" else material, ref, gravity
 
 
 def resolve_quietly(
@@ -211,6 +255,8 @@ class DesignRequest:
     settings: SearchSettings
     material: Material = field(default_factory=Material)
     warnings: tuple[str, ...] = ()
+    material_file: MaterialRef | None = None  # --material: recorded in the design file
+    gravity: str = "off"  # --gravity: off | down | up (design/inputs.py)
 
     @property
     def name(self) -> str:
@@ -236,10 +282,11 @@ class DesignRequest:
         if length is None:
             length = case.length_mm
         tgt, notes = resolve_quietly(target, length)
+        bnd = o.boundary or (case.boundary if case is not None else "cantilever")
+        o, material, material_file, gravity = _ink_and_gravity(o, bnd)
         beam = _beam(o, case, length)
         b_mT = o.field_mT if o.field_mT is not None else _paper(case, "field_mT", "--field-mT")
         ang = o.field_angle_deg if o.field_angle_deg is not None else (case.field_angle_deg if case else 90.0)
-        bnd = o.boundary or (case.boundary if case is not None else "cantilever")
         sup = check_support(o.support, bnd)
         if bnd == "inchworm_half" and sup is None:
             sup = support_of(Design(beam=beam, levels=(0,) * beam.voxels, field=Field(b_mT), boundary=bnd))
@@ -256,7 +303,8 @@ class DesignRequest:
         fld = Field(magnitude_mT=b_mT, angle_deg=ang)
         return cls(
             target_spec=target, target=tgt, beam=beam, field=fld, boundary=bnd, support=sup,
-            settings=settings, warnings=tuple(notes),
+            settings=settings, warnings=tuple(notes), material=material, material_file=material_file,
+            gravity=gravity,
         )  # fmt: skip
 
 
@@ -326,7 +374,10 @@ class DesignResult:
 
     @property
     def warnings(self) -> tuple[str, ...]:
-        return self.request.warnings
+        """The request's, then (gravity off) the warning that the beam's weight is not negligible."""
+        from design.inputs import gravity_notes
+
+        return self.request.warnings + tuple(gravity_notes(self.design, self.shape.problem))
 
     @property
     def wall_s(self) -> float:
@@ -378,7 +429,7 @@ class DesignResult:
             f"{output}: levels {list(d.levels)}  fitness {d.fitness:.5f} (RMS/L)  "
             f"{r.method}, {r.evaluations:,} evaluations in {r.wall_s:.1f} s  "
             f"B = {d.field.magnitude_mT:.4g} mT at {d.field.angle_deg:g} deg"
-        )
+        ) + _inputs_text(self.request)
         return "\n".join([line, *(f"wrote {p}" for p in plots)])
 
     def summary(self, output: Path | str, plots: list[Path]) -> dict[str, Any]:
@@ -395,8 +446,35 @@ class DesignResult:
             "boundary": d.boundary, "support": d.support, "q": sh.problem.q_full,
             "tip_x_mm": float(sh.x_mm[-1]), "tip_y_mm": float(sh.y_mm[-1]),
             **({} if sh.contact is None else {"contact": sh.contact}),
+            **_inputs_summary(d, sh.problem),
             "plots": [str(p) for p in plots], "warnings": list(self.warnings),
         }  # fmt: skip
+
+
+def _inputs_text(rq: DesignRequest) -> str:
+    """The report line's material and gravity, when given ("" for today's defaults)."""
+    mf = f"  material {rq.material_file.name}" if rq.material_file is not None else ""
+    return mf + (f"  gravity {rq.gravity}" if rq.gravity != "off" else "")
+
+
+def _inputs_summary(d: Design, problem: Any) -> dict[str, Any]:
+    """The JSON's material file, gravity and the weight-to-magnetic-load ratio (design/inputs.py)."""
+    from design.inputs import gravity_load_ratio, inputs_report
+
+    return {**inputs_report(d), "gravity_load_ratio": gravity_load_ratio(d, problem)}
+
+
+def _oriented_search(rq: DesignRequest, progress: ProgressCallback | None) -> SearchResult:
+    """The search; gravity up: against the mirrored target at the mirrored field (the model's gravity is
+    -Y; design/inputs.py), its field mirrored back."""
+    from design.inputs import mirror_field, mirror_target
+
+    up = rq.gravity == "up"
+    tgt, fld = (mirror_target(rq.target), mirror_field(rq.field)) if up else (rq.target, rq.field)
+    result = search(tgt, rq.beam, rq.material, fld, rq.boundary, rq.settings, progress, support=rq.support)
+    if up:
+        result = dataclasses.replace(result, field=Field(result.field.magnitude_mT, rq.field.angle_deg))
+    return result
 
 
 def design(request: DesignRequest, progress: ProgressCallback | None = None) -> DesignResult:
@@ -406,9 +484,7 @@ def design(request: DesignRequest, progress: ProgressCallback | None = None) -> 
 
     rq = request
     try:
-        result = search(
-            rq.target, rq.beam, rq.material, rq.field, rq.boundary, rq.settings, progress, support=rq.support
-        )
+        result = _oriented_search(rq, progress)
     except (SearchError, ValueError) as exc:
         raise RequestError(str(exc)) from None
     if not result.converged:
@@ -421,6 +497,7 @@ def design(request: DesignRequest, progress: ProgressCallback | None = None) -> 
         support=rq.support,  # type: ignore[arg-type]
         name=rq.name, target=rq.target.spec, fitness=float(result.fitness), converged=True,
         method=result.method, seed=rq.settings.seed, search=result.search_stats(),
+        material_file=rq.material_file, gravity_direction="up" if rq.gravity == "up" else None,
     )  # fmt: skip
     shape = predict(d, rq.settings.nodes)
     return DesignResult(rq, d, result, shape)

@@ -191,6 +191,9 @@ class Ink:
     # +1: a filament's magnetization points along its print direction; -1: against it.
     direction_sign: int = 1
     m_density_kA_m: float | None = None  # M of one filament (calibration); None for inactive ink
+    # the ink's material file (a shipped name or a path, relative to the profile's folder): what
+    # `voxfab run` designs with (docs/profiles.md); checked on load against m_density_kA_m
+    material: str | None = None
 
     def __post_init__(self) -> None:
         if self.direction_sign not in (1, -1):
@@ -198,6 +201,8 @@ class Ink:
         if not self.pressure_psi > 0:
             raise ValueError(f"pressure_psi must be positive, got {self.pressure_psi}")
         _require(self, positive=("pressure_psi", "m_density_kA_m"), limit=1e4)
+        if self.material is not None and not (self.magnetised and self.material.strip()):
+            raise ValueError("material: a magnetised ink's material file (a shipped name or a path)")
 
 
 @dataclass(frozen=True)
@@ -412,9 +417,36 @@ def load_profile(name_or_path: str) -> Profile:
     except (OSError, UnicodeDecodeError) as exc:
         raise BadInput(f"{path}: cannot read: {exc}") from None
     try:
-        return from_dict(Profile, data, str(path))
+        profile = from_dict(Profile, data, str(path))
     except SchemaError as exc:
         raise BadInput(str(exc)) from None
+    for name in profile.inks:  # each ink's material file read and checked now, not at design time
+        ink_material(profile, name, path)
+    return profile
+
+
+def ink_material(profile: Profile, ink: str, profile_path: Path) -> tuple[Path, object] | None:
+    """(path, MaterialFile) of ``inks.<ink>.material``: a shipped material name, else a path (relative
+    to the profile's folder); None without one. BadInput (naming the profile and the key) when it is
+    unreadable or its M differs from the ink's m_density_kA_m."""
+    from design.materialfile import MATERIAL_DIR, MaterialFileError, load_material
+
+    value = profile.inks[ink].material
+    if value is None:
+        return None
+    shipped = MATERIAL_DIR / f"{value}.yaml"
+    where = shipped if shipped.is_file() else Path(profile_path).parent / Path(value).expanduser()
+    try:
+        mf = load_material(where)
+    except MaterialFileError as exc:
+        raise BadInput(f"{profile_path}: inks.{ink}.material: {exc}") from None
+    m = profile.inks[ink].m_density_kA_m
+    if m is not None and abs(m - mf.material.magnetization_kA_m) > 1e-9 * m:
+        raise BadInput(
+            f"{profile_path}: inks.{ink}: m_density_kA_m {m:g} differs from material {mf.name}'s "
+            f"magnetization_kA_m {mf.material.magnetization_kA_m:g}; give one, or make them agree"
+        )
+    return where, mf
 
 
 def _without_defaults(obj: object) -> object:

@@ -319,3 +319,20 @@ ParetoOpt = Annotated[
     bool,
     _opt("--pareto", help="Multi-state: the Pareto front over the states (NSGA-II); -o front.json, --plot front.png."),
 ]
+# the ink and gravity (design, evaluate, run; design/inputs.py, docs/design-file.md)
+MaterialOpt = Annotated[
+    str | None,
+    _opt(
+        "--material", metavar="NAME|FILE",
+        help="Material file: a shipped name (paper-ink) or a path (docs/material-file.md); G, nu, M, density "
+        "and, unless given, its layer height and width. Default: the paper's values.",
+    ),  # fmt: skip
+]
+GravityOpt = Annotated[
+    str | None,
+    _opt(
+        "--gravity", parser=choice_parser("--gravity", ("off", "down", "up")),
+        help="Gravity in the beam's frame: off (default), down (along -Y: the beam horizontal, the field's "
+        "90 deg up) or up (+Y: the beam upside down).",
+    ),  # fmt: skip
+]

@@ -21,8 +21,9 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from design.designfile import load_design
-from design.evaluate import Evaluation, evaluate
+from design.evaluate import Evaluation
 from design.fileio import write_atomic
+from design.inputs import evaluate_with_inputs
 from design.request import (
     DesignOptions,
     DesignRequest,
@@ -47,11 +48,13 @@ from fab.cli.common import (
     FieldMin,
     FieldMT,
     Generations,
+    GravityOpt,
     HistoryPlot,
     JsonOut,
     LayerHeightMM,
     Layers,
     LengthMM,
+    MaterialOpt,
     Method,
     Nodes,
     Output,
@@ -81,6 +84,7 @@ DESIGN_HELP = (
     "Example: voxfab design curve.csv --voxels 8 --layers 2 --field-mT 30 -o d.yaml --json\n\n"
     "Example: voxfab design inchworm_half --support roller -o iw.yaml   # the paper's FEM foot\n\n"
     "Example: voxfab design quarter_circle --layer-height-mm 0.4 --width-mm 4.8 -o d.yaml   # 3 x 0.4 mm thick\n\n"
+    "Example: voxfab design quarter_circle --material paper-ink --gravity down -o d.yaml   # its own weight too\n\n"
     "Example: voxfab design dog_front --state 'field=75mT,angle=10deg,goal=clearance>=1mm' "
     "--state 'field=-75mT,angle=10deg,goal=clearance<=0.2mm' -o leg.yaml --plot states.png   # multi-state\n\n"
     "Example: voxfab design dog_front --states examples/dog_trot/states_theta10_flat.yaml --pareto -o front.json "
@@ -94,7 +98,8 @@ EVALUATE_HELP = (
     "voxel, and the fitness when the design has a target; --json adds every node.\n\n"
     "Example: voxfab evaluate d.yaml --field-mT 30 --json --plot shape.png\n\n"
     "Example: voxfab evaluate iw.yaml --support roller --json   # the inchworm on the paper's roller\n\n"
-    "Example: voxfab evaluate d.yaml --layer-height-mm 0.33   # the same levels on 10 % thicker layers"
+    "Example: voxfab evaluate d.yaml --layer-height-mm 0.33   # the same levels on 10 % thicker layers\n\n"
+    "Example: voxfab evaluate d.yaml --material my-ink.yaml --gravity down   # another ink, under its weight"
 )
 
 
@@ -195,6 +200,11 @@ def _multistate(request: DesignRequest, found: tuple, pareto: bool, paths: tuple
     typer.echo("\n".join([f"wrote {output}", *(f"wrote {p}" for p in plots)]))
 
 
+def _inputs(material: Any, gravity: Any) -> dict[str, Any]:
+    """--material and --gravity as DesignOptions keywords (typer's OptionInfo when called as a function)."""
+    return {k: v for k, v in (("material", material), ("gravity", gravity)) if isinstance(v, str)}
+
+
 def _print_design(result: DesignResult, output: Path, plots: list[Path], json_out: bool) -> None:
     typer.echo(
         json.dumps(result.summary(output, plots), indent=2) if json_out else result.text(output, plots)
@@ -229,6 +239,8 @@ def design_cmd(
     pareto: ParetoOpt = False,
     layer_height_mm: LayerHeightMM = None,
     width_mm: WidthMM = None,
+    material: MaterialOpt = None,
+    gravity: GravityOpt = None,
 ) -> None:
     """voxfab design: options -> DesignRequest -> design() -> files and a report. Also callable as a
     function with the options as strings (``voxfab run`` does, until it calls the library)."""
@@ -237,7 +249,7 @@ def design_cmd(
         field_angle_deg=field_angle_deg, length_mm=length_mm, boundary=boundary, method=method, seed=seed,
         generations=generations, population=population, co_design_field=co_design_field,
         field_min_mT=field_min_mT, field_max_mT=field_max_mT, nodes=nodes,
-        support=support, layer_height_mm=layer_height_mm, width_mm=width_mm,
+        support=support, layer_height_mm=layer_height_mm, width_mm=width_mm, **_inputs(material, gravity),
     ))  # fmt: skip
     for path, opt in ((output, "-o"), (plot, "--plot"), (history_plot, "--history-plot")):
         _check_output(path, opt)
@@ -247,8 +259,11 @@ def design_cmd(
     request = _library(lambda: DesignRequest.resolve(target, options))
     _warn(request.warnings)
     if found[0]:
+        if request.gravity == "up":
+            raise BadInput("--gravity up: not with --state/--states (multi-state designs take gravity down only)")
         return _multistate(request, found, pareto is True, (output, plot, history_plot), json_out)
     result = _search_with_bar(request)
+    _warn(result.warnings[len(request.warnings):])  # the design's own: its weight not negligible
     plots = result.write(output, plot, history_plot)
     _print_design(result, output, plots, json_out)
 
@@ -268,7 +283,10 @@ def _print_evaluation(ev: Evaluation, design_file: Path, json_out: bool) -> None
         typer.echo(
             f"{design_file}: tip ({out['tip_x_mm']:.3f}, {out['tip_y_mm']:.3f}) mm at {out['tip_angle_deg']:.2f} deg  "
             f"B = {out['field_mT']:g} mT at {out['field_angle_deg']:g} deg  q = {ev.shape.problem.q_full:.4g}{fit}"
+            + (f"  gravity {out['gravity']}" if out["gravity"] != "off" else "")
         )
+        if "repredicted" in out:
+            typer.echo(f"  {out['repredicted']}")
 
 
 def evaluate_cmd(
@@ -305,6 +323,8 @@ def evaluate_cmd(
         float | None,
         typer.Option("--width-mm", metavar="MM", parser=WIDTH_PARSER, help="Beam width (mm; default: the design's)."),
     ] = None,
+    material: MaterialOpt = None,
+    gravity: GravityOpt = None,
 ) -> None:
     """voxfab evaluate: a design file -> evaluate() -> a line or JSON, and the picture."""
     field_mT, field_angle_deg, nodes = FIELD_PARSER(field_mT), ANGLE_PARSER(field_angle_deg), NODES_PARSER(nodes)
@@ -315,10 +335,11 @@ def evaluate_cmd(
         d = dataclasses.replace(d, beam=dataclasses.replace(d.beam, **given))
     sup = support if isinstance(support, str) else None
     ev = _library(
-        lambda: evaluate(
-            d, design_file, field_mT=field_mT, field_angle_deg=field_angle_deg, nodes=nodes, support=sup
+        lambda: evaluate_with_inputs(
+            d, design_file, field_mT=field_mT, field_angle_deg=field_angle_deg, nodes=nodes, support=sup,
+            **_inputs(material, gravity),
         )
-    )
+    )  # fmt: skip
     _warn(ev.warnings)
     image = ev.shape_png() if plot is not None and ev.converged else None
     _print_evaluation(ev, design_file, json_out)

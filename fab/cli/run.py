@@ -13,8 +13,10 @@ from fab.cli.common import (
     FieldAngle,
     FieldMT,
     Generations,
+    GravityOpt,
     LayerHeightMM,
     Layers,
+    MaterialOpt,
     Method,
     Population,
     Seed,
@@ -51,6 +53,8 @@ def run_cmd(
     layers: Layers = None,
     layer_height_mm: LayerHeightMM = None,
     width_mm: WidthMM = None,
+    material: MaterialOpt = None,
+    gravity: GravityOpt = None,
     field_mT: FieldMT = None,
     field_angle_deg: FieldAngle = None,
     method: Method = "auto",
@@ -67,12 +71,14 @@ def run_cmd(
     """The main job in one command: design, compile, check, estimate and print.
 
     Leaves in OUT: design.yaml, shape.png, fitness.png, beam.gcode (or .pgm), toolpath.png,
-    report.html, print.log and the print journal. The design is made for the profile's layer height
-    and whole filaments of its filament width (--layer-height-mm and --width-mm override them).
+    report.html, print.log and the print journal. The design is made for the profile's layer height,
+    whole filaments of its filament width (--layer-height-mm and --width-mm override them) and the
+    M of its magnetic ink (inks.<ink>.material or m_density_kA_m; --material must agree with it).
 
     Example: voxfab run quarter_circle --out run/
     Example: voxfab run dog_front --profile aerotech-a3200-dual --out legs/ --json
     Example: voxfab run quarter_circle --profile my-0.4mm-layers.yaml --out run04/
+    Example: voxfab run quarter_circle --material paper-ink --gravity down --out run-g/
     """
     ui = TerminalUI(yes=not ask, quiet=as_json)
     result = run_job(
@@ -81,7 +87,7 @@ def run_cmd(
             "voxels": voxels, "voxel_length_mm": voxel_length_mm, "layers": layers, "field_mT": field_mT,
             "layer_height_mm": layer_height_mm, "width_mm": width_mm,
             "field_angle_deg": field_angle_deg, "method": method, "seed": seed,
-            "generations": generations, "population": population,
+            "generations": generations, "population": population, "material": material, "gravity": gravity,
         },
         policy=policy, force=force,
     )  # fmt: skip

@@ -9,7 +9,7 @@ from fab.emit.dialect import dialect_of
 from fab.errors import EXIT_FAILED, BadInput, VoxfabError
 from fab.job.session import PrintOptions, PrintSession, check_writable
 from fab.job.ui import HeadlessUI, JobUI, ProgressEvent
-from fab.profiles import Profile, load_profile
+from fab.profiles import Profile, ink_material, load_profile, resolve_profile_path
 from fab.voxel import filament_rows
 
 
@@ -27,6 +27,37 @@ def profile_beam(profile: Profile, options: dict) -> dict:
     return out
 
 
+def profile_ink(profile: Profile, profile_path: Path, options: dict) -> dict:
+    """``options`` with the M of the profile's magnetic ink: its material file (inks.<ink>.material:
+    recorded in the design) or its m_density_kA_m. A --material must agree with it (the same file
+    contents, or the same M): the design is for the ink the printer holds; else BadInput."""
+    from design.inputs import load_material_option
+    from design.request import RequestError
+
+    name = profile.tools[profile.tool_for_ink(True)].ink
+    ink, found, out = profile.inks[name], ink_material(profile, name, profile_path), dict(options)
+    given = out.get("material")
+    if given is None:
+        if found is not None:
+            out["material"] = str(found[0])
+        elif ink.m_density_kA_m is not None:
+            out["magnetization_kA_m"] = ink.m_density_kA_m
+        return out
+    try:
+        mf = load_material_option(given)
+    except RequestError as exc:
+        raise BadInput(str(exc)) from None
+    where = f"profile {profile.name!r} (inks.{name}"
+    if found is not None and found[1].sha256 != mf.sha256:
+        raise BadInput(f"--material {given}: {where}.material) is material {found[1].name}, other values; "
+                       f"the design would not be for the ink the printer holds (drop --material or edit the profile)")  # fmt: skip
+    m = ink.m_density_kA_m
+    if found is None and m is not None and abs(m - mf.material.magnetization_kA_m) > 1e-9 * m:
+        raise BadInput(f"--material {given}: M {mf.material.magnetization_kA_m:g} kA/m, but {where}.m_density_kA_m) "
+                       f"is {m:g}; make them agree (or set inks.{name}.material)")  # fmt: skip
+    return out
+
+
 def design_step(target: str, options: dict, ui: JobUI):
     """The design library on ``target`` with ``options`` (DesignOptions' names; None = not given),
     its search shown as progress; bad options are BadInput (exit 2), no convergence exit 1."""
@@ -38,6 +69,7 @@ def design_step(target: str, options: dict, ui: JobUI):
         raise BadInput(str(exc)) from None
     for m in request.warnings:  # before the search, as voxfab design says them
         ui.note(f"voxfab: warning: {m}", "warning")
+
     t0 = time.perf_counter()
 
     def progress(st, total: int) -> None:
@@ -47,13 +79,16 @@ def design_step(target: str, options: dict, ui: JobUI):
 
     ui.progress(ProgressEvent("start", 0, None, "searching"))
     try:
-        return design(request, progress)
+        result = design(request, progress)
     except RequestError as exc:
         raise BadInput(str(exc)) from None
     except NotConvergedError as exc:
         raise VoxfabError(str(exc)) from None
     finally:
         ui.progress(ProgressEvent("end"))
+    for m in result.warnings[len(request.warnings):]:  # the design's own (its weight not negligible)
+        ui.note(f"voxfab: warning: {m}", "warning")
+    return result
 
 
 def run_job(
@@ -88,8 +123,9 @@ def run_job(
         )
     profile = load_profile(profile_name)  # files are written atomically, folders made as needed
     design_path, shape_png, history_png = out / "design.yaml", out / "shape.png", out / "fitness.png"
+    wanted = profile_ink(profile, resolve_profile_path(profile_name), profile_beam(profile, design_options or {}))
     ui.note(f"1/5 design {target}", "step")
-    result = design_step(target, profile_beam(profile, design_options or {}), ui)
+    result = design_step(target, wanted, ui)
     plots = result.write(design_path, plot=shape_png, history_plot=history_png)
     ui.note(result.text(design_path, plots))
     ui.note("2/5 compile", "step")
@@ -159,6 +195,10 @@ def run_job(
         "levels": list(d.levels),
         "layer_height_mm": d.beam.layer_height_mm,
         "width_mm": d.beam.width_mm,
+        "material_file": None if d.material_file is None else {"name": d.material_file.name,
+                                                               "sha256": d.material_file.sha256},
+        "magnetization_kA_m": d.material.magnetization_kA_m,
+        "gravity": result.request.gravity,
         "fitness": d.fitness,
         "estimated_time_s": round(est.total_s, 2),
         "compiled": comp,
