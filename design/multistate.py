@@ -420,7 +420,7 @@ def _states_result(
         beam=rq.beam, levels=result.levels, field=Field(st0.magnitude_mT, st0.field_angle_deg), material=rq.material,
         boundary=rq.boundary, support=rq.support,  # type: ignore[arg-type]
         name=name, target=None, fitness=float(result.fitness), converged=True, method=result.method,
-        seed=rq.settings.seed, search=result.search_stats(), states=filled,
+        seed=rq.settings.seed, search=result.search_stats(), states=filled, material_file=rq.material_file,
     )  # fmt: skip
     shapes = tuple(predict(d, rq.settings.nodes, st.magnitude_mT, st.field_angle_deg) for st in ev.states)
     pairs = mirror_pairs(ev.states, ev.targets, rq.beam, rq.material, rq.boundary)

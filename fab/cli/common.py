@@ -331,7 +331,7 @@ MaterialOpt = Annotated[
 GravityOpt = Annotated[
     str | None,
     _opt(
-        "--gravity", parser=choice_parser("--gravity", ("off", "down", "up")),
+        "--gravity", metavar="off|down|up", parser=choice_parser("--gravity", ("off", "down", "up")),
         help="Gravity in the beam's frame: off (default), down (along -Y: the beam horizontal, the field's "
         "90 deg up) or up (+Y: the beam upside down).",
     ),  # fmt: skip
