@@ -186,8 +186,8 @@ def with_inputs(design: Design, material: Any = None, gravity: str | None = None
                     f"--material {mf.name}: prints at {v:g} mm {label}, the design's beam has "
                     f"{getattr(beam, key):g} mm; evaluated on the design's (--{key.replace('_', '-')} {v:g} for the material's)"
                 )
-    g = gravity if gravity is not None else gravity_of(design)
-    d = with_gravity(d, g)
+    if gravity is not None or (material is not None and design.material.gravity):  # else the file's, as read
+        d = with_gravity(d, gravity if gravity is not None else gravity_of(design))
     return d, extra
 
 
