@@ -22,6 +22,7 @@ from design import __version__
 from design.fileio import read_input_text, write_atomic
 from design.limits import MAX_DESIGN_FILE_BYTES, beam_size_problem
 from design.states import State
+from design.tolerance import SensitivityRecord
 from design.validate import DuplicateKeyError, SchemaError, StrictLoader, from_dict, to_dict
 
 SCHEMA_VERSION = 1
@@ -162,6 +163,8 @@ class Design:
     # a multi-state design (docs/multistate.md): each state's field, goal, weight and result; None
     # (a one-state design, as every file before it) is not written, so such a file is today's
     states: tuple[State, ...] | None = None
+    # the fitness under the tolerances (docs/design-file.md, docs/robust.md); None is not written
+    sensitivity: SensitivityRecord | None = None
 
     def __post_init__(self) -> None:
         if len(self.levels) != self.beam.voxels:
@@ -227,6 +230,8 @@ def design_to_yaml(design: Design) -> str:
         del data["states"]
     else:
         data["states"] = [st.to_data() for st in design.states]
+    if design.sensitivity is None:
+        del data["sensitivity"]
     header = "# voxfab design file (schema: docs/design-file.md)\n"
     return header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
 

@@ -71,9 +71,13 @@ def shape_figure(
     subtitle: str = "",
     root_label: str = "root (clamped)",
     ground: np.ndarray | None = None,
+    envelope: tuple[np.ndarray, np.ndarray] | None = None,
+    envelope_label: str = "tolerance samples",
 ) -> Figure:
     """The deformed beam as coloured voxels, the target curve, and a strip of levels per voxel.
-    ``ground`` (inchworm half model): (N,) bool, the nodes on the ground line y = 0, drawn with it."""
+    ``ground`` (inchworm half model): (N,) bool, the nodes on the ground line y = 0, drawn with it.
+    ``envelope``: (x, y) (K, N) mm each, shapes ordered by load (design.sensitivity.Sensitivity
+    .envelope), drawn as a shaded band behind the beam with its two extreme shapes outlined."""
     x = np.asarray(x_mm, float)
     y = np.asarray(y_mm, float)
     m = len(levels)
@@ -84,6 +88,8 @@ def shape_figure(
     ax = fig.add_subplot(gs[0])
     strip = fig.add_subplot(gs[1])
     ax.plot([0, length], [0, 0], color="#b0b0b0", lw=1.0, ls=":", label="undeformed")
+    if envelope is not None:
+        envelope_band(ax, envelope[0], envelope[1], envelope_label)
     for lv, poly in zip(levels, _voxel_polygons(x, y, m, drawn_t)):
         ax.add_patch(Polygon(poly, closed=True, fc=level_colour(int(lv), layers), ec="#505050", lw=0.6))
     ax.plot(x, y, color="#1f1f1f", lw=0.8, ls="--", label="predicted centreline")
@@ -154,6 +160,23 @@ def shape_figure(
         f"voxel (root \u2192 tip); level k: |k|/{layers} M, blue = along +X, orange = along \u2212X"
     )
     return fig
+
+
+ENVELOPE_FILL = "#9ecae1"
+ENVELOPE_EDGE = "#3182bd"
+
+
+def envelope_band(ax, xs: np.ndarray, ys: np.ndarray, label: str = "tolerance samples") -> None:
+    """The region swept by the shapes (K, N) ordered by load: the strip between each pair of
+    neighbours filled in one opaque light colour (no alpha build-up where strips overlap), the lowest-
+    and highest-load shapes outlined, behind everything else (zorder 0.5)."""
+    xs, ys = np.atleast_2d(np.asarray(xs, float)), np.atleast_2d(np.asarray(ys, float))
+    for k in range(len(xs) - 1):
+        poly = np.vstack([np.column_stack([xs[k], ys[k]]), np.column_stack([xs[k + 1], ys[k + 1]])[::-1]])
+        ax.add_patch(Polygon(poly, closed=True, fc=ENVELOPE_FILL, ec=ENVELOPE_FILL, lw=0.8, zorder=0.5))
+    ax.plot(xs[0], ys[0], color=ENVELOPE_EDGE, lw=0.9, ls="-.", zorder=0.6, label="lowest load")
+    ax.plot(xs[-1], ys[-1], color=ENVELOPE_EDGE, lw=0.9, ls=(0, (1, 1)), zorder=0.6, label="highest load")
+    ax.add_patch(Rectangle((0, 0), 0, 0, fc=ENVELOPE_FILL, ec="none", label=f"envelope: {label}"))
 
 
 def history_figure(
@@ -291,6 +314,7 @@ def save_png(fig: Figure, path: str | Path) -> None:
 
 __all__ = [
     "PNG_SIGNATURE",
+    "envelope_band",
     "figure_png_bytes",
     "history_figure",
     "level_colour",

@@ -125,6 +125,19 @@ def check_support(value: str | None, boundary: str) -> str | None:
     return value
 
 
+def _robust_option(o: Any) -> Any:
+    """--robust/--robust-objective/--robust-samples -> a design.robust.RobustSpec or None."""
+    from design.robust import RobustSpec, robust_spec
+    from design.tolerance import ToleranceError
+
+    if isinstance(o.robust, RobustSpec):
+        return o.robust
+    try:
+        return robust_spec(o.robust, o.robust_objective, o.robust_samples)
+    except ToleranceError as exc:
+        raise RequestError(str(exc)) from None
+
+
 @dataclass(frozen=True)
 class DesignOptions:
     """The options of `voxfab design`, checked (strings from a command line are parsed). None: the
@@ -148,6 +161,9 @@ class DesignOptions:
     support: str | None = None  # inchworm_half only; default ground
     layer_height_mm: float | None = None  # default: designfile.DEFAULT_LAYER_HEIGHT_MM (0.3)
     width_mm: float | None = None  # default: designfile.DEFAULT_WIDTH_MM (4.8)
+    robust: Any = None  # --robust "layer_height=10%,...": parsed to a design.robust.RobustSpec (docs/robust.md)
+    robust_objective: str | None = None  # mean | worst (default worst); only with robust
+    robust_samples: int | None = None  # K (default 16); only with robust
 
     def __post_init__(self) -> None:
         checked = {
@@ -170,6 +186,7 @@ class DesignOptions:
         }
         for name, value in checked.items():
             object.__setattr__(self, name, value)
+        object.__setattr__(self, "robust", _robust_option(self))
 
     @classmethod
     def of(cls, **options: Any) -> DesignOptions:
@@ -211,6 +228,7 @@ class DesignRequest:
     settings: SearchSettings
     material: Material = field(default_factory=Material)
     warnings: tuple[str, ...] = ()
+    robust: Any = None  # design.robust.RobustSpec: score designs over tolerance samples (docs/robust.md)
 
     @property
     def name(self) -> str:
@@ -254,10 +272,28 @@ class DesignRequest:
             co_design_field=o.co_design_field, nodes=o.nodes, field_range_mT=frange,
         )  # fmt: skip
         fld = Field(magnitude_mT=b_mT, angle_deg=ang)
+        settings = _robust_settings(o, settings, bnd)
         return cls(
             target_spec=target, target=tgt, beam=beam, field=fld, boundary=bnd, support=sup,
-            settings=settings, warnings=tuple(notes),
+            settings=settings, warnings=tuple(notes), robust=o.robust,
         )  # fmt: skip
+
+
+def _robust_settings(o: DesignOptions, settings: SearchSettings, boundary: str) -> SearchSettings:
+    """A robust request's search budget (design.robust.robust_settings); refused with co-design or
+    on a beam whose samples are not scaled loads."""
+    if o.robust is None:
+        return settings
+    from design.robust import check_load_only, robust_settings
+    from design.tolerance import ToleranceError
+
+    if o.co_design_field:
+        raise RequestError("--robust: not with --co-design-field (the field is a toleranced parameter)")
+    try:
+        check_load_only(Material(), boundary)
+    except ToleranceError as exc:
+        raise RequestError(str(exc)) from None
+    return robust_settings(settings, o.robust, o.generations is not None)
 
 
 def _paper(case: Any, attr: str, option: str) -> Any:
@@ -323,6 +359,7 @@ class DesignResult:
     design: Design
     search: SearchResult
     shape: Any  # design.evaluate.ShapePrediction of the design at its field
+    sensitivity: Any = None  # design.sensitivity.Sensitivity: the table, the sample shapes
 
     @property
     def warnings(self) -> tuple[str, ...]:
@@ -342,8 +379,8 @@ class DesignResult:
             sh.x_mm, sh.y_mm, d.levels, d.beam.layers, self.request.target.points_mm(),
             title=f"{d.name}: {r.method}, {d.beam.voxels} voxels x {d.beam.layers} layers",
             field_mT=d.field.magnitude_mT, field_angle_deg=d.field.angle_deg, thickness_mm=d.beam.thickness_mm,
-            subtitle=f"fitness {r.fitness:.4f} (RMS/L), B = {d.field.magnitude_mT:.4g} mT" + sh.support_note(),
-            root_label=sh.root_label(), ground=sh.ground_nodes,
+            subtitle=f"fitness {d.fitness:.4f} (RMS/L), B = {d.field.magnitude_mT:.4g} mT" + sh.support_note(),
+            root_label=sh.root_label(), ground=sh.ground_nodes, **_envelope(self.sensitivity),
         )  # fmt: skip
         return figure_png_bytes(fig)
 
@@ -379,7 +416,8 @@ class DesignResult:
             f"{r.method}, {r.evaluations:,} evaluations in {r.wall_s:.1f} s  "
             f"B = {d.field.magnitude_mT:.4g} mT at {d.field.angle_deg:g} deg"
         )
-        return "\n".join([line, *(f"wrote {p}" for p in plots)])
+        sens = [] if self.sensitivity is None else self.sensitivity.lines()
+        return "\n".join([line, *sens, *(f"wrote {p}" for p in plots)])
 
     def summary(self, output: Path | str, plots: list[Path]) -> dict[str, Any]:
         """`voxfab design --json`."""
@@ -396,7 +434,16 @@ class DesignResult:
             "tip_x_mm": float(sh.x_mm[-1]), "tip_y_mm": float(sh.y_mm[-1]),
             **({} if sh.contact is None else {"contact": sh.contact}),
             "plots": [str(p) for p in plots], "warnings": list(self.warnings),
+            **({} if self.sensitivity is None else {"sensitivity": self.sensitivity.to_data()}),
         }  # fmt: skip
+
+
+def _envelope(sens: Any) -> dict[str, Any]:
+    """shape_figure's envelope keywords: the sample shapes of the sensitivity, if any."""
+    if sens is None or sens.converged.sum() < 2:
+        return {}
+    r = sens.record
+    return {"envelope": sens.envelope(), "envelope_label": f"{r.samples} tolerance samples ({r.tolerances})"}
 
 
 def design(request: DesignRequest, progress: ProgressCallback | None = None) -> DesignResult:
@@ -406,9 +453,11 @@ def design(request: DesignRequest, progress: ProgressCallback | None = None) -> 
 
     rq = request
     try:
+        ev = _robust_evaluator(rq)
         result = search(
-            rq.target, rq.beam, rq.material, rq.field, rq.boundary, rq.settings, progress, support=rq.support
-        )
+            rq.target, rq.beam, rq.material, rq.field, rq.boundary, rq.settings, progress, support=rq.support,
+            evaluator=ev,
+        )  # fmt: skip
     except (SearchError, ValueError) as exc:
         raise RequestError(str(exc)) from None
     if not result.converged:
@@ -422,8 +471,37 @@ def design(request: DesignRequest, progress: ProgressCallback | None = None) -> 
         name=rq.name, target=rq.target.spec, fitness=float(result.fitness), converged=True,
         method=result.method, seed=rq.settings.seed, search=result.search_stats(),
     )  # fmt: skip
+    d, sens = _with_sensitivity(rq, d, ev)
     shape = predict(d, rq.settings.nodes)
-    return DesignResult(rq, d, result, shape)
+    return DesignResult(rq, d, result, shape, sens)
+
+
+def _robust_evaluator(rq: DesignRequest) -> Any:
+    """The robust request's evaluator (design.robust), else None (the search builds the nominal one)."""
+    if rq.robust is None:
+        return None
+    from design.robust import robust_evaluator
+
+    return robust_evaluator(rq)
+
+
+def _with_sensitivity(rq: DesignRequest, d: Design, ev: Any) -> tuple[Design, Any]:
+    """The design with its sensitivity record (design.sensitivity); a robust design's ``fitness`` is
+    the nominal one (the search's was the robust objective) and its search entry names the samples."""
+    import dataclasses
+
+    from design.sensitivity import design_sensitivity
+
+    try:
+        sens = design_sensitivity(rq, d)
+    except (ValueError, NotImplementedError) as exc:
+        raise RequestError(f"rod model: {exc}") from None
+    changes: dict[str, Any] = {"sensitivity": sens.record}
+    if rq.robust is not None and sens.record.nominal is not None:
+        from design.robust import robust_stats
+
+        changes.update(fitness=sens.record.nominal, search={**(d.search or {}), **robust_stats(ev, rq.robust)})
+    return dataclasses.replace(d, **changes), sens
 
 
 __all__ = [

@@ -84,8 +84,29 @@ DESIGN_HELP = (
     "Example: voxfab design dog_front --state 'field=75mT,angle=10deg,goal=clearance>=1mm' "
     "--state 'field=-75mT,angle=10deg,goal=clearance<=0.2mm' -o leg.yaml --plot states.png   # multi-state\n\n"
     "Example: voxfab design dog_front --states examples/dog_trot/states_theta10_flat.yaml --pareto -o front.json "
-    "--plot front.png"
+    "--plot front.png\n\n"
+    "Example: voxfab design parabola --robust 'layer_height=10%,magnetization=15%:normal' --robust-objective worst "
+    "-o d.yaml --plot shape.png   # tolerance-aware (docs/robust.md)\n\n"
+    "Every design reports its sensitivity: the fitness with layer height, magnetization and field at their "
+    "-/+ tolerance (default 10 %, 15 %, 5 %; with --robust, its tolerances) and over 16 samples."
 )
+
+ROBUST_HELP = (
+    "Tolerance-aware design: score each design over tolerance samples. Comma-separated NAME=PCT% "
+    "(+-PCT % uniform) or NAME=PCT%:normal (sigma PCT %); NAME: layer_height, magnetization, field, modulus; "
+    "'default': layer height 10 %, magnetization 15 %, field 5 %. Cantilever, gravity off (docs/robust.md)."
+)
+RobustOpt = Annotated[str | None, typer.Option("--robust", metavar="TOLERANCES", help=ROBUST_HELP)]
+RobustObjectiveOpt = Annotated[
+    str | None,
+    typer.Option("--robust-objective", metavar="mean|worst", help="With --robust: the mean or the worst "
+                 "fitness over the samples is minimised (default worst)."),
+]  # fmt: skip
+RobustSamplesOpt = Annotated[
+    str | None,
+    typer.Option("--robust-samples", metavar="K", help="With --robust: K samples (default 16: the nominal "
+                 "point, the two extreme-load corners, 13 drawn from --seed; at most 256)."),
+]  # fmt: skip
 
 
 EVALUATE_HELP = (
@@ -195,6 +216,13 @@ def _multistate(request: DesignRequest, found: tuple, pareto: bool, paths: tuple
     typer.echo("\n".join([f"wrote {output}", *(f"wrote {p}" for p in plots)]))
 
 
+def _robust_kw(robust: Any, objective: Any, samples: Any) -> dict[str, Any]:
+    """The --robust options for DesignOptions (strings; the library parses them; typer's OptionInfo
+    defaults when design_cmd is called as a function are dropped)."""
+    given = {"robust": robust, "robust_objective": objective, "robust_samples": samples}
+    return {k: v for k, v in given.items() if isinstance(v, (str, int))}
+
+
 def _print_design(result: DesignResult, output: Path, plots: list[Path], json_out: bool) -> None:
     typer.echo(
         json.dumps(result.summary(output, plots), indent=2) if json_out else result.text(output, plots)
@@ -229,6 +257,9 @@ def design_cmd(
     pareto: ParetoOpt = False,
     layer_height_mm: LayerHeightMM = None,
     width_mm: WidthMM = None,
+    robust: RobustOpt = None,
+    robust_objective: RobustObjectiveOpt = None,
+    robust_samples: RobustSamplesOpt = None,
 ) -> None:
     """voxfab design: options -> DesignRequest -> design() -> files and a report. Also callable as a
     function with the options as strings (``voxfab run`` does, until it calls the library)."""
@@ -238,6 +269,7 @@ def design_cmd(
         generations=generations, population=population, co_design_field=co_design_field,
         field_min_mT=field_min_mT, field_max_mT=field_max_mT, nodes=nodes,
         support=support, layer_height_mm=layer_height_mm, width_mm=width_mm,
+        **_robust_kw(robust, robust_objective, robust_samples),
     ))  # fmt: skip
     for path, opt in ((output, "-o"), (plot, "--plot"), (history_plot, "--history-plot")):
         _check_output(path, opt)
@@ -247,6 +279,8 @@ def design_cmd(
     request = _library(lambda: DesignRequest.resolve(target, options))
     _warn(request.warnings)
     if found[0]:
+        if options.robust is not None:
+            raise BadInput("--robust: not with --state/--states (a robust design has one target)")
         return _multistate(request, found, pareto is True, (output, plot, history_plot), json_out)
     result = _search_with_bar(request)
     plots = result.write(output, plot, history_plot)
