@@ -168,14 +168,15 @@ ENVELOPE_EDGE = "#3182bd"
 
 def envelope_band(ax, xs: np.ndarray, ys: np.ndarray, label: str = "tolerance samples") -> None:
     """The region swept by the shapes (K, N) ordered by load: the strip between each pair of
-    neighbours filled in one opaque light colour (no alpha build-up where strips overlap), the lowest-
-    and highest-load shapes outlined, behind everything else (zorder 0.5)."""
+    neighbours filled in one opaque light colour (no alpha build-up where strips overlap) behind
+    everything else (zorder 0.5), the lowest- and highest-load shapes outlined above the beam."""
     xs, ys = np.atleast_2d(np.asarray(xs, float)), np.atleast_2d(np.asarray(ys, float))
     for k in range(len(xs) - 1):
         poly = np.vstack([np.column_stack([xs[k], ys[k]]), np.column_stack([xs[k + 1], ys[k + 1]])[::-1]])
         ax.add_patch(Polygon(poly, closed=True, fc=ENVELOPE_FILL, ec=ENVELOPE_FILL, lw=0.8, zorder=0.5))
-    ax.plot(xs[0], ys[0], color=ENVELOPE_EDGE, lw=0.9, ls="-.", zorder=0.6, label="lowest load")
-    ax.plot(xs[-1], ys[-1], color=ENVELOPE_EDGE, lw=0.9, ls=(0, (1, 1)), zorder=0.6, label="highest load")
+    # the extreme shapes drawn over the beam too: a robust design's band can be thinner than the beam
+    ax.plot(xs[0], ys[0], color=ENVELOPE_EDGE, lw=0.9, ls="-.", zorder=6.5, label="lowest load")
+    ax.plot(xs[-1], ys[-1], color=ENVELOPE_EDGE, lw=0.9, ls=(0, (1, 1)), zorder=6.5, label="highest load")
     ax.add_patch(Rectangle((0, 0), 0, 0, fc=ENVELOPE_FILL, ec="none", label=f"envelope: {label}"))
 
 

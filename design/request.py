@@ -443,7 +443,8 @@ def _envelope(sens: Any) -> dict[str, Any]:
     if sens is None or sens.converged.sum() < 2:
         return {}
     r = sens.record
-    return {"envelope": sens.envelope(), "envelope_label": f"{r.samples} tolerance samples ({r.tolerances})"}
+    worst = "" if r.worst is None else f", worst {r.worst:.4f}"
+    return {"envelope": sens.envelope(), "envelope_label": f"{r.samples} samples of {r.tolerances}{worst}"}
 
 
 def design(request: DesignRequest, progress: ProgressCallback | None = None) -> DesignResult:

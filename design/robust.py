@@ -40,6 +40,10 @@ DEFAULT_OBJECTIVE = "worst"
 # The EA's generations when --robust is given and --generations is not: each design costs K rows, so
 # 20 generations (plus the memetic step) cost about 3x the nominal 60 at K = 16 (docs/robust.md).
 ROBUST_GENERATIONS = 20
+# worst objective: a design is first solved at the nominal point and the two extreme-load corners; the
+# worst of those is a lower bound on its worst over all K, and only a design whose bound beats the
+# SCREEN_KEEP-th best exact worst found so far is solved at the other K - 3 (docs/robust.md)
+SCREEN_KEEP = 100
 
 
 @dataclass(frozen=True)
@@ -128,12 +132,20 @@ class RobustEvaluator(Evaluator):
         base = self.problem  # at the nominal field (field_max_mT stays the nominal: no co-design)
         self.problem = dataclasses.replace(base, magnetization_A_m=base.magnetization_A_m * self.f_max)
         self.rod_rows = 0
+        corners = [i for i, kind in enumerate(samples.kinds) if kind != "drawn"]
+        self.screen = objective == "worst" and samples.size > len(corners) >= 2
+        self.first = np.array(corners, dtype=int)
+        self.rest = np.array([i for i in range(samples.size) if i not in corners], dtype=int)
+        self.exact: list[float] = []  # the exact worst of every fully solved, converged design
+        self.screened_out = 0
 
-    def measure(self, levels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Fitness and converged flags (P, K) of levels (P, m) at every sample, in one rod call."""
+    def measure(self, levels: np.ndarray, which: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Fitness and converged flags (P, K') of levels (P, m) at the samples ``which`` (default all
+        K), in one rod call."""
         lv = np.asarray(levels, dtype=int).reshape(-1, self.beam.voxels)
-        p, k = len(lv), len(self.row_scale)
-        rows = (lv.astype(float)[:, None, :] / self.layers) * self.row_scale[None, :, None]
+        scale = self.row_scale if which is None else self.row_scale[which]
+        p, k = len(lv), len(scale)
+        rows = (lv.astype(float)[:, None, :] / self.layers) * scale[None, :, None]
         sol = solve(self.problem, rows.reshape(p * k, -1))
         self.rod_rows += p * k
         f = fitness(self.target, sol.x_m, sol.y_m, sol.converged, self.beam.length_mm, self.mode)
@@ -149,9 +161,32 @@ class RobustEvaluator(Evaluator):
     def _solve(self, levels: np.ndarray, field_mT: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         if field_mT is not None:
             raise SearchError("co-design of the field is not available for a robust design")
-        fit, conv = self.measure(levels)
-        self.solves += len(fit)
-        return self.objective_of(fit, conv)
+        if not self.screen:
+            fit, conv = self.measure(levels)
+            self.solves += len(fit)
+            return self.objective_of(fit, conv)
+        lv = np.asarray(levels, dtype=int).reshape(-1, self.beam.voxels)
+        self.solves += len(lv)
+        bound, ok = self.objective_of(*self.measure(lv, self.first))
+        full = ok & (bound < self._threshold())
+        self.screened_out += int(np.sum(ok & ~full))
+        if full.any():
+            fr, cr = self.measure(lv[full], self.rest)
+            okf = np.all(cr, axis=1)
+            val = np.where(okf, np.maximum(bound[full], np.max(fr, axis=1)), NONCONVERGED_FITNESS)
+            bound[full], ok[full] = val, okf
+            self.exact.extend(float(v) for v in val[okf])
+        return bound, ok
+
+    def _threshold(self) -> float:
+        """The SCREEN_KEEP-th best exact worst so far (inf before there are that many): a design whose
+        lower bound is no better can neither be the optimum nor enter the hall of fame."""
+        if len(self.exact) < SCREEN_KEEP:
+            return float("inf")
+        ex = np.asarray(self.exact)
+        kth = float(np.partition(ex, SCREEN_KEEP - 1)[SCREEN_KEEP - 1])
+        self.exact = sorted(self.exact)[: 4 * SCREEN_KEEP] if len(self.exact) > 16 * SCREEN_KEEP else self.exact
+        return kth
 
 
 def robust_evaluator(request: Any) -> RobustEvaluator:
@@ -172,6 +207,7 @@ def robust_stats(ev: RobustEvaluator, spec: RobustSpec) -> dict[str, Any]:
             "objective": spec.objective,
             "samples": spec.samples,
             "rod_rows": ev.rod_rows,
+            "screened_out": ev.screened_out,
         }
     }
 
