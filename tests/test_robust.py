@@ -290,3 +290,24 @@ def test_robust_spec_defaults_and_the_default_keyword():
     assert spec.samples == 16 and robust_spec(None) is None
     assert robust_spec("thickness=3%:normal", "mean", "8").tolerances[0].distribution == "normal"
     assert math.isclose(load_factor(parse_tolerances("layer_height=10%"), np.array([[0.1]]))[0], 1 / 1.21)
+
+
+def test_worst_screening_returns_exact_values_for_contenders_and_lower_bounds_for_the_rest(monkeypatch):
+    import design.robust as robust
+
+    monkeypatch.setattr(robust, "SCREEN_KEEP", 5)
+    target = resolve_target("parabola", 50.0)
+    d0 = _paper_design([0] * 10)
+    s = draw_samples(parse_tolerances("layer_height=10%,magnetization=15%"), 10, 4)
+    levels = np.random.default_rng(9).integers(-3, 4, size=(60, 10))
+    ev = RobustEvaluator(target, d0.beam, d0.material, d0.field, s, "worst", nodes=41)
+    assert ev.screen and list(ev.first) == [0, 1, 2]
+    got = np.concatenate([ev.evaluate(levels[i : i + 20])[0] for i in range(0, 60, 20)])
+    fit, conv = ev.measure(levels)
+    true = np.where(conv.all(axis=1), fit.max(axis=1), 10.0)
+    assert np.all(got <= true + 1e-12)  # never above the true worst
+    exact = np.isclose(got, true, atol=1e-12)
+    assert ev.screened_out > 0 and not exact.all()
+    # every design screened out is beaten by at least SCREEN_KEEP exact ones: the best 5 are exact
+    best = np.argsort(true)[:5]
+    assert exact[best].all() and np.sort(got)[:5] == pytest.approx(np.sort(true)[:5], abs=1e-12)
