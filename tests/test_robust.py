@@ -234,6 +234,7 @@ def test_sensitivity_fast_path_equals_the_direct_path():
     assert np.max(np.abs(fast.y_m - direct.y_m)) < 1e-8 * 0.05
 
 
+@pytest.mark.slow
 def test_envelope_band_is_drawn_behind_the_beam():
     d = _paper_design([3, -2, 2, -1, 1, 1, -2, 2, 1, -1])
     sens = sensitivity_of(d, resolve_target("parabola", 50.0), nodes=41)
