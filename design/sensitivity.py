@@ -82,6 +82,26 @@ class Sensitivity:
         return [head, *rows, tail]
 
 
+SENSITIVITY_COLUMNS = ["parameter", "tolerance", "fitness at -", "fitness at +"]
+
+
+def record_rows(record: SensitivityRecord | None) -> list[list[str]]:
+    """A design file's sensitivity record as table rows (SENSITIVITY_COLUMNS): one per parameter, then
+    the nominal point and the sample set's mean and worst (a report's table; [] without a record)."""
+    if record is None:
+        return []
+
+    def f(v: float | None) -> str:
+        return "n/c" if v is None else f"{v:.5f}"
+
+    rows = [[r.parameter, _pm(r), f(r.minus), f(r.plus)] for r in record.rows]
+    obj = f" (robust objective: {record.objective})" if record.objective else ""
+    return rows + [
+        ["nominal", "-", f(record.nominal), f(record.nominal)],
+        [f"{record.samples} samples, seed {record.seed}{obj}", "mean / worst", f(record.mean), f(record.worst)],
+    ]
+
+
 def _pm(row: SensitivityRow) -> str:
     return f"+-{row.tolerance_pct:g} %" if row.distribution == "uniform" else f"sigma {row.tolerance_pct:g} %"
 
@@ -179,4 +199,4 @@ def design_sensitivity(request: Any, design: Design) -> Sensitivity:
     )  # fmt: skip
 
 
-__all__ = ["DEFAULT_TOLERANCES", "Sensitivity", "design_sensitivity", "load_only", "sensitivity_of"]
+__all__ = ["DEFAULT_TOLERANCES", "SENSITIVITY_COLUMNS", "Sensitivity", "record_rows", "design_sensitivity", "load_only", "sensitivity_of"]

@@ -216,6 +216,11 @@ def test_design_file_sensitivity_block_is_optional_and_strict(tmp_path):
     p = tmp_path / "d.yaml"
     save_design(dataclasses.replace(d, sensitivity=sens.record), p)
     assert load_design(p).sensitivity == sens.record
+    from design.sensitivity import SENSITIVITY_COLUMNS, record_rows
+
+    rows = record_rows(sens.record)  # the run report's table
+    assert record_rows(None) == [] and all(len(r) == len(SENSITIVITY_COLUMNS) for r in rows)
+    assert rows[0][:2] == ["field", "+-5 %"] and rows[0][2] == f"{sens.record.rows[0].minus:.5f}"
     text = p.read_text().replace("converged_samples:", "converged_samplez:")
     p.write_text(text)
     with pytest.raises(ValueError, match="sensitivity.converged_samplez"):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from design.sensitivity import SENSITIVITY_COLUMNS, record_rows
 from fab.emit.dialect import dialect_of
 from fab.errors import EXIT_FAILED, BadInput, VoxfabError
 from fab.job.session import PrintOptions, PrintSession, check_writable
@@ -122,6 +123,8 @@ def run_job(
             f"{d.fitness:.5f}; method {d.method}, seed {d.seed}."
         ),
         Chart("Predicted shape against the target", shape_png.read_bytes(), "shape"),
+        Table("Sensitivity to the tolerances (fitness RMS/L; docs/robust.md)", SENSITIVITY_COLUMNS,
+              record_rows(d.sensitivity) or [["-", "-", "-", "-"]]),
         Chart("Search history", history_png.read_bytes(), "fitness"),
         Chart("Toolpath: filaments per layer", toolpath_png, "toolpath"),
         Table(
