@@ -392,6 +392,7 @@ class DesignResult:
         fig = history_figure(
             h["gen"], h["best"], h["mean"], h["evals"], title=f"{d.name}: {self.search.method} seed {d.seed}",
             xlabel="generation" if self.search.method == "ea" else "batch",
+            **({} if (rb := self.request.robust) is None else {"ylabel": f"{rb.objective} fitness over {rb.samples} samples"}),
         )  # fmt: skip
         return figure_png_bytes(fig)
 

@@ -62,13 +62,13 @@ def timed(options: DesignOptions):
     return res, time.perf_counter() - w0, time.process_time() - c0
 
 
-def run(seeds: list[int], samples: int, grid: int, progress=None) -> dict:
+def run(seeds: list[int], samples: int, grid: int, progress=None, objective: str = "worst") -> dict:
     rows = []
     for s in seeds:
         nom, nw, nc = timed(DesignOptions(seed=s))
         if progress:
             progress()
-        rob, rw, rc = timed(DesignOptions(seed=s, robust=SPEC, robust_samples=samples))
+        rob, rw, rc = timed(DesignOptions(seed=s, robust=SPEC, robust_samples=samples, robust_objective=objective))
         if progress:
             progress()
         rows.append({
@@ -77,7 +77,9 @@ def run(seeds: list[int], samples: int, grid: int, progress=None) -> dict:
                         "evaluations": nom.search.evaluations, **worst_over_layer_height(nom, grid, 101)},
             "robust": {"levels": list(rob.design.levels), "wall_s": rw, "cpu_s": rc,
                        "evaluations": rob.search.evaluations, "generations": rob.search.generations,
-                       "objective_over_samples": rob.design.sensitivity.worst,
+                       "objective_over_samples": getattr(rob.design.sensitivity, objective),
+                       "rod_rows": rob.design.search["robust"]["rod_rows"],
+                       "screened_out": rob.design.search["robust"]["screened_out"],
                        **worst_over_layer_height(rob, grid, 101)},
             "wall_ratio": rw / nw,
             "cpu_ratio": rc / nc,
@@ -87,7 +89,7 @@ def run(seeds: list[int], samples: int, grid: int, progress=None) -> dict:
     worst = max(r["robust"]["worst"] for r in rows)
     return {
         "machine": {"cpus": os.cpu_count(), "load_average_1min": os.getloadavg()[0]},
-        "conditions": {"target": "parabola", "tolerances": SPEC, "samples": samples, "objective": "worst",
+        "conditions": {"target": "parabola", "tolerances": SPEC, "samples": samples, "objective": objective,
                        "grid": grid, "nodes": 101},  # fmt: skip
         "runs": rows,
         "wall_ratio_all_seeds": wall_ratio,
@@ -108,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print JSON instead of a table")
     ap.add_argument("--seeds", type=int, default=3, help="seeds 0..k-1 (each: a nominal and a robust design)")
     ap.add_argument("--samples", type=int, default=16, help="robust samples K")
-    ap.add_argument("--grid", type=int, default=41, help="layer heights across +-10 % for the worst case")
+    ap.add_argument("--grid", type=int, default=41, help="layer heights across +-10 %% for the worst case")
+    ap.add_argument("--objective", choices=("worst", "mean"), default="worst", help="the robust objective")
     args = ap.parse_args(argv)
     for name in ("seeds", "samples", "grid"):
         if getattr(args, name) < (2 if name == "grid" else 1):
@@ -118,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
 
     with Progress(transient=True, disable=args.json) as prog:
         task = prog.add_task("nominal and robust designs", total=2 * args.seeds)
-        out = run(list(range(args.seeds)), args.samples, args.grid, lambda: prog.advance(task))
+        out = run(list(range(args.seeds)), args.samples, args.grid, lambda: prog.advance(task), args.objective)
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
@@ -126,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     from rich.table import Table
 
     con = Console(width=max(Console().width, 120))
-    t = Table(title=f"parabola, worst case over layer height +-10 % ({args.grid} heights), K = {args.samples}")
+    t = Table(title=f"parabola, worst case over layer height +-10 % ({args.grid} heights), K = {args.samples}, "
+              f"robust objective {args.objective}")
     for col in ("seed", "design", "levels", "nominal", "-10 %", "+10 %", "worst / L", "wall s", "cpu s", "ratio"):
         t.add_column(col, justify="right")
     for r in out["runs"]:
