@@ -22,6 +22,7 @@ from design import __version__
 from design.fileio import read_input_text, write_atomic
 from design.limits import MAX_DESIGN_FILE_BYTES, beam_size_problem
 from design.states import State
+from design.tolerance import SensitivityRecord
 from design.validate import DuplicateKeyError, SchemaError, StrictLoader, from_dict, to_dict
 
 SCHEMA_VERSION = 1
@@ -180,6 +181,8 @@ class Design:
     # with material.gravity: gravity along -Y ("down", also when None) or +Y ("up": the beam upside
     # down); the rod model has -Y only, "up" is solved mirrored (design/inputs.py). None: not written
     gravity_direction: Literal["down", "up"] | None = None
+    # the fitness under the tolerances (docs/design-file.md, docs/robust.md); None is not written
+    sensitivity: SensitivityRecord | None = None
 
     def __post_init__(self) -> None:
         if len(self.levels) != self.beam.voxels:
@@ -243,12 +246,10 @@ def load_design(path: str | Path) -> Design:
 
 def design_to_yaml(design: Design) -> str:
     data = to_dict(design)
-    for key in ("material_file", "gravity_direction"):  # optional: absent, the file is as before them
-        if data[key] is None:
+    for key in ("material_file", "gravity_direction", "states", "sensitivity"):  # optional: absent, the
+        if data[key] is None:  # file is as before them
             del data[key]
-    if design.states is None:
-        del data["states"]
-    else:
+    if design.states is not None:
         data["states"] = [st.to_data() for st in design.states]
     header = "# voxfab design file (schema: docs/design-file.md)\n"
     return header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
