@@ -51,7 +51,6 @@ from fab.toolpath import (
 )
 
 ZERO_LENGTH_MM = 1e-9  # moves shorter than this take no time and do not form a junction
-REVERSAL_COS = 0.999999  # Klipper's threshold: a junction this close to a U-turn stops
 
 
 @dataclass(frozen=True)
@@ -96,28 +95,30 @@ def junction_v2(
     if k < 2 or motion.junction == "stop":
         return out
     prev_u, cur_u = unit[:-1], unit[1:]
-    cos_theta = -np.einsum("ij,ij->i", prev_u, cur_u)  # Klipper's sign: -1 straight on, +1 reversal
-    reversal = cos_theta > REVERSAL_COS
-    cos_theta = np.clip(cos_theta, -REVERSAL_COS, REVERSAL_COS)
-    sin_d2 = np.sqrt(0.5 * (1.0 - cos_theta))
-    r_jd = sin_d2 / (1.0 - sin_d2)
-    tan_d2 = sin_d2 / np.sqrt(0.5 * (1.0 + cos_theta))
+    # Klipper's sign (-1 straight on, +1 U-turn) and its order of operations: at an exact U-turn a
+    # rounding of 1e-16 reaches sin(t/2) through the square root, so the last bits matter
+    cos_theta = -(cur_u[:, 0] * prev_u[:, 0] + cur_u[:, 1] * prev_u[:, 1] + cur_u[:, 2] * prev_u[:, 2])
+    sin_d2 = np.sqrt(np.maximum(0.5 * (1.0 - cos_theta), 0.0))
+    cos_d2 = np.sqrt(np.maximum(0.5 * (1.0 + cos_theta), 0.0))
+    one_minus = 1.0 - sin_d2
+    bent = (one_minus > 0.0) & (cos_d2 > 0.0)  # straight on: no cornering limit; a U-turn: R_jd = 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r_jd = np.where(bent, sin_d2 / np.where(bent, one_minus, 1.0), 0.0)
+        tan_d2 = np.where(bent, sin_d2 / np.where(bent, cos_d2, 1.0), 0.0)
     if motion.junction == "deviation":
         jd = motion.junction_deviation_mm
     else:  # square_corner: Klipper's mapping so a 90-degree corner at full accel runs at scv
         jd = motion.square_corner_velocity_mm_s**2 * (math.sqrt(2.0) - 1.0) / motion.max_accel_mm_s2
     a_prev, a_cur = accel[:-1], accel[1:]
-    lim = np.minimum.reduce(
+    corner = np.minimum.reduce(
         [
             r_jd * jd * a_cur,
             r_jd * jd * a_prev,
             0.5 * length[1:] * tan_d2 * a_cur,  # the virtual arc touches each move before mid-move
             0.5 * length[:-1] * tan_d2 * a_prev,
-            v_max[1:] ** 2,
-            v_max[:-1] ** 2,
         ]
     )
-    out[1:] = np.where(reversal, 0.0, lim)
+    out[1:] = np.minimum.reduce([np.where(bent, corner, np.inf), v_max[1:] ** 2, v_max[:-1] ** 2])
     return out
 
 
@@ -155,32 +156,40 @@ def trapezoid_times(
 
 
 def cruise_cap_v2(
-    cap_v2: np.ndarray, length: np.ndarray, accel: np.ndarray, v_max: np.ndarray, ratio: float
-) -> np.ndarray:
+    cap_v2: np.ndarray,
+    length: np.ndarray,
+    accel: np.ndarray,
+    v_max: np.ndarray,
+    ratio: float,
+    max_accel_mm_s2: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Klipper's minimum_cruise_ratio: the squared cruise cap of each move (toolhead.py's flush).
 
-    A lookahead at pseudo acceleration a (1 - ratio) over the same junction caps; a move that can
-    accelerate in it and is not a full acceleration (or that precedes a fully decelerating one) sets
-    the peak (s' + e')/2 + a' d; a full-acceleration move takes the next peak, a fully decelerating
-    one the previous peak (and never more than the starts of its run). Vectorised.
+    A lookahead at pseudo acceleration a' = min(max_accel (1 - ratio), the move's own a) over the
+    same junction caps (Klipper's mcr_delta_v2 after limit_speed); a move that can accelerate in it
+    and is not a full acceleration (or that precedes a fully decelerating one) sets the peak
+    (s' + e')/2 + a' d; a full-acceleration move takes the next peak, a fully decelerating one the
+    previous move's cruise (and never more than the starts of its run). Vectorised.
     """
     k = len(length)
-    dp = 2.0 * accel * (1.0 - ratio) * length
+    a_max = float(np.max(accel)) if max_accel_mm_s2 is None else max_accel_mm_s2
+    dp = 2.0 * np.minimum(a_max * (1.0 - ratio), accel) * length
     ps, pe = plan_v2(cap_v2, dp)
     reach = pe + dp
     tol = 1e-9 * (reach + 1e-300)
     can_accel = ps < reach - tol
     delayed = ~can_accel
     sets = can_accel & ((ps + dp > pe + tol) | np.concatenate((delayed[1:], [False])))
-    own = np.minimum(v_max**2, 0.5 * (ps + reach))
+    raw = 0.5 * (ps + reach)  # Klipper's peak_cruise_v2 (not capped by the setting move's own limit)
+    own = np.minimum(v_max**2, raw)  # the setting move's cruise, which a decelerating run inherits
     pos = np.arange(k)
     # full-acceleration moves: the peak of the next peak-setting move (one always follows: the last
     # move ends at rest, so it decelerates); decelerating moves: the previous one (the first move
     # starts at rest, so it can accelerate)
     nxt = np.minimum.accumulate(np.where(sets, pos, k)[::-1])[::-1]
     prv = np.maximum.accumulate(np.where(sets, pos, -1))
-    own_ext = np.concatenate((own, [np.inf]))
-    peak = np.where(sets, own, np.where(delayed, own_ext[prv], own_ext[np.minimum(nxt, k)]))
+    own_ext, raw_ext = np.concatenate((own, [np.inf])), np.concatenate((raw, [np.inf]))
+    peak = np.where(sets, own, np.where(delayed, own_ext[prv], raw_ext[np.minimum(nxt, k)]))
     return peak, delayed
 
 
@@ -195,9 +204,9 @@ def _run_cummin(values: np.ndarray, run: np.ndarray) -> np.ndarray:
     return c
 
 
-def _klipper_times(length, v_max, accel, s2, e2, cap, ratio) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _klipper_times(length, v_max, accel, s2, e2, cap, ratio, a_max) -> tuple[np.ndarray, ...]:
     """(time, start v^2, end v^2, peak speed) with the minimum_cruise_ratio cruise caps (set_junction)."""
-    peak, delayed = cruise_cap_v2(cap, length, accel, v_max, ratio)
+    peak, delayed = cruise_cap_v2(cap, length, accel, v_max, ratio, a_max)
     cruise = np.minimum.reduce([0.5 * (s2 + e2) + accel * length, v_max**2, peak])
     if delayed.any():  # a decelerating run: cruise no faster than any start so far in the run
         j = np.flatnonzero(delayed)
@@ -242,7 +251,7 @@ def estimate_moves(
         raise BadInput("estimate_moves: coordinates must be finite")
     stop = np.zeros(k, dtype=bool) if stop_before is None else np.asarray(stop_before, dtype=bool)
     d = ends - starts
-    length = np.sqrt(np.einsum("ij,ij->i", d, d))
+    length = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])  # as Klipper sums
     nz = np.flatnonzero(length >= ZERO_LENGTH_MM)
     time_s = np.zeros(k)
     v0 = np.zeros(k)
@@ -253,7 +262,7 @@ def estimate_moves(
     length = np.where(length >= ZERO_LENGTH_MM, length, 0.0)
     if len(nz):
         ln = length[nz]
-        unit = d[nz] / ln[:, None]
+        unit = d[nz] * (1.0 / ln)[:, None]  # Klipper's axes_r = d * (1 / move_d)
         vm, a = _axis_limits(unit, feeds[nz], motion)
         cap = junction_v2(unit, ln, a, vm, motion)
         # a stop requested before a zero-length move carries over to the next real move
@@ -264,7 +273,8 @@ def estimate_moves(
         cap[0] = 0.0
         s2, e2 = plan_v2(cap, 2.0 * a * ln)
         if motion.minimum_cruise_ratio > 0:
-            t, s2, e2, peak = _klipper_times(ln, vm, a, s2, e2, cap, motion.minimum_cruise_ratio)
+            r, a_max = motion.minimum_cruise_ratio, motion.max_accel_mm_s2
+            t, s2, e2, peak = _klipper_times(ln, vm, a, s2, e2, cap, r, a_max)
         else:
             t, peak = trapezoid_times(ln, vm, a, s2, e2)
         time_s[nz], vp[nz], v_max[nz], acc[nz] = t, peak, vm, a

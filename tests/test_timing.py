@@ -171,15 +171,13 @@ def _junction_caps_plain(pts, feeds, m):
     for i in range(1, len(moves)):
         (l0, u0, v0, a0), (l1, u1, v1, a1) = moves[i - 1], moves[i]
         cos_t = -sum(p * q for p, q in zip(u0, u1))
-        if cos_t > 0.999999:
-            caps.append(0.0)
-            continue
-        cos_t = max(cos_t, -0.999999)
-        sd2 = math.sqrt(0.5 * (1 - cos_t))
-        r = sd2 / (1 - sd2)
-        td2 = sd2 / math.sqrt(0.5 * (1 + cos_t))
-        jd = m.junction_deviation_mm
-        caps.append(min(r * jd * a1, r * jd * a0, 0.5 * l1 * td2 * a1, 0.5 * l0 * td2 * a0, v0**2, v1**2))
+        sd2 = math.sqrt(max(0.5 * (1 - cos_t), 0.0))  # Klipper since 847331260: no 0.999999 clamps
+        cd2 = math.sqrt(max(0.5 * (1 + cos_t), 0.0))
+        cap = min(v0**2, v1**2)
+        if 1 - sd2 > 0 and cd2 > 0:
+            r, td2, jd = sd2 / (1 - sd2), sd2 / cd2, m.junction_deviation_mm
+            cap = min(cap, r * jd * a1, r * jd * a0, 0.5 * l1 * td2 * a1, 0.5 * l0 * td2 * a0)
+        caps.append(cap)
     return moves, caps
 
 

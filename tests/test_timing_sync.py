@@ -1,8 +1,7 @@
 """Time-model gaps (issue 10, item 11): Klipper's minimum_cruise_ratio and the fixed delay after syncs.
 
-minimum_cruise_ratio is checked against a hand-computed move and a plain-loop transcription of
-Klipper's LookAheadQueue.flush (klippy/toolhead.py); ratio 0 against the estimator as committed
-before the option existed. sync_delay_s is checked by counting restarts by hand, and estimate against
+minimum_cruise_ratio is checked against a hand-computed move here and against Klipper's planner in
+tests/test_timing_klipper.py; ratio 0 against the estimator as committed before the option existed. sync_delay_s is checked by counting restarts by hand, and estimate against
 the machine model (its own planner, run line by line on the program text) on every shipped profile.
 """
 
@@ -28,7 +27,7 @@ from fab.emit import emit_program
 from fab.errors import BadInput
 from fab.printers.machine import Machine
 from fab.profiles import Axis, Motion, load_profile, profile_to_dict, shipped_profiles
-from fab.timing import _axis_limits, estimate, estimate_moves, junction_v2
+from fab.timing import estimate, estimate_moves
 from fab.toolpath import NO_PROV, DispenseOff, DispenseOn, Dwell, Print, Toolpath, Travel
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -68,48 +67,6 @@ def test_short_move_cruise_is_capped_by_hand():
     )
 
 
-def _klipper_flush(length, accel, v_max, cap, ratio):
-    """Move times by Klipper's toolhead.py, transcribed as plain loops (calc_junction's forward caps,
-    flush's backward pass with peak_cruise_v2 and the delayed list, set_junction's times)."""
-    n = len(length)
-    delta = [2.0 * accel[i] * length[i] for i in range(n)]
-    mdelta = [2.0 * accel[i] * (1.0 - ratio) * length[i] for i in range(n)]
-    max_start, max_mcr = [0.0] * n, [0.0] * n
-    for i in range(1, n):
-        max_start[i] = min(cap[i], max_start[i - 1] + delta[i - 1])
-        max_mcr[i] = min(max_start[i], max_mcr[i - 1] + mdelta[i - 1])
-    junction = [None] * n
-    delayed = []
-    next_end_v2 = next_mcr_v2 = peak_cruise_v2 = 0.0
-    for i in range(n - 1, -1, -1):
-        reachable_start_v2 = next_end_v2 + delta[i]
-        start_v2 = min(max_start[i], reachable_start_v2)
-        reachable_mcr_v2 = next_mcr_v2 + mdelta[i]
-        mcr_v2 = min(max_mcr[i], reachable_mcr_v2)
-        if mcr_v2 < reachable_mcr_v2:
-            if mcr_v2 + mdelta[i] > next_mcr_v2 or delayed:
-                peak_cruise_v2 = min(v_max[i] ** 2, (mcr_v2 + reachable_mcr_v2) * 0.5)
-                mc_v2 = peak_cruise_v2
-                for j, ms_v2, me_v2 in reversed(delayed):
-                    mc_v2 = min(mc_v2, ms_v2)
-                    junction[j] = (min(ms_v2, mc_v2), mc_v2, min(me_v2, mc_v2))
-                delayed = []
-            cruise_v2 = min((start_v2 + reachable_start_v2) * 0.5, v_max[i] ** 2, peak_cruise_v2)
-            junction[i] = (min(start_v2, cruise_v2), cruise_v2, min(next_end_v2, cruise_v2))
-        else:
-            delayed.append((i, start_v2, next_end_v2))
-        next_end_v2, next_mcr_v2 = start_v2, mcr_v2
-    times = []
-    for i, (s2, c2, e2) in enumerate(junction):
-        a = accel[i]
-        accel_d, decel_d = (c2 - s2) / (2 * a), (c2 - e2) / (2 * a)
-        sv, cv, ev = math.sqrt(s2), math.sqrt(c2), math.sqrt(e2)
-        times.append(
-            accel_d / ((sv + cv) / 2) + (length[i] - accel_d - decel_d) / cv + decel_d / ((ev + cv) / 2)
-        )
-    return np.array(times)
-
-
 STEPS = st.lists(
     st.tuples(st.floats(0.05, 20.0), st.floats(-math.pi, math.pi), st.floats(2.0, 300.0)),
     min_size=1,
@@ -125,23 +82,6 @@ def _random_path(steps):
         pts.append((x, y))
         feeds.append(feed)
     return _path(pts, feeds)
-
-
-@settings(max_examples=60, deadline=None)
-@given(STEPS, st.floats(0.05, 0.95), st.sampled_from(["deviation", "square_corner"]))
-def test_matches_klippers_flush_transcribed(steps, ratio, junction):
-    m = motion(minimum_cruise_ratio=ratio, junction=junction, junction_deviation_mm=0.05)
-    s, e, f = _random_path(steps)
-    got = estimate_moves(s, e, f, m)
-    d = e - s
-    length = np.sqrt((d * d).sum(axis=1))
-    unit = d / length[:, None]
-    vm, a = _axis_limits(unit, f, m)
-    cap = junction_v2(unit, length, a, vm, m)
-    ref = _klipper_flush(length, a, vm, cap, ratio)
-    assert got.time_s == pytest.approx(ref, rel=1e-7, abs=1e-12)
-    plain = estimate_moves(s, e, f, dataclasses.replace(m, minimum_cruise_ratio=0.0))
-    assert got.total_s >= plain.total_s * (1 - 1e-12)  # a cap only ever slows a path down
 
 
 @functools.cache
@@ -173,11 +113,20 @@ def _committed_timing():
 
 @settings(max_examples=40, deadline=None)
 @given(STEPS)
-def test_ratio_zero_and_no_delay_are_exactly_the_old_times(steps):
+def test_ratio_zero_and_no_delay_are_the_old_times_but_near_straight_or_u_turn(steps):
+    """Ratio 0 and no delay give the old times, except that the 0.999999 clamps current Klipper
+    dropped (847331260) are gone: a junction within them may only get faster."""
     old = _committed_timing()
     s, e, f = _random_path(steps)
     m = motion()
-    assert np.array_equal(estimate_moves(s, e, f, m).time_s, old.estimate_moves(s, e, f, m).time_s)
+    new_t, old_t = estimate_moves(s, e, f, m).time_s, old.estimate_moves(s, e, f, m).time_s
+    d = e - s
+    u = d / np.linalg.norm(d, axis=1)[:, None]
+    clamped = (np.abs((u[1:] * u[:-1]).sum(axis=1)) > 0.999999).any()
+    if clamped:
+        assert new_t.sum() <= old_t.sum() * (1 + 1e-12)
+    else:
+        assert new_t == pytest.approx(old_t, rel=1e-12, abs=1e-15)
 
 
 @pytest.mark.parametrize("name", ["simulated", "aerotech-a3200-dual"])
@@ -185,7 +134,7 @@ def test_unchanged_profiles_give_exactly_the_old_estimate(name):
     old = _committed_timing()
     pr = load_profile(name)
     tp = compile_job([load_design(ROOT / "examples/quarter_circle_5mm/design.yaml")], pr, policy="auto")
-    assert estimate(tp, pr).total_s == old.estimate(tp, pr).total_s
+    assert estimate(tp, pr).total_s == pytest.approx(old.estimate(tp, pr).total_s, rel=1e-12)
 
 
 # ---------------------------------------------------------------- sync_delay_s

@@ -71,20 +71,18 @@ def naive_estimate(starts, ends, feeds, motion) -> float:
     for i in range(1, k):
         u0, u1 = unit[i - 1], unit[i]
         cos_t = -(u0[0] * u1[0] + u0[1] * u1[1] + u0[2] * u1[2])
-        if cos_t > 0.999999:
-            continue
-        cos_t = max(cos_t, -0.999999)
-        sd2 = math.sqrt(0.5 * (1.0 - cos_t))
-        r = sd2 / (1.0 - sd2)
-        td2 = sd2 / math.sqrt(0.5 * (1.0 + cos_t))
-        cap[i] = min(
-            r * jd * accel[i],
-            r * jd * accel[i - 1],
-            0.5 * length[i] * td2 * accel[i],
-            0.5 * length[i - 1] * td2 * accel[i - 1],
-            vmax2[i],
-            vmax2[i - 1],
-        )
+        sd2 = math.sqrt(max(0.5 * (1.0 - cos_t), 0.0))  # Klipper since 847331260: no 0.999999 clamps
+        cd2 = math.sqrt(max(0.5 * (1.0 + cos_t), 0.0))
+        cap[i] = min(vmax2[i], vmax2[i - 1])
+        if 1.0 - sd2 > 0.0 and cd2 > 0.0:
+            r, td2 = sd2 / (1.0 - sd2), sd2 / cd2
+            cap[i] = min(
+                cap[i],
+                r * jd * accel[i],
+                r * jd * accel[i - 1],
+                0.5 * length[i] * td2 * accel[i],
+                0.5 * length[i - 1] * td2 * accel[i - 1],
+            )
     start = [0.0] * (k + 1)
     nxt = 0.0
     for i in range(k - 1, -1, -1):  # backward pass

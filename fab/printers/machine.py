@@ -16,9 +16,10 @@ Conventions (documented so firmware and tests agree):
   refused (the A3200 needs enabled axes, homing is optional).
 - Program coordinates are machine coordinates; a deposit of tool ``j`` is recorded at
   ``machine - tools[j].offset_mm`` (the plate frame of fab/toolpath.py).
-- The clock advances per planner segment: moves are buffered and planned together until a command
-  that needs the machine at rest (dwell, valve, pause, home, M400, M114 ...) arrives, so moves
-  separated by such a command come to a stop, as in fab/timing.py.
+- The clock advances per planner segment (fab/printers/planner.py): moves are buffered and planned
+  together until a command that needs the machine at rest (dwell, valve, pause, home, M400, M114,
+  a tool change ...) arrives, so moves separated by such a command come to a stop, as in
+  fab/timing.py; motion restarting from rest costs ``motion.sync_delay_s``.
 - ``strict_moves=True`` (the simulated printer) also holds G-code programs to docs/program-format.md:
   a ``G0`` with a valve open or a ``G1`` with every valve closed is refused; a firmware takes both.
 - AeroBasic moves stop at every junction unless ``VELOCITY ON`` (as the A3200 does without it);
@@ -29,18 +30,16 @@ Conventions (documented so firmware and tests agree):
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass
-from typing import NamedTuple
 
 from fab.emit.dialect import dialect_of
+from fab.printers.planner import LOOKAHEAD, REST, _junction2, _Move, _passes, _Seg, _segment, plan_segment
 from fab.printers.safety import safe_z_mm
-from fab.profiles import Axis, Motion, Profile, home_position_mm
+from fab.profiles import Axis, Profile, home_position_mm
 
 Vec3 = tuple[float, float, float]
 
-LOOKAHEAD = 16  # planner window: at least this many moves are committed at a time
 STEPS_PER_MM = 100.0  # only for the "Count" part of the M114 report (Marlin prints stepper steps)
 _EPS_MM = 1e-6  # tolerance on travel limits and heights (program numbers are rounded to decimals)
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)\Z")
@@ -73,142 +72,6 @@ class Deposit:
     tool: int
     line_index: int
     ink: str | None = None  # the tool's ink when deposited (changes on a manual syringe swap)
-
-
-@dataclass(frozen=True)
-class _Move:
-    start: Vec3
-    end: Vec3
-    feed_mm_s: float
-
-
-# ---------------------------------------------------------------------------------------------
-# Motion planner (own implementation; fab/timing.py is the independent estimator it is tested against)
-
-
-def _axis_limits(u: tuple[float, float, float], motion: Motion, feed: float) -> tuple[float, float]:
-    """Cruise speed and acceleration of a move along unit vector ``u``: tightest over its axes."""
-    v = feed
-    a = motion.max_accel_mm_s2
-    for ui, ax in zip(u, (motion.x, motion.y, motion.z)):
-        c = abs(ui)
-        if c > 1e-12:
-            v = min(v, ax.max_speed_mm_s / c)
-            a = min(a, ax.max_accel_mm_s2 / c)
-    return v, a
-
-
-def _trapezoid_time(d: float, v0: float, v1: float, vc: float, a: float) -> float:
-    """Time to cover ``d`` starting at ``v0``, ending at ``v1``, cruising at most at ``vc``."""
-    peak2 = (2.0 * a * d + v0 * v0 + v1 * v1) / 2.0
-    if peak2 >= vc * vc:
-        d_acc = (vc * vc - v0 * v0) / (2.0 * a)
-        d_dec = (vc * vc - v1 * v1) / (2.0 * a)
-        return (vc - v0) / a + (vc - v1) / a + max(0.0, d - d_acc - d_dec) / vc
-    vp = math.sqrt(max(peak2, 0.0))
-    return max(0.0, vp - v0) / a + max(0.0, vp - v1) / a
-
-
-def plan_segment(moves: list[_Move], motion: Motion, stop_at_junctions: bool = False) -> float:
-    """Seconds to run ``moves`` from rest to rest with lookahead (backward then forward pass).
-
-    Junction speed: Marlin/Klipper junction deviation, v^2 = a * jd * sin(t/2) / (1 - sin(t/2)),
-    with jd from the profile (``deviation``) or from the square-corner velocity as Klipper derives it
-    (``square_corner``: jd = scv^2 (sqrt2 - 1) / a), and the deviation arc may reach no further than
-    the middle of either move (Klipper); ``stop`` stops at every junction; a reversal always stops.
-    """
-    return sum(plan_moves(moves, motion, stop_at_junctions)[0])
-
-
-def plan_moves(
-    moves: list[_Move], motion: Motion, stop_at_junctions: bool = False, entry2: float = 0.0
-) -> tuple[list[float], list[float]]:
-    """(time_s, exit v^2) of each move, entering the first at speed^2 ``entry2`` and ending at rest."""
-    segs: list[_Seg] = []
-    index = []
-    for k, m in enumerate(moves):
-        seg = _segment(m, motion)
-        if seg is not None:
-            j2 = _junction2(segs[-1], seg, motion, stop_at_junctions) if segs else entry2
-            segs.append(seg._replace(junction2=j2))
-            index.append(k)
-    times = [0.0] * len(moves)
-    exits = [entry2] * len(moves)
-    t, e = _passes(segs, entry2)
-    for i, k in enumerate(index):
-        times[k], exits[k] = t[i], e[i]
-    if len(index) < len(moves):  # a zero-length move carries the speed through
-        real = set(index)
-        for k in range(1, len(moves)):
-            if k not in real:
-                exits[k] = exits[k - 1]
-    return times, exits
-
-
-class _Seg(NamedTuple):
-    length_mm: float
-    unit: tuple[float, float, float]
-    v_max: float
-    accel: float
-    junction2: float  # max entry v^2 from cornering with the previous move
-
-
-def _segment(m: _Move, motion: Motion) -> _Seg | None:
-    """A move's length, direction and limits; None for a zero-length move."""
-    dx = (m.end[0] - m.start[0], m.end[1] - m.start[1], m.end[2] - m.start[2])
-    d = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
-    if d < 1e-9:
-        return None
-    u = (dx[0] / d, dx[1] / d, dx[2] / d)
-    vc, a = _axis_limits(u, motion, m.feed_mm_s)
-    return _Seg(d, u, vc, a, 0.0)
-
-
-def _junction2(prev: _Seg, seg: _Seg, motion: Motion, stop_at_junctions: bool) -> float:
-    """Max squared speed through the junction of two moves (0 for a stop or a reversal)."""
-    if stop_at_junctions or motion.junction == "stop":
-        return 0.0
-    if motion.junction == "square_corner":  # Klipper: jd from the square-corner velocity and max accel
-        jd = motion.square_corner_velocity_mm_s**2 * (math.sqrt(2.0) - 1.0) / motion.max_accel_mm_s2
-    else:
-        jd = motion.junction_deviation_mm
-    up, u = prev.unit, seg.unit
-    cos_t = -(up[0] * u[0] + up[1] * u[1] + up[2] * u[2])  # -1 straight on, +1 reversal
-    if cos_t > 0.999999:
-        return 0.0
-    cos_t = max(cos_t, -0.999999)
-    sin_h = math.sqrt(0.5 * (1.0 - cos_t))
-    tan_h = sin_h / math.sqrt(0.5 * (1.0 + cos_t))
-    r = sin_h / (1.0 - sin_h)
-    acc = min(prev.accel, seg.accel)
-    arc = 0.5 * min(seg.length_mm * seg.accel, prev.length_mm * prev.accel) * tan_h
-    return min(r * jd * acc, arc, prev.v_max**2, seg.v_max**2)
-
-
-def _passes(segs: list[_Seg], entry2: float) -> tuple[list[float], list[float]]:
-    """Lookahead over planned segments: (time_s, exit v^2) of each, ending at rest."""
-    n = len(segs)
-    ent = [0.0] * n
-    nxt = 0.0
-    for i in range(n - 1, -1, -1):  # backward: every later move can still brake to rest
-        d, _, vc, a, j2 = segs[i]
-        j2 = entry2 if i == 0 else j2
-        ent[i] = min(j2, vc * vc, nxt + 2.0 * a * d)
-        nxt = ent[i]
-    times = [0.0] * n
-    exits = [0.0] * n
-    v0_2 = entry2
-    for i in range(n):  # forward: what acceleration from the previous entry actually reaches
-        d, _, vc, a, _ = segs[i]
-        v0_2 = min(v0_2, ent[i])
-        v1_2 = min(ent[i + 1] if i + 1 < n else 0.0, v0_2 + 2.0 * a * d)
-        times[i] = _trapezoid_time(d, math.sqrt(v0_2), math.sqrt(v1_2), vc, a)
-        exits[i] = v1_2
-        v0_2 = v1_2
-    return times, exits
-
-
-# ---------------------------------------------------------------------------------------------
 
 
 def _fmt(v: float) -> str:
@@ -263,7 +126,7 @@ class Machine:
         self._pending: list[_Seg] = []  # the planner window
         self._last_seg: _Seg | None = None
         self._pending_s: float | None = 0.0
-        self._entry2 = 0.0  # squared speed entering the first pending move
+        self._entry = REST  # speeds handed from the committed moves to the first pending one
         self._next_index = 0
         self._line = 0  # index of the line being executed
         self._homing_required = require_homing
@@ -278,7 +141,7 @@ class Machine:
     def clock_s(self) -> float:
         """Simulated seconds since power-on, including the planned moves not yet flushed."""
         if self._pending_s is None:
-            times, _ = _passes(self._pending, self._entry2)
+            times, _ = _passes(self._pending, self._entry, self.motion.minimum_cruise_ratio)
             self._pending_s = sum(times)
         return self._committed_s + self._pending_s
 
@@ -394,6 +257,7 @@ class Machine:
             raise CommandError(f"Tool change from T{a} but T{self.active_tool} is active", "state")
         if self.open_valves:
             raise CommandError(f"Tool change T{a} -> T{b} with a valve open", "state")
+        self._flush()  # a tool change waits for motion to end (Marlin's T, an A3200 head swap): a stop
         self.active_tool = b
 
     def _ink_note(self, tool: int, ink: str) -> None:
@@ -457,7 +321,7 @@ class Machine:
             self._committed_s = self.clock_s
             self._pending = []
         self._pending_s = 0.0
-        self._entry2 = 0.0
+        self._entry = REST
         self._last_seg = None
 
     def _plan(self, move: _Move) -> None:
@@ -485,17 +349,20 @@ class Machine:
         gives the same clock as one full lookahead pass (fab/timing.py). A real firmware's fixed
         16-block buffer would be slower on runs of sub-millimetre moves; these programs have none.
         """
+        ratio = self.motion.minimum_cruise_ratio
         top2 = max(seg.v_max for seg in self._pending) ** 2
+        need = 2.0 * top2 if ratio > 0 else top2  # with the ratio: the pseudo hump must top out too
         reach = 0.0
         tail = len(self._pending)
-        while tail > 0 and reach < top2:
+        while tail > 0 and reach < need:
             tail -= 1
-            reach += 2.0 * self._pending[tail].accel * self._pending[tail].length_mm
+            seg = self._pending[tail]
+            reach += seg.mcr_delta2 if ratio > 0 else 2.0 * seg.accel * seg.length_mm
         if tail < LOOKAHEAD:
             return
-        times, exits = _passes(self._pending, self._entry2)
+        times, states = _passes(self._pending, self._entry, ratio)
         self._committed_s += sum(times[:tail])
-        self._entry2 = exits[tail - 1]
+        self._entry = states[tail - 1]
         self._pending = self._pending[tail:]
         self._pending_s = None
 
