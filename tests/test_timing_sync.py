@@ -191,20 +191,53 @@ def _machine_clock(pr, lines):
     return m.clock_s
 
 
-@pytest.mark.parametrize("name", shipped_profiles())
-@pytest.mark.parametrize("delay", [None, 0.25])
-def test_estimate_and_machine_within_half_a_percent(name, delay):
-    """The 5 mm quarter circle compiled for each shipped profile, with its own sync_delay_s and with
-    Klipper's 0.25 s: the machine model's clock against the estimate less the operator allowances."""
+PROGRAMS = {
+    "q10": ROOT / "examples/quarter_circle_10mm/design.yaml",
+    "q5": ROOT / "examples/quarter_circle_5mm/design.yaml",
+    "q1": ROOT / "tests/data/quarter_circle_1mm.yaml",  # voxfab design quarter_circle --voxel-length-mm 1
+    "inchworm": ROOT / "examples/inchworm/design.yaml",
+}
+CASES = [
+    pytest.param(name, prog, klipper, marks=[] if prog == "q5" else [pytest.mark.slow])
+    for name in shipped_profiles()
+    for prog in PROGRAMS
+    for klipper in (False, True)
+]
+
+
+@pytest.mark.parametrize(("name", "prog", "klipper"), CASES)
+def test_estimate_and_machine_within_half_a_percent(name, prog, klipper):
+    """Each program compiled for each shipped profile, with its own motion settings and with
+    Klipper's (minimum_cruise_ratio 0.5, 0.25 s after each sync): the machine model's clock, line by
+    line on the program text, against the estimate less the allowances the program does not command
+    (operator swaps, tool_change_s). Issue 10 asks 0.5 %; measured under 0.01 % (docs/profiles.md)."""
     pr = load_profile(name)
-    pr = pr if delay is None else _with_delay(pr, delay)
-    tp = compile_job([load_design(ROOT / "examples/quarter_circle_5mm/design.yaml")], pr, policy="auto")
+    if klipper:
+        pr = dataclasses.replace(
+            pr, motion=dataclasses.replace(pr.motion, minimum_cruise_ratio=0.5, sync_delay_s=0.25)
+        )
+    tp = compile_job([load_design(PROGRAMS[prog])], pr, policy="auto")
     est = estimate(tp, pr)
     clock = _machine_clock(pr, emit_program(tp, pr, design_name="q"))
     expected = est.total_s - est.operator_s - est.tool_changes_s
-    assert clock == pytest.approx(expected, rel=5e-3), (clock, expected)
+    assert clock == pytest.approx(expected, rel=1e-3), (clock, expected)
     if pr.motion.sync_delay_s:
         assert est.sync_delays_s == pytest.approx(pr.motion.sync_delay_s * (est.stops + 1), rel=1e-12)
+
+
+@pytest.mark.parametrize("name", ["simulated", "aerotech-a3200-dual"])
+def test_machine_stops_at_a_tool_change_as_the_estimate_does(name):
+    """Both two-tool profiles change tools in the 5 mm quarter circle: the machine's clock grows by
+    the delay once per restart from rest, the estimator's count (stops + 1) that includes the tool
+    change; and the program's moves around the change are planned as two segments."""
+    pr = load_profile(name)
+    tp = compile_job([load_design(PROGRAMS["q5"])], pr, policy="auto")
+    assert any(type(op).__name__ == "ToolChange" for op in tp.ops)
+    clocks = [
+        _machine_clock(_with_delay(pr, d), emit_program(tp, _with_delay(pr, d), design_name="q"))
+        for d in (0, 1)
+    ]
+    assert clocks[1] - clocks[0] == pytest.approx(estimate(tp, _with_delay(pr, 1.0)).stops + 1, abs=1e-6)
 
 
 def test_marlin_profile_carries_marlins_delay():
