@@ -4,6 +4,7 @@ call fab.study, render."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Annotated
@@ -123,6 +124,9 @@ def grid_cmd(
     serial: bool = typer.Option(False, "--serial", help="Run the jobs one after another in this process."),
     workers: int = typer.Option(2, "--workers", min=1, help="Worker processes of the local cluster."),
     yes: bool = typer.Option(False, "--yes", help="Run a grid of over 100,000 jobs."),
+    job_timeout_s: float = typer.Option(
+        None, "--job-timeout-s", help="A job designing longer is recorded as timed out (default: the spec's)."
+    ),
     json_out: JsonOut = False,
 ) -> None:
     """Run a grid of design jobs (targets x voxel lengths x layers x fields x seeds) on Dask: a local
@@ -131,15 +135,25 @@ def grid_cmd(
 
     Example: voxfab study grid study.yaml --store study-results
     Example: voxfab study grid study.yaml --scheduler tcp://10.0.0.5:8786
+    Example: voxfab study grid study.yaml --job-timeout-s 600
     """
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from fab.study.grid import SUMMARY_COLUMNS, load_spec, run_grid, summary_rows, write_summary
-    from fab.study.store import ResultStore
+    from fab.study.grid import (
+        SUMMARY_COLUMNS,
+        check_timeout,
+        load_spec,
+        run_grid,
+        summary_rows,
+        write_summary,
+    )
+    from fab.study.store import ResultStore, job_key
 
     if serial and scheduler is not None:
         raise BadInput("--serial and --scheduler: give one")
     grid = load_spec(spec, yes=yes)
+    if job_timeout_s is not None:
+        grid = dataclasses.replace(grid, job_timeout_s=check_timeout(job_timeout_s, "--job-timeout-s"))
     rs = ResultStore(store if store is not None else spec.with_name(spec.stem + "-results"))
     rs.check()
     con = Console(stderr=True)
@@ -156,6 +170,7 @@ def grid_cmd(
             "spec": str(spec), "store": str(rs.root), "jobs": len(run.rows), "computed": run.computed,
             "skipped": run.skipped, "wall_s": round(run.wall_s, 3), "where": run.where,
             "results": [{"job": j, "result": r} for j, r in run.rows], "written": [str(p) for p in written],
+            "timed_out": [job_key(j) for j in run.timed_out],
         }  # fmt: skip
         typer.echo(json.dumps(doc, indent=2))
         return
@@ -165,6 +180,11 @@ def grid_cmd(
         f"{len(run.rows)} jobs: {run.computed} computed ({run.where}), {run.skipped} already stored; "
         f"{run.wall_s:.1f} s"
     )
+    if run.timed_out:
+        names = ", ".join(
+            f"{Path(j['target']).name} {j['voxel_length_mm']:g} mm seed {j['seed']}" for j in run.timed_out
+        )
+        out.print(f"{len(run.timed_out)} timed out after {grid.job_timeout_s:g} s: {names}")
     for p in written:
         out.print(f"wrote {p}")
 

@@ -17,6 +17,11 @@ The spec (YAML)::
     method: auto                     # optional: auto | ea | exhaustive
     generations: 20                  # optional: EA budget (default 60)
     population: 30                   # optional: EA mu (default 80)
+    job_timeout_s: 600               # optional: a job designing longer is recorded as timed out
+
+A timed-out job (fab.study.jobproc: each job then runs in a child process) is stored like any
+result, so the study goes on and a rerun skips it; a rerun with a longer limit, or none, runs it
+again. The limit is not part of a job's key: it decides whether a result exists, not what it is.
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ from fab.study.store import ResultStore, job_key
 JOB_VERSION = 1  # in every job's key: bump when a job's meaning changes, so old results are not reused
 MAX_JOBS = 100_000  # above this a grid needs yes=True (--yes): hours of work from a typo
 LIST_KEYS = ("targets", "voxel_lengths_mm", "layers", "fields_mT", "seeds")
-SCALAR_KEYS = ("method", "generations", "population")
+SCALAR_KEYS = ("method", "generations", "population", "job_timeout_s")
 SCHEDULER_TIMEOUT_S = 5.0
 # a worker killed mid-run: dask reruns its job, but as_completed was seen to report another job twice
 # and never report the lost one (distributed 2026.11); the missing jobs are then submitted again
@@ -66,6 +71,7 @@ class GridSpec:
     method: str = "auto"
     generations: int | None = None
     population: int | None = None
+    job_timeout_s: float | None = None  # not in the jobs: see the module docstring
 
     @property
     def size(self) -> int:
@@ -134,6 +140,7 @@ def load_spec(path: Path, *, yes: bool = False) -> GridSpec:
         method=str(doc.get("method", "auto")),
         generations=doc.get("generations"),
         population=doc.get("population"),
+        job_timeout_s=check_timeout(doc.get("job_timeout_s"), f"{path}: job_timeout_s"),
     )
     if spec.size == 0:
         empty = [k for k in LIST_KEYS if not getattr(spec, k)]
@@ -142,6 +149,18 @@ def load_spec(path: Path, *, yes: bool = False) -> GridSpec:
         raise BadInput(f"{path}: {spec.size:,} jobs (over {MAX_JOBS:,}); give --yes to run them")
     _check_jobs(spec, str(path))
     return spec
+
+
+def check_timeout(value: Any, where: str) -> float | None:
+    """A job time limit: None, or a positive finite number of seconds (BadInput naming ``where``)."""
+    if value is None:
+        return None
+    ok = (
+        isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+    )
+    if not ok:
+        raise BadInput(f"{where}: {value!r} is not a positive number of seconds")
+    return float(value)
 
 
 def _check_jobs(spec: GridSpec, where: str) -> None:
@@ -234,6 +253,11 @@ class GridRun:
     wall_s: float
     where: str  # "serial", "local cluster (2 workers)" or the scheduler address
 
+    @property
+    def timed_out(self) -> list[dict[str, Any]]:
+        """The jobs whose stored result is a timeout, in spec order."""
+        return [j for j, r in self.rows if r.get("timed_out")]
+
 
 def _dask_client(scheduler: str | None, n_workers: int, timeout_s: float):
     import logging
@@ -270,27 +294,49 @@ def run_grid(
     serial: bool = False,
     n_workers: int = 2,
     progress: GridProgress | None = None,
-    timeout_s: float = SCHEDULER_TIMEOUT_S,
+    timeout_s: float | None = None,
+    client: Any = None,
 ) -> GridRun:
-    """Run every job not in ``store`` (serially, on a LocalCluster, or on ``scheduler``), storing each
-    result as it arrives; a job already stored is skipped (not even a cluster is started for none).
-    Raises SchedulerUnreachable (exit 3) when ``scheduler`` does not answer within ``timeout_s``."""
+    """Run every job not in ``store`` (serially, on a LocalCluster, on ``scheduler``, or on a
+    ``client`` the caller made), storing each result as it arrives; a job already stored is skipped
+    (not even a cluster is started for none), except a timeout under a shorter limit than
+    ``spec.job_timeout_s``. Raises SchedulerUnreachable (exit 3) when ``scheduler`` does not answer
+    within ``timeout_s`` (default SCHEDULER_TIMEOUT_S)."""
     t0 = time.perf_counter()
     jobs = spec.jobs()
     keys = [job_key(j) for j in jobs]
-    todo = [(k, j) for k, j in zip(keys, jobs) if not store.has(k)]
+    todo = [(k, j) for k, j in zip(keys, jobs) if not _done(store.load(k), spec.job_timeout_s)]
     todo = list(dict(todo).items())  # a job listed twice is computed once
     tick = progress or (lambda _d, _t: None)
     tick(0, len(todo))
     where = "serial"
+    limit = spec.job_timeout_s
     if todo and serial:
         for i, (k, j) in enumerate(todo, 1):
-            store.put(k, j, run_job(j))
+            store.put(k, j, run_job_within(j, limit))
             tick(i, len(todo))
     elif todo:
-        where = _run_dask(todo, store, scheduler, n_workers, tick, timeout_s)
+        wait_s = SCHEDULER_TIMEOUT_S if timeout_s is None else timeout_s
+        where = _run_dask(todo, store, scheduler, n_workers, tick, wait_s, limit, client)
     rows = tuple((j, store.get(k)["result"]) for k, j in zip(keys, jobs))
     return GridRun(rows, len(todo), len(jobs) - len(todo), time.perf_counter() - t0, where)
+
+
+def _done(stored: dict[str, Any] | None, limit_s: float | None) -> bool:
+    """A stored result counts as done unless it timed out and this run allows the job longer."""
+    if stored is None:
+        return False
+    r = stored["result"]
+    return not r.get("timed_out") or (limit_s is not None and limit_s <= r.get("timeout_s", 0.0))
+
+
+def run_job_within(job: dict[str, Any], limit_s: float | None) -> dict[str, Any]:
+    """run_job, or with a limit the same job in a child process that stops it (fab.study.jobproc)."""
+    if limit_s is None:
+        return run_job(job)
+    from fab.study.jobproc import run_limited
+
+    return run_limited(job, limit_s)
 
 
 def _run_dask(
@@ -300,15 +346,20 @@ def _run_dask(
     n_workers: int,
     tick: GridProgress,
     timeout_s: float,
+    limit_s: float | None = None,
+    given: Any = None,
 ) -> str:
     from dask.distributed import as_completed
 
-    client, cluster, where = _dask_client(scheduler, n_workers, timeout_s)
+    if given is not None:
+        client, cluster, where = given, None, f"client {given.scheduler.address}"
+    else:
+        client, cluster, where = _dask_client(scheduler, n_workers, timeout_s)
     pending = dict(todo)
     try:
         for attempt in range(DASK_ROUNDS):
             futures = [
-                client.submit(run_job, j, key=f"voxfab-job-{k}-{attempt}", pure=False)
+                client.submit(run_job_within, j, limit_s, key=f"voxfab-job-{k}-{attempt}", pure=False)
                 for k, j in pending.items()
             ]
             for fut, result in as_completed(futures, with_results=True):
@@ -322,7 +373,8 @@ def _run_dask(
             if not pending:
                 break
     finally:
-        client.close()
+        if given is None:
+            client.close()
         if cluster is not None:
             cluster.close()
     if pending:
@@ -346,6 +398,7 @@ def summary_rows(run: GridRun) -> list[list]:
     out = []
     for job, r in run.rows:
         fit = f"{100 * r['fitness']:.3f}" if r.get("converged") else "not converged"
+        fit = f"timed out ({r['timeout_s']:g} s)" if r.get("timed_out") else fit
         out.append([
             Path(job["target"]).name, f"{job['voxel_length_mm']:g}", r.get("layers", job["layers"]),
             r.get("field_mT", job["field_mT"]), job["seed"], fit, r.get("method", ""), r.get("evaluations", ""),
