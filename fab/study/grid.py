@@ -269,9 +269,11 @@ def _dask_client(scheduler: str | None, n_workers: int, timeout_s: float):
         # forkserver: workers start in ~3 s instead of ~7 s (spawn) on this 2-core machine; the
         # dashboard on a free port (":0"), so a second study never collides with the first; the
         # worker's sampling profiler off: it cost 40 % here (8 jobs on 1 worker: 29.5 s -> 21.1 s)
+        # and one BLAS thread per worker whatever dask's defaults (a worker is one job at a time)
         cfg = {
             "distributed.worker.multiprocessing-method": "forkserver",
             "distributed.worker.profile.enabled": False,
+            **{f"distributed.nanny.pre-spawn-environ.{v}_NUM_THREADS": 1 for v in ("OMP", "OPENBLAS", "MKL")},
         }
         with dask.config.set(cfg):
             cluster = LocalCluster(
