@@ -7,7 +7,8 @@ Motion model (after Klipper's ``toolhead.py``, written independently here, vecto
 - the speed at the junction of two moves is limited by junction deviation (Marlin/Klipper: the speed
   of a virtual arc of deviation ``junction_deviation_mm``, and that arc must touch each move no
   further than mid-move), or by square-corner velocity (Klipper's mapping onto a deviation), or is 0
-  (``junction: stop``); a full reversal always stops;
+  (``junction: stop``); an exact U-turn stops (R = 0) and, as in Klipper since 847331260, nothing is
+  clamped near a U-turn or a straight line (docs/profiles.md);
 - lookahead: a backward pass makes every junction speed reachable when braking to a stop at the end
   (or before any dwell, valve, tool change or pause op, which all stop the machine) and a forward pass
   caps it by what acceleration from the previous junction can reach. Both passes are min-plus
@@ -16,12 +17,14 @@ Motion model (after Klipper's ``toolhead.py``, written independently here, vecto
 - each move is then a trapezoid (or a triangle when it cannot reach cruise speed).
 
 Klipper's ``minimum_cruise_ratio`` (``motion.minimum_cruise_ratio`` r, default 0: plain trapezoids):
-a second lookahead at the pseudo acceleration ``a (1 - r)`` gives each hump of the speed profile a
-peak, and every move's cruise speed is capped by the peak of the hump it belongs to, so a short move
-cruises over at least about r of its length (``cruise_cap_v2``; Klipper's own default is 0.5).
+a second lookahead at the pseudo acceleration ``min(max_accel (1 - r), a)`` gives each hump of the
+speed profile a peak, and every move's cruise speed is capped by the peak of the hump it belongs to,
+so a short move cruises over at least about r of its length (``cruise_cap_v2``; Klipper's own
+default is 0.5; checked against Klipper's own code in tests/test_timing_klipper.py).
 Sync delays: ``motion.sync_delay_s`` each time motion starts from rest after a synchronising op (and
 for the first move): Klipper schedules the next move ~0.25 s ahead after a wait, Marlin holds a first
-move ~0.1 s while its queue is short (docs/profiles.md). The machine model charges it the same way.
+move ~0.1 s while its queue is short (docs/profiles.md). The machine model charges it the same way
+and stops at the same ops (a tool change included).
 Non-motion time: dwells (their seconds), valve switching (the tool's ``valve.switch_s`` per
 DispenseOn/Off), tool changes (``process.tool_change_s``), operator pauses (``process.ink_swap_s``),
 and ``motion.command_overhead_s`` for every op that becomes a command (all but comments), twice for a
