@@ -71,7 +71,7 @@ def test_a_job_past_its_limit_on_a_local_cluster_is_stored_as_timed_out(tmp_path
     # the terminal summary names it; a rerun under the same limit skips both jobs
     assert main(args) == 0
     out = capsys.readouterr().out
-    assert "0 computed" in out and "1 timed out after 1.5 s: quarter_circle 1 mm seed 0" in out
+    assert "0 computed" in out and "1 timed out: quarter_circle 1 mm seed 0 (1.5 s)" in out
     # a longer limit runs just the timed-out job again (serially here: the same child process path)
     spec = load_spec(spec_path)
     again = run_grid(

@@ -180,11 +180,13 @@ def grid_cmd(
         f"{len(run.rows)} jobs: {run.computed} computed ({run.where}), {run.skipped} already stored; "
         f"{run.wall_s:.1f} s"
     )
-    if run.timed_out:
+    late = [(j, r) for j, r in run.rows if r.get("timed_out")]
+    if late:
         names = ", ".join(
-            f"{Path(j['target']).name} {j['voxel_length_mm']:g} mm seed {j['seed']}" for j in run.timed_out
+            f"{Path(j['target']).name} {j['voxel_length_mm']:g} mm seed {j['seed']} ({r['timeout_s']:g} s)"
+            for j, r in late
         )
-        out.print(f"{len(run.timed_out)} timed out after {grid.job_timeout_s:g} s: {names}")
+        out.print(f"{len(late)} timed out: {names}")
     for p in written:
         out.print(f"wrote {p}")
 

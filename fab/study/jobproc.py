@@ -19,6 +19,8 @@ import sys
 import time
 from typing import Any
 
+from fab.errors import VoxfabError
+
 STARTUP_ALLOWANCE_S = 60.0  # the child's imports on a loaded machine, beyond the job's own limit
 
 
@@ -49,7 +51,7 @@ def run_limited(job: dict[str, Any], timeout_s: float) -> dict[str, Any]:
             return timed_out(timeout_s, time.perf_counter() - t0)
     if proc.returncode != 0:
         tail = " ".join(err.split())[-300:]
-        raise RuntimeError(f"design job process failed (exit {proc.returncode}): {tail}")
+        raise VoxfabError(f"design job process failed (exit {proc.returncode}): {tail}")
     return json.loads(out)
 
 
