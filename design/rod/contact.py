@@ -93,11 +93,21 @@ class _ContactProblem:
         e += (np.einsum("ij,ij->i", lam, lam) - np.einsum("ij,ij->i", mu, mu)) / (2.0 * _RHO)
         return e, seg, y, lam
 
-    def lagrangian(self, th: np.ndarray, w: np.ndarray, seg: _Segments, lam: np.ndarray):
-        """Gradient of U - lam.y, the tridiagonal Hessian of it (diag, off) and its scaled max norm."""
+    def energy_terms(self, th: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The parts of the Lagrangian's gradient and Hessian diagonal that do not depend on the
+        forces (elastic + magnetic): kept while only the forces change (the same sums, in order)."""
+        return (
+            self.mesh.kmul(th) + self.q * w * np.sin(th - self.phi),
+            self.mesh.kdiag + self.q * w * np.cos(th - self.phi),
+        )
+
+    def lagrangian(self, th: np.ndarray, w: np.ndarray, seg: _Segments, lam: np.ndarray, terms=None):
+        """Gradient of U - lam.y, the tridiagonal Hessian of it (diag, off) and its scaled max norm;
+        ``terms``: ``energy_terms(th, w)`` if known."""
         gl, dl, ol = seg.lagrangian_terms(lam)
-        g = self.mesh.kmul(th) + self.q * w * np.sin(th - self.phi) + gl
-        diag = self.mesh.kdiag + self.q * w * np.cos(th - self.phi) + dl
+        g0, d0 = self.energy_terms(th, w) if terms is None else terms
+        g = g0 + gl
+        diag = d0 + dl
         return g, diag, ol - 1.0 / self.mesh.h, np.max(np.abs(g) * self.inv_lump, axis=1)
 
 
@@ -201,6 +211,10 @@ def _active_set_step(
     tridiagonal T is positive definite and the loaded set small, else by the banded KKT solve,
     ``banded(...)`` with the same arguments on the other rows (``args``: per-design arrays)."""
     sc = _tri_pd(diag, off) & (act.sum(axis=1) <= _SCHUR_MAX)
+    if sc.all():  # the common case: every row by the Schur complement, no row copies
+        step = schur(diag, off, seg, *args)
+        if step is not None:
+            return tuple(step)
     out = tuple(np.zeros_like(a) for a in like)
     step = schur(diag[sc], off[sc], _seg_rows(seg, sc), *(a[sc] for a in args)) if sc.any() else None
     if step is None:
@@ -229,14 +243,20 @@ def _reduced_hessian_pd(seg: _Segments, loaded: np.ndarray, diag, off, r: int, f
     """Dense second-order test for design r: Z^T H Z positive definite, Z an orthonormal basis of the
     null space of the loaded nodes' constraint gradients. Roller: the unknowns theta_1..n, the
     constraints y_i(theta) = 0; ground (``foot``): the foot height one more unknown (no curvature),
-    the constraints Y_i = y_foot + y_i(theta) = 0."""
+    the constraints Y_i = y_foot + y_i(theta) = 0. Z from the Householder QR of J^T (its reflectors
+    applied to H elementwise), the test a Cholesky factorisation: no level-3 BLAS, whose threads cost
+    30-500x on these 100 x 100 matrices on a loaded machine (docs/rod-model.md, Speed); the SVD and
+    eigenvalues of the first version remain for a rank-deficient J."""
     n = diag.size
     size = n + 1 if foot else n
     H = np.zeros((size, size))
-    H[:n, :n] = np.diag(diag) + np.diag(off, 1) + np.diag(off, -1)
+    k_ = np.arange(n)
+    H[k_, k_] = diag
+    H[k_[:-1], k_[1:]] = off
+    H[k_[1:], k_[:-1]] = off
     nodes = np.flatnonzero(loaded)
     if nodes.size == 0:  # the roller's unloaded design: the whole space
-        return bool(np.linalg.eigvalsh(H)[0] > 0.0)
+        return _chol_pd(H)
     g = seg.Fb[r].copy()
     g[:-1] += seg.Fa[r, 1:]
     j = np.arange(1, n + 1)[None, :]
@@ -246,7 +266,31 @@ def _reduced_hessian_pd(seg: _Segments, loaded: np.ndarray, diag, off, r: int, f
     J[np.flatnonzero(inner), nodes[inner] - 1] = -seg.Fa[r, nodes[inner]]
     if foot:
         J[:, n] = 1.0
-    _u, sv, vt = np.linalg.svd(J, full_matrices=True)
+    k = nodes.size
+    if k < size:
+        hq, tau = np.linalg.qr(J.T, mode="raw")  # LAPACK geqrf: unblocked for these few columns
+        rdiag = np.abs(np.diagonal(hq))  # |R_jj| (hq is R^T below... stored transposed)
+        if np.all(rdiag > 1e-10 * max(1.0, float(rdiag.max()))):
+            for c in range(k):  # H <- (I - tau v v^T) H (I - tau v v^T), v the c-th reflector
+                v = np.zeros(size)
+                v[c] = 1.0
+                v[c + 1 :] = hq[c, c + 1 :]
+                hv = (H * v).sum(axis=1) * tau[c]
+                vhv = float(v @ hv)
+                H -= np.multiply.outer(v, hv) + np.multiply.outer(hv, v) - (tau[c] * vhv) * np.multiply.outer(v, v)
+            return _chol_pd(H[k:, k:])
+    _u, sv, vt = np.linalg.svd(J, full_matrices=True)  # rank-deficient J (or no null space)
     rank = int(np.sum(sv > 1e-12 * max(1.0, sv[0])))
     Z = vt[rank:].T
     return Z.shape[1] == 0 or bool(np.linalg.eigvalsh(Z.T @ H @ Z)[0] > 0.0)
+
+
+def _chol_pd(a: np.ndarray) -> bool:
+    """Is the symmetric matrix a positive definite (its Cholesky factorisation exists)?"""
+    if a.size == 0:
+        return True
+    try:
+        np.linalg.cholesky(a)
+    except np.linalg.LinAlgError:
+        return False
+    return True

@@ -53,10 +53,10 @@ def on_the_ground(
     if q_weight > 0.0:
         free = theta.copy()
         q, phi = problem.q_full, problem.field_angle_rad
-        # the weight at once for all; for those not settled again with the every-node set, then in
-        # small steps (each retry one batch for all of them)
+        # the weight at once for all, those not settled then polished letting every node join; the
+        # rest in small steps (each retry one batch for all of them). (The first version solved the
+        # unsettled ones' first step twice, once without the polish: the same iterates.)
         passes = (
-            (_GROUND_STEPS, False, _GROUND_MAXIT),
             (_GROUND_STEPS, True, _GROUND_MAXIT),
             (_GROUND_RETRY_STEPS, True, 2 * _GROUND_MAXIT),
         )
@@ -98,17 +98,18 @@ def _ground_state(cp: _ContactProblem, w, th, yf, lam, act, wt, q_g):
     seg = _Segments(_full(th), cp.mesh.h)
     Y = np.concatenate([seg.heights(), np.zeros((th.shape[0], 1))], axis=1) + yf[:, None]
     lam[:, n] = np.where(act[:, n], q_g - lam[:, :n].sum(axis=1), 0.0)
-    g, diag, off, _r = cp.lagrangian(th, w, seg, lam[:, :n] - wt[:n])
-    r = np.max(np.abs(g) * cp.inv_lump, axis=1)
+    terms = cp.energy_terms(th, w)
+    g, diag, off, r = cp.lagrangian(th, w, seg, lam[:, :n] - wt[:n], terms)
     rY = q_g - lam.sum(axis=1)
-    return seg, Y, g, diag, off, r, rY
+    return seg, Y, g, diag, off, r, rY, terms
 
 
-def _ground_lagrangian(cp: _ContactProblem, w, th, seg: _Segments, lam, act, wt, q_g):
-    """``_ground_state`` after a change of the forces only: (gradient, diag, off, rY)."""
+def _ground_lagrangian(cp: _ContactProblem, w, th, seg: _Segments, lam, act, wt, q_g, terms=None):
+    """``_ground_state`` after a change of the forces only: (gradient, diag, off, rY); ``terms``: the
+    force-free parts ``_ground_state`` returned for these rows."""
     n = cp.mesh.n
     lam[:, n] = np.where(act[:, n], q_g - lam[:, :n].sum(axis=1), 0.0)
-    g, diag, off, _r = cp.lagrangian(th, w, seg, lam[:, :n] - wt[:n])
+    g, diag, off, _r = cp.lagrangian(th, w, seg, lam[:, :n] - wt[:n], terms)
     return g, diag, off, q_g - lam.sum(axis=1)
 
 
@@ -168,7 +169,7 @@ def _ground_active_set(cp, w, th, yf, lam, act, wt, q_g, tol, iters, every_node=
     T, W, YF, L, AA = th, w, yf, lam, act
     DROP = np.zeros_like(AA)
     for _it in range(maxit * (3 if every_node else 1)):  # a fast pass, a slower every-node one
-        seg, Y, G, diag, off, r, rY = _ground_state(cp, W, T, YF, L, AA, wt, q_g)
+        seg, Y, G, diag, off, r, rY, (G0, D0) = _ground_state(cp, W, T, YF, L, AA, wt, q_g)
         r = r * scale
         rys = np.abs(rY) / (1.0 + abs(cp.q) + q_g)
         yerr = np.max(np.where(AA, np.abs(Y), 0.0), axis=1)
@@ -189,8 +190,8 @@ def _ground_active_set(cp, w, th, yf, lam, act, wt, q_g, tol, iters, every_node=
         if out.any():
             th[idx[out]], yf[idx[out]], lam[idx[out]], act[idx[out]] = T[out], YF[out], L[out], AA[out]
             k = ~out
-            T, W, YF, L, AA, DROP, Y, G, diag, off, neg, has_neg, add, rY, idx = (
-                a_[k] for a_ in (T, W, YF, L, AA, DROP, Y, G, diag, off, neg, has_neg, add, rY, idx)
+            T, W, YF, L, AA, DROP, Y, G, diag, off, neg, has_neg, add, rY, idx, G0, D0 = (
+                a_[k] for a_ in (T, W, YF, L, AA, DROP, Y, G, diag, off, neg, has_neg, add, rY, idx, G0, D0)
             )
             seg = _seg_rows(seg, k)
         if idx.size == 0:
@@ -198,15 +199,18 @@ def _ground_active_set(cp, w, th, yf, lam, act, wt, q_g, tol, iters, every_node=
         rows = _release_worst(AA, DROP, L, neg, has_neg)
         AA |= add
         if rows.size or add.any():  # the forces changed (the heights did not)
-            G, diag, off, rY = _ground_lagrangian(cp, W, T, seg, L, AA, wt, q_g)
+            G, diag, off, rY = _ground_lagrangian(cp, W, T, seg, L, AA, wt, q_g, (G0, D0))
         iters[idx] += 1
         dth, dyf, dl = _active_set_step(
             diag, off, seg, AA, (G, AA, Y, rY), (T, YF, L), _schur_step_ground, _kkt_step_ground
         )
         a = _trust_scale(dth)
-        T = T + np.nan_to_num(a[:, None] * dth)
-        YF = YF + np.nan_to_num(a * dyf)
-        L = L + np.nan_to_num(a[:, None] * dl)
+        dth, dyf, dl = a[:, None] * dth, a * dyf, a[:, None] * dl
+        if not (np.isfinite(dth).all() and np.isfinite(dyf).all() and np.isfinite(dl).all()):
+            dth, dyf, dl = np.nan_to_num(dth), np.nan_to_num(dyf), np.nan_to_num(dl)
+        T = T + dth
+        YF = YF + dyf
+        L = L + dl
     th[idx], yf[idx], lam[idx], act[idx] = T, YF, L, AA
     return th, yf, lam, act
 
@@ -268,7 +272,7 @@ def _ground_kkt(cp, w, th, yf, lam, act, wt, q_g, tol) -> _Ground:
     Lagrangian <= tol, no node below the ground and every loaded node on it (CONTACT_TOL), and the
     Hessian positive definite on the tangent space of the loaded constraints (``_contact_kkt``)."""
     lam = lam.copy()
-    seg, Y, g, diag, off, r, rY = _ground_state(cp, w, th, yf, lam, act, wt, q_g)
+    seg, Y, g, diag, off, r, rY, _terms = _ground_state(cp, w, th, yf, lam, act, wt, q_g)
     s = 1.0 + abs(cp.q) + q_g
     r = r * (1.0 + abs(cp.q)) / s
     res = np.maximum(r, np.abs(rY) / s)

@@ -143,7 +143,8 @@ def _active_set_phase(
     for _it in range(_AS_MAXIT):
         seg = _Segments(_full(T), mesh.h)
         y = seg.heights()
-        G, diag, off, r = cp.lagrangian(T, W, seg, L)
+        terms = cp.energy_terms(T, W)
+        G, diag, off, r = cp.lagrangian(T, W, seg, L, terms)
         yerr = np.max(np.where(AA, np.abs(y), 0.0), axis=1)
         settled = (r <= _AS_LOOSE) & (yerr <= _AS_LOOSE)  # this A's equations hold, roughly
         neg = AA & (L < 0.0) & settled[:, None]
@@ -161,17 +162,21 @@ def _active_set_phase(
                 a_[keep] for a_ in (T, W, L, AA, DROP, y, G, diag, off, neg, has_neg, add, change, idx)
             )
             seg = _seg_rows(seg, keep)
+            terms = (terms[0][keep], terms[1][keep])
         if idx.size == 0:
             break
         rows = _release_worst(AA, DROP, L, neg, has_neg)
         AA |= add
         if rows.size:  # the released force changes the gradient and the Hessian
-            G, diag, off, r = cp.lagrangian(T, W, seg, L)
+            G, diag, off, r = cp.lagrangian(T, W, seg, L, terms)
         iters[idx] += 1
         dth, dlam = _active_set_step(diag, off, seg, AA, (G, AA, y), (T, L), _schur_step, _kkt_step_roller)
         a = _trust_scale(dth)[:, None]
-        T = T + np.nan_to_num(a * dth)
-        L = L + np.nan_to_num(a * dlam)
+        dth, dlam = a * dth, a * dlam
+        if not (np.isfinite(dth).all() and np.isfinite(dlam).all()):
+            dth, dlam = np.nan_to_num(dth), np.nan_to_num(dlam)
+        T = T + dth
+        L = L + dlam
     th[idx], lam[idx] = T, L
     return th, lam
 
