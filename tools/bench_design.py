@@ -16,6 +16,14 @@ and were not faster. Then the quarter-circle search through design.search.search
 Then the inchworm half model (the paper's 25 mm, 5 x 3, 70 mT case) on random designs, on the roller
 and on the ground under its weight, as evaluations/s and as time ratios to the cantilever solve of
 the same designs in the same run (``inchworm`` in --json).
+
+Speed against the frozen baseline (``speed`` in --json; ``--speed-only`` runs just this): the rod model
+as it was before issue 13 (tools/rod_baseline/, a verbatim copy) and design.rod, on the same designs
+in the same run, alternately, best of --repeats: the cantilever on the populations the EA solves
+(recorded from a quarter-circle and a parabola search at 40 mT, 10 voxels x 3 layers, N = 101) and
+on random designs, and the inchworm half model on the ground and on the roller (random designs, the
+paper's 70 mT case); each with the ratio of times, whether the converged flags are identical and the
+largest difference of the equilibria where both converged.
 """
 
 from __future__ import annotations
@@ -34,13 +42,16 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from design.designfile import Beam, Field, Material  # noqa: E402
-from design.rod import RodProblem, solve_levels  # noqa: E402
+from design.rod import RodProblem, solve, solve_levels  # noqa: E402
 from design.rod_reference import solve_bvp_design  # noqa: E402
+from tools import rod_baseline  # noqa: E402
 
 TARGET_EVALS_S = 10_000
 TARGET_RATIO = 20.0
 TARGET_SEARCH_S = 10.0
 TARGET_RMS = 0.01
+TARGET_SPEED_CANT = 3.0  # issue 13: new / baseline on the cantilever
+TARGET_SPEED_GROUND = 5.0  # ... and on the inchworm on the ground
 
 
 def paper_problem(nodes: int) -> tuple[RodProblem, Beam, Material, Field]:
@@ -134,6 +145,98 @@ def time_inchworm(nodes: int, designs: int, repeats: int, seed: int) -> dict:
     return out
 
 
+def ea_batches(target: str, beam: Beam, mat: Material, fld: Field, nodes: int, seed: int = 0) -> list:
+    """The (problem, magnetization) batches one EA search solves, recorded by wrapping the solver
+    design.search calls (the search itself is unchanged)."""
+    import design.search as ds
+
+    batches: list = []
+    real = ds.solve
+
+    def record(problem, m, **kw):
+        batches.append((problem, np.array(m, dtype=float)))
+        return real(problem, m, **kw)
+
+    ds.solve = record
+    try:
+        ds.search(target, beam, mat, fld, settings=ds.SearchSettings(seed=seed, nodes=nodes, method="ea"))
+    finally:
+        ds.solve = real
+    return batches
+
+
+def _compare(batches: list, repeats: int) -> dict:
+    """Baseline and new solver on the same batches, alternately, best of ``repeats`` (total over the
+    batches); flags identical?, the largest |dtheta| where both converged."""
+    tb, tn = [], []
+    sols = None
+    for _ in range(repeats + 1):  # the first round warms up
+        t0 = time.perf_counter()
+        sb = [rod_baseline.solve(pb, m) for pb, m in batches]
+        t1 = time.perf_counter()
+        sn = [solve(pb, m) for pb, m in batches]
+        t2 = time.perf_counter()
+        tb.append(t1 - t0)
+        tn.append(t2 - t1)
+        sols = (sb, sn)
+    tb, tn = tb[1:], tn[1:]
+    same, dth, conv, designs = True, 0.0, 0, 0
+    for b, n in zip(*sols):
+        same &= bool(np.array_equal(b.converged, n.converged))
+        both = b.converged & n.converged
+        if both.any():
+            dth = max(dth, float(np.max(np.abs(b.theta_rad[both] - n.theta_rad[both]))))
+        conv += int(n.converged.sum())
+        designs += n.converged.size
+    return {
+        "designs": designs,
+        "batches": len(batches),
+        "baseline_s": min(tb),
+        "new_s": min(tn),
+        "ratio": min(tb) / min(tn),
+        "ratio_median": statistics.median(tb) / statistics.median(tn),
+        "flags_identical": same,
+        "max_dtheta_rad": dth,
+        "converged": conv / max(designs, 1),
+    }
+
+
+def time_speed(nodes: int, repeats: int, seed: int, inchworm_designs: int) -> dict:
+    """The speed section (module docstring): ratios baseline / new on the same designs, same run."""
+    from design.designfile import Design
+
+    pb, beam, mat, fld = paper_problem(nodes)
+    rng = np.random.default_rng(seed)
+    out: dict = {"baseline": "tools/rod_baseline (design/rod at c39cb91)"}
+    rows: dict = {}
+    for target in ("quarter_circle", "parabola"):
+        b = ea_batches(target, beam, mat, fld, nodes, seed)
+        rows[f"EA {target}"] = {"kind": "cantilever", **_compare(b, repeats)}
+    for p in (80, 400):
+        lv = rng.integers(-3, 4, size=(p, 10))
+        rows[f"random P={p}"] = {"kind": "cantilever", **_compare([(pb, lv / 3.0)], repeats)}
+    ib = Beam(length_mm=25.0, voxel_length_mm=5.0, layers=3, width_mm=4.8, layer_height_mm=0.3)
+    d = Design(beam=ib, levels=(0,) * 5, field=Field(70.0, 90.0), material=mat, boundary="inchworm_half")
+    for sup in ("ground", "roller"):
+        ipb = RodProblem.from_design(d, nodes=nodes, support=sup)
+        for p in sorted({min(400, inchworm_designs), inchworm_designs}):
+            lv = rng.integers(-3, 4, size=(p, 5))
+            rows[f"{sup} P={p}"] = {
+                "kind": sup,
+                **_compare([(ipb, lv / 3.0)], max(1, min(repeats, 3))),
+            }
+    out["cases"] = rows
+    for kind, key in (
+        ("cantilever", "cantilever_min_ratio"),
+        ("ground", "ground_min_ratio"),
+        ("roller", "roller_min_ratio"),
+    ):
+        out[key] = min(r["ratio"] for r in rows.values() if r["kind"] == kind)
+    out["flags_identical"] = all(r["flags_identical"] for r in rows.values())
+    out["max_dtheta_rad"] = max(r["max_dtheta_rad"] for r in rows.values())
+    return out
+
+
 def run_quarter_circle(beam: Beam, mat: Material, fld: Field, seeds: list[int], nodes: int) -> dict | None:
     try:
         from design.search import SearchSettings, search
@@ -179,6 +282,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--inchworm-designs", type=int, default=1024, help="random inchworm designs timed (0: skip)"
     )
+    ap.add_argument(
+        "--speed-only", action="store_true", help="only the speed ratios against tools/rod_baseline"
+    )
     args = ap.parse_args(argv)
     for name in ("repeats", "bvp_designs", "nodes", "search_seeds"):
         if getattr(args, name) < 1 or (name == "nodes" and args.nodes < 3):
@@ -187,6 +293,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.inchworm_designs < 0:
         print("bench_design: error: --inchworm-designs must be >= 0", file=sys.stderr)
         return 2
+
+    if args.speed_only:
+        return _print_speed(
+            time_speed(args.nodes, args.repeats, args.seed, args.inchworm_designs or 400), args.json
+        )
 
     pb, beam, mat, fld = paper_problem(args.nodes)
     rng = np.random.default_rng(args.seed)
@@ -206,6 +317,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.inchworm_designs > 0:
             prog.add_task("inchworm: cantilever, roller, ground", total=None)
             inch = time_inchworm(args.nodes, args.inchworm_designs, max(1, min(args.repeats, 3)), args.seed)
+        prog.add_task("speed against tools/rod_baseline", total=None)
+        speed = time_speed(args.nodes, args.repeats, args.seed, args.inchworm_designs or 400)
         search = None
         if not args.no_search:
             prog.add_task("quarter-circle search", total=None)
@@ -228,6 +341,7 @@ def main(argv: list[str] | None = None) -> int:
         "speedup_vs_scipy_per_design": ratio,
         "quarter_circle_search": search,
         "inchworm": inch,
+        "speed": speed,
         "targets": {
             "evals_per_s_P500": {"target": TARGET_EVALS_S, "ok": rod[500]["evals_per_s"] >= TARGET_EVALS_S},
             "speedup_vs_scipy": {"target": TARGET_RATIO, "ok": ratio >= TARGET_RATIO},
@@ -238,6 +352,14 @@ def main(argv: list[str] | None = None) -> int:
             "search_rms_L": {
                 "target": TARGET_RMS,
                 "ok": None if search is None else search["fitness_rms_L_max"] <= TARGET_RMS,
+            },
+            "speed_cantilever": {
+                "target": TARGET_SPEED_CANT,
+                "ok": speed["cantilever_min_ratio"] >= TARGET_SPEED_CANT,
+            },
+            "speed_ground": {
+                "target": TARGET_SPEED_GROUND,
+                "ok": speed["ground_min_ratio"] >= TARGET_SPEED_GROUND,
             },
         },
     }
@@ -316,6 +438,7 @@ def main(argv: list[str] | None = None) -> int:
                 " ".join(map(str, r["levels"])),
             )
         con.print(s)
+    _print_speed(speed, False, con)
     g = Table(title="targets")
     for col in ("target", "measured", "goal", "met"):
         g.add_column(col, justify="right")
@@ -345,7 +468,56 @@ def main(argv: list[str] | None = None) -> int:
             f"<= {TARGET_RMS}",
             mark(tg["search_rms_L"]["ok"]),
         )
+    g.add_row(
+        "speed-up, cantilever (min)", f"{speed['cantilever_min_ratio']:.2f}x", f">= {TARGET_SPEED_CANT:.0f}x",
+        mark(tg["speed_cantilever"]["ok"]),
+    )  # fmt: skip
+    g.add_row(
+        "speed-up, inchworm ground (min)", f"{speed['ground_min_ratio']:.2f}x", f">= {TARGET_SPEED_GROUND:.0f}x",
+        mark(tg["speed_ground"]["ok"]),
+    )  # fmt: skip
     con.print(g)
+    return 0
+
+
+def _print_speed(speed: dict, as_json: bool, con=None) -> int:
+    """The speed section as JSON, or as a table (``con``: a rich Console)."""
+    if as_json:
+        print(
+            json.dumps(
+                {
+                    "machine": {"cpus": os.cpu_count(), "load_average_1min": os.getloadavg()[0]},
+                    "speed": speed,
+                },
+                indent=2,
+            )
+        )
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    con = con or Console(width=max(Console().width, 110))
+    t = Table(title=f"speed: design.rod against {speed['baseline']}, same designs, same run")
+    for col in (
+        "case",
+        "designs",
+        "baseline s",
+        "new s",
+        "ratio",
+        "flags identical",
+        "max |dtheta| rad",
+        "converged",
+    ):
+        t.add_column(col, justify="right")
+    for name, r in speed["cases"].items():
+        t.add_row(
+            name, f"{r['designs']:,}", f"{r['baseline_s']:.3f}", f"{r['new_s']:.3f}", f"{r['ratio']:.2f}x",
+            "yes" if r["flags_identical"] else "[red]NO[/]", f"{r['max_dtheta_rad']:.1e}", f"{r['converged']:.2%}",
+        )  # fmt: skip
+    con.print(t)
+    con.print(
+        f"machine: {os.cpu_count()} cpus, load average {os.getloadavg()[0]:.2f} (ratios measured alternately)"
+    )
     return 0
 
 
