@@ -24,9 +24,9 @@ def _sinc_and_derivatives(d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     """S(d) = sin d / d and its first two derivatives; Taylor series where |d| is small (no 0/0)."""
     small = np.abs(d) < 0.05
     z = d * d
-    s_s = 1.0 - z / 6.0 + z * z / 120.0 - z**3 / 5040.0
-    s1_s = d * (-1.0 / 3.0 + z / 30.0 - z * z / 840.0 + z**3 / 45360.0)
-    s2_s = -1.0 / 3.0 + z / 10.0 - z * z / 168.0 + z**3 / 6480.0
+    s_s = 1.0 + z * (-1.0 / 6.0 + z * (1.0 / 120.0 - z * (1.0 / 5040.0)))  # Horner
+    s1_s = d * (-1.0 / 3.0 + z * (1.0 / 30.0 + z * (-1.0 / 840.0 + z * (1.0 / 45360.0))))
+    s2_s = -1.0 / 3.0 + z * (1.0 / 10.0 + z * (-1.0 / 168.0 + z * (1.0 / 6480.0)))
     if small.all():  # the common case on a fine mesh: the series only (the same values)
         return s_s, s1_s, s2_s
     ds = np.where(small, 1.0, d)
@@ -50,12 +50,18 @@ class _Segments:
             return
         S, S1, S2 = _sinc_and_derivatives(0.5 * (b - a))
         sm, cm = np.sin(m), np.cos(m)
-        self.F = h * sm * S
-        self.Fa = 0.5 * h * (cm * S - sm * S1)
-        self.Fb = 0.5 * h * (cm * S + sm * S1)
-        self.Faa = 0.25 * h * (-sm * S - 2.0 * cm * S1 + sm * S2)
-        self.Fbb = 0.25 * h * (-sm * S + 2.0 * cm * S1 + sm * S2)
-        self.Fab = -0.25 * h * sm * (S + S2)
+        cs, ss1 = cm * S, sm * S1  # the products each derivative shares, formed once
+        ss = sm * S
+        self.F = h * ss
+        self.Fa = (0.5 * h) * (cs - ss1)
+        self.Fb = (0.5 * h) * (cs + ss1)
+        t = sm * S2
+        t -= ss  # sm (S2 - S)
+        u = cm * S1
+        u *= 2.0
+        self.Faa = (0.25 * h) * (t - u)
+        self.Fbb = (0.25 * h) * (t + u)
+        self.Fab = (-0.25 * h) * (ss + sm * S2)
 
     def heights(self) -> np.ndarray:
         """(P, N-1) heights of nodes 0..N-2 above the foot: y_i = -sum_{k >= i} F_k (y_{N-1} = 0)."""
@@ -171,17 +177,17 @@ def _schur_columns(
     dptsv, as (T^{-1} (-g) (P, n), T^{-1} U (P, n, k)). None when T is not positive definite."""
     p, n = g.shape
     order = np.argsort(~act, axis=1, kind="stable")[:, :k]  # the loaded nodes first, padded
-    use = np.take_along_axis(act, order, axis=1)
+    use = np.arange(k)[None, :] < act.sum(axis=1)[:, None]  # (the loaded ones come first)
     gj = seg.Fb.copy()  # d(sum of rises from node i on)/d theta_j for j > i: Fa_j + Fb_{j-1}
     gj[:, :-1] += seg.Fa[:, 1:]
-    j = np.arange(1, n + 1)[None, :, None]
-    i = order[:, None, :]
-    U = np.where(j > i, -gj[:, :, None], 0.0)  # (P, n, k): columns d y_i / d theta
-    fa = seg.Fa if act.shape[1] == n else np.concatenate([seg.Fa, np.zeros((p, 1))], axis=1)
-    fa_i = np.take_along_axis(fa, order, axis=1)  # the foot (node n) has no segment after it
-    U = np.where((j == i) & (i > 0), -fa_i[:, None, :], U)
-    U *= use[:, None, :]
-    rhs = np.concatenate([-g[:, :, None], U], axis=2)
+    rhs = np.empty((p, n, k + 1))
+    rhs[:, :, 0] = -g
+    U = rhs[:, :, 1:]  # (P, n, k): columns d y_i / d theta, written in place
+    below = np.arange(1, n + 1)[None, :, None] > order[:, None, :]
+    np.multiply(-gj[:, :, None], below & use[:, None, :], out=U)
+    pp, aa = np.nonzero(use & (order > 0) & (order < n))  # d y_i / d theta_i (the foot has none)
+    ii = order[pp, aa]
+    U[pp, ii - 1, aa] = -seg.Fa[pp, ii]
     _d, _e, x, info = lapack.dptsv(diag.ravel(), _stack_offv(off), rhs.reshape(p * n, k + 1))
     if info != 0:
         return None
@@ -211,12 +217,14 @@ def _active_set_step(
     tridiagonal T is positive definite and the loaded set small, else by the banded KKT solve,
     ``banded(...)`` with the same arguments on the other rows (``args``: per-design arrays)."""
     sc = _tri_pd(diag, off) & (act.sum(axis=1) <= _SCHUR_MAX)
-    if sc.all():  # the common case: every row by the Schur complement, no row copies
+    if sc.all():  # every row by the Schur complement: no row copies
         step = schur(diag, off, seg, *args)
         if step is not None:
             return tuple(step)
     out = tuple(np.zeros_like(a) for a in like)
-    step = schur(diag[sc], off[sc], _seg_rows(seg, sc), *(a[sc] for a in args)) if sc.any() else None
+    step = None
+    if sc.any() and not sc.all():  # (all of them: just failed)
+        step = schur(diag[sc], off[sc], _seg_rows(seg, sc), *(a[sc] for a in args))
     if step is None:
         sc[:] = False
     else:
