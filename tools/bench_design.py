@@ -168,18 +168,20 @@ def ea_batches(target: str, beam: Beam, mat: Material, fld: Field, nodes: int, s
 def _compare(batches: list, repeats: int) -> dict:
     """Baseline and new solver on the same batches, alternately, best of ``repeats`` (total over the
     batches); flags identical?, the largest |dtheta| where both converged."""
-    tb, tn = [], []
+    tb, tn, cb, cn = [], [], [], []
     sols = None
     for _ in range(repeats + 1):  # the first round warms up
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         sb = [rod_baseline.solve(pb, m) for pb, m in batches]
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         sn = [solve(pb, m) for pb, m in batches]
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         tb.append(t1 - t0)
         tn.append(t2 - t1)
+        cb.append(c1 - c0)
+        cn.append(c2 - c1)
         sols = (sb, sn)
-    tb, tn = tb[1:], tn[1:]
+    tb, tn, cb, cn = tb[1:], tn[1:], cb[1:], cn[1:]
     same, dth, conv, designs = True, 0.0, 0, 0
     for b, n in zip(*sols):
         same &= bool(np.array_equal(b.converged, n.converged))
@@ -195,6 +197,7 @@ def _compare(batches: list, repeats: int) -> dict:
         "new_s": min(tn),
         "ratio": min(tb) / min(tn),
         "ratio_median": statistics.median(tb) / statistics.median(tn),
+        "ratio_cpu": min(cb) / min(cn),  # process CPU time (all threads): less sensitive to load
         "flags_identical": same,
         "max_dtheta_rad": dth,
         "converged": conv / max(designs, 1),
@@ -226,12 +229,9 @@ def time_speed(nodes: int, repeats: int, seed: int, inchworm_designs: int) -> di
                 **_compare([(ipb, lv / 3.0)], max(1, min(repeats, 3))),
             }
     out["cases"] = rows
-    for kind, key in (
-        ("cantilever", "cantilever_min_ratio"),
-        ("ground", "ground_min_ratio"),
-        ("roller", "roller_min_ratio"),
-    ):
-        out[key] = min(r["ratio"] for r in rows.values() if r["kind"] == kind)
+    for kind in ("cantilever", "ground", "roller"):
+        out[f"{kind}_min_ratio"] = min(r["ratio"] for r in rows.values() if r["kind"] == kind)
+        out[f"{kind}_min_ratio_cpu"] = min(r["ratio_cpu"] for r in rows.values() if r["kind"] == kind)
     out["flags_identical"] = all(r["flags_identical"] for r in rows.values())
     out["max_dtheta_rad"] = max(r["max_dtheta_rad"] for r in rows.values())
     return out
@@ -503,7 +503,8 @@ def _print_speed(speed: dict, as_json: bool, con=None) -> int:
         "designs",
         "baseline s",
         "new s",
-        "ratio",
+        "ratio (wall)",
+        "ratio (CPU)",
         "flags identical",
         "max |dtheta| rad",
         "converged",
@@ -511,7 +512,7 @@ def _print_speed(speed: dict, as_json: bool, con=None) -> int:
         t.add_column(col, justify="right")
     for name, r in speed["cases"].items():
         t.add_row(
-            name, f"{r['designs']:,}", f"{r['baseline_s']:.3f}", f"{r['new_s']:.3f}", f"{r['ratio']:.2f}x",
+            name, f"{r['designs']:,}", f"{r['baseline_s']:.3f}", f"{r['new_s']:.3f}", f"{r['ratio']:.2f}x", f"{r['ratio_cpu']:.2f}x",
             "yes" if r["flags_identical"] else "[red]NO[/]", f"{r['max_dtheta_rad']:.1e}", f"{r['converged']:.2%}",
         )  # fmt: skip
     con.print(t)
