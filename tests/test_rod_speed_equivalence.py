@@ -83,3 +83,33 @@ def test_inchworm_on_the_ground_matches_the_baseline(field_T, seed):
 def test_inchworm_on_the_roller_matches_the_baseline():
     pb = dataclasses.replace(INCHWORM, support="roller", gravity_m_s2=0.0, density_kg_m3=0.0)
     _same(pb, _designs(6, 64, 5))
+
+
+@pytest.mark.slow
+def test_reduced_hessian_test_decides_as_the_baseline():
+    """The dense second-order test (QR + Cholesky now, SVD + eigenvalues before) on random contact
+    configurations, roller and ground: the same decision, both outcomes well represented. (N = 31:
+    the baseline's threaded level-3 BLAS is slow on a loaded machine at N = 101.)"""
+    from design.rod.contact import _reduced_hessian_pd, _Segments
+    from tools.rod_baseline.contact import _reduced_hessian_pd as baseline_test
+
+    rng = np.random.default_rng(1)
+    n = 30
+    decisions = []
+    for t in range(160):
+        th = np.cumsum(rng.normal(0.0, 0.05, (1, n + 1)), axis=1)
+        th[:, 0] = 0.0
+        seg = _Segments(th, 1.0 / n)
+        foot = bool(t % 2)
+        loaded = np.zeros(n + 1 if foot else n, dtype=bool)
+        loaded[rng.choice(loaded.size, rng.integers(0, 10), replace=False)] = True
+        diag = np.full(n, 2.0 * n)
+        diag[-1] = n
+        diag -= rng.uniform(0, 0.2) * n * (rng.random(n) < 0.5) + rng.uniform(0, 3) * np.exp(
+            -np.arange(n) / 10
+        )
+        off = np.full(n - 1, -float(n))
+        new = _reduced_hessian_pd(seg, loaded, diag, off, 0, foot)
+        assert new == baseline_test(seg, loaded, diag, off, 0, foot)
+        decisions.append(new)
+    assert 0.2 < np.mean(decisions) < 0.8
