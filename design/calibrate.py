@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -19,7 +21,7 @@ from scipy.optimize import least_squares
 from design import __version__
 from design.calibrate_io import CalibrationError, LoadedMeasurements, LoadedSample, count_data
 from design.designfile import Material
-from design.materialfile import Calibration, FittedValue, MaterialFile
+from design.materialfile import _NAME, Calibration, FittedValue, MaterialFile
 from design.rod import RodProblem, default_steps, solve
 
 G_EARTH = 9.80665
@@ -64,6 +66,16 @@ def parse_fit(names: str | Sequence[str]) -> tuple[Parameter, ...]:
             raise CalibrationError(f"--fit: {n!r} fits {p.key} twice (shear_modulus and youngs_modulus are one)")
         out.append(p)
     return tuple(out)
+
+
+def material_name(output: str | Path, name: str | None = None) -> str:
+    """The calibrated material's name: ``name`` (checked) or the output file's stem made valid."""
+    if name is not None:
+        if not _NAME.match(name):
+            raise CalibrationError(f"--name {name!r}: 1-64 letters, digits, '.', '_' or '-'")
+        return name
+    stem = re.sub(r"[^A-Za-z0-9._-]", "-", Path(output).stem).lstrip("._-")[:64]
+    return stem or "calibrated"
 
 
 # --------------------------------------------------------------------------- the model's prediction
@@ -141,7 +153,8 @@ def predict(
         nvox = math.lcm(*(len(samples[i].beam.fractions) for i, _, _ in members))
         base = max(members, key=lambda m: m[2].q_full)[2]
         rows = [
-            np.repeat(samples[i].beam.fractions, nvox // len(samples[i].beam.fractions)) * (pr.q_full / base.q_full)
+            np.repeat(samples[i].beam.fractions, nvox // len(samples[i].beam.fractions))
+            * (pr.q_full / base.q_full if base.q_full > 0 else 0.0)
             for i, _, pr in members
         ]
         sol = solve(base, np.array(rows), steps=steps)
@@ -234,6 +247,11 @@ def _hint(keys: set[str], gravity: bool) -> str:
         )
     if "density_kg_m3" in keys and not gravity:
         return "density acts only under gravity: add samples with gravity_angle_deg"
+    if gravity and "density_kg_m3" in keys and len(keys) >= 3:
+        return (
+            "every load is relative to the stiffness: q ~ M / (G h^2), q_g ~ rho / (G h^2), so shapes fix only "
+            "M / rho and G h^2 / rho; give one of them (e.g. a weighed density) and fit the rest"
+        )
     if not gravity:
         return (
             "with magnetic loads only, M, G and h enter only through q = 12 M B L^2 / (E t^2); samples under "
@@ -315,8 +333,8 @@ class CalibrationResult:
         sources = dict(st.sources or {})
         tag = f"voxfab calibrate: fitted to {lm.path.name} ({len(lm.samples)} samples)"
         for row in self.table():
-            se = row["std_error"]
-            fitted[row["key"]] = FittedValue(row["value"], se, row["identified"])
+            se = None if row["std_error"] is None else _sig(row["std_error"], 3)
+            fitted[row["key"]] = FittedValue(_sig(row["value"], 6), se, row["identified"])
             if row["identified"]:
                 sources[row["key"]] = f"{tag}: {row['value']:.5g} +- {se:.2g}"
                 if row["key"] == "magnetization_kA_m" and st.material.m_calibration is not None:
@@ -332,16 +350,29 @@ class CalibrationResult:
             measurements_sha256=lm.sha256,
             tool_version=__version__,
         )
+        mat = self.params.material
+        mat = dataclasses.replace(
+            mat,
+            shear_modulus_kPa=_sig(mat.shear_modulus_kPa, 6),
+            magnetization_kA_m=_sig(mat.magnetization_kA_m, 6),
+            m_calibration=None if mat.m_calibration is None else tuple((a, _sig(b, 6)) for a, b in mat.m_calibration),
+            density_kg_m3=None if mat.density_kg_m3 is None else _sig(mat.density_kg_m3, 6),
+        )
         h = self.params.layer_height_mm if self.params.layer_height_mm is not None else st.layer_height_mm
         return MaterialFile(
             name=name,
-            material=self.params.material,
+            material=mat,
             description=f"{st.name} calibrated by voxfab calibrate from {lm.path.name}",
             sources=sources,
-            layer_height_mm=h,
+            layer_height_mm=None if h is None else _sig(h, 6),
             width_mm=st.width_mm,
             calibration=cal,
         )
+
+
+def _sig(v: float, digits: int) -> float:
+    """``v`` to ``digits`` significant digits (far below any standard error: a file a person reads)."""
+    return float(f"{v:.{digits}g}")
 
 
 def _value(par: Params, p: Parameter) -> float:
@@ -500,6 +531,7 @@ __all__ = [
     "apply",
     "calibrate",
     "identify",
+    "material_name",
     "parse_fit",
     "point_to_curve",
     "predict",

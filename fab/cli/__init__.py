@@ -40,9 +40,9 @@ def _root(
 
 
 def _register_all() -> None:
-    from fab.cli import check, compile, design, print, profiles, run, simulate, simulator, study
+    from fab.cli import calibrate, check, compile, design, print, profiles, run, simulate, simulator, study
 
-    for mod in (design, compile, profiles, check, simulator, print, run, simulate, study):
+    for mod in (design, compile, profiles, check, simulator, print, run, simulate, study, calibrate):
         mod.register(app)
 
 
