@@ -240,24 +240,26 @@ def identify(jac: np.ndarray, fit: Sequence[Parameter]) -> tuple[list[int], dict
 
 
 def _hint(keys: set[str], gravity: bool) -> str:
-    if {"shear_modulus_kPa", "layer_height_mm"} <= keys:
-        return (
-            "G and the layer height h enter every load of the rod model only as G h^2 (q = 12 M B L^2 / (E t^2), "
-            "q_g = 12 rho g L^3 / (E t^2)): no shape separates them; measure the thickness and fix layer_height"
-        )
+    """Why these parameters cannot be told apart, and what data would (docs/calibration.md)."""
+    out = []
     if "density_kg_m3" in keys and not gravity:
-        return "density acts only under gravity: add samples with gravity_angle_deg"
-    if gravity and "density_kg_m3" in keys and len(keys) >= 3:
-        return (
+        out.append("density acts only under gravity: add samples with gravity_angle_deg")
+    elif gravity and "density_kg_m3" in keys and len(keys) >= 3:
+        out.append(
             "every load is relative to the stiffness: q ~ M / (G h^2), q_g ~ rho / (G h^2), so shapes fix only "
             "M / rho and G h^2 / rho; give one of them (e.g. a weighed density) and fit the rest"
         )
-    if not gravity:
-        return (
+    if not gravity and "magnetization_kA_m" in keys and keys & {"shear_modulus_kPa", "layer_height_mm"}:
+        out.append(
             "with magnetic loads only, M, G and h enter only through q = 12 M B L^2 / (E t^2); samples under "
             "gravity (known density) separate M from G h^2"
         )
-    return "the samples do not load the beam in ways that tell them apart"
+    if {"shear_modulus_kPa", "layer_height_mm"} <= keys:
+        out.append(
+            "G and the layer height h enter every load of the rod model only as G h^2 (q = 12 M B L^2 / (E t^2), "
+            "q_g = 12 rho g L^3 / (E t^2)): no shape separates them; measure the thickness and fix layer_height"
+        )
+    return "; ".join(out) or "the samples do not load the beam in ways that tell them apart"
 
 
 # --------------------------------------------------------------------------- the fit
@@ -507,16 +509,16 @@ def _combinations(params, kept, dropped, start, fitted, rel_se, gravity) -> tupl
         if expr != params[k].key:
             combos.append(Combination(expr, val, float(abs(val) * rel_se[r])))
     for j, coef in dropped.items():
-        pj = params[j]
         if coef is None:
-            reasons.append(f"{pj.key}: changes no predicted point of these samples ({_hint({pj.key}, gravity)})")
-            continue
-        mine = [f"{c.expression} = {c.value:.5g}" for c in combos if pj.key in c.expression]
-        keys = {pj.key} | {params[k].key for k in kept}
+            key = params[j].key
+            reasons.append(f"{key} changes no predicted point of these samples ({_hint({key}, gravity)})")
+    if lin:
+        names = [params[j].key for j in lin]
+        keys = set(names) | {params[k].key for k in kept}
+        found = ", ".join(f"{c.expression} = {c.value:.5g}" for c in combos) or "the fitted parameters"
         reasons.append(
-            f"{pj.key} is not identified: it moves every predicted point as a combination of the fitted "
-            f"ones does, so these data determine only {', '.join(mine) or 'the fitted parameters'} "
-            f"({_hint(keys, gravity)}); kept at its starting value"
+            f"{', '.join(names)} {'is' if len(names) == 1 else 'are'} not identified (kept at the start): "
+            f"these data determine only {found}; {_hint(keys, gravity)}"
         )
     return combos, reasons
 

@@ -49,6 +49,7 @@ def test_every_row_says_what_its_design_file_holds():
         p.relative_to(EXAMPLES).as_posix()
         for p in EXAMPLES.rglob("*.yaml")
         if p.name != "body.yaml" and not p.name.startswith("states")  # body and states files
+        and p.parent.name != "calibration"  # measurements, a material and its calibration beams (docs/calibration.md)
     }
     assert len(rows) == len(made), (rows, made)
     seen = set()

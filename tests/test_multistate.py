@@ -178,6 +178,8 @@ def test_a_file_without_states_loads_and_writes_as_today(tmp_path):
     for path in sorted((ROOT / "examples").rglob("*.yaml")):
         if path.name.startswith("states") or path.name == "body.yaml":
             continue
+        if path.read_text().startswith(("# voxfab measurements file", "# voxfab material file")):
+            continue  # examples/calibration/: not design files (docs/calibration.md)
         d = load_design(path)  # examples/dog_trot/trot/ holds two-state designs: they round-trip too
         assert (d.states is None) == ("\nstates:" not in path.read_text()), path
         assert design_to_yaml(d) == path.read_text(), path

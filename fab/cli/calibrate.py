@@ -39,17 +39,17 @@ def _render(result, lm, output: Path | None, plot: Path | None, con: Console) ->
         fitted = f"{_fmt(r['value'], 5)} ± {_fmt(r['std_error'], 2)}" if r["identified"] else f"{_fmt(r['value'], 5)} (kept)"
         rel = "-" if r["relative_std_error"] is None else f"{100 * r['relative_std_error']:.2f} %"
         rows.append([r["key"], _fmt(r["start"], 5), fitted, rel, "yes" if r["identified"] else "NOT identified"])
-    for c in result.combinations:
-        rel = "-" if not c.std_error else f"{100 * c.std_error / abs(c.value):.2f} %"
-        rows.append([c.expression, "", f"{c.value:.5g} ± {_fmt(c.std_error, 2)}", rel, "yes (combination)"])
     print_table(f"voxfab calibrate: {lm.path.name} ({result.data} values, {len(lm.samples)} samples)",
                 ["parameter", "start", "fitted ± std error", "rel.", "identified"], rows, con)
     print_table("residuals by sample", ["sample", "rms (mm)", "tip error (mm)", "rod model"],
                 [[s.label, f"{s.rms_mm:.3f}", _fmt(s.tip_error_mm, 3), "ok" if s.converged else "NOT converged"]
                  for s in result.per_sample], con)
     con.print(f"residual rms {result.rms_mm:.3f} mm over {result.data} values (dof {result.dof}); {result.message}")
+    for c in result.combinations:
+        rel = "" if not c.std_error else f" ({100 * c.std_error / abs(c.value):.2f} %)"
+        con.print(f"identified instead: {c.expression} = {c.value:.5g} ± {_fmt(c.std_error, 2)}{rel}")
     if result.reason:
-        con.print(f"[yellow]not identified:[/] {result.reason}")
+        con.print(f"[yellow]note:[/] {result.reason}")
     for what, path in (("material file", output), ("plot", plot)):
         if path is not None:
             con.print(f"wrote {what} {path}")
