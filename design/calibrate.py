@@ -157,7 +157,10 @@ def predict(
             * (pr.q_full / base.q_full if base.q_full > 0 else 0.0)
             for i, _, pr in members
         ]
-        sol = solve(base, np.array(rows), steps=steps)
+        try:
+            sol = solve(base, np.array(rows), steps=steps)
+        except (ValueError, NotImplementedError) as exc:
+            raise CalibrationError(f"rod model: {exc}") from None
         for r, (i, k, _) in enumerate(members):
             y = sol.y_m[r] * (-1.0 if samples[i].sample.gravity_sign > 0 else 1.0)
             xy[i, k, :, 0], xy[i, k, :, 1] = sol.x_m[r] * 1e3, y * 1e3
@@ -325,7 +328,7 @@ class CalibrationResult:
             "combinations": [dataclasses.asdict(c) for c in self.combinations],
             "residual_rms_mm": self.rms_mm,
             "samples": [dataclasses.asdict(s) for s in self.per_sample],
-            "jacobian_condition": self.condition,
+            "jacobian_condition": self.condition if math.isfinite(self.condition) else None,
         }
 
     def material_file(self, lm: LoadedMeasurements, name: str) -> MaterialFile:
@@ -416,7 +419,8 @@ def calibrate(
         if on_evaluation is not None:
             on_evaluation(count[0])
         res = np.stack([np.concatenate([residuals_mm(s, xy[i, k]) for i, s in enumerate(samples)]) for k in range(len(sets))])
-        return res / sig, conv
+        # a shape that did not converge is its last iterate (flagged); never a NaN for least_squares
+        return np.nan_to_num(res / sig, nan=1e6, posinf=1e6, neginf=-1e6), conv
 
     def jacobian(x: np.ndarray, which: Sequence[Parameter]) -> np.ndarray:
         xs = [x + d * FD_STEP * e for e in np.eye(len(x)) for d in (1.0, -1.0)]

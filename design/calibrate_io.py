@@ -17,7 +17,13 @@ import yaml
 from design.designfile import MAX_FIELD_MT, DesignFileError, load_design
 from design.fileio import read_input_text
 from design.limits import MAX_LAYERS, MAX_VOXELS, MiB, beam_size_problem
-from design.materialfile import MaterialFile, MaterialFileError, load_material, resolve_material_path
+from design.materialfile import (
+    MATERIAL_DIR,
+    MaterialFile,
+    MaterialFileError,
+    load_material,
+    resolve_material_path,
+)
 from design.validate import DuplicateKeyError, SchemaError, StrictLoader, from_dict
 
 MEASUREMENTS_SCHEMA_VERSION = 1
@@ -162,6 +168,12 @@ class LoadedMeasurements:
     measurements: Measurements
     start: MaterialFile
     samples: tuple[LoadedSample, ...]
+    material_path: Path | None = None  # the start material's file
+    design_paths: tuple[Path, ...] = ()
+
+    def input_files(self) -> list[Path]:
+        """Every file the fit reads (an output must not overwrite one)."""
+        return [self.path, *([self.material_path] if self.material_path else []), *self.design_paths]
 
     @property
     def has_gravity(self) -> bool:
@@ -254,14 +266,15 @@ def load_measurements(path: str | Path) -> LoadedMeasurements:
     mat_ref = meas.material
     try:
         resolved = resolve_material_path(mat_ref)
-        if not resolved.is_absolute() and not resolved.exists() and (base / mat_ref).exists():
-            resolved = base / mat_ref
+        if resolved.parent != MATERIAL_DIR and not resolved.is_absolute():
+            resolved = base / mat_ref  # a path: relative to the measurements file, as the designs are
         start = load_material(resolved)
     except MaterialFileError as exc:
         raise CalibrationError(f"{where}: material: {exc}") from None
     samples = tuple(load_sample(s, i, base, start, where) for i, s in enumerate(meas.samples))
     sha = hashlib.sha256(text.encode("utf-8")).hexdigest()
-    return LoadedMeasurements(path, sha, meas, start, samples)
+    designs = tuple(dict.fromkeys(base / s.design for s in meas.samples if s.design is not None))
+    return LoadedMeasurements(path, sha, meas, start, samples, resolved, designs)
 
 
 def count_data(samples: tuple[LoadedSample, ...]) -> int:

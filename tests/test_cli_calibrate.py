@@ -23,6 +23,7 @@ DESIGN = {
     "levels": [-1, 0, 1, -1, 1, -1, 0, 1, 1, 1],
     "field": {"magnitude_mT": 40.0, "angle_deg": 90.0},
 }
+ROOT = Path(__file__).resolve().parent.parent
 TRUE = with_values(load_material("paper-ink"), "true", magnetization_kA_m=62.0)
 
 
@@ -110,6 +111,9 @@ BAD = [
     (None, None, ["--fit", "magnetization,stiffness"], "unknown parameter 'stiffness'"),
     (None, None, ["--fit", "shear_modulus,youngs_modulus"], "shear_modulus_kPa twice"),
     (None, None, ["-o", "ink.txt"], "a material file is YAML"),
+    (None, None, ["--fit", "density"], "none of density changes a predicted shape"),
+    (None, None, ["-o", "bad.yaml"], "is an input of this fit"),
+    (None, None, ["-o", "beam.yaml"], "is an input of this fit"),
     (None, None, ["--plot", "fit.jpg"], "must be a .png path"),
 ]
 
@@ -128,6 +132,18 @@ def test_bad_input_is_one_line_and_exit_2(good, capsys, monkeypatch, key, value,
     assert text in lines[0], lines[0]
     assert "Traceback" not in out + err
     assert not new
+
+
+def test_a_material_path_is_relative_to_the_measurements_file(good, tmp_path, capsys):
+    _, doc = good
+    (tmp_path / "m" / "inks").mkdir(parents=True)
+    (tmp_path / "m" / "inks" / "mine.yaml").write_text((ROOT / "materials" / "paper-ink.yaml").read_text())
+    strip = {"material": "inks/mine.yaml", "samples": doc["samples"][3:]}  # the uniform strip
+    (tmp_path / "m" / "rel.yaml").write_text(yaml.safe_dump(strip))
+    # run from the repository root: the path is found next to the measurements file, not in the cwd
+    code = main(["calibrate", str(tmp_path / "m" / "rel.yaml"), "--fit", "magnetization", "-o", str(tmp_path / "i.yaml")])
+    assert code == 0, capsys.readouterr().err
+    assert load_material(tmp_path / "i.yaml").calibration.samples == 1
 
 
 def test_fewer_data_than_parameters_is_exit_2(good, capsys, monkeypatch):

@@ -19,14 +19,19 @@ def register(app: typer.Typer) -> None:
     app.command("calibrate")(calibrate_cmd)
 
 
-def _check_paths(measurements: Path, output: Path, plot: Path | None) -> None:
+def _check_paths(output: Path, plot: Path | None) -> None:
     if output.suffix.lower() not in (".yaml", ".yml"):
         raise BadInput(f"-o {output}: a material file is YAML (.yaml)")
     check_output(output, "-o")
     check_plot_path(plot)
+
+
+def _check_inputs_kept(lm, output: Path, plot: Path | None) -> None:
+    """BadInput when -o or --plot would overwrite a file the fit reads (measurements, material, designs)."""
     for opt, path in (("-o", output), ("--plot", plot)):
-        if path is not None and same_file(path, measurements):
-            raise BadInput(f"{opt} {path}: is the measurements file; it would be overwritten")
+        for src in lm.input_files():
+            if path is not None and same_file(path, src):
+                raise BadInput(f"{opt} {path}: is an input of this fit ({src}); it would be overwritten")
 
 
 def _fmt(v: float | None, digits: int = 4) -> str:
@@ -82,10 +87,11 @@ def calibrate_cmd(
     from design.calibrate_io import load_measurements
     from design.materialfile import save_material
 
-    _check_paths(measurements, output, plot)
+    _check_paths(output, plot)
     parse_fit(fit)
     mat_name = material_name(output, name)
     lm = load_measurements(measurements)
+    _check_inputs_kept(lm, output, plot)
     err = Console(stderr=True)
     columns = (SpinnerColumn(), TextColumn("fitting: {task.completed} model evaluations"), TimeElapsedColumn())
     with Progress(*columns, console=err, transient=True, disable=json_out or not err.is_terminal) as bar:
