@@ -624,6 +624,7 @@ def _commands() -> list[list[str]]:
         ["study", "voxel-length"],
         ["study", "grid"],
         ["study", "pareto"],
+        ["calibrate"],
     ]
 
 
