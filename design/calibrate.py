@@ -319,7 +319,7 @@ class CalibrationResult:
         return {
             "converged": self.converged,
             "message": self.message,
-            "evaluations": self.evaluations,
+            "evaluations": self.evaluations,  # parameter sets solved (steps and Jacobians)
             "data": self.data,
             "dof": self.dof,
             "parameters": self.table(),
@@ -457,14 +457,14 @@ def calibrate(
     at_bound = np.abs(sol.x) > BOUND * (1 - 1e-6)
     ok = bool(sol.status > 0 and conv.all() and not at_bound.any() and np.all(np.isfinite(rel_se)))
     if sol.status <= 0:
-        message = f"least_squares stopped after {sol.nfev} evaluations without converging ({sol.message})"
+        message = f"least_squares stopped after {sol.nfev} steps without converging ({sol.message})"
     elif not conv.all():
         bad = [samples[i].label for i in np.flatnonzero(~conv[:, 0])]
         message = f"the rod model did not converge for {', '.join(bad)} at the fitted values"
     elif at_bound.any():
         message = f"{', '.join(which[j].name for j in np.flatnonzero(at_bound))} reached x10 of the start: check units"
     else:
-        message = f"converged after {sol.nfev} evaluations ({sol.message})"
+        message = f"converged after {sol.nfev} least-squares steps ({sol.message})"
     values, ses, ident = [], [], []
     for j, p in enumerate(params):
         v0 = _value(start, p)
