@@ -98,6 +98,15 @@ def predict(
     return ShapePrediction(problem, sol)
 
 
+def _trust(design: Design, problem: Any, out: dict[str, Any]) -> list[str]:
+    """How far to trust the shape (design/trust.py): ``out["trust"]`` and its warnings."""
+    from design.trust import assess_levels
+
+    trust = assess_levels(problem, design.levels, design.beam.layers)
+    out["trust"] = trust.to_dict()
+    return list(trust.warnings)
+
+
 @dataclass(frozen=True)
 class Evaluation:
     """`voxfab evaluate`'s result: the prediction, the target (if the design has one), the report."""
@@ -171,6 +180,7 @@ def evaluate(
         )
         if shape.contact is not None:
             out["contact"] = shape.contact
+        notes = notes + _trust(design, problem, out)
     else:
         out.update(tip_x_mm=None, tip_y_mm=None, tip_angle_deg=None, nodes_mm=None)
     if tgt is not None:

@@ -323,10 +323,11 @@ class DesignResult:
     design: Design
     search: SearchResult
     shape: Any  # design.evaluate.ShapePrediction of the design at its field
+    trust_warnings: tuple[str, ...] = ()  # design/trust.py on the final design
 
     @property
     def warnings(self) -> tuple[str, ...]:
-        return self.request.warnings
+        return self.request.warnings + self.trust_warnings
 
     @property
     def wall_s(self) -> float:
@@ -379,7 +380,10 @@ class DesignResult:
             f"{r.method}, {r.evaluations:,} evaluations in {r.wall_s:.1f} s  "
             f"B = {d.field.magnitude_mT:.4g} mT at {d.field.angle_deg:g} deg"
         )
-        return "\n".join([line, *(f"wrote {p}" for p in plots)])
+        from design.trust import summary_line
+
+        trust = summary_line((d.search or {}).get("trust"))
+        return "\n".join([line, *([trust] if trust else []), *(f"wrote {p}" for p in plots)])
 
     def summary(self, output: Path | str, plots: list[Path]) -> dict[str, Any]:
         """`voxfab design --json`."""
@@ -395,7 +399,7 @@ class DesignResult:
             "boundary": d.boundary, "support": d.support, "q": sh.problem.q_full,
             "tip_x_mm": float(sh.x_mm[-1]), "tip_y_mm": float(sh.y_mm[-1]),
             **({} if sh.contact is None else {"contact": sh.contact}),
-            "plots": [str(p) for p in plots], "warnings": list(self.warnings),
+            "trust": (d.search or {}).get("trust"), "plots": [str(p) for p in plots], "warnings": list(self.warnings),
         }  # fmt: skip
 
 
@@ -423,7 +427,18 @@ def design(request: DesignRequest, progress: ProgressCallback | None = None) -> 
         method=result.method, seed=rq.settings.seed, search=result.search_stats(),
     )  # fmt: skip
     shape = predict(d, rq.settings.nodes)
-    return DesignResult(rq, d, result, shape)
+    d, trust_notes = _with_trust(d, shape)
+    return DesignResult(rq, d, result, shape, trust_notes)
+
+
+def _with_trust(d: Design, shape: Any) -> tuple[Design, tuple[str, ...]]:
+    """The final design's trust checks (design/trust.py) in its search block, and their warnings."""
+    import dataclasses
+
+    from design.trust import assess_levels
+
+    trust = assess_levels(shape.problem, d.levels, d.beam.layers)
+    return dataclasses.replace(d, search={**(d.search or {}), "trust": trust.to_dict()}), trust.warnings
 
 
 __all__ = [

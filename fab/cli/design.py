@@ -32,6 +32,7 @@ from design.request import (
     design,
 )
 from design.targets import PAPER_TARGETS
+from design.trust import summary_line
 from fab.cli.common import (
     ANGLE_PARSER,
     FIELD_PARSER,
@@ -70,6 +71,7 @@ from fab.cli.common import (
     print_table,
 )
 from fab.errors import BadInput, VoxfabError
+from fab.job.prepare import is_design_path
 
 DESIGN_HELP = (
     "Design the voxel levels of a beam so it bends into TARGET under a field.\n\n"
@@ -94,8 +96,16 @@ EVALUATE_HELP = (
     "voxel, and the fitness when the design has a target; --json adds every node.\n\n"
     "Example: voxfab evaluate d.yaml --field-mT 30 --json --plot shape.png\n\n"
     "Example: voxfab evaluate iw.yaml --support roller --json   # the inchworm on the paper's roller\n\n"
-    "Example: voxfab evaluate d.yaml --layer-height-mm 0.33   # the same levels on 10 % thicker layers"
+    "Example: voxfab evaluate d.yaml --layer-height-mm 0.33   # the same levels on 10 % thicker layers\n\n"
+    "Example: voxfab evaluate d.yaml --as-printed --profile simulated --plot both.png   # M per filament length\n\n"
+    "Example: voxfab evaluate beam.gcode --profile simulated --design d.yaml --json   # a compiled program"
 )
+ProfileOpt = Annotated[str | None, typer.Option("--profile", metavar="P", help="Printer profile (name or file) "
+                       "the beam is printed on: for a program input or --as-printed.")]  # fmt: skip
+AsPrintedOpt = Annotated[bool, typer.Option("--as-printed", help="Compile for --profile in memory and predict "
+                         "the beam as printed: each filament's M by its length (docs/as-printed.md).")]  # fmt: skip
+ProgramDesignOpt = Annotated[Path | None, typer.Option("--design", help="For a program input: the design file "
+                             "it was compiled from (material, field, target).")]  # fmt: skip
 
 
 def _check_output(path: Path | None, option: str) -> None:
@@ -249,6 +259,7 @@ def design_cmd(
     if found[0]:
         return _multistate(request, found, pareto is True, (output, plot, history_plot), json_out)
     result = _search_with_bar(request)
+    _warn(result.warnings[len(request.warnings):])  # the final design's trust checks
     plots = result.write(output, plot, history_plot)
     _print_design(result, output, plots, json_out)
 
@@ -269,10 +280,37 @@ def _print_evaluation(ev: Evaluation, design_file: Path, json_out: bool) -> None
             f"{design_file}: tip ({out['tip_x_mm']:.3f}, {out['tip_y_mm']:.3f}) mm at {out['tip_angle_deg']:.2f} deg  "
             f"B = {out['field_mT']:g} mT at {out['field_angle_deg']:g} deg  q = {ev.shape.problem.q_full:.4g}{fit}"
         )
+        typer.echo(summary_line(out.get("trust")))
+
+
+def _evaluate_as_printed(source: Path, profile: Any, design_file: Any, beam: dict, solve: dict, outs: tuple) -> None:
+    """voxfab evaluate SOURCE --profile P (a program, or a design with --as-printed): fab.asprinted."""
+    from fab.asprinted import evaluate_source
+    from fab.profiles import load_profile
+
+    json_out, plot = outs
+    if not isinstance(profile, str):
+        raise BadInput(f"{source}: as printed needs --profile (the printer profile it is printed on)")
+    prof = load_profile(profile)
+    ev = _library(lambda: evaluate_source(source, prof, design_file=design_file, beam_changes=beam, **solve))
+    _warn(ev.warnings)
+    image = ev.shape_png() if plot is not None and ev.converged else None
+    if json_out:
+        typer.echo(json.dumps(ev.report, indent=2))
+    elif ev.converged:
+        typer.echo(ev.text())
+        cols = ["voxel", "level", "design M (kA/m)", "as printed M (kA/m)", "by layer (kA/m)"]
+        print_table("M per voxel: as designed (voxel length) against as printed (filament length)", cols, ev.rows(), Console())
+    if not ev.converged:
+        raise VoxfabError(f"{source}: the rod model did not converge as designed or as printed; no shape reported")
+    if image is not None:
+        write_atomic(plot, image)
+        if not json_out:
+            typer.echo(f"wrote {plot}")
 
 
 def evaluate_cmd(
-    design_file: Path = typer.Argument(..., help="A design file (YAML)."),
+    design_file: Path = typer.Argument(..., help="A design file (YAML), or a compiled program (with --profile, --design)."),
     field_mT: float = typer.Option(
         None, "--field-mT", metavar="MT", parser=FIELD_PARSER, help="Field magnitude (default: the design's)."
     ),
@@ -305,11 +343,22 @@ def evaluate_cmd(
         float | None,
         typer.Option("--width-mm", metavar="MM", parser=WIDTH_PARSER, help="Beam width (mm; default: the design's)."),
     ] = None,
+    profile: ProfileOpt = None,
+    as_printed: AsPrintedOpt = False,
+    design: ProgramDesignOpt = None,
 ) -> None:
-    """voxfab evaluate: a design file -> evaluate() -> a line or JSON, and the picture."""
+    """voxfab evaluate: a design file -> evaluate() -> a line or JSON, and the picture; a program, or
+    --as-printed: _evaluate_as_printed."""
     field_mT, field_angle_deg, nodes = FIELD_PARSER(field_mT), ANGLE_PARSER(field_angle_deg), NODES_PARSER(nodes)
     beam_given = {"layer_height_mm": LAYER_HEIGHT_PARSER(layer_height_mm), "width_mm": WIDTH_PARSER(width_mm)}
     _check_output(plot, "--plot")
+    if as_printed is True or not is_design_path(design_file) or isinstance(design, Path):
+        solve = {"nodes": nodes, "field_mT": field_mT, "field_angle_deg": field_angle_deg,
+                 "support": support if isinstance(support, str) else None}  # fmt: skip
+        given = {k: v for k, v in beam_given.items() if isinstance(v, float)}
+        return _evaluate_as_printed(design_file, profile, design if isinstance(design, Path) else None, given, solve, (json_out, plot))
+    if isinstance(profile, str):
+        raise BadInput(f"--profile {profile}: for a design file, only with --as-printed")
     d = load_design(design_file)  # DesignFileError -> exit 2 (fab.cli)
     if given := {k: v for k, v in beam_given.items() if isinstance(v, float)}:  # the same levels, another beam
         d = dataclasses.replace(d, beam=dataclasses.replace(d.beam, **given))
