@@ -103,7 +103,7 @@ def _trust(design: Design, problem: Any, out: dict[str, Any]) -> list[str]:
     from design.trust import assess_levels
 
     trust = assess_levels(problem, design.levels, design.beam.layers)
-    out["trust"] = trust.to_dict()
+    out["trust"] = trust.to_dict(wall_time=False)
     return list(trust.warnings)
 
 

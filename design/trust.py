@@ -30,18 +30,19 @@ class Trust:
     seconds: float  # wall time of both checks
     warnings: tuple[str, ...]
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain data for JSON and the design file's ``trust`` entry."""
+    def to_dict(self, wall_time: bool = True) -> dict[str, Any]:
+        """Plain data for JSON and the design file's ``trust`` entry (``wall_time`` False: without the
+        one non-reproducible field, for a report that must print the same twice)."""
         d = self.discretisation_L
-        return {
+        out = {
             "nodes": self.nodes,
             "fine_nodes": self.fine_nodes,
             "discretisation_L": None if d is None else float(f"{d:.4g}"),
             "discretisation_warn_L": DISCRETISATION_WARN_L,
             "branch_sensitive": self.branch_sensitive,
-            "seconds": round(self.seconds, 4),
             "warnings": list(self.warnings),
         }
+        return {**out, "wall_s": round(self.seconds, 4)} if wall_time else out
 
 
 def summary_line(trust: dict[str, Any] | None) -> str:

@@ -320,7 +320,7 @@ def evaluate_as_printed(
     printed_side.update(reference_M_kA_m=ref, q_reference=problem.q_full)
     trust = assess(problem, frac) if shape.converged else None
     if trust is not None:
-        printed_side["trust"] = trust.to_dict()
+        printed_side["trust"] = trust.to_dict(wall_time=False)
     dist = tip = None
     if ev.converged and shape.converged:
         d = np.hypot(ev.shape.x_mm - shape.x_mm, ev.shape.y_mm - shape.y_mm)
