@@ -86,7 +86,8 @@ DESIGN_HELP = (
     "Example: voxfab design dog_front --state 'field=75mT,angle=10deg,goal=clearance>=1mm' "
     "--state 'field=-75mT,angle=10deg,goal=clearance<=0.2mm' -o leg.yaml --plot states.png   # multi-state\n\n"
     "Example: voxfab design dog_front --states examples/dog_trot/states_theta10_flat.yaml --pareto -o front.json "
-    "--plot front.png"
+    "--plot front.png\n\n"
+    "Example: voxfab design quarter_circle --voxel-length-mm 1 --as-printed --profile simulated -o d.yaml   # as printed"
 )
 
 
@@ -104,6 +105,8 @@ ProfileOpt = Annotated[str | None, typer.Option("--profile", metavar="P", help="
                        "the beam is printed on: for a program input or --as-printed.")]  # fmt: skip
 AsPrintedOpt = Annotated[bool, typer.Option("--as-printed", help="Compile for --profile in memory and predict "
                          "the beam as printed: each filament's M by its length (docs/as-printed.md).")]  # fmt: skip
+DesignAsPrintedOpt = Annotated[bool, typer.Option("--as-printed", help="Then climb the found design on its "
+                               "fitness as printed on --profile (M per filament length; docs/as-printed.md).")]  # fmt: skip
 ProgramDesignOpt = Annotated[Path | None, typer.Option("--design", help="For a program input: the design file "
                              "it was compiled from (material, field, target).")]  # fmt: skip
 
@@ -211,6 +214,24 @@ def _print_design(result: DesignResult, output: Path, plots: list[Path], json_ou
     )
 
 
+def _as_printed_profile(request: DesignRequest, as_printed: Any, profile: Any, states: bool) -> Any:
+    """--as-printed --profile P: the profile (checked to print the beam before the search), else None."""
+    if as_printed is not True:
+        if isinstance(profile, str):
+            raise BadInput(f"--profile {profile}: voxfab design uses it only with --as-printed")
+        return None
+    if not isinstance(profile, str):
+        raise BadInput("--as-printed: needs --profile (the printer profile the beam is printed on)")
+    if states:
+        raise BadInput("--as-printed: one-state designs only, not with --state / --states")
+    from fab.asprinted_design import check_printable
+    from fab.profiles import load_profile
+
+    printer = load_profile(profile)
+    check_printable(request, printer)
+    return printer
+
+
 def design_cmd(
     target: Annotated[str, typer.Argument(help="Paper target name or a .csv/.yaml curve file (x_mm, y_mm).")],
     *,
@@ -239,6 +260,8 @@ def design_cmd(
     pareto: ParetoOpt = False,
     layer_height_mm: LayerHeightMM = None,
     width_mm: WidthMM = None,
+    as_printed: DesignAsPrintedOpt = False,
+    profile: ProfileOpt = None,
 ) -> None:
     """voxfab design: options -> DesignRequest -> design() -> files and a report. Also callable as a
     function with the options as strings (``voxfab run`` does, until it calls the library)."""
@@ -255,10 +278,15 @@ def design_cmd(
     if pareto is True and not found[0]:
         raise BadInput("--pareto: needs the states (--states FILE or --state SPEC, two or more)")
     request = _library(lambda: DesignRequest.resolve(target, options))
+    printer = _as_printed_profile(request, as_printed, profile, bool(found[0]))
     _warn(request.warnings)
     if found[0]:
         return _multistate(request, found, pareto is True, (output, plot, history_plot), json_out)
     result = _search_with_bar(request)
+    if printer is not None:  # --as-printed: climb the found design on its as-printed fitness
+        from fab.asprinted_design import design_as_printed
+
+        result = _search_with_bar(request, lambda p, found=result: design_as_printed(found, printer, p))
     _warn(result.warnings[len(request.warnings):])  # the final design's trust checks
     plots = result.write(output, plot, history_plot)
     _print_design(result, output, plots, json_out)
