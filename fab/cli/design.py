@@ -71,7 +71,7 @@ from fab.cli.common import (
     print_table,
 )
 from fab.errors import BadInput, VoxfabError
-from fab.job.prepare import is_design_path
+from fab.job.prepare import is_program_file
 
 DESIGN_HELP = (
     "Design the voxel levels of a beam so it bends into TARGET under a field.\n\n"
@@ -380,7 +380,7 @@ def evaluate_cmd(
     field_mT, field_angle_deg, nodes = FIELD_PARSER(field_mT), ANGLE_PARSER(field_angle_deg), NODES_PARSER(nodes)
     beam_given = {"layer_height_mm": LAYER_HEIGHT_PARSER(layer_height_mm), "width_mm": WIDTH_PARSER(width_mm)}
     _check_output(plot, "--plot")
-    if as_printed is True or not is_design_path(design_file) or isinstance(design, Path):
+    if as_printed is True or isinstance(design, Path) or is_program_file(design_file):
         solve = {"nodes": nodes, "field_mT": field_mT, "field_angle_deg": field_angle_deg,
                  "support": support if isinstance(support, str) else None}  # fmt: skip
         given = {k: v for k, v in beam_given.items() if isinstance(v, float)}
