@@ -360,6 +360,11 @@ def _program_job(program: Path, profile: Profile, design_file: Path | None) -> t
     job = prepare([program], profile, design_files=[design_file], run_checks=False)
     if len(job.designs) != 1:
         raise BadInput(f"--design {design_file}: as printed takes one beam, the file gives {len(job.designs)}")
+    if job.header is not None and job.header.design != job.designs[0].name:
+        raise BadInput(
+            f"{program}: compiled from design {job.header.design!r} (its header), --design {design_file} is "
+            f"{job.designs[0].name!r}; as printed takes a one-beam program and the design it was compiled from"
+        )
     try:
         decoded: Any = decode(job.toolpath, profile)[0]
     except DecodeError as exc:

@@ -6,6 +6,7 @@ inactive run is one serpentine) and the paper's calibration (Fig. 4h: 40.8 kA/m 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -49,8 +50,7 @@ def _beam(levels, layers=1, material=PAPER_INK, field_mT=40.0) -> Design:
 
 def _solve_m(design: Design, m_kA_m: np.ndarray) -> rod.RodSolution:
     """The rod model with a per-voxel M given by hand (fractions of 70.7 kA/m)."""
-    p = rod.RodProblem.from_design(design, 101)
-    p = rod.RodProblem(**{**p.__dict__, "magnetization_A_m": 70.7e3})
+    p = dataclasses.replace(rod.RodProblem.from_design(design, 101), magnetization_A_m=70.7e3)
     return rod.solve(p, np.asarray(m_kA_m, float)[None, :] / 70.7)
 
 
@@ -193,13 +193,16 @@ def test_cli_side_by_side_json_plot_and_program(tmp_path, capsys):
         (["{prog}", "--profile", "simulated", "--design", "{d}", "--layer-height-mm", "0.3"], "fixes its beam"),
         (["{d}", "--as-printed", "--profile", "nosuchprofile"], "nosuchprofile"),
         (["{d}", "--as-printed", "--profile", "simulated", "--layer-height-mm", "0.5"], "differs from the profile"),
+        (["{prog}", "--profile", "simulated", "--design", "{other}"], "compiled from design 't'"),
     ],
 )
 def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, message):
     dfile, prog = tmp_path / "d.yaml", tmp_path / "d.gcode"
+    other = tmp_path / "other.yaml"
     save_design(_beam([1, 0, 1]), dfile)
+    save_design(dataclasses.replace(_beam([1, 0, 1]), name="other"), other)
     if any("{prog}" in a for a in argv):
         prepare([dfile], SIM, program_out=prog, run_checks=False)
-    argv = [a.format(d=dfile, prog=prog) for a in argv]
+    argv = [a.format(d=dfile, prog=prog, other=other) for a in argv]
     code, out, err = _run(capsys, "evaluate", *argv)
     assert code == 2 and message in err and err.count("\n") == 1 and "Traceback" not in err
