@@ -408,13 +408,15 @@ class DesignResult:
     search: SearchResult
     shape: Any  # design.evaluate.ShapePrediction of the design at its field
     sensitivity: Any = None  # design.sensitivity.Sensitivity: the table, the sample shapes
+    trust_warnings: tuple[str, ...] = ()  # design/trust.py on the final design
 
     @property
     def warnings(self) -> tuple[str, ...]:
-        """The request's, then (gravity off) the warning that the beam's weight is not negligible."""
+        """The request's, (gravity off) the warning that the beam's weight is not negligible, then the
+        final design's trust checks."""
         from design.inputs import gravity_notes
 
-        return self.request.warnings + tuple(gravity_notes(self.design, self.shape.problem))
+        return self.request.warnings + tuple(gravity_notes(self.design, self.shape.problem)) + self.trust_warnings
 
     @property
     def wall_s(self) -> float:
@@ -468,8 +470,11 @@ class DesignResult:
             f"{r.method}, {r.evaluations:,} evaluations in {r.wall_s:.1f} s  "
             f"B = {d.field.magnitude_mT:.4g} mT at {d.field.angle_deg:g} deg"
         ) + _inputs_text(self.request)
+        from design.trust import summary_line
+
         sens = [] if self.sensitivity is None else self.sensitivity.lines()
-        return "\n".join([line, *sens, *(f"wrote {p}" for p in plots)])
+        trust = summary_line((d.search or {}).get("trust"))
+        return "\n".join([line, *sens, *([trust] if trust else []), *(f"wrote {p}" for p in plots)])
 
     def summary(self, output: Path | str, plots: list[Path]) -> dict[str, Any]:
         """`voxfab design --json`."""
@@ -485,7 +490,7 @@ class DesignResult:
             "boundary": d.boundary, "support": d.support, "q": sh.problem.q_full,
             "tip_x_mm": float(sh.x_mm[-1]), "tip_y_mm": float(sh.y_mm[-1]),
             **({} if sh.contact is None else {"contact": sh.contact}),
-            **_inputs_summary(d, sh.problem),
+            **_inputs_summary(d, sh.problem), "trust": (d.search or {}).get("trust"),
             "plots": [str(p) for p in plots], "warnings": list(self.warnings),
             **({} if self.sensitivity is None else {"sensitivity": self.sensitivity.to_data()}),
         }  # fmt: skip
@@ -553,7 +558,8 @@ def design(request: DesignRequest, progress: ProgressCallback | None = None) -> 
     )  # fmt: skip
     d, sens = _with_sensitivity(rq, d, ev)
     shape = predict(d, rq.settings.nodes)
-    return DesignResult(rq, d, result, shape, sens)
+    d, trust_notes = _with_trust(d, shape)
+    return DesignResult(rq, d, result, shape, sens, trust_notes)
 
 
 def _robust_evaluator(rq: DesignRequest) -> Any:
@@ -582,6 +588,16 @@ def _with_sensitivity(rq: DesignRequest, d: Design, ev: Any) -> tuple[Design, An
 
         changes.update(fitness=sens.record.nominal, search={**(d.search or {}), **robust_stats(ev, rq.robust)})
     return dataclasses.replace(d, **changes), sens
+
+
+def _with_trust(d: Design, shape: Any) -> tuple[Design, tuple[str, ...]]:
+    """The final design's trust checks (design/trust.py) in its search block, and their warnings."""
+    import dataclasses
+
+    from design.trust import assess_levels
+
+    trust = assess_levels(shape.problem, d.levels, d.beam.layers)
+    return dataclasses.replace(d, search={**(d.search or {}), "trust": trust.to_dict()}), trust.warnings
 
 
 __all__ = [

@@ -33,6 +33,7 @@ from design.request import (
     design,
 )
 from design.targets import PAPER_TARGETS
+from design.trust import summary_line
 from fab.cli.common import (
     ANGLE_PARSER,
     FIELD_PARSER,
@@ -73,6 +74,7 @@ from fab.cli.common import (
     print_table,
 )
 from fab.errors import BadInput, VoxfabError
+from fab.job.prepare import is_program_file
 
 DESIGN_HELP = (
     "Design the voxel levels of a beam so it bends into TARGET under a field.\n\n"
@@ -91,6 +93,7 @@ DESIGN_HELP = (
     "--plot front.png\n\n"
     "Example: voxfab design parabola --robust 'layer_height=10%,magnetization=15%:normal' --robust-objective worst "
     "-o d.yaml --plot shape.png   # tolerance-aware (docs/robust.md)\n\n"
+    "Example: voxfab design quarter_circle --voxel-length-mm 1 --as-printed --profile simulated -o d.yaml   # as printed\n\n"
     "Every design reports its sensitivity: the fitness with layer height, magnetization and field at their "
     "-/+ tolerance (default 10 %, 15 %, 5 %; with --robust, its tolerances) and over 16 samples."
 )
@@ -120,8 +123,18 @@ EVALUATE_HELP = (
     "Example: voxfab evaluate d.yaml --field-mT 30 --json --plot shape.png\n\n"
     "Example: voxfab evaluate iw.yaml --support roller --json   # the inchworm on the paper's roller\n\n"
     "Example: voxfab evaluate d.yaml --layer-height-mm 0.33   # the same levels on 10 % thicker layers\n\n"
-    "Example: voxfab evaluate d.yaml --material my-ink.yaml --gravity down   # another ink, under its weight"
+    "Example: voxfab evaluate d.yaml --material my-ink.yaml --gravity down   # another ink, under its weight\n\n"
+    "Example: voxfab evaluate d.yaml --as-printed --profile simulated --plot both.png   # M per filament length\n\n"
+    "Example: voxfab evaluate beam.gcode --profile simulated --design d.yaml --json   # a compiled program"
 )
+ProfileOpt = Annotated[str | None, typer.Option("--profile", metavar="P", help="Printer profile (name or file) "
+                       "the beam is printed on: for a program input or --as-printed.")]  # fmt: skip
+AsPrintedOpt = Annotated[bool, typer.Option("--as-printed", help="Compile for --profile in memory and predict "
+                         "the beam as printed: each filament's M by its length (docs/as-printed.md).")]  # fmt: skip
+DesignAsPrintedOpt = Annotated[bool, typer.Option("--as-printed", help="Then climb the found design on its "
+                               "fitness as printed on --profile (M per filament length; docs/as-printed.md).")]  # fmt: skip
+ProgramDesignOpt = Annotated[Path | None, typer.Option("--design", help="For a program input: the design file "
+                             "it was compiled from (material, field, target).")]  # fmt: skip
 
 
 def _check_output(path: Path | None, option: str) -> None:
@@ -239,6 +252,24 @@ def _print_design(result: DesignResult, output: Path, plots: list[Path], json_ou
     )
 
 
+def _as_printed_profile(request: DesignRequest, as_printed: Any, profile: Any, states: bool) -> Any:
+    """--as-printed --profile P: the profile (checked to print the beam before the search), else None."""
+    if as_printed is not True:
+        if isinstance(profile, str):
+            raise BadInput(f"--profile {profile}: voxfab design uses it only with --as-printed")
+        return None
+    if not isinstance(profile, str):
+        raise BadInput("--as-printed: needs --profile (the printer profile the beam is printed on)")
+    if states:
+        raise BadInput("--as-printed: one-state designs only, not with --state / --states")
+    from fab.asprinted_design import check_printable
+    from fab.profiles import load_profile
+
+    printer = load_profile(profile)
+    check_printable(request, printer)
+    return printer
+
+
 def design_cmd(
     target: Annotated[str, typer.Argument(help="Paper target name or a .csv/.yaml curve file (x_mm, y_mm).")],
     *,
@@ -272,6 +303,8 @@ def design_cmd(
     robust: RobustOpt = None,
     robust_objective: RobustObjectiveOpt = None,
     robust_samples: RobustSamplesOpt = None,
+    as_printed: DesignAsPrintedOpt = False,
+    profile: ProfileOpt = None,
 ) -> None:
     """voxfab design: options -> DesignRequest -> design() -> files and a report. Also callable as a
     function with the options as strings (``voxfab run`` does, until it calls the library)."""
@@ -289,6 +322,7 @@ def design_cmd(
     if pareto is True and not found[0]:
         raise BadInput("--pareto: needs the states (--states FILE or --state SPEC, two or more)")
     request = _library(lambda: DesignRequest.resolve(target, options))
+    printer = _as_printed_profile(request, as_printed, profile, bool(found[0]))
     _warn(request.warnings)
     if found[0]:
         if request.gravity == "up":
@@ -297,7 +331,11 @@ def design_cmd(
             raise BadInput("--robust: not with --state/--states (a robust design has one target)")
         return _multistate(request, found, pareto is True, (output, plot, history_plot), json_out)
     result = _search_with_bar(request)
-    _warn(result.warnings[len(request.warnings):])  # the design's own: its weight not negligible
+    if printer is not None:  # --as-printed: climb the found design on its as-printed fitness
+        from fab.asprinted_design import design_as_printed
+
+        result = _search_with_bar(request, lambda p, found=result: design_as_printed(found, printer, p))
+    _warn(result.warnings[len(request.warnings):])  # the design's own: its weight, its trust checks
     plots = result.write(output, plot, history_plot)
     _print_design(result, output, plots, json_out)
 
@@ -321,10 +359,37 @@ def _print_evaluation(ev: Evaluation, design_file: Path, json_out: bool) -> None
         )
         if "repredicted" in out:
             typer.echo(f"  {out['repredicted']}")
+        typer.echo(summary_line(out.get("trust")))
+
+
+def _evaluate_as_printed(source: Path, profile: Any, design_file: Any, beam: dict, solve: dict, outs: tuple) -> None:
+    """voxfab evaluate SOURCE --profile P (a program, or a design with --as-printed): fab.asprinted."""
+    from fab.asprinted import evaluate_source
+    from fab.profiles import load_profile
+
+    json_out, plot = outs
+    if not isinstance(profile, str):
+        raise BadInput(f"{source}: as printed needs --profile (the printer profile it is printed on)")
+    prof = load_profile(profile)
+    ev = _library(lambda: evaluate_source(source, prof, design_file=design_file, beam_changes=beam, **solve))
+    _warn(ev.warnings)
+    image = ev.shape_png() if plot is not None and ev.converged else None
+    if json_out:
+        typer.echo(json.dumps(ev.report, indent=2))
+    elif ev.converged:
+        typer.echo(ev.text())
+        cols = ["voxel", "level", "design M (kA/m)", "as printed M (kA/m)", "by layer (kA/m)"]
+        print_table("M per voxel: as designed (voxel length) against as printed (filament length)", cols, ev.rows(), Console())
+    if not ev.converged:
+        raise VoxfabError(f"{source}: the rod model did not converge as designed or as printed; no shape reported")
+    if image is not None:
+        write_atomic(plot, image)
+        if not json_out:
+            typer.echo(f"wrote {plot}")
 
 
 def evaluate_cmd(
-    design_file: Path = typer.Argument(..., help="A design file (YAML)."),
+    design_file: Path = typer.Argument(..., help="A design file (YAML), or a compiled program (with --profile, --design)."),
     field_mT: float = typer.Option(
         None, "--field-mT", metavar="MT", parser=FIELD_PARSER, help="Field magnitude (default: the design's)."
     ),
@@ -359,11 +424,22 @@ def evaluate_cmd(
     ] = None,
     material: MaterialOpt = None,
     gravity: GravityOpt = None,
+    profile: ProfileOpt = None,
+    as_printed: AsPrintedOpt = False,
+    design: ProgramDesignOpt = None,
 ) -> None:
-    """voxfab evaluate: a design file -> evaluate() -> a line or JSON, and the picture."""
+    """voxfab evaluate: a design file -> evaluate() -> a line or JSON, and the picture; a program, or
+    --as-printed: _evaluate_as_printed."""
     field_mT, field_angle_deg, nodes = FIELD_PARSER(field_mT), ANGLE_PARSER(field_angle_deg), NODES_PARSER(nodes)
     beam_given = {"layer_height_mm": LAYER_HEIGHT_PARSER(layer_height_mm), "width_mm": WIDTH_PARSER(width_mm)}
     _check_output(plot, "--plot")
+    if as_printed is True or isinstance(design, Path) or is_program_file(design_file):
+        solve = {"nodes": nodes, "field_mT": field_mT, "field_angle_deg": field_angle_deg,
+                 "support": support if isinstance(support, str) else None}  # fmt: skip
+        given = {k: v for k, v in beam_given.items() if isinstance(v, float)}
+        return _evaluate_as_printed(design_file, profile, design if isinstance(design, Path) else None, given, solve, (json_out, plot))
+    if isinstance(profile, str):
+        raise BadInput(f"--profile {profile}: for a design file, only with --as-printed")
     d = load_design(design_file)  # DesignFileError -> exit 2 (fab.cli)
     if given := {k: v for k, v in beam_given.items() if isinstance(v, float)}:  # the same levels, another beam
         d = dataclasses.replace(d, beam=dataclasses.replace(d.beam, **given))
