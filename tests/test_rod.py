@@ -460,7 +460,7 @@ def test_bench_design_json(capsys):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
     import bench_design
 
-    argv = ["--json", "--repeats", "1", "--bvp-designs", "1", "--no-search", "--inchworm-designs", "64"]
+    argv = ["--json", "--repeats", "1", "--bvp-designs", "1", "--no-search", "--no-speed", "--inchworm-designs", "64"]
     assert bench_design.main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["inchworm"] is not None  # the inchworm section runs (its figures live in the benchmark)

@@ -285,6 +285,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--speed-only", action="store_true", help="only the speed ratios against tools/rod_baseline"
     )
+    ap.add_argument("--no-speed", action="store_true", help="skip the speed ratios (they run two searches)")
     args = ap.parse_args(argv)
     for name in ("repeats", "bvp_designs", "nodes", "search_seeds"):
         if getattr(args, name) < 1 or (name == "nodes" and args.nodes < 3):
@@ -317,8 +318,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.inchworm_designs > 0:
             prog.add_task("inchworm: cantilever, roller, ground", total=None)
             inch = time_inchworm(args.nodes, args.inchworm_designs, max(1, min(args.repeats, 3)), args.seed)
-        prog.add_task("speed against tools/rod_baseline", total=None)
-        speed = time_speed(args.nodes, args.repeats, args.seed, args.inchworm_designs or 400)
+        speed = None
+        if not args.no_speed:
+            prog.add_task("speed against tools/rod_baseline", total=None)
+            speed = time_speed(args.nodes, args.repeats, args.seed, args.inchworm_designs or 400)
         search = None
         if not args.no_search:
             prog.add_task("quarter-circle search", total=None)
@@ -355,11 +358,11 @@ def main(argv: list[str] | None = None) -> int:
             },
             "speed_cantilever": {
                 "target": TARGET_SPEED_CANT,
-                "ok": speed["cantilever_min_ratio"] >= TARGET_SPEED_CANT,
+                "ok": None if speed is None else speed["cantilever_min_ratio"] >= TARGET_SPEED_CANT,
             },
             "speed_ground": {
                 "target": TARGET_SPEED_GROUND,
-                "ok": speed["ground_min_ratio"] >= TARGET_SPEED_GROUND,
+                "ok": None if speed is None else speed["ground_min_ratio"] >= TARGET_SPEED_GROUND,
             },
         },
     }
@@ -438,7 +441,8 @@ def main(argv: list[str] | None = None) -> int:
                 " ".join(map(str, r["levels"])),
             )
         con.print(s)
-    _print_speed(speed, False, con)
+    if speed is not None:
+        _print_speed(speed, False, con)
     g = Table(title="targets")
     for col in ("target", "measured", "goal", "met"):
         g.add_column(col, justify="right")
@@ -468,14 +472,15 @@ def main(argv: list[str] | None = None) -> int:
             f"<= {TARGET_RMS}",
             mark(tg["search_rms_L"]["ok"]),
         )
-    g.add_row(
-        "speed-up, cantilever (min)", f"{speed['cantilever_min_ratio']:.2f}x", f">= {TARGET_SPEED_CANT:.0f}x",
-        mark(tg["speed_cantilever"]["ok"]),
-    )  # fmt: skip
-    g.add_row(
-        "speed-up, inchworm ground (min)", f"{speed['ground_min_ratio']:.2f}x", f">= {TARGET_SPEED_GROUND:.0f}x",
-        mark(tg["speed_ground"]["ok"]),
-    )  # fmt: skip
+    if speed is not None:
+        g.add_row(
+            "speed-up, cantilever (min)", f"{speed['cantilever_min_ratio']:.2f}x", f">= {TARGET_SPEED_CANT:.0f}x",
+            mark(tg["speed_cantilever"]["ok"]),
+        )  # fmt: skip
+        g.add_row(
+            "speed-up, inchworm ground (min)", f"{speed['ground_min_ratio']:.2f}x", f">= {TARGET_SPEED_GROUND:.0f}x",
+            mark(tg["speed_ground"]["ok"]),
+        )  # fmt: skip
     con.print(g)
     return 0
 
