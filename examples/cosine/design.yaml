@@ -16,7 +16,7 @@ search:
   method: ea
   space_size: 282475249
   evaluations: 22742
-  wall_s: 3.149
+  wall_s: 2.154
   generations: 60
   population: 80
   fitness_mode: arc_length
@@ -57,5 +57,29 @@ search:
       14043, 14378, 14852, 15253, 15724, 16127, 16593, 16996, 17470, 17740, 18212,
       18413, 18821, 19227, 19427, 19829, 20155, 20498, 20764, 21109, 21448, 21922,
       22266, 22742]
+  trust:
+    nodes: 101
+    fine_nodes: 201
+    discretisation_L: 0.0003925
+    discretisation_warn_L: 0.001
+    branch_sensitive: false
+    warnings: []
+    wall_s: 0.014
 tool_version: 0.1.0
 schema_version: 1
+sensitivity:
+  tolerances: layer_height=10%,magnetization=15%,field=5%
+  nominal: 0.007671278701060077
+  rows:
+  - {parameter: layer_height, tolerance_pct: 10.0, distribution: uniform, minus: 0.03708070158092599,
+    plus: 0.018879436044050867}
+  - {parameter: magnetization, tolerance_pct: 15.0, distribution: uniform, minus: 0.01547652163438692,
+    plus: 0.02670287336750762}
+  - {parameter: field, tolerance_pct: 5.0, distribution: uniform, minus: 0.004046259506888416,
+    plus: 0.01393377956649352}
+  samples: 16
+  seed: 0
+  mean: 0.02454122104422856
+  worst: 0.06563773034194409
+  converged_samples: 16
+  objective: null

@@ -17,7 +17,7 @@ search:
   method: exhaustive
   space_size: 15625
   evaluations: 15625
-  wall_s: 1.438
+  wall_s: 1.865
   generations: null
   population: null
   fitness_mode: arc_length
@@ -29,5 +29,29 @@ search:
       0.0175735]
     mean: [0.321352, 0.35119, 0.358869, 0.332289, 0.384643, 0.419058, 0.380923, 0.531345]
     evals: [2048, 4096, 6144, 8192, 10240, 12288, 14336, 15625]
+  trust:
+    nodes: 101
+    fine_nodes: 201
+    discretisation_L: 0.0006451
+    discretisation_warn_L: 0.001
+    branch_sensitive: false
+    warnings: []
+    wall_s: 0.0116
 tool_version: 0.1.0
 schema_version: 1
+sensitivity:
+  tolerances: layer_height=10%,magnetization=15%,field=5%
+  nominal: 0.017573500717838798
+  rows:
+  - {parameter: layer_height, tolerance_pct: 10.0, distribution: uniform, minus: 0.038033572489592986,
+    plus: 0.024909048606534402}
+  - {parameter: magnetization, tolerance_pct: 15.0, distribution: uniform, minus: 0.02251542616284275,
+    plus: 0.029859144843441633}
+  - {parameter: field, tolerance_pct: 5.0, distribution: uniform, minus: 0.016596538463703934,
+    plus: 0.020754397915333712}
+  samples: 16
+  seed: 0
+  mean: 0.029495180121618864
+  worst: 0.05964039191329945
+  converged_samples: 16
+  objective: null

@@ -17,7 +17,7 @@ search:
   method: exhaustive
   space_size: 15625
   evaluations: 15625
-  wall_s: 1.823
+  wall_s: 1.894
   generations: null
   population: null
   fitness_mode: arc_length
@@ -29,5 +29,29 @@ search:
       0.0175735]
     mean: [0.498156, 0.407001, 0.33055, 0.414871, 0.360699, 0.31038, 0.354565, 0.328136]
     evals: [2048, 4096, 6144, 8192, 10240, 12288, 14336, 15625]
+  trust:
+    nodes: 101
+    fine_nodes: 201
+    discretisation_L: 0.0006451
+    discretisation_warn_L: 0.001
+    branch_sensitive: false
+    warnings: []
+    wall_s: 0.0119
 tool_version: 0.1.0
 schema_version: 1
+sensitivity:
+  tolerances: layer_height=10%,magnetization=15%,field=5%
+  nominal: 0.017573500717838787
+  rows:
+  - {parameter: layer_height, tolerance_pct: 10.0, distribution: uniform, minus: 0.03803357248954607,
+    plus: 0.02490904860636223}
+  - {parameter: magnetization, tolerance_pct: 15.0, distribution: uniform, minus: 0.0225154261628427,
+    plus: 0.02985914484344166}
+  - {parameter: field, tolerance_pct: 5.0, distribution: uniform, minus: 0.016596538463703923,
+    plus: 0.020754397915333667}
+  samples: 16
+  seed: 0
+  mean: 0.02949518012159135
+  worst: 0.05964039191329945
+  converged_samples: 16
+  objective: null

@@ -17,7 +17,7 @@ search:
   method: exhaustive
   space_size: 15625
   evaluations: 15625
-  wall_s: 1.328
+  wall_s: 1.825
   generations: null
   population: null
   fitness_mode: arc_length
@@ -29,5 +29,29 @@ search:
       0.0178423]
     mean: [0.334377, 0.348577, 0.343894, 0.332753, 0.371712, 0.395973, 0.368035, 0.500032]
     evals: [2048, 4096, 6144, 8192, 10240, 12288, 14336, 15625]
+  trust:
+    nodes: 101
+    fine_nodes: 201
+    discretisation_L: 0.0003197
+    discretisation_warn_L: 0.001
+    branch_sensitive: false
+    warnings: []
+    wall_s: 0.0102
 tool_version: 0.1.0
 schema_version: 1
+sensitivity:
+  tolerances: layer_height=10%,magnetization=15%,field=5%
+  nominal: 0.017842259331986878
+  rows:
+  - {parameter: layer_height, tolerance_pct: 10.0, distribution: uniform, minus: 0.022097141413416767,
+    plus: 0.016426134509654126}
+  - {parameter: magnetization, tolerance_pct: 15.0, distribution: uniform, minus: 0.01651571429446812,
+    plus: 0.020307131732993457}
+  - {parameter: field, tolerance_pct: 5.0, distribution: uniform, minus: 0.017260975761905054,
+    plus: 0.018550534046509477}
+  samples: 16
+  seed: 0
+  mean: 0.01931377256969158
+  worst: 0.028778880931946593
+  converged_samples: 16
+  objective: null

@@ -17,7 +17,7 @@ search:
   method: exhaustive
   space_size: 15625
   evaluations: 15625
-  wall_s: 1.482
+  wall_s: 2.103
   generations: null
   population: null
   fitness_mode: arc_length
@@ -29,5 +29,29 @@ search:
       0.0178423]
     mean: [0.469164, 0.391007, 0.322354, 0.39599, 0.353581, 0.312323, 0.34832, 0.34525]
     evals: [2048, 4096, 6144, 8192, 10240, 12288, 14336, 15625]
+  trust:
+    nodes: 101
+    fine_nodes: 201
+    discretisation_L: 0.0003197
+    discretisation_warn_L: 0.001
+    branch_sensitive: false
+    warnings: []
+    wall_s: 0.0106
 tool_version: 0.1.0
 schema_version: 1
+sensitivity:
+  tolerances: layer_height=10%,magnetization=15%,field=5%
+  nominal: 0.01784225933196492
+  rows:
+  - {parameter: layer_height, tolerance_pct: 10.0, distribution: uniform, minus: 0.0220971414134168,
+    plus: 0.016426134509654133}
+  - {parameter: magnetization, tolerance_pct: 15.0, distribution: uniform, minus: 0.01651571429446812,
+    plus: 0.020307131732977872}
+  - {parameter: field, tolerance_pct: 5.0, distribution: uniform, minus: 0.017260975761905124,
+    plus: 0.018550534046477236}
+  samples: 16
+  seed: 0
+  mean: 0.019313772569679227
+  worst: 0.02877888093194661
+  converged_samples: 16
+  objective: null

@@ -16,7 +16,7 @@ search:
   method: ea
   space_size: 282475249
   evaluations: 22689
-  wall_s: 5.992
+  wall_s: 4.106
   generations: 60
   population: 80
   fitness_mode: arc_length
@@ -57,5 +57,29 @@ search:
       13737, 14150, 14477, 14881, 15212, 15541, 15935, 16335, 16734, 17137, 17538,
       17867, 18191, 18662, 19064, 19472, 19873, 20274, 20676, 21147, 21548, 21887,
       22358, 22689]
+  trust:
+    nodes: 101
+    fine_nodes: 201
+    discretisation_L: 0.0002006
+    discretisation_warn_L: 0.001
+    branch_sensitive: false
+    warnings: []
+    wall_s: 0.0337
 tool_version: 0.1.0
 schema_version: 1
+sensitivity:
+  tolerances: layer_height=10%,magnetization=15%,field=5%
+  nominal: 0.004633656803483232
+  rows:
+  - {parameter: layer_height, tolerance_pct: 10.0, distribution: uniform, minus: 0.013227215761171973,
+    plus: 0.01327768278266965}
+  - {parameter: magnetization, tolerance_pct: 15.0, distribution: uniform, minus: 0.01158523314500793,
+    plus: 0.00923928395755387}
+  - {parameter: field, tolerance_pct: 5.0, distribution: uniform, minus: 0.005870414730763393,
+    plus: 0.005227647306077876}
+  samples: 16
+  seed: 0
+  mean: 0.012475846333662824
+  worst: 0.027858176597030312
+  converged_samples: 16
+  objective: null

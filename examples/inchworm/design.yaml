@@ -16,7 +16,7 @@ search:
   method: exhaustive
   space_size: 16807
   evaluations: 16807
-  wall_s: 16.897
+  wall_s: 11.385
   generations: null
   population: null
   fitness_mode: arc_length
@@ -29,5 +29,30 @@ search:
     mean: [0.281817, 0.296829, 0.31782, 0.345127, 0.378142, 0.412403, 0.434303, 0.416632,
       0.633672]
     evals: [2048, 4096, 6144, 8192, 10240, 12288, 14336, 16384, 16807]
+  trust:
+    nodes: 101
+    fine_nodes: 201
+    discretisation_L: 0.001094
+    discretisation_warn_L: 0.001
+    branch_sensitive: false
+    warnings: ['trust: the mesh of 101 nodes is coarse for this load (q = 51): 101
+        against 201 nodes differ by 0.0011 L (> 0.001 L); use more --nodes']
+    wall_s: 0.0899
 tool_version: 0.1.0
 schema_version: 1
+sensitivity:
+  tolerances: layer_height=10%,magnetization=15%,field=5%
+  nominal: 0.00518726474711819
+  rows:
+  - {parameter: layer_height, tolerance_pct: 10.0, distribution: uniform, minus: 0.031224243479142634,
+    plus: 0.030486522666859795}
+  - {parameter: magnetization, tolerance_pct: 15.0, distribution: uniform, minus: 0.031954530277965,
+    plus: 0.024743439610122195}
+  - {parameter: field, tolerance_pct: 5.0, distribution: uniform, minus: 0.011140948919400881,
+    plus: 0.009904213670561974}
+  samples: 16
+  seed: 0
+  mean: 0.029135147532416014
+  worst: 0.0718876042766158
+  converged_samples: 16
+  objective: null

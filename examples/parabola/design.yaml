@@ -16,7 +16,7 @@ search:
   method: ea
   space_size: 282475249
   evaluations: 23144
-  wall_s: 2.675
+  wall_s: 1.786
   generations: 60
   population: 80
   fitness_mode: arc_length
@@ -57,5 +57,29 @@ search:
       14104, 14516, 14981, 15277, 15687, 16042, 16520, 16877, 17348, 17761, 18175,
       18649, 19061, 19404, 19817, 20162, 20376, 20851, 21265, 21552, 22028, 22383,
       22799, 23144]
+  trust:
+    nodes: 101
+    fine_nodes: 201
+    discretisation_L: 0.0002935
+    discretisation_warn_L: 0.001
+    branch_sensitive: false
+    warnings: []
+    wall_s: 0.0095
 tool_version: 0.1.0
 schema_version: 1
+sensitivity:
+  tolerances: layer_height=10%,magnetization=15%,field=5%
+  nominal: 0.0024483650970233673
+  rows:
+  - {parameter: layer_height, tolerance_pct: 10.0, distribution: uniform, minus: 0.027144852636460683,
+    plus: 0.02820367654826969}
+  - {parameter: magnetization, tolerance_pct: 15.0, distribution: uniform, minus: 0.024020696305681932,
+    plus: 0.018342288139085523}
+  - {parameter: field, tolerance_pct: 5.0, distribution: uniform, minus: 0.008067772674293027,
+    plus: 0.006647085626032836}
+  samples: 16
+  seed: 0
+  mean: 0.02389967440889911
+  worst: 0.061244554554323996
+  converged_samples: 16
+  objective: null

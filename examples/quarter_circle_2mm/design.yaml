@@ -17,7 +17,7 @@ search:
   method: ea
   space_size: 1341068619663964900807
   evaluations: 28081
-  wall_s: 3.191
+  wall_s: 3.542
   generations: 60
   population: 80
   fitness_mode: arc_length
@@ -58,5 +58,29 @@ search:
       17119, 17598, 18078, 18554, 19031, 19507, 19984, 20462, 20938, 21411, 21889,
       22366, 22846, 23324, 23792, 24271, 24750, 25224, 25700, 26177, 26654, 27132,
       27603, 28081]
+  trust:
+    nodes: 101
+    fine_nodes: 201
+    discretisation_L: 0.0007726
+    discretisation_warn_L: 0.001
+    branch_sensitive: false
+    warnings: []
+    wall_s: 0.0195
 tool_version: 0.1.0
 schema_version: 1
+sensitivity:
+  tolerances: layer_height=10%,magnetization=15%,field=5%
+  nominal: 0.0018453049245213764
+  rows:
+  - {parameter: layer_height, tolerance_pct: 10.0, distribution: uniform, minus: 0.008352569557892747,
+    plus: 0.002166040253842578}
+  - {parameter: magnetization, tolerance_pct: 15.0, distribution: uniform, minus: 0.0020861867928492687,
+    plus: 0.005118271158826005}
+  - {parameter: field, tolerance_pct: 5.0, distribution: uniform, minus: 0.0017440436678381245,
+    plus: 0.0024720767313338144}
+  samples: 16
+  seed: 0
+  mean: 0.0054905146709641915
+  worst: 0.022029350216993652
+  converged_samples: 16
+  objective: null

@@ -16,7 +16,7 @@ search:
   method: ea
   space_size: 282475249
   evaluations: 23130
-  wall_s: 2.854
+  wall_s: 2.319
   generations: 60
   population: 80
   fitness_mode: arc_length
@@ -57,5 +57,29 @@ search:
       14234, 14712, 15120, 15528, 15788, 16263, 16735, 17207, 17536, 17869, 18122,
       18454, 18847, 19248, 19578, 20054, 20454, 20851, 21251, 21653, 21921, 22322,
       22728, 23130]
+  trust:
+    nodes: 101
+    fine_nodes: 201
+    discretisation_L: 0.0002383
+    discretisation_warn_L: 0.001
+    branch_sensitive: false
+    warnings: []
+    wall_s: 0.0106
 tool_version: 0.1.0
 schema_version: 1
+sensitivity:
+  tolerances: layer_height=10%,magnetization=15%,field=5%
+  nominal: 0.004718656748119902
+  rows:
+  - {parameter: layer_height, tolerance_pct: 10.0, distribution: uniform, minus: 0.009048221683069346,
+    plus: 0.003925911988050827}
+  - {parameter: magnetization, tolerance_pct: 15.0, distribution: uniform, minus: 0.003857062578618784,
+    plus: 0.006980043329501665}
+  - {parameter: field, tolerance_pct: 5.0, distribution: uniform, minus: 0.004268756209452443,
+    plus: 0.005302045320348381}
+  samples: 16
+  seed: 0
+  mean: 0.006975497352888415
+  worst: 0.018965030372058215
+  converged_samples: 16
+  objective: null

@@ -17,7 +17,7 @@ search:
   method: exhaustive
   space_size: 15625
   evaluations: 15625
-  wall_s: 4.484
+  wall_s: 2.823
   generations: null
   population: null
   fitness_mode: clearance+flat
