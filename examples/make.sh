@@ -3,7 +3,7 @@
 # Run from the repository root after `pip install -e .`:  bash examples/make.sh
 set -euo pipefail
 cd "$(dirname "$0")"
-rm -rf quarter_circle_2mm quarter_circle_5mm quarter_circle_10mm parabola cosine half_circle
+rm -rf quarter_circle_2mm quarter_circle_5mm quarter_circle_10mm parabola cosine half_circle parabola_robust calibration_loop
 # the body and states files and the READMEs are inputs written by hand (docs/body-file.md,
 # docs/multistate.md): kept; every other file in these folders is rebuilt
 for d in inchworm dog_trot; do
@@ -44,5 +44,13 @@ voxfab design dog_rear --states dog_trot/states_theta10_flat.yaml -o dog_trot/tr
 voxfab simulate inchworm/body.yaml --field triangle:B=150mT,period=2s,cycles=3 --out inchworm/gait
 voxfab simulate dog_trot/body.yaml --field square:B=75mT,period=1s,cycles=2,rise=0.05s,angle=0deg \
   --out dog_trot/gait
+# Tolerance-aware design (docs/robust.md): the parabola kept on target over layer height +-10 %
+mkdir -p parabola_robust
+voxfab design parabola --robust 'layer_height=10%' -o parabola_robust/design.yaml --plot parabola_robust/shape.png
+# The calibration loop (README, examples/calibration/README.md): synthetic measurements of a "true"
+# ink, the fit, and the quarter circle designed with the fitted ink
+bash calibration/make.sh
+mkdir -p calibration_loop
+voxfab design quarter_circle --material calibration/fitted-ink.yaml -o calibration_loop/quarter_circle.yaml --plot calibration_loop/quarter_circle.png
 # The table of examples/README.md, from the design files just made (so it cannot go stale)
 python ../tools/examples_table.py --write

@@ -73,6 +73,8 @@ def _label(row: Row) -> str:
         label = f"{folder.replace('_', ' ')}: {stem.replace('_', ' ')}"
     if case is not None and case.figure:
         label += f" ({case.figure})"
+    if (d.search or {}).get("robust"):
+        label += ", robust"
     support = support_of(d)
     return label + (f", on the {support}" if support else "")
 
