@@ -187,9 +187,18 @@ def evaluate(
         out["target"] = tgt.spec.get("name") or tgt.spec.get("file")
         out["fitness"] = float(f) if shape.converged else None
     notes += gravity_notes(design, problem)  # gravity off, and the weight is not negligible
+    if design.states and field_mT is None and field_angle_deg is None:  # every state, not only the first
+        out["states"] = _states_report(design, nodes, design_file.parent)
     out.update(inputs_report(design))
     out["warnings"] = notes
     return Evaluation(design, shape, tgt, out, tuple(notes))
+
+
+def _states_report(design: Design, nodes: int, base_dir: Path) -> list[dict[str, Any]]:
+    """A multi-state design's levels measured again under each of its states (design.multistate)."""
+    from design.multistate import evaluate_states
+
+    return [o.summary(i) for i, o in enumerate(evaluate_states(design, nodes, base_dir))]
 
 
 __all__ = ["Evaluation", "ShapePrediction", "evaluate", "predict"]

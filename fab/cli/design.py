@@ -359,6 +359,12 @@ def _print_evaluation(ev: Evaluation, design_file: Path, json_out: bool) -> None
         )
         if "repredicted" in out:
             typer.echo(f"  {out['repredicted']}")
+        for st in out.get("states", []):  # a multi-state design: the line above is state 1's field
+            ok = {True: "met", False: "NOT met", None: "-"}[st["satisfied"]]
+            typer.echo(
+                f"  state {st['state']} ({st['field_mT']:g} mT at {st['angle_deg']:g} deg, {st['goal']}): "
+                f"fitness {st['fitness']:.5f}, measured {st['measured_mm']:.3f} mm, {ok}"
+            )
         typer.echo(summary_line(out.get("trust")))
 
 
