@@ -501,7 +501,11 @@ def test_print_move_aborted_partway_then_resumed_prints_the_rest_once(tmp_path, 
         assert sum(missing.values()) == 1 and sum(extra.values()) == 2, (missing, extra)
         ((a, b, tool),) = missing
         halves = sorted(extra, key=lambda s: s[0] != a)
-        assert halves[0][0] == a and halves[1][1] == b and halves[0][1] == halves[1][0]
+        assert halves[0][0] == a and halves[1][1] == b
+        # they meet where the machine stopped, to the program's 4-decimal resolution (the resume moves to
+        # the reported stop point written with 4 decimals; the deposit's own end is rounded here: one
+        # last digit apart when the stop point falls on a rounding boundary, 1 of ~20 runs)
+        assert math.dist(halves[0][1], halves[1][0]) <= 1.5e-4
         assert {s[2] for s in halves} == {tool}
         assert _length(halves[0]) + _length(halves[1]) == pytest.approx(_length((a, b, tool)), abs=1e-3)
         assert 0 < _length(halves[0]) < _length((a, b, tool))
