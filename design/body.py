@@ -18,10 +18,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
 from design.designfile import Beam, Design, DesignFileError, Field, load_design
-from design.validate import DuplicateKeyError, SchemaError, StrictLoader
+from design.fileio import read_yaml
+from design.limits import MAX_DESIGN_FILE_BYTES
+from design.validate import SchemaError
 
 BODY_FORMAT = "voxfab-body"
 BODY_VERSION = 1
@@ -261,22 +261,7 @@ class _Reader:
 
 
 def _read_yaml(path: Path) -> Any:
-    if path.exists() and not path.is_file():
-        raise BodyFileError(f"{path}: not a regular file")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise BodyFileError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise BodyFileError(f"{path}: cannot read: {exc}") from None
-    try:
-        return yaml.load(text, Loader=StrictLoader)
-    except DuplicateKeyError as exc:
-        raise BodyFileError(f"{path}: {exc}") from None
-    except yaml.YAMLError as exc:
-        line = getattr(getattr(exc, "problem_mark", None), "line", None)
-        at = f" (line {line + 1})" if line is not None else ""
-        raise BodyFileError(f"{path}: not valid YAML{at}") from None
+    return read_yaml(path, "a body file", MAX_DESIGN_FILE_BYTES, BodyFileError)[0]
 
 
 def _read_beam(r: _Reader, raw: Any, key: str, kind: str, folder: Path) -> BodyBeam:

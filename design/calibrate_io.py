@@ -12,10 +12,9 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-import yaml
 
 from design.designfile import MAX_FIELD_MT, DesignFileError, load_design
-from design.fileio import read_input_text
+from design.fileio import read_yaml
 from design.limits import MAX_LAYERS, MAX_VOXELS, MiB, beam_size_problem
 from design.materialfile import (
     MATERIAL_DIR,
@@ -24,7 +23,7 @@ from design.materialfile import (
     load_material,
     resolve_material_path,
 )
-from design.validate import DuplicateKeyError, SchemaError, StrictLoader, from_dict
+from design.validate import SchemaError, from_dict
 
 MEASUREMENTS_SCHEMA_VERSION = 1
 MAX_MEASUREMENTS_FILE_BYTES = 4 * MiB  # 200 samples of 2000 digitised points are ~2 MB
@@ -247,20 +246,7 @@ def load_measurements(path: str | Path) -> LoadedMeasurements:
 
     path = Path(path)
     where = str(path)
-    try:
-        text = read_input_text(path, "a measurements file", MAX_MEASUREMENTS_FILE_BYTES, CalibrationError)
-    except FileNotFoundError:
-        raise CalibrationError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{path}: cannot read: {exc}") from None
-    try:
-        data = yaml.load(text, Loader=StrictLoader)
-    except DuplicateKeyError as exc:
-        raise CalibrationError(f"{path}: {exc}") from None
-    except yaml.YAMLError as exc:
-        line = getattr(getattr(exc, "problem_mark", None), "line", None)
-        at = f" (line {line + 1})" if line is not None else ""
-        raise CalibrationError(f"{path}: not valid YAML{at}") from None
+    data, text = read_yaml(path, "a measurements file", MAX_MEASUREMENTS_FILE_BYTES, CalibrationError)
     meas = measurements_from_dict(data, where)
     base = path.resolve().parent
     mat_ref = meas.material

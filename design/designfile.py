@@ -19,11 +19,11 @@ from typing import Any, Literal
 import yaml
 
 from design import __version__
-from design.fileio import read_input_text, write_atomic
+from design.fileio import read_yaml, write_atomic
 from design.limits import MAX_DESIGN_FILE_BYTES, beam_size_problem
 from design.states import State
 from design.tolerance import SensitivityRecord
-from design.validate import DuplicateKeyError, SchemaError, StrictLoader, from_dict, to_dict
+from design.validate import SchemaError, from_dict, to_dict
 
 SCHEMA_VERSION = 1
 
@@ -222,21 +222,8 @@ def design_from_dict(data: Any, where: str = "<design>") -> Design:
 
 def load_design(path: str | Path) -> Design:
     """Read and validate a design file; raises DesignFileError naming the file and the key."""
-    path = Path(path)
-    try:  # a regular file of at most MAX_DESIGN_FILE_BYTES (a device or FIFO would be read forever)
-        text = read_input_text(path, "a design file", MAX_DESIGN_FILE_BYTES, DesignFileError)
-    except FileNotFoundError:
-        raise DesignFileError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DesignFileError(f"{path}: cannot read: {exc}") from None
-    try:
-        data = yaml.load(text, Loader=StrictLoader)
-    except DuplicateKeyError as exc:
-        raise DesignFileError(f"{path}: {exc}") from None
-    except yaml.YAMLError as exc:
-        line = getattr(getattr(exc, "problem_mark", None), "line", None)
-        at = f" (line {line + 1})" if line is not None else ""
-        raise DesignFileError(f"{path}: not valid YAML{at}") from None
+    path = Path(path)  # a regular file of at most MAX_DESIGN_FILE_BYTES (a device or FIFO: never ends)
+    data, _ = read_yaml(path, "a design file", MAX_DESIGN_FILE_BYTES, DesignFileError)
     design = design_from_dict(data, str(path))
     too_big = beam_size_problem(design.beam.voxels, design.beam.layers)
     if too_big is not None:  # before any model or compiler allocates for it

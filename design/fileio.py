@@ -7,7 +7,8 @@ device or socket at an output path is never replaced or written through (as root
 would otherwise replace /dev/null with a regular file).
 
 Inputs: ``read_input`` reads a regular file of at most a given size (design/limits.py), refusing a
-FIFO or device (``/dev/zero`` never ends, a FIFO blocks forever) and an oversize file before reading.
+FIFO or device (``/dev/zero`` never ends, a FIFO blocks forever) and an oversize file before reading;
+``read_yaml`` on top of it parses a YAML input strictly (a key given twice is an error).
 """
 
 from __future__ import annotations
@@ -16,10 +17,12 @@ import os
 import stat
 import tempfile
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
+
+import yaml
 
 from design.limits import size_text
-from design.validate import SchemaError
+from design.validate import DuplicateKeyError, SchemaError, StrictLoader
 
 
 class OutputPathError(SchemaError):
@@ -172,3 +175,25 @@ def read_input_text(
 ) -> str:
     """``read_input`` decoded as UTF-8 (UnicodeDecodeError is the caller's to word)."""
     return read_input(path, what, max_bytes, error).decode("utf-8")
+
+
+def read_yaml(
+    path: str | os.PathLike, what: str, max_bytes: int, error: type[Exception] = SchemaError
+) -> tuple[Any, str]:
+    """(data, text) of the YAML file ``path`` read by ``read_input`` and parsed by StrictLoader; every
+    failure is one ``error`` naming the file: no such file, unreadable, a key twice, not valid YAML
+    (with its line)."""
+    try:
+        text = read_input_text(path, what, max_bytes, error)
+    except FileNotFoundError:
+        raise error(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: cannot read: {exc}") from None
+    try:
+        return yaml.load(text, Loader=StrictLoader), text
+    except DuplicateKeyError as exc:
+        raise error(f"{path}: {exc}") from None
+    except yaml.YAMLError as exc:
+        line = getattr(getattr(exc, "problem_mark", None), "line", None)
+        at = f" (line {line + 1})" if line is not None else ""
+        raise error(f"{path}: not valid YAML{at}") from None

@@ -21,9 +21,9 @@ from typing import Any
 import yaml
 
 from design.designfile import Material
-from design.fileio import read_input_text, write_atomic
+from design.fileio import read_yaml, write_atomic
 from design.limits import MAX_MATERIAL_FILE_BYTES
-from design.validate import DuplicateKeyError, SchemaError, StrictLoader, from_dict, to_dict
+from design.validate import SchemaError, from_dict, to_dict
 
 MATERIAL_SCHEMA_VERSION = 1
 MATERIAL_DIR = Path(__file__).resolve().parent.parent / "materials"
@@ -135,20 +135,7 @@ def material_from_dict(data: Any, where: str = "<material>") -> MaterialFile:
 def load_material(name_or_path: str | Path) -> MaterialFile:
     """Read and validate a material file (shipped name or path); MaterialFileError names file and key."""
     path = resolve_material_path(str(name_or_path))
-    try:
-        text = read_input_text(path, "a material file", MAX_MATERIAL_FILE_BYTES, MaterialFileError)
-    except FileNotFoundError:
-        raise MaterialFileError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MaterialFileError(f"{path}: cannot read: {exc}") from None
-    try:
-        data = yaml.load(text, Loader=StrictLoader)
-    except DuplicateKeyError as exc:
-        raise MaterialFileError(f"{path}: {exc}") from None
-    except yaml.YAMLError as exc:
-        line = getattr(getattr(exc, "problem_mark", None), "line", None)
-        at = f" (line {line + 1})" if line is not None else ""
-        raise MaterialFileError(f"{path}: not valid YAML{at}") from None
+    data, _ = read_yaml(path, "a material file", MAX_MATERIAL_FILE_BYTES, MaterialFileError)
     return material_from_dict(data, str(path))
 
 

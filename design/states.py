@@ -17,7 +17,9 @@ from typing import Any
 
 import yaml
 
-from design.validate import DuplicateKeyError, SchemaError, StrictLoader, from_dict
+from design.fileio import read_yaml
+from design.limits import MAX_DESIGN_FILE_BYTES
+from design.validate import SchemaError, from_dict
 
 STATES_FORMAT = "voxfab-states"
 STATES_VERSION = 1
@@ -200,18 +202,7 @@ class StatesFile:
 def load_states(path: str | Path) -> StatesFile:
     """Read a states file strictly (unknown, missing, ill-typed keys name the file and key)."""
     path = Path(path)
-    if path.exists() and not path.is_file():
-        raise StatesError(f"{path}: not a regular file")
-    try:
-        data = yaml.load(path.read_text(), Loader=StrictLoader)
-    except FileNotFoundError:
-        raise StatesError(f"{path}: no such file") from None
-    except DuplicateKeyError as exc:
-        raise StatesError(f"{path}: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise StatesError(f"{path}: cannot read: {exc}") from None
-    except yaml.YAMLError:
-        raise StatesError(f"{path}: not valid YAML") from None
+    data, _ = read_yaml(path, "a states file", MAX_DESIGN_FILE_BYTES, StatesError)
     try:
         sf = from_dict(StatesFile, data, str(path))
     except SchemaError as exc:
