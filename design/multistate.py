@@ -317,15 +317,8 @@ class StatesResult(DesignResult):
         )  # fmt: skip
         return figure_png_bytes(fig)
 
-    def history_png(self) -> bytes:
-        from design.plots import figure_png_bytes, history_figure
-
-        h, d = self.search.search_stats()["history"], self.design
-        fig = history_figure(
-            h["gen"], h["best"], h["mean"], h["evals"], title=f"{d.name}: {self.search.method} seed {d.seed}",
-            xlabel="generation" if self.search.method == "ea" else "batch", ylabel="weighted score",
-        )  # fmt: skip
-        return figure_png_bytes(fig)
+    def score_label(self) -> str:
+        return "weighted score"
 
     def text(self, output: Path | str, plots: list[Path]) -> str:
         d, r = self.design, self.search

@@ -442,12 +442,17 @@ class DesignResult:
         from design.plots import figure_png_bytes, history_figure
 
         h, d = self.search.search_stats()["history"], self.design
+        ylabel = self.score_label()
         fig = history_figure(
             h["gen"], h["best"], h["mean"], h["evals"], title=f"{d.name}: {self.search.method} seed {d.seed}",
-            xlabel="generation" if self.search.method == "ea" else "batch",
-            **({} if (rb := self.request.robust) is None else {"ylabel": f"{rb.objective} fitness over {rb.samples} samples"}),
+            xlabel="generation" if self.search.method == "ea" else "batch", **({"ylabel": ylabel} if ylabel else {}),
         )  # fmt: skip
         return figure_png_bytes(fig)
+
+    def score_label(self) -> str | None:
+        """What the search minimised, for the history plot's axis (None: the plain fitness)."""
+        rb = self.request.robust
+        return None if rb is None else f"{rb.objective} fitness over {rb.samples} samples"
 
     def write(self, output: Path, plot: Path | None = None, history_plot: Path | None = None) -> list[Path]:
         """Render the pictures first, then write the design file and them, each atomically (nothing
