@@ -79,7 +79,6 @@ def test_cli_design_as_printed_and_its_bad_input(tmp_path, capsys):
     assert load_design(out).search["as_printed"] == js["as_printed"]
     for argv, message in (
         (["--as-printed"], "needs --profile"),
-        (["--profile", "simulated"], "only with --as-printed"),
         (["--as-printed", "--profile", "simulated", "--layer-height-mm", "0.5"], "differs from the profile"),
     ):
         bad = tmp_path / "bad.yaml"

@@ -131,6 +131,10 @@ ProfileOpt = Annotated[str | None, typer.Option("--profile", metavar="P", help="
                        "the beam is printed on: for a program input or --as-printed.")]  # fmt: skip
 AsPrintedOpt = Annotated[bool, typer.Option("--as-printed", help="Compile for --profile in memory and predict "
                          "the beam as printed: each filament's M by its length (docs/as-printed.md).")]  # fmt: skip
+DesignProfileOpt = Annotated[str | None, typer.Option("--profile", metavar="P", help="Printer profile (name or "
+                             "file): design for the beam P prints (its layer height, a width of whole filaments) "
+                             "and its magnetic ink, where not given, as voxfab run --profile does; with "
+                             "--as-printed, also the printer the climb prints on.")]  # fmt: skip
 DesignAsPrintedOpt = Annotated[bool, typer.Option("--as-printed", help="Then climb the found design on its "
                                "fitness as printed on --profile (M per filament length; docs/as-printed.md).")]  # fmt: skip
 ProgramDesignOpt = Annotated[Path | None, typer.Option("--design", help="For a program input: the design file "
@@ -252,11 +256,21 @@ def _print_design(result: DesignResult, output: Path, plots: list[Path], json_ou
     )
 
 
+def _for_profile(profile: Any, options: dict[str, Any]) -> dict[str, Any]:
+    """--profile P: the design options with the beam P prints and its magnetic ink where not given
+    (fab.job.mainjob, as voxfab run --profile designs); unchanged without a profile."""
+    if not isinstance(profile, str):
+        return options
+    from fab.job.mainjob import profile_beam, profile_ink
+    from fab.profiles import load_profile, resolve_profile_path
+
+    printer = load_profile(profile)
+    return profile_ink(printer, resolve_profile_path(profile), profile_beam(printer, options))
+
+
 def _as_printed_profile(request: DesignRequest, as_printed: Any, profile: Any, states: bool) -> Any:
     """--as-printed --profile P: the profile (checked to print the beam before the search), else None."""
     if as_printed is not True:
-        if isinstance(profile, str):
-            raise BadInput(f"--profile {profile}: voxfab design uses it only with --as-printed")
         return None
     if not isinstance(profile, str):
         raise BadInput("--as-printed: needs --profile (the printer profile the beam is printed on)")
@@ -304,18 +318,18 @@ def design_cmd(
     robust_objective: RobustObjectiveOpt = None,
     robust_samples: RobustSamplesOpt = None,
     as_printed: DesignAsPrintedOpt = False,
-    profile: ProfileOpt = None,
+    profile: DesignProfileOpt = None,
 ) -> None:
     """voxfab design: options -> DesignRequest -> design() -> files and a report. Also callable as a
     function with the options as strings (``voxfab run`` does, until it calls the library)."""
-    options = _library(lambda: DesignOptions(
+    options = _library(lambda: DesignOptions(**_for_profile(profile, dict(
         voxels=voxels, voxel_length_mm=voxel_length_mm, layers=layers, field_mT=field_mT,
         field_angle_deg=field_angle_deg, length_mm=length_mm, boundary=boundary, method=method, seed=seed,
         generations=generations, population=population, co_design_field=co_design_field,
         field_min_mT=field_min_mT, field_max_mT=field_max_mT, nodes=nodes,
         support=support, layer_height_mm=layer_height_mm, width_mm=width_mm, **_inputs(material, gravity),
         **_robust_kw(robust, robust_objective, robust_samples),
-    ))  # fmt: skip
+    ))))  # fmt: skip
     for path, opt in ((output, "-o"), (plot, "--plot"), (history_plot, "--history-plot")):
         _check_output(path, opt)
     found = _states_of(target, states if isinstance(states, Path) else None, state if isinstance(state, list) else None)
