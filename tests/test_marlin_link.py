@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from fab.errors import BadInput, PrinterIOError
@@ -358,6 +358,11 @@ PROFILE = load_profile("marlin-pneumatic")
 
 
 @settings(max_examples=40, deadline=None)
+# found by hypothesis: the last line's ok and then probe answers lost; each answer settles only up to
+# the first probe booked, so the probes booked outnumbered the answers forever (the link waited for
+# every probe to be answered before it was done)
+@example(seed=210, rates=(0.0, 0.0, 0.0, 0.08, 0.0), ok_after_resend=True, advanced_ok=True, rx=127,
+         busy=[False, False, False, True, False, False])  # fmt: skip
 @given(
     seed=st.integers(0, 10_000),
     rates=st.tuples(*[st.sampled_from([0.0, 0.02, 0.08])] * 5),

@@ -234,6 +234,7 @@ class MarlinLink:
         self._probe_wanted = False
         self._probes_unanswered = 0
         self._probes: set[int] = set()  # line numbers that are M105 probes
+        self.last_command_n = last_n  # the last line number that is not a probe (what done waits for)
         self.op_pause: tuple[int, str] | None = None  # (line number, message) of a pending M0
         self._op_asked = False
         self._release_wanted = False  # send M108: the operator has answered
@@ -262,8 +263,10 @@ class MarlinLink:
 
     @property
     def done(self) -> bool:
-        """Every command of the stream sent and confirmed."""
-        return self.exhausted and self.send_n > self.last_assigned and self.acked >= self.last_assigned
+        """Every command of the stream sent and confirmed. Probes after the last command need no answer:
+        each answer settles only up to the first probe booked (it cannot say which probe it answers),
+        so with answers lost the probes booked would outnumber the answers forever."""
+        return self.exhausted and self.send_n > self.last_assigned and self.acked >= self.last_command_n
 
     def probes_in_flight(self) -> int:
         """M105 probes sent and not answered (they answer first after a stop)."""
@@ -321,7 +324,8 @@ class MarlinLink:
             self._probe_wanted = False
             self._assign("M105", None)
             self._probes.add(self.last_assigned)
-        elif self._release_wanted:
+            return True
+        if self._release_wanted:
             self._release_wanted = False
             self._assign("M108", None)
             self.release_n = self.last_assigned
@@ -337,6 +341,7 @@ class MarlinLink:
             if text.split(" ", 1)[0].upper() in PAUSE_WORDS:
                 self.op_pause = (self.last_assigned, text.partition(" ")[2])
                 self._op_asked = False
+        self.last_command_n = self.last_assigned
         return True
 
     def next_bytes(self, budget: int | None = None) -> bytes:
