@@ -579,8 +579,6 @@ def _robust_evaluator(rq: DesignRequest) -> Any:
 def _with_sensitivity(rq: DesignRequest, d: Design, ev: Any) -> tuple[Design, Any]:
     """The design with its sensitivity record (design.sensitivity); a robust design's ``fitness`` is
     the nominal one (the search's was the robust objective) and its search entry names the samples."""
-    import dataclasses
-
     from design.sensitivity import design_sensitivity
 
     try:
@@ -597,8 +595,6 @@ def _with_sensitivity(rq: DesignRequest, d: Design, ev: Any) -> tuple[Design, An
 
 def _with_trust(d: Design, shape: Any) -> tuple[Design, tuple[str, ...]]:
     """The final design's trust checks (design/trust.py) in its search block, and their warnings."""
-    import dataclasses
-
     from design.trust import assess_levels
 
     trust = assess_levels(shape.problem, d.levels, d.beam.layers)

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from design.designfile import Design, Material
-from fab.decode import _magnetised_sign
+from fab.decode import magnetised_sign
 from fab.errors import BadInput
 from fab.profiles import Profile
 from fab.toolpath import BeamPlacement, DispenseOff, DispenseOn, Print, Toolpath, Vec3
@@ -54,7 +54,7 @@ def filaments(toolpath: Toolpath, profile: Profile) -> list[Filament]:
     def close(tool: int) -> None:
         prints = open_.pop(tool, [])
         if prints:
-            sign = _magnetised_sign(profile, prints[0].tool, prints[0].ink)
+            sign = magnetised_sign(profile, prints[0].tool, prints[0].ink)
             segs = tuple((p.start, p.end) for p in prints)
             out.append(Filament(prints[0].tool, sign, sum(math.dist(a, b) for a, b in segs), segs))
 

@@ -35,7 +35,7 @@ class DecodeError(VoxfabError):
         self.beam, self.layer, self.voxel = beam, layer, voxel
 
 
-def _magnetised_sign(profile: Profile, tool: int, ink: str | None) -> int:
+def magnetised_sign(profile: Profile, tool: int, ink: str | None) -> int:
     """Magnetization sign per +X print direction for a deposit of ``tool`` (0 for inactive ink)."""
     if not 0 <= tool < len(profile.tools):
         raise DecodeError(
@@ -76,7 +76,7 @@ def decode_filaments(
         if len(f) not in (3, 4):
             raise DecodeError(f"filaments[{i}]: expected (start, end, tool[, ink]), got {len(f)} items")
         s[i], e[i] = f[0], f[1]
-        sign[i] = _magnetised_sign(profile, int(f[2]), f[3] if len(f) == 4 else None)
+        sign[i] = magnetised_sign(profile, int(f[2]), f[3] if len(f) == 4 else None)
     pitch = profile.process.filament_width_mm
     along_x = np.abs(e[:, 0] - s[:, 0]) > _XEPS
     direction = np.sign(e[:, 0] - s[:, 0]).astype(np.int64)

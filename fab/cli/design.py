@@ -261,11 +261,10 @@ def _for_profile(profile: Any, options: dict[str, Any]) -> dict[str, Any]:
     (fab.job.mainjob, as voxfab run --profile designs); unchanged without a profile."""
     if not isinstance(profile, str):
         return options
-    from fab.job.mainjob import profile_beam, profile_ink
-    from fab.profiles import load_profile, resolve_profile_path
+    from fab.job.mainjob import for_profile
+    from fab.profiles import load_profile
 
-    printer = load_profile(profile)
-    return profile_ink(printer, resolve_profile_path(profile), profile_beam(printer, options))
+    return for_profile(load_profile(profile), profile, options)
 
 
 def _as_printed_profile(request: DesignRequest, as_printed: Any, profile: Any, states: bool) -> Any:

@@ -28,6 +28,12 @@ def profile_beam(profile: Profile, options: dict) -> dict:
     return out
 
 
+def for_profile(profile: Profile, profile_name: str, options: dict) -> dict:
+    """Design ``options`` for the beam ``profile`` prints and its magnetic ink, where not given
+    (profile_beam, then profile_ink): what `voxfab run --profile` and `voxfab design --profile` design with."""
+    return profile_ink(profile, resolve_profile_path(profile_name), profile_beam(profile, options))
+
+
 def profile_ink(profile: Profile, profile_path: Path, options: dict) -> dict:
     """``options`` with the M of the profile's magnetic ink: its material file (inks.<ink>.material:
     recorded in the design) or its m_density_kA_m. A --material must agree with it (the same file
@@ -124,7 +130,7 @@ def run_job(
         )
     profile = load_profile(profile_name)  # files are written atomically, folders made as needed
     design_path, shape_png, history_png = out / "design.yaml", out / "shape.png", out / "fitness.png"
-    wanted = profile_ink(profile, resolve_profile_path(profile_name), profile_beam(profile, design_options or {}))
+    wanted = for_profile(profile, profile_name, design_options or {})
     ui.note(f"1/5 design {target}", "step")
     result = design_step(target, wanted, ui)
     plots = result.write(design_path, plot=shape_png, history_plot=history_png)
