@@ -10,15 +10,12 @@ import math
 
 import numpy as np
 
-from design.rod.banded import _pd_blocks, _solve_pd
+from design.rod import kernel
+from design.rod.kernel import _ARMIJO, _KICK_RAD, _MAX_BACKTRACK, _TRUST_RAD  # noqa: F401 (roller, contact)
 from design.rod.problem import RodProblem, _as_batch, voxel_load_weights
 
-_TRUST_RAD = 0.6  # largest |delta theta| of one Newton step (rad): a trust limit on the quadratic model
-_ARMIJO = 1e-4
-_MAX_BACKTRACK = 6  # step halvings (x 1/4 each) before the damping mu is raised instead
 _TOL_RAMP = 1e-3  # scaled-gradient tolerance on the intermediate load steps
 _TOL_F32 = 3e-4  # float32 phase of the last load step stops here; float64 Newton polishes
-_KICK_RAD = 0.1  # size of the step off a saddle along its negative-curvature mode (rad)
 
 
 class _Mesh:
@@ -77,141 +74,44 @@ class _Mesh:
         return e
 
 
-def _negative_curvature(mesh: _Mesh, diag0: np.ndarray) -> np.ndarray:
-    """Lowest mode of the pencil (H, K) by inverse iteration with H + mu K made positive definite;
-    normalised to max |v| = 1 and oriented so the tip turns counter-clockwise (theta > 0)."""
-    p, n = diag0.shape
-    mu = np.full(p, 0.5, dtype=diag0.dtype)
-    ok = np.zeros(p, dtype=bool)
-    for _ in range(40):
-        need = ~ok
-        if not need.any():
-            break
-        mu[need] *= 2.0
-        ok[need] = _pd_blocks(diag0[need] + mu[need, None] * mesh.kdiag, -(1.0 + mu[need]) / mesh.h)
-    diag = diag0 + mu[:, None] * mesh.kdiag
-    eblk = -(1.0 + mu) / mesh.h
-    v = np.tile(np.linspace(1.0 / n, 1.0, n, dtype=diag0.dtype), (p, 1))
-    for _ in range(6):
-        v, _ok = _solve_pd(diag, eblk, mesh.kmul(v.copy()))
-        v /= np.maximum(np.max(np.abs(v), axis=1, keepdims=True), np.finfo(v.dtype).tiny)
-    return v * np.where(v[:, -1] < 0, -1.0, 1.0)[:, None]
-
-
 def _newton(
     mesh: _Mesh,
-    w: np.ndarray,
+    w_t: np.ndarray,
     qt: float,
     qscale: float,
     phi: float,
-    th: np.ndarray,
+    th_t: np.ndarray,
     tol: float,
     max_iter: int,
     iters: np.ndarray,
-    sc: tuple[np.ndarray, np.ndarray] | None = None,
+    sc_t: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
-    """Levenberg-Marquardt-damped Newton on the energy at load qt for every design at once.
+    """Levenberg-Marquardt-damped Newton on the energy at load qt for every design at once, node-major
+    (th_t, w_t (n, P) in the mesh's precision; design.rod.kernel.newton_lockstep, compiled).
 
     The damping is in the elastic metric, H + mu K (still tridiagonal): mu = 0 is pure Newton, large mu
     a K-preconditioned gradient step; mu grows when H + mu K is indefinite or the Armijo backtracking
-    fails, and shrinks after full steps. Converged designs leave the working arrays (compaction).
-    ``sc``: (sin, cos) of theta - phi if known. Returns (theta, converged, residual, sc)."""
-    p = th.shape[0]
-    h = mesh.h
-    th_out = th.copy()
+    fails, and shrinks after full steps; a trust limit caps each step at _TRUST_RAD; a stationary but
+    unstable design leaves its saddle along the lowest mode of (H, K). ``sc_t``: (sin, cos) of
+    theta - phi if known. Returns (theta_t, converged, residual, sc_t)."""
+    n, p = th_t.shape
+    th = np.array(th_t, dtype=mesh.dtype, order="C")
+    if sc_t is None:
+        s, c = np.empty_like(th), np.empty_like(th)
+        kernel.sincos_shifted(th, phi, s, c)
+    else:
+        s, c = np.array(sc_t[0], order="C"), np.array(sc_t[1], order="C")
     conv = np.zeros(p, dtype=bool)
     res = np.full(p, np.inf)
-    idx = np.arange(p)
-    TH = th.copy()
-    W = w
-    S, C = (np.sin(TH - phi), np.cos(TH - phi)) if sc is None else (sc[0].copy(), sc[1].copy())
-    s_out, c_out = S.copy(), C.copy()
-    MU = np.zeros(p, dtype=TH.dtype)
-    E = mesh.energy(TH, W, qt, S, C)
-    inv_lump = (1.0 / mesh.lump) / (1.0 + abs(qscale))
-    for it in range(max_iter + 1):
-        G = mesh.kmul(TH)
-        G += qt * (W * S)
-        MAG = W * C  # the load's part of the Hessian diagonal
-        MAG *= qt
-        if mesh.wg is not None:  # gravity: gradient q_g w cos(theta), Hessian -q_g w sin(theta)
-            sg, cg = mesh.gravity_sc(S, C)
-            G += mesh.wg * cg
-            MAG -= mesh.wg * sg
-        r = np.max(np.abs(G) * inv_lump, axis=1)
-        res[idx] = r
-        small = r <= tol
-        if small.any():
-            sel = np.flatnonzero(small)
-            pd = _pd_blocks(mesh.kdiag + MAG[sel], np.full(sel.size, -1.0 / h, dtype=TH.dtype))
-            done = sel[pd]
-            conv[idx[done]] = True
-            th_out[idx[done]] = TH[done]
-            s_out[idx[done]], c_out[idx[done]] = S[done], C[done]
-            sad = sel[~pd]
-            if sad.size and it < max_iter:  # stationary but unstable: leave along negative curvature
-                kick = _KICK_RAD * _negative_curvature(mesh, mesh.kdiag + MAG[sad])
-                TH[sad] += kick
-                S[sad], C[sad] = _rotate(S[sad], C[sad], kick)
-                E[sad] = mesh.energy(TH[sad], W[sad], qt, S[sad], C[sad])
-                G[sad] = 0.0  # no Newton step from the stale gradient this iteration
-            if done.size:
-                keep = np.ones(idx.size, dtype=bool)
-                keep[done] = False
-                TH, S, C, W, MU, E, G, MAG, idx = (a[keep] for a in (TH, S, C, W, MU, E, G, MAG, idx))
-        if it == max_iter or idx.size == 0:
-            break
-        iters[idx] += 1
-        # damped Newton direction
-        onepmu = 1.0 + MU
-        DI = onepmu[:, None] * mesh.kdiag
-        DI += MAG
-        step, ok = _solve_pd(DI, -onepmu / h, -G)
-        for _ in range(30):
-            if ok.all():
-                break
-            bad = np.flatnonzero(~ok)
-            MU[bad] = np.maximum(4.0 * MU[bad], 1.0)
-            d2 = (1.0 + MU[bad])[:, None] * mesh.kdiag + MAG[bad]
-            step[bad], ok[bad] = _solve_pd(d2, -(1.0 + MU[bad]) / h, -G[bad])
-        smax = np.max(np.abs(step), axis=1)
-        if smax.max() > _TRUST_RAD:  # trust limit on the quadratic model
-            fac = np.minimum(1.0, _TRUST_RAD / np.maximum(smax, np.finfo(smax.dtype).tiny))
-            step *= fac[:, None]
-            smax *= fac
-        slope = np.einsum("ij,ij->i", G, step)
-        # Armijo backtracking, vectorised: the full step for all, then only the rejected ones
-        TT = TH + step
-        ST, CT = _rotate(S, C, step, TT - phi)
-        ET = mesh.energy(TT, W, qt, ST, CT)
-        slack = (500.0 * mesh.eps) * (1.0 + np.abs(E))  # round-off in the energy
-        tiny = 1e7 * mesh.eps  # steps this small are taken without a test (round-off floor)
-        good = (ET <= E + _ARMIJO * slope + slack) | (smax < tiny)
-        full = good.copy()
-        pend = np.flatnonzero(~good)
-        a = 1.0
-        for _bt in range(_MAX_BACKTRACK):
-            if pend.size == 0:
-                break
-            a *= 0.25
-            d = a * step[pend]
-            tt = TH[pend] + d
-            st, ct = _rotate(S[pend], C[pend], d, tt - phi)
-            et = mesh.energy(tt, W[pend], qt, st, ct)
-            ok2 = (et <= E[pend] + _ARMIJO * a * slope[pend] + slack[pend]) | (a * smax[pend] < tiny)
-            acc = pend[ok2]
-            TT[acc], ST[acc], CT[acc], ET[acc] = tt[ok2], st[ok2], ct[ok2], et[ok2]
-            good[acc] = True
-            pend = pend[~ok2]
-        if good.all():
-            TH, S, C, E = TT, ST, CT, ET
-        else:
-            TH[good], S[good], C[good], E[good] = TT[good], ST[good], CT[good], ET[good]
-        MU[full] *= 0.25
-        MU[MU < 1e-3] = 0.0
-        MU[~good] = np.maximum(4.0 * MU[~good], 1.0)
-    th_out[idx], s_out[idx], c_out[idx] = TH, S, C
-    return th_out, conv, res, (s_out, c_out)
+    inv_lump = ((1.0 / mesh.lump) / (1.0 + abs(qscale))).astype(mesh.dtype)
+    wg = np.zeros(n, dtype=mesh.dtype) if mesh.wg is None else mesh.wg
+    dt = mesh.dtype
+    kernel.newton_lockstep(
+        th, s, c, w_t, mesh.kdiag, inv_lump, wg, mesh.wg is not None, mesh.cphi, mesh.sphi, qt, phi,
+        mesh.h, tol, max_iter, mesh.eps, conv, res, iters, np.empty((12, n, p), dt),
+        np.empty((11, p), dt), np.empty((7, p), bool), np.empty(p, np.int64), np.empty((5, n), dt),
+    )  # fmt: skip
+    return th, conv, res, (s, c)
 
 
 def _rotate(
@@ -272,14 +172,15 @@ def free_shapes(
     w = np.ascontiguousarray((m @ voxel_load_weights(nvox, nn))[:, 1:])
     q_eff = q * (float(np.max(np.abs(m))) if m.size else 0.0)
     nsteps = default_steps(q_eff) if steps is None else int(steps)
-    iters = np.zeros(p, dtype=int)
-    # Mixed precision: the continuation and the approach run in float32 (twice the throughput: SIMD
-    # trigonometry, half the memory traffic) down to a scaled gradient of _TOL_F32; Newton then
-    # polishes every design in float64 to ``tol``, and only float64 decides ``converged``.
+    iters = np.zeros(p, dtype=np.int64)
+    # Mixed precision: the continuation and the approach run in float32 (twice the SIMD lanes, half
+    # the memory traffic) down to a scaled gradient of _TOL_F32; Newton then polishes every design in
+    # float64 to ``tol``, and only float64 decides ``converged``. Node-major (n, P) for the kernel.
+    w_t = np.ascontiguousarray(w.T)
     mesh32 = _Mesh(nn - 1, np.float32)
     mesh32.set_gravity(q_g, phi)
-    w32 = w.astype(np.float32)
-    th = np.zeros((p, nn - 1), dtype=np.float32)
+    w32 = w_t.astype(np.float32)
+    th = np.zeros((nn - 1, p), dtype=np.float32)
     sc = (np.full_like(th, math.sin(-phi)), np.full_like(th, math.cos(-phi)))
     qs = q + abs(q_g)  # load scale of the residual
     # with gravity the beam first sags under its weight (step 0, no field), then the field ramps
@@ -291,22 +192,19 @@ def free_shapes(
     mesh64 = _Mesh(nn - 1)
     mesh64.set_gravity(q_g, phi)
     tol64 = max(tol, _roundoff_floor(np.float64, nn, qs))
-    th, conv, res, _sc = _newton(mesh64, w, q, qs, phi, th.astype(np.float64), tol64, max_iter, iters)
-    theta = np.concatenate([np.zeros((p, 1)), th], axis=1)
+    th, conv, res, _sc = _newton(mesh64, w_t, q, qs, phi, th.astype(np.float64), tol64, max_iter, iters)
+    theta = np.zeros((p, nn))
+    theta[:, 1:] = th.T
     return theta, conv, res, iters, w, tol64
 
 
 def _centreline(theta: np.ndarray, length_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Integrate (cos, sin) of a piecewise-linear theta exactly over each segment."""
+    """Integrate (cos, sin) of a piecewise-linear theta (P, N) exactly over each segment (compiled)."""
     p, nn = theta.shape
-    h = length_m / (nn - 1)
-    mid = 0.5 * (theta[:, 1:] + theta[:, :-1])
-    sinc = np.sinc(np.diff(theta, axis=1) / (2.0 * np.pi))  # sin(d/2)/(d/2)
-    x = np.zeros((p, nn))
-    y = np.zeros((p, nn))
-    np.cumsum(h * np.cos(mid) * sinc, axis=1, out=x[:, 1:])
-    np.cumsum(h * np.sin(mid) * sinc, axis=1, out=y[:, 1:])
-    return x, y
+    th_t = np.ascontiguousarray(theta.T, dtype=np.float64)
+    x_t, y_t = np.empty_like(th_t), np.empty_like(th_t)
+    kernel.centreline(th_t, length_m / (nn - 1), x_t, y_t)
+    return np.ascontiguousarray(x_t.T), np.ascontiguousarray(y_t.T)
 
 
 def hessian_tridiagonal(
