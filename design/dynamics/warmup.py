@@ -1,4 +1,5 @@
-"""Compile PyElastica's and our numba kernels once (``python -m design.dynamics.warmup``).
+"""Compile PyElastica's and our numba kernels once (``python -m design.dynamics.warmup``): the
+simulations' and the rod model's (design.rod.warmup).
 
 numba compiles a kernel on its first call and caches it beside the package; on a fresh install
 that costs about a minute, which an install step (.ci/run) pays here instead of the first test or
@@ -14,6 +15,7 @@ from design.dynamics.cantilever import CosseratBeam, CosseratSettings, simulate_
 from design.dynamics.ground import GroundSettings, simulate_ground
 from design.dynamics.legged import LeggedSettings, LegMount, RigidBodySpec, simulate_legged
 from design.fieldprogram import ramp, triangle
+from design.rod import warmup as rod_warmup
 
 _BEAM = CosseratBeam(
     length_m=0.02, width_m=0.004, thickness_m=0.0009, youngs_modulus_Pa=9e5, density_kg_m3=2400.0,
@@ -22,8 +24,9 @@ _BEAM = CosseratBeam(
 
 
 def warm() -> float:
-    """Run both tiny simulations; the wall time in seconds."""
+    """Run the tiny simulations and the rod model's warm-up; the wall time in seconds."""
     t0 = time.perf_counter()
+    rod_warmup.warm()
     simulate_cantilever(_BEAM, ramp(5.0, 0.005), CosseratSettings(elements=4, ramp_s=0.005, max_settle_s=0.0))
     simulate_ground(_BEAM, triangle(5.0, 0.01, 1), GroundSettings(elements=4), duration_s=0.01)
     body, legs = (
