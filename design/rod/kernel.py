@@ -117,21 +117,32 @@ def _energy_lanes(T, C, S, W, wg, has_g, cphi, sphi, qt, half_invh, na, out):
 
 
 @_jit
-def _pd_lanes(kdiag, MAG, e2, na, flag, ok, piv):
+def _pd_lanes(kdiag, MAG, e2, na, flag, ok, piv, lo_scratch):
     """ok[j] for lanes with flag[j]: is kdiag + MAG[:, j] with off-diagonal e (e^2 = e2) positive
-    definite (Sylvester: every L D L^T pivot > 0)? piv: (na,) scratch."""
+    definite (Sylvester: every L D L^T pivot > 0)? piv, lo_scratch: (na,) scratch."""
     n = MAG.shape[0]
+    lo = lo_scratch
     for j in range(na):
         piv[j] = kdiag[0] + MAG[0, j]
-        ok[j] = piv[j] > 0
+        lo[j] = piv[j]
     for i in range(1, n):
         k = kdiag[i]
         for j in range(na):
             pv = k + MAG[i, j] - e2 / piv[j]
             piv[j] = pv
-            ok[j] = ok[j] & (pv > 0)
+            lo[j] = np.minimum(lo[j], pv)
     for j in range(na):
-        ok[j] = ok[j] & flag[j]
+        ok[j] = (lo[j] > 0) & flag[j]
+
+
+@_jit
+def _back_row(x_, iv_, ll_, na, xn, smax):
+    """One row of the back substitution: x = x iv - l x_next, smax = max(smax, |x|)."""
+    for j in range(na):
+        x = x_[j] * iv_[j] - ll_[j] * xn[j]
+        xn[j] = x
+        x_[j] = x
+        smax[j] = np.maximum(smax[j], abs(x))
 
 
 @_jit
@@ -158,7 +169,7 @@ def _solve_lanes(kdiag, MAG, MU, G, invh, na, X, IV, LL, ok, smax, carry):
             e = -onep * invh
             lm = e * ivp[j]
             d = onep * k + MAG[i, j] - lm * e
-            lo[j] = d if d < lo[j] else lo[j]
+            lo[j] = np.minimum(lo[j], d)  # np.minimum / np.maximum vectorise (a ternary does not)
             iv = one / d
             ivp[j] = iv
             IV[i, j] = iv
@@ -173,13 +184,8 @@ def _solve_lanes(kdiag, MAG, MU, G, invh, na, X, IV, LL, ok, smax, carry):
         X[n - 1, j] = x
         xn[j] = x
         smax[j] = abs(x)
-    for i in range(n - 2, -1, -1):
-        for j in range(na):
-            x = X[i, j] * IV[i, j] - LL[i + 1, j] * xn[j]
-            xn[j] = x
-            X[i, j] = x
-            a = abs(x)
-            smax[j] = a if a > smax[j] else smax[j]
+    for i in range(n - 2, -1, -1):  # one row at a time: with the 2-D indexing LLVM does not vectorise it
+        _back_row(X[i], IV[i], LL[i + 1], na, xn, smax)
     for j in range(na):
         if not ok[j]:
             smax[j] = F(0.0)
@@ -262,7 +268,7 @@ def _gradient_lanes(T, S, C, W, wg, has_g, cphi, sphi, qt, invh, inv_lump, na, G
             G[i, j] = g
             MAG[i, j] = mg
             v = abs(g) * k_inv
-            r[j] = v if ((v > r[j]) | (v != v)) else r[j]
+            r[j] = np.maximum(r[j], v)  # NaN wins, as in np.max
 
 
 @_jit
@@ -375,7 +381,7 @@ def newton_lockstep(
             small[j] = r[j] <= tol
             any_small = any_small or small[j]
         if any_small:
-            _pd_lanes(kdiag, MAG, invh * invh, na, small, ok, piv)
+            _pd_lanes(kdiag, MAG, invh * invh, na, small, ok, piv, ET)
             for j in range(na):
                 if small[j] and not ok[j] and it < max_iter:  # a saddle: leave along negative curvature
                     _kick_lane(T, S, C, G, MAG, kdiag, invh, ph, j, vec)
