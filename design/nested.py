@@ -39,8 +39,8 @@ class NestedResult:
     ``search_fitness``: the search's own result at this length (None if nothing converged);
     ``seed_fitness``: each coarser length copied in (mm -> fitness of the copy at this length);
     ``start``: "ea", "exhaustive", "runner-up", "restart" or "seeded from N mm" (the start of the best
-    climb); ``climb_steps`` and
-    ``climb_evaluations``: the hill climb from that start.
+    climb); ``climb_steps`` and ``climb_evaluations``: the hill climb from that start. With --robust
+    everything above is on the robust objective (``objective``); the design's fitness is nominal.
     """
 
     voxel_length_mm: float
@@ -52,6 +52,7 @@ class NestedResult:
     start_fitness: float
     climb_steps: int
     climb_evaluations: int
+    objective: float | None = None  # what was minimised: the fitness, or a robust request's objective
 
     @property
     def design(self) -> Design:
@@ -84,7 +85,13 @@ class NestedResult:
             "climb_steps": self.climb_steps,
             "climb_evaluations": self.climb_evaluations,
             "origin": self.origin,
+            **self._robust(),
         }
+
+    def _robust(self) -> dict:
+        """A robust request's objective (what nesting guarantees never worse; ``fitness`` is nominal)."""
+        rb = self.result.request.robust
+        return {} if rb is None else {"robust_objective": rb.objective, "robust_fitness": self.objective}
 
 
 def refine_levels(levels: Sequence[int], k: int) -> tuple[int, ...]:
@@ -156,10 +163,21 @@ def climb(
     return climb_many(ev, [levels], [fitness], max_steps)[0]
 
 
-def evaluator_for(rq: DesignRequest) -> Evaluator:
-    """The batched Evaluator the search uses for this request (same target, beam, field, mesh, mode)."""
+def evaluator_for(rq: DesignRequest, nominal: bool = False) -> Evaluator:
+    """The batched Evaluator the search uses for this request (same target, beam, material, field,
+    mesh, mode): a robust request's objective over its samples (design.robust) unless ``nominal``;
+    gravity up against the mirrored target at the mirrored field, as design() searches it
+    (design/inputs.py: the same fitness as the real beam's)."""
+    if rq.robust is not None and not nominal:
+        from design.robust import robust_evaluator
+
+        return robust_evaluator(rq)
+    from design.inputs import mirror_field, mirror_target
+
+    up = rq.gravity == "up"
+    tgt, fld = (mirror_target(rq.target), mirror_field(rq.field)) if up else (rq.target, rq.field)
     return Evaluator(
-        rq.target, rq.beam, rq.material, rq.field, rq.boundary, rq.settings.nodes,
+        tgt, rq.beam, rq.material, fld, rq.boundary, rq.settings.nodes,
         fitness_mode=rq.settings.fitness_mode, support=rq.support,
     )  # fmt: skip
 
@@ -256,12 +274,18 @@ def _one_length(
     stats.update(
         start=start, start_fitness=float(f[j]), climb_steps=steps, climb_evaluations=ev.solves - before
     )
+    nominal = fit
+    if rq.robust is not None:  # the design file's fitness is the nominal one (as design() records it)
+        fn, _c = evaluator_for(rq, nominal=True).evaluate(np.array([levels]))
+        nominal = float(fn[0])
+        stats.update(robust_objective=rq.robust.objective, robust_fitness=fit)
     d = Design(
         beam=rq.beam, levels=levels, field=rq.field, material=rq.material,
         boundary=rq.boundary,  # type: ignore[arg-type]
         support=rq.support,  # type: ignore[arg-type]
-        name=rq.name, target=rq.target.spec, fitness=fit, converged=True,
+        name=rq.name, target=rq.target.spec, fitness=nominal, converged=True,
         method=base.method if base is not None else method, seed=rq.settings.seed, search=stats,
+        material_file=rq.material_file, gravity_direction="up" if rq.gravity == "up" else None,
     )  # fmt: skip
     shape = predict(d, rq.settings.nodes)
     result = DesignResult(rq, d, found.search if found is not None else None, shape)  # type: ignore[arg-type]
@@ -269,9 +293,15 @@ def _one_length(
         progress(vl, "done")
     return NestedResult(
         voxel_length_mm=vl, result=result, search_method=method,
-        search_fitness=None if found is None else float(found.design.fitness), seed_fitness=seed_fitness,
+        search_fitness=None if found is None else _searched(found), seed_fitness=seed_fitness,
         start=start, start_fitness=float(f[j]), climb_steps=steps, climb_evaluations=ev.solves - before,
+        objective=fit,
     )  # fmt: skip
+
+
+def _searched(found: DesignResult) -> float:
+    """The search's own result on what was minimised (a robust design's fitness is its nominal one)."""
+    return float(found.search.fitness if found.request.robust is not None else found.design.fitness)
 
 
 __all__ = ["NestedResult", "climb", "design_lengths", "divides", "neighbours", "refine_levels"]

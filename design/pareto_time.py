@@ -73,7 +73,8 @@ def pareto_search(
     progress: Callable[[int, int], None] | None = None,
 ) -> ParetoResult:
     """NSGA-II over the levels for (fitness, cost_fn(levels)); ``options`` as `voxfab design` (its
-    seed seeds this search too). Raises RequestError, NotConvergedError (no single-objective design)."""
+    seed seeds this search too; material, gravity as design's; with --robust the error objective is
+    the robust one, design.nested.evaluator_for). Raises RequestError, NotConvergedError."""
     rq = DesignRequest.resolve(target, options)
     single = design(rq)
     ev = evaluator_for(rq)
@@ -124,9 +125,15 @@ def pareto_search(
     lv = tuple(single.design.levels)
     return ParetoResult(
         request=rq, front=tuple(sorted(pts.values(), key=lambda p: (p.cost, p.fitness))),
-        single=ParetoPoint(lv, float(single.design.fitness), costs.get(lv, float(cost_fn(lv)))),
+        single=ParetoPoint(lv, _objective(single), costs.get(lv, float(cost_fn(lv)))),
         evaluations=ev.solves, generations=generations, population=population,
     )  # fmt: skip
+
+
+def _objective(found) -> float:
+    """The single-objective design on the front's error axis: a robust request's objective over its
+    samples (what the front minimises too), else its fitness."""
+    return float(found.search.fitness if found.request.robust is not None else found.design.fitness)
 
 
 __all__ = ["ParetoPoint", "ParetoResult", "dominates", "pareto_search"]

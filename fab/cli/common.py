@@ -336,3 +336,20 @@ GravityOpt = Annotated[
         "90 deg up) or up (+Y: the beam upside down).",
     ),  # fmt: skip
 ]
+# tolerance-aware design (design, study voxel-length, study pareto; docs/robust.md)
+ROBUST_HELP = (
+    "Tolerance-aware design: score each design over tolerance samples. Comma-separated NAME=PCT% "
+    "(+-PCT % uniform) or NAME=PCT%:normal (sigma PCT %); NAME: layer_height, magnetization, field, modulus; "
+    "'default': layer height 10 %, magnetization 15 %, field 5 %. Cantilever, gravity off (docs/robust.md)."
+)
+RobustOpt = Annotated[str | None, typer.Option("--robust", metavar="TOLERANCES", help=ROBUST_HELP)]
+RobustObjectiveOpt = Annotated[
+    str | None,
+    typer.Option("--robust-objective", metavar="mean|worst", help="With --robust: the mean or the worst "
+                 "fitness over the samples is minimised (default worst)."),
+]  # fmt: skip
+RobustSamplesOpt = Annotated[
+    str | None,
+    typer.Option("--robust-samples", metavar="K", help="With --robust: K samples (default 16: the nominal "
+                 "point, the two extreme-load corners, 13 drawn from --seed; at most 256)."),
+]  # fmt: skip

@@ -62,6 +62,9 @@ from fab.cli.common import (
     ParetoOpt,
     Plot,
     Population,
+    RobustObjectiveOpt,
+    RobustOpt,
+    RobustSamplesOpt,
     Seed,
     StateOpt,
     StatesOpt,
@@ -97,24 +100,6 @@ DESIGN_HELP = (
     "Every design reports its sensitivity: the fitness with layer height, magnetization and field at their "
     "-/+ tolerance (default 10 %, 15 %, 5 %; with --robust, its tolerances) and over 16 samples."
 )
-
-ROBUST_HELP = (
-    "Tolerance-aware design: score each design over tolerance samples. Comma-separated NAME=PCT% "
-    "(+-PCT % uniform) or NAME=PCT%:normal (sigma PCT %); NAME: layer_height, magnetization, field, modulus; "
-    "'default': layer height 10 %, magnetization 15 %, field 5 %. Cantilever, gravity off (docs/robust.md)."
-)
-RobustOpt = Annotated[str | None, typer.Option("--robust", metavar="TOLERANCES", help=ROBUST_HELP)]
-RobustObjectiveOpt = Annotated[
-    str | None,
-    typer.Option("--robust-objective", metavar="mean|worst", help="With --robust: the mean or the worst "
-                 "fitness over the samples is minimised (default worst)."),
-]  # fmt: skip
-RobustSamplesOpt = Annotated[
-    str | None,
-    typer.Option("--robust-samples", metavar="K", help="With --robust: K samples (default 16: the nominal "
-                 "point, the two extreme-load corners, 13 drawn from --seed; at most 256)."),
-]  # fmt: skip
-
 
 EVALUATE_HELP = (
     "Predict the shape of a design file under its field (or another one) with the rod model.\n\n"

@@ -12,14 +12,19 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from design.request import DesignOptions, NotConvergedError, RequestError
+from design.request import NotConvergedError, RequestError
 from fab.cli.common import (
     FieldMT,
     Generations,
+    GravityOpt,
     JsonOut,
     Layers,
+    MaterialOpt,
     Method,
     Population,
+    RobustObjectiveOpt,
+    RobustOpt,
+    RobustSamplesOpt,
     Seed,
     VoxelLength,
     policy_option,
@@ -54,20 +59,28 @@ def voxel_length_cmd(
     generations: Generations = None,
     population: Population = None,
     restarts: Restarts = 0,
+    material: MaterialOpt = None,
+    gravity: GravityOpt = None,
+    robust: RobustOpt = None,
+    robust_objective: RobustObjectiveOpt = None,
+    robust_samples: RobustSamplesOpt = None,
     json_out: JsonOut = False,
 ) -> None:
     """Design TARGET anew at each voxel length, compile, check and time each design (merged and one
-    voxel at a time): the paper's Fig. 4f. Writes voxel_length.png/.csv/.json, report.html and each
-    length's design file into --out.
+    voxel at a time): the paper's Fig. 4f. Each design is for the beam --profile prints and its ink
+    (as voxfab design --profile), with --material, --gravity and --robust as voxfab design takes them.
+    Writes voxel_length.png/.csv/.json, report.html and each length's design file into --out.
 
     Example: voxfab study voxel-length quarter_circle --lengths 1,2,5,10 --profile marlin-pneumatic
+
+    Example: voxfab study voxel-length quarter_circle --lengths 5,10 -p simulated --gravity down
     """
     from fab.profiles import load_profile
     from fab.study.voxel_length import (
         check_out_dir,
         parse_lengths,
         run_study,
-        table_rows,
+        study_options,
         to_json,
         write_outputs,
     )
@@ -76,21 +89,16 @@ def voxel_length_cmd(
     wanted = parse_lengths(lengths)
     check_out_dir(out)
     try:
-        opts = DesignOptions(
+        opts = study_options(prof, profile, dict(
             layers=layers, field_mT=field_mT, method=method, seed=seed, generations=generations,
-            population=population,
-        )  # fmt: skip
+            population=population, material=material, gravity=gravity, robust=robust,
+            robust_objective=robust_objective, robust_samples=robust_samples,
+        ))  # fmt: skip
         con = Console(stderr=True)
         with step_progress(con, disable=json_out) as bar:
             task = bar.add_task("designing", total=None)
             study = run_study(
-                target,
-                wanted,
-                prof,
-                opts,
-                policy,
-                restarts,
-                progress=lambda s: bar.update(task, description=s),
+                target, wanted, prof, opts, policy, restarts, progress=lambda s: bar.update(task, description=s)
             )
     except RequestError as exc:
         raise BadInput(str(exc)) from None
@@ -100,16 +108,21 @@ def voxel_length_cmd(
     if json_out:
         typer.echo(json.dumps(to_json(study, written), indent=2))
         return
-    from fab.study.voxel_length import TABLE_COLUMNS
+    _print_voxel_length(study, written, f"voxfab study voxel-length: {target} on {prof.name}")
+
+
+def _print_voxel_length(study, written: list[Path], title: str) -> None:
+    """The terminal table (the origin of each design below it), the explanation, the files written."""
+    from fab.study.voxel_length import TABLE_COLUMNS, table_rows
 
     con, cols = Console(), [0, 1, 2, 3, 4, 7, 8]  # the terminal table; the origin goes below it
     rows = [[r[i] for i in cols] for r in table_rows(study)]
-    print_table(
-        f"voxfab study voxel-length: {target} on {prof.name}", [TABLE_COLUMNS[i] for i in cols], rows, con
-    )
+    print_table(title, [TABLE_COLUMNS[i] for i in cols], rows, con)
+    rb = (study.inputs or {}).get("robust")
     for p in study.points:
+        robust = f"; robust {rb['objective']} {100 * p.nested.objective:.3f} %" if rb else ""
         con.print(
-            f"{p.voxel_length_mm:g} mm: {p.nested.origin}; checks {p.errors} errors, {p.warnings} warnings"
+            f"{p.voxel_length_mm:g} mm: {p.nested.origin}; checks {p.errors} errors, {p.warnings} warnings{robust}"
         )
     con.print(study.explanation())
     for p in written:
@@ -129,8 +142,8 @@ def grid_cmd(
     ),
     json_out: JsonOut = False,
 ) -> None:
-    """Run a grid of design jobs (targets x voxel lengths x layers x fields x seeds) on Dask: a local
-    cluster by default, or --scheduler. Results are stored by a key of each job's inputs: a rerun
+    """Run a grid of design jobs (targets x voxel lengths x layers x fields x materials x gravity x
+    seeds; robust and profile for every job) on Dask: a local cluster by default, or --scheduler. Results are stored by a key of each job's inputs: a rerun
     skips what is done, a killed study resumes. Writes summary.csv and summary.png in --store.
 
     Example: voxfab study grid study.yaml --store study-results
@@ -140,10 +153,10 @@ def grid_cmd(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from fab.study.grid import (
-        SUMMARY_COLUMNS,
         check_timeout,
         load_spec,
         run_grid,
+        summary_columns,
         summary_rows,
         write_summary,
     )
@@ -175,7 +188,7 @@ def grid_cmd(
         typer.echo(json.dumps(doc, indent=2))
         return
     out = Console()
-    print_table(f"voxfab study grid: {spec}", SUMMARY_COLUMNS, summary_rows(run), out)
+    print_table(f"voxfab study grid: {spec}", summary_columns(run), summary_rows(run), out)
     out.print(
         f"{len(run.rows)} jobs: {run.computed} computed ({run.where}), {run.skipped} already stored; "
         f"{run.wall_s:.1f} s"
@@ -206,22 +219,32 @@ def pareto_cmd(
     max_print_time: float = typer.Option(
         None, "--max-print-time", min=0, help="Pick the lowest-error design printing within S seconds."
     ),
+    material: MaterialOpt = None,
+    gravity: GravityOpt = None,
+    robust: RobustOpt = None,
+    robust_objective: RobustObjectiveOpt = None,
+    robust_samples: RobustSamplesOpt = None,
     json_out: JsonOut = False,
 ) -> None:
     """Shape error against print time: NSGA-II over the levels with the estimated print time on
     --profile as the second objective; the Pareto front as a table, pareto.png and pareto.csv, and
-    with --max-print-time the picked design file.
+    with --max-print-time the picked design file. The designs are for the beam --profile prints and
+    its ink (as voxfab design --profile), with --material and --gravity as voxfab design takes them;
+    with --robust the error objective is the robust one (the mean or worst over the samples).
 
     Example: voxfab study pareto quarter_circle --profile marlin-pneumatic --max-print-time 600
     """
     from fab.profiles import load_profile
     from fab.study.pareto import COLUMNS, pick, rows, run_pareto, to_json, write_outputs
-    from fab.study.voxel_length import check_out_dir
+    from fab.study.voxel_length import check_out_dir, study_options
 
     prof = load_profile(profile)
     check_out_dir(out)
     try:
-        opts = DesignOptions(voxel_length_mm=voxel_length_mm, layers=layers, field_mT=field_mT, seed=seed)
+        opts = study_options(prof, profile, dict(
+            voxel_length_mm=voxel_length_mm, layers=layers, field_mT=field_mT, seed=seed, material=material,
+            gravity=gravity, robust=robust, robust_objective=robust_objective, robust_samples=robust_samples,
+        ))  # fmt: skip
         with step_progress(Console(stderr=True), disable=json_out) as bar:
             task = bar.add_task("NSGA-II generations", total=generations)
             res = run_pareto(
@@ -239,8 +262,9 @@ def pareto_cmd(
         return
     con = Console()
     print_table(f"voxfab study pareto: {res.request.name} on {prof.name}", COLUMNS, rows(res), con)
-    s = res.single
-    con.print(f"single-objective design: {100 * s.fitness:.3f} % RMS/L, {s.cost:.0f} s")
+    s, rb = res.single, res.request.robust
+    what = f"robust {rb.objective} over {rb.samples} samples" if rb is not None else "RMS/L"
+    con.print(f"single-objective design: {100 * s.fitness:.3f} % {what}, {s.cost:.0f} s")
     if chosen is not None:
         con.print(
             f"picked within {max_print_time:g} s: {100 * chosen.fitness:.3f} % RMS/L, {chosen.cost:.0f} s"

@@ -1,4 +1,5 @@
-"""A grid of design jobs (targets x voxel lengths x layers x fields x seeds) on dask.distributed.
+"""A grid of design jobs (targets x voxel lengths x layers x fields x materials x gravity x seeds) on
+dask.distributed; the spec and the jobs are fab.study.spec's.
 
 By default a LocalCluster on this machine (worker processes, ``n_workers`` 2, one thread each: the
 rod model is numpy-bound and the GIL would serialise threads), or an existing cluster by its
@@ -7,18 +8,6 @@ by the client as it arrives, so a rerun skips what is done and a killed study re
 need no shared folder. Each job is `voxfab design` with its seed, so a Dask run gives the same
 results as ``serial=True``.
 
-The spec (YAML)::
-
-    targets: [quarter_circle]        # paper target names or curve files (relative to the spec)
-    voxel_lengths_mm: [5, 10]
-    layers: [3]                      # optional: the paper case's
-    fields_mT: [40]                  # optional: the paper case's
-    seeds: [0, 1]                    # optional: [0]
-    method: auto                     # optional: auto | ea | exhaustive
-    generations: 20                  # optional: EA budget (default 60)
-    population: 30                   # optional: EA mu (default 80)
-    job_timeout_s: 600               # optional: a job designing longer is recorded as timed out
-
 A timed-out job (fab.study.jobproc: each job then runs in a child process) is stored like any
 result, so the study goes on and a rerun skips it; a rerun with a longer limit, or none, runs it
 again. The limit is not part of a job's key: it decides whether a result exists, not what it is.
@@ -26,8 +15,6 @@ again. The limit is not part of a job's key: it decides whether a result exists,
 
 from __future__ import annotations
 
-import itertools
-import math
 import random
 import threading
 import time
@@ -36,15 +23,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from fab.errors import EXIT_PRINTER, BadInput, VoxfabError
+from fab.errors import EXIT_PRINTER, VoxfabError
+from fab.study.spec import JOB_VERSION, MAX_JOBS, GridSpec, check_timeout, load_spec, request_of
 from fab.study.store import ResultStore, job_key
 
-JOB_VERSION = 1  # in every job's key: bump when a job's meaning changes, so old results are not reused
-MAX_JOBS = 100_000  # above this a grid needs yes=True (--yes): hours of work from a typo
-LIST_KEYS = ("targets", "voxel_lengths_mm", "layers", "fields_mT", "seeds")
-SCALAR_KEYS = ("method", "generations", "population", "job_timeout_s")
 SCHEDULER_TIMEOUT_S = 5.0
 # a worker killed mid-run: dask reruns its job, but as_completed was seen to report another job twice
 # and never report the lost one (distributed 2026.11); the missing jobs are then submitted again
@@ -57,136 +39,6 @@ class SchedulerUnreachable(VoxfabError):
     """The --scheduler address did not answer. Exit code 3 (I/O with an outside machine)."""
 
     exit_code = EXIT_PRINTER
-
-
-@dataclass(frozen=True)
-class GridSpec:
-    """A checked study spec: the lists to cross and the search settings shared by every job."""
-
-    targets: tuple[str, ...]
-    voxel_lengths_mm: tuple[float, ...]
-    layers: tuple[int | None, ...] = (None,)
-    fields_mT: tuple[float | None, ...] = (None,)
-    seeds: tuple[int, ...] = (0,)
-    method: str = "auto"
-    generations: int | None = None
-    population: int | None = None
-    job_timeout_s: float | None = None  # not in the jobs: see the module docstring
-
-    @property
-    def size(self) -> int:
-        return math.prod(len(getattr(self, k)) for k in LIST_KEYS)
-
-    def jobs(self) -> list[dict[str, Any]]:
-        """Every job as plain data (its key is the hash of this dict), in a fixed order."""
-        return [
-            {
-                "version": JOB_VERSION, "target": t, "voxel_length_mm": float(v), "layers": n,
-                "field_mT": None if b is None else float(b), "seed": s, "method": self.method,
-                "generations": self.generations, "population": self.population,
-            }
-            for t, v, n, b, s in itertools.product(
-                self.targets, self.voxel_lengths_mm, self.layers, self.fields_mT, self.seeds
-            )
-        ]  # fmt: skip
-
-
-def _list(doc: dict, key: str, where: str, kind: type, default: Any) -> tuple:
-    if key not in doc:
-        return default
-    v = doc[key]
-    if not isinstance(v, list):
-        v = [v]
-    out = []
-    for x in v:
-        ok = isinstance(x, kind) and not isinstance(x, bool) or (kind is float and isinstance(x, int))
-        if not ok or (kind is float and not (math.isfinite(x) and x > 0)):
-            raise BadInput(
-                f"{where}: {key}: {x!r} is not a {'positive number' if kind is float else kind.__name__}"
-            )
-        out.append(x)
-    return tuple(out)
-
-
-def load_spec(path: Path, *, yes: bool = False) -> GridSpec:
-    """Read and check a spec file; BadInput (one line naming the file and key) for a bad one."""
-    path = Path(path)
-    if not path.is_file():
-        raise BadInput(f"{path}: no such file" if not path.exists() else f"{path}: not a regular file")
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise BadInput(f"{path}: not YAML ({' '.join(str(exc).split())[:120]})") from None
-    if not isinstance(doc, dict):
-        raise BadInput(f"{path}: a study spec is a mapping (targets:, voxel_lengths_mm:, ...)")
-    unknown = sorted(set(map(str, doc)) - set(LIST_KEYS) - set(SCALAR_KEYS))
-    if unknown:
-        raise BadInput(f"{path}: unknown key {unknown[0]!r} (known: {', '.join(LIST_KEYS + SCALAR_KEYS)})")
-    for key in ("targets", "voxel_lengths_mm"):
-        if key not in doc:
-            raise BadInput(f"{path}: {key}: required")
-    targets = tuple(
-        str(t) for t in (doc["targets"] if isinstance(doc["targets"], list) else [doc["targets"]])
-    )
-    targets = tuple(t if Path(t).suffix == "" else str((path.parent / t).resolve()) for t in targets)
-    spec = GridSpec(
-        targets=targets,
-        voxel_lengths_mm=tuple(float(v) for v in _list(doc, "voxel_lengths_mm", str(path), float, ())),
-        layers=_list(doc, "layers", str(path), int, (None,)),
-        fields_mT=tuple(
-            None if b is None else float(b) for b in _list(doc, "fields_mT", str(path), float, (None,))
-        ),
-        seeds=_list(doc, "seeds", str(path), int, (0,)),
-        method=str(doc.get("method", "auto")),
-        generations=doc.get("generations"),
-        population=doc.get("population"),
-        job_timeout_s=check_timeout(doc.get("job_timeout_s"), f"{path}: job_timeout_s"),
-    )
-    if spec.size == 0:
-        empty = [k for k in LIST_KEYS if not getattr(spec, k)]
-        raise BadInput(f"{path}: empty grid ({', '.join(empty)}: no values)")
-    if spec.size > MAX_JOBS and not yes:
-        raise BadInput(f"{path}: {spec.size:,} jobs (over {MAX_JOBS:,}); give --yes to run them")
-    _check_jobs(spec, str(path))
-    return spec
-
-
-def check_timeout(value: Any, where: str) -> float | None:
-    """A job time limit: None, or a positive finite number of seconds (BadInput naming ``where``)."""
-    if value is None:
-        return None
-    ok = (
-        isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
-    )
-    if not ok:
-        raise BadInput(f"{where}: {value!r} is not a positive number of seconds")
-    return float(value)
-
-
-def _check_jobs(spec: GridSpec, where: str) -> None:
-    """Resolve a job for every (target, length) pair, every layer count and every field: a bad target,
-    length or setting is refused before any work (each list's values are checked once)."""
-    t0, v0, n0, b0 = spec.targets[0], spec.voxel_lengths_mm[0], spec.layers[0], spec.fields_mT[0]
-    combos = [(t, v, n0, b0) for t in spec.targets for v in spec.voxel_lengths_mm]
-    combos += [(t0, v0, n, b0) for n in spec.layers] + [(t0, v0, n0, b) for b in spec.fields_mT]
-    base = spec.jobs()[0]
-    for t, v, n, b in combos:
-        _request({**base, "target": t, "voxel_length_mm": v, "layers": n, "field_mT": b}, where)
-
-
-def _request(job: dict[str, Any], where: str | None = None):
-    from design.request import DesignOptions, DesignRequest, RequestError
-
-    try:
-        opts = DesignOptions(
-            voxel_length_mm=job["voxel_length_mm"], layers=job["layers"], field_mT=job["field_mT"],
-            seed=job["seed"], method=job["method"], generations=job["generations"],
-            population=job["population"],
-        )  # fmt: skip
-        return DesignRequest.resolve(job["target"], opts)
-    except RequestError as exc:
-        prefix = f"{where}: {job['target']} at {job['voxel_length_mm']:g} mm: " if where else ""
-        raise BadInput(f"{prefix}{exc}") from None
 
 
 _LOCAL = threading.local()
@@ -226,7 +78,7 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
     from a generator private to this thread (see _thread_private_random)."""
     from design.request import NotConvergedError, design
 
-    rq = _request(job)
+    rq = request_of(job)
     _thread_private_random()
     _LOCAL.rng = random.Random()
     t0 = time.perf_counter()
@@ -240,7 +92,17 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
         "converged": True, "levels": list(r.design.levels), "fitness": r.design.fitness,
         "method": r.search.method, "evaluations": r.search.evaluations, "voxels": rq.beam.voxels,
         "layers": rq.beam.layers, "field_mT": rq.field.magnitude_mT, "wall_s": time.perf_counter() - t0,
+        **_robust_result(rq, r),
     }  # fmt: skip
+
+
+def _robust_result(rq: Any, r: Any) -> dict[str, Any]:
+    """A robust job's objective over its samples (its ``fitness`` is the nominal one, as in the
+    design file); nothing for a plain job, so its result is what it always was."""
+    if rq.robust is None or r.sensitivity is None:
+        return {}
+    rec = r.sensitivity.record
+    return {"robust_objective": rq.robust.objective, "robust_fitness": getattr(rec, rq.robust.objective)}
 
 
 @dataclass(frozen=True)
@@ -394,36 +256,73 @@ SUMMARY_COLUMNS = [
     "method",
     "evals",
 ]
+ROBUST_COLUMN = "robust {objective} (% RMS/L)"
+
+
+def _material_name(job: dict[str, Any]) -> str:
+    m = job.get("material")
+    return "default" if m is None else m["name"]
+
+
+def varying(run: GridRun) -> dict[str, bool]:
+    """Which of the new axes the summary shows: material and gravity where they vary over the jobs,
+    the robust objective where the jobs are robust (else the summary is what it always was)."""
+    jobs = [j for j, _r in run.rows]
+    return {
+        "material": len({_material_name(j) + str(j.get("material", {}).get("sha256")) for j in jobs}) > 1,
+        "gravity": len({j.get("gravity", "off") for j in jobs}) > 1,
+        "robust": any("robust" in j for j in jobs),
+    }
+
+
+def summary_columns(run: GridRun) -> list[str]:
+    """SUMMARY_COLUMNS with a material and a gravity column after the field where they vary, and the
+    robust objective after the fitness for robust jobs."""
+    v, cols = varying(run), list(SUMMARY_COLUMNS)
+    extra = [c for c, on in (("material", v["material"]), ("gravity", v["gravity"])) if on]
+    cols[4:4] = extra
+    if v["robust"]:
+        obj = next(j["robust"]["objective"] for j, _r in run.rows if "robust" in j)
+        cols.insert(cols.index("fitness (% RMS/L)") + 1, ROBUST_COLUMN.format(objective=obj))
+    return cols
 
 
 def summary_rows(run: GridRun) -> list[list]:
+    v = varying(run)
     out = []
     for job, r in run.rows:
         fit = f"{100 * r['fitness']:.3f}" if r.get("converged") else "not converged"
         fit = f"timed out ({r['timeout_s']:g} s)" if r.get("timed_out") else fit
+        extra = [x for x, on in ((_material_name(job), v["material"]), (job.get("gravity", "off"), v["gravity"])) if on]
+        robust = [f"{100 * r['robust_fitness']:.3f}" if r.get("robust_fitness") is not None else ""] if v["robust"] else []
         out.append([
             Path(job["target"]).name, f"{job['voxel_length_mm']:g}", r.get("layers", job["layers"]),
-            r.get("field_mT", job["field_mT"]), job["seed"], fit, r.get("method", ""), r.get("evaluations", ""),
+            r.get("field_mT", job["field_mT"]), *extra, job["seed"], fit, *robust, r.get("method", ""),
+            r.get("evaluations", ""),
         ])  # fmt: skip
     return out
 
 
 def summary_png(run: GridRun) -> bytes:
-    """Fitness against voxel length: one line per (target, layers, field), each seed a point."""
+    """Fitness against voxel length: one line per (target, layers, field[, material][, gravity]), each
+    seed a point."""
     import matplotlib.pyplot as plt
 
     from fab.report import _png
 
+    v = varying(run)
     fig, ax = plt.subplots(figsize=(7.0, 4.2))
     groups: dict[tuple, list[tuple[float, float]]] = {}
     for job, r in run.rows:
         if r.get("converged"):
-            g = (Path(job["target"]).name, r.get("layers"), r.get("field_mT"))
+            g = (Path(job["target"]).name, r.get("layers"), r.get("field_mT"),
+                 _material_name(job) if v["material"] else "", job.get("gravity", "off") if v["gravity"] else "")  # fmt: skip
             groups.setdefault(g, []).append((job["voxel_length_mm"], 100 * r["fitness"]))
-    for (t, n, b), pts in sorted(groups.items(), key=str):
+    for (t, n, b, m, g), pts in sorted(groups.items(), key=str):
         xs = sorted({x for x, _ in pts})
-        best = [min(y for x, y in pts if x == v) for v in xs]
-        line = ax.plot(xs, best, "o-", label=f"{t}, {n} layers, {b:g} mT (best seed)")[0]
+        best = [min(y for x, y in pts if x == vl) for vl in xs]
+        label = f"{t}, {n} layers, {b:g} mT" + (f", {m}" if m else "") + (f", gravity {g}" if g else "")
+        line = ax.plot(xs, best, "o-", label=f"{label} (best seed)")[0]
         ax.scatter([x for x, _ in pts], [y for _, y in pts], s=12, color=line.get_color(), alpha=0.5)
     ax.set(xlabel="voxel length (mm)", ylabel="fitness (% RMS/L)", title="Design study: fitness per job")
     ax.grid(alpha=0.3)
@@ -442,9 +341,15 @@ def write_summary(run: GridRun, store: ResultStore) -> list[Path]:
     png = summary_png(run)
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow([*SUMMARY_COLUMNS, "levels", "key"])
+    w.writerow([*summary_columns(run), "levels", "key"])
     for (job, r), row in zip(run.rows, summary_rows(run)):
         w.writerow([*row, " ".join(map(str, r.get("levels", []))), job_key(job)])
     write_atomic(store.root / "summary.csv", buf.getvalue())
     write_atomic(store.root / "summary.png", png)
     return [store.root / "summary.csv", store.root / "summary.png"]
+
+
+__all__ = [
+    "JOB_VERSION", "MAX_JOBS", "GridRun", "GridSpec", "SchedulerUnreachable", "check_timeout", "load_spec",
+    "run_grid", "run_job", "summary_columns", "summary_rows", "write_summary",
+]  # fmt: skip

@@ -8,6 +8,8 @@ import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from design.designfile import Design
 from design.pareto_time import ParetoPoint, ParetoResult, pareto_search
 from design.request import DesignOptions, DesignRequest
@@ -99,11 +101,32 @@ def to_json(result: ParetoResult, chosen: ParetoPoint | None, written: list[Path
     def pt(p: ParetoPoint) -> dict:
         return {"levels": list(p.levels), "fitness": p.fitness, "print_time_s": p.cost}
 
+    from fab.study.voxel_length import inputs_of
+
     return {
-        "design": result.request.name, "front": [pt(p) for p in result.front], "single": pt(result.single),
+        "design": result.request.name, **(inputs_of(result.request) or {}),
+        "front": [pt(p) for p in result.front], "single": pt(result.single),
         "picked": None if chosen is None else pt(chosen), "evaluations": result.evaluations,
         "generations": result.generations, "population": result.population, "written": [str(p) for p in written],
     }  # fmt: skip
+
+
+def picked_design(result: ParetoResult, chosen: ParetoPoint) -> Design:
+    """The picked point as a design file: its fitness the nominal one (a robust front's error axis is
+    the robust objective: that goes in the search entry), with the material file and gravity."""
+    from design.nested import evaluator_for
+
+    rq, search = result.request, None
+    fitness = chosen.fitness
+    if rq.robust is not None:
+        f, _c = evaluator_for(rq, nominal=True).evaluate(np.array([chosen.levels]))
+        fitness, search = float(f[0]), {"robust_objective": rq.robust.objective, "robust_fitness": chosen.fitness}
+    return Design(
+        beam=rq.beam, levels=chosen.levels, field=rq.field, material=rq.material,
+        boundary=rq.boundary, support=rq.support, name=rq.name, target=rq.target.spec,  # type: ignore[arg-type]
+        fitness=fitness, converged=True, method="nsga2", seed=rq.settings.seed, search=search,
+        material_file=rq.material_file, gravity_direction="up" if rq.gravity == "up" else None,
+    )  # fmt: skip
 
 
 def write_outputs(
@@ -128,13 +151,8 @@ def write_outputs(
         write_atomic(out[0], png)
         write_atomic(out[1], buf.getvalue())
         if chosen is not None:
-            rq = result.request
-            d = Design(
-                beam=rq.beam, levels=chosen.levels, field=rq.field, material=rq.material,
-                boundary=rq.boundary, support=rq.support, name=rq.name, target=rq.target.spec,  # type: ignore[arg-type]
-                fitness=chosen.fitness, converged=True, method="nsga2", seed=rq.settings.seed,
-            )  # fmt: skip
-            out.append(Path(out_dir) / f"{rq.name}-pareto.yaml")
+            d = picked_design(result, chosen)
+            out.append(Path(out_dir) / f"{result.request.name}-pareto.yaml")
             save_design(d, out[-1])
     except OSError as exc:
         raise BadInput(f"--out {out_dir}: cannot write: {exc.strerror or exc}") from None

@@ -52,13 +52,19 @@ def study_figure_png(study: VoxelLengthStudy) -> bytes:
            title="Print-time breakdown")  # fmt: skip
     a3.legend(fontsize=7, bbox_to_anchor=(1.01, 1.0), loc="upper left", frameon=False)
     a3.grid(axis="y", alpha=0.3)
-    fig.suptitle(f"{study.target}: each voxel length designed anew (seed {study.seed}), paper Fig. 4f")
+    from fab.study.voxel_length import inputs_text
+
+    given = inputs_text(study.inputs)
+    fig.suptitle(
+        f"{study.target}: each voxel length designed anew (seed {study.seed}"
+        + (f"; {given}" if given else "") + "), paper Fig. 4f"
+    )
     return _png(fig)
 
 
 def study_report(study: VoxelLengthStudy, png: bytes) -> Report:
     """The HTML report: what was done, the figure, the table, the breakdown and the ratio explained."""
-    from fab.study.voxel_length import TABLE_COLUMNS, breakdown_table, table_rows
+    from fab.study.voxel_length import breakdown_table, inputs_text, table_columns, table_rows
 
     rep = Report(f"voxfab study voxel-length: {study.target} on {study.profile}")
     rep.add(
@@ -68,9 +74,10 @@ def study_report(study: VoxelLengthStudy, png: bytes) -> Report:
             f"{study.seed}), then compiled, checked and timed on profile {study.profile} (policy "
             f"{study.policy}): merged (adjacent same-direction voxels in one filament, voxfab's compiler) "
             f"and one voxel at a time (the compiler's naive layout)."
+            + (f" Designed with {inputs_text(study.inputs)}." if study.inputs else "")
         ),
         Chart("Fitness and print time against voxel length", png, "voxel_length"),
-        Table("Fitness and print time per voxel length", TABLE_COLUMNS, table_rows(study)),
+        Table("Fitness and print time per voxel length", table_columns(study), table_rows(study)),
     )
     cols, rows = breakdown_table(study)
     rep.add(Table("Print-time breakdown (s)", cols, rows), Text(study.explanation()))

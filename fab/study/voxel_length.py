@@ -19,7 +19,7 @@ from pathlib import Path
 
 from design.designfile import save_design
 from design.nested import NestedResult, design_lengths
-from design.request import DesignOptions
+from design.request import DesignOptions, DesignRequest
 from fab.errors import BadInput
 from fab.profiles import Profile
 from fab.timing import TimeEstimate
@@ -79,6 +79,7 @@ class VoxelLengthStudy:
     policy: str
     seed: int
     points: tuple[LengthPoint, ...]
+    inputs: dict | None = None  # material, gravity, robust where given (inputs_of): shown, else as before
 
     def ratios(self) -> dict:
         """Finest / coarsest: print time merged and naive, fitness, and the counts behind the time."""
@@ -193,7 +194,6 @@ def run_study(
 ) -> VoxelLengthStudy:
     """Design ``target`` at each voxel length (design.nested), then compile, check and time each.
     Raises RequestError (a bad design option), BadInput (a bad length or policy), NotConvergedError."""
-    from design.request import DesignRequest
     from fab.job.prepare import check_policy
 
     check_policy(policy)
@@ -209,19 +209,62 @@ def run_study(
         for nr in nested:
             say(f"{nr.voxel_length_mm:g} mm: compile, check, time")
             points.append(_point(nr, profile, policy, Path(tmp)))
-    return VoxelLengthStudy(target, profile.name, policy, o.seed, tuple(points))
+    return VoxelLengthStudy(target, profile.name, policy, o.seed, tuple(points), inputs_of(nested[0].result.request))
+
+
+def inputs_of(rq: DesignRequest) -> dict | None:
+    """The request's material file, gravity and robust setting where not the defaults (None: none is)."""
+    out: dict = {}
+    if rq.material_file is not None:
+        out["material"] = {"name": rq.material_file.name, "sha256": rq.material_file.sha256}
+    if rq.gravity != "off":
+        out["gravity"] = rq.gravity
+    if rq.robust is not None:
+        out["robust"] = {"tolerances": rq.robust.spec, "objective": rq.robust.objective, "samples": rq.robust.samples}
+    return out or None
+
+
+def inputs_text(inputs: dict | None) -> str:
+    """``material my-ink, gravity down, robust worst of 16 (layer_height=10%)`` ("" for the defaults)."""
+    if not inputs:
+        return ""
+    parts = [f"material {inputs['material']['name']}"] if "material" in inputs else []
+    parts += [f"gravity {inputs['gravity']}"] if "gravity" in inputs else []
+    if "robust" in inputs:
+        r = inputs["robust"]
+        parts.append(f"robust: {r['objective']} of {r['samples']} samples ({r['tolerances']})")
+    return ", ".join(parts)
+
+
+def study_options(profile: Profile, profile_name: str, options: dict) -> DesignOptions:
+    """The design options of a study on ``profile``: the beam it prints and its magnetic ink where not
+    given (fab.job.mainjob.for_profile, as `voxfab design --profile` designs; a --material must agree
+    with the ink). Raises RequestError for a bad option, BadInput for a material the ink contradicts."""
+    from fab.job.mainjob import for_profile
+
+    return DesignOptions.of(**for_profile(profile, profile_name, {k: v for k, v in options.items() if v is not None}))
 
 
 def table_rows(study: VoxelLengthStudy) -> list[list]:
-    """The Fig. 4f table: per length, fitness, print times, counts and where the design came from."""
+    """The Fig. 4f table: per length, fitness, print times, counts and where the design came from (and
+    a robust study's objective, last)."""
+    robust = bool(study.inputs and "robust" in study.inputs)
     return [
         [
             f"{p.voxel_length_mm:g}", p.nested.design.beam.voxels, f"{100 * p.fitness:.3f}",
             round(p.merged.total_s, 1), round(p.naive.total_s, 1), p.filaments, p.naive_filaments,
             p.valve_openings, p.naive_valve_openings, p.nested.origin,
+            *([f"{100 * p.nested.objective:.3f}"] if robust else []),
         ]
         for p in study.points
     ]  # fmt: skip
+
+
+def table_columns(study: VoxelLengthStudy) -> list[str]:
+    """TABLE_COLUMNS, and a robust study's objective (what the nesting never lets get worse)."""
+    if not (study.inputs and "robust" in study.inputs):
+        return list(TABLE_COLUMNS)
+    return [*TABLE_COLUMNS, f"robust {study.inputs['robust']['objective']} (% RMS/L)"]
 
 
 TABLE_COLUMNS = [
@@ -254,6 +297,7 @@ def to_json(study: VoxelLengthStudy, written: Sequence[Path] = ()) -> dict:
         "profile": study.profile,
         "policy": study.policy,
         "seed": study.seed,
+        **(study.inputs or {}),
         "points": [p.to_dict() for p in study.points],
         "ratios": study.ratios(),
         "explanation": study.explanation(),
@@ -288,7 +332,7 @@ def write_outputs(study: VoxelLengthStudy, out_dir: Path) -> list[Path]:
     report = study_report(study, png)
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(TABLE_COLUMNS)
+    w.writerow(table_columns(study))
     w.writerows(table_rows(study))
     out_dir = Path(out_dir)
     check_out_dir(out_dir)
