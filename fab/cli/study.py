@@ -235,7 +235,7 @@ def pareto_cmd(
     Example: voxfab study pareto quarter_circle --profile marlin-pneumatic --max-print-time 600
     """
     from fab.profiles import load_profile
-    from fab.study.pareto import COLUMNS, pick, rows, run_pareto, to_json, write_outputs
+    from fab.study.pareto import columns, pick, rows, run_pareto, to_json, write_outputs
     from fab.study.voxel_length import check_out_dir, study_options
 
     prof = load_profile(profile)
@@ -261,13 +261,13 @@ def pareto_cmd(
         typer.echo(json.dumps(to_json(res, chosen, written), indent=2))
         return
     con = Console()
-    print_table(f"voxfab study pareto: {res.request.name} on {prof.name}", COLUMNS, rows(res), con)
+    print_table(f"voxfab study pareto: {res.request.name} on {prof.name}", columns(res), rows(res), con)
     s, rb = res.single, res.request.robust
     what = f"robust {rb.objective} over {rb.samples} samples" if rb is not None else "RMS/L"
     con.print(f"single-objective design: {100 * s.fitness:.3f} % {what}, {s.cost:.0f} s")
     if chosen is not None:
         con.print(
-            f"picked within {max_print_time:g} s: {100 * chosen.fitness:.3f} % RMS/L, {chosen.cost:.0f} s"
+            f"picked within {max_print_time:g} s: {100 * chosen.fitness:.3f} % {what}, {chosen.cost:.0f} s"
         )
     for p in written:
         con.print(f"wrote {p}")

@@ -70,6 +70,12 @@ def pick(result: ParetoResult, max_print_time_s: float | None) -> ParetoPoint | 
 COLUMNS = ["print time (s)", "fitness (% RMS/L)", "levels"]
 
 
+def columns(result: ParetoResult) -> list[str]:
+    """COLUMNS; with --robust the error axis is the robust objective, and the header says so."""
+    rb = result.request.robust
+    return COLUMNS if rb is None else [COLUMNS[0], f"robust {rb.objective} (% RMS/L)", COLUMNS[2]]
+
+
 def rows(result: ParetoResult) -> list[list]:
     return [[round(p.cost, 1), f"{100 * p.fitness:.3f}", " ".join(map(str, p.levels))] for p in result.front]
 
@@ -90,7 +96,7 @@ def front_png(result: ParetoResult, chosen: ParetoPoint | None, profile: str) ->
     ax.plot([s.cost / 60], [100 * s.fitness], "k*", ms=12, label="single-objective design")
     if chosen is not None:
         ax.plot([chosen.cost / 60], [100 * chosen.fitness], "rs", ms=10, mfc="none", label="picked (budget)")
-    ax.set(xlabel=f"estimated print time on {profile} (min)", ylabel="fitness (% RMS/L)", yscale="log",
+    ax.set(xlabel=f"estimated print time on {profile} (min)", ylabel=columns(result)[1], yscale="log",
            title=f"{result.request.name}: shape error against print time (NSGA-II)")  # fmt: skip
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
@@ -143,7 +149,7 @@ def write_outputs(
     png = front_png(result, chosen, profile)
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(COLUMNS)
+    w.writerow(columns(result))
     w.writerows(rows(result))
     check_out_dir(out_dir)
     out = [Path(out_dir) / "pareto.png", Path(out_dir) / "pareto.csv"]
