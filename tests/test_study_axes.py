@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+from pathlib import Path
 
 import pytest
 
@@ -25,6 +26,7 @@ method: ea
 generations: 2
 population: 6
 """
+REPO = Path(__file__).resolve().parent.parent
 DESIGN_TINY = ["--layers", "1", "--voxel-length-mm", "10", "--method", "ea", "--generations", "2", "--population", "6"]
 # The first job of tests/test_study_grid.py's SPEC and of a two-target default spec, keyed by the grid
 # before materials/gravity/robust/profile existed (fab/study/grid.py at 0622d9a)
@@ -37,6 +39,9 @@ OLD_SPECS = {
     "generations: 2\npopulation: 6\n",
     "d.yaml": "targets: [quarter_circle, parabola]\nvoxel_lengths_mm: [5]\n",
 }
+
+
+STATES = REPO / "examples" / "dog_trot" / "states_theta10_flat.yaml"
 
 
 def _ink(tmp_path, name="soft-ink", modulus="200.0", file="soft.yaml"):
@@ -115,7 +120,10 @@ def test_a_material_is_keyed_by_its_values_not_its_path(tmp_path):
         ("robust: 'layer_height=10%'\ngravity: [off, down]\n", "--robust: not with gravity on"),
         ("profile: nope\n", "s.yaml: profile: unknown profile 'nope'"),
         ("material: paper-ink\n", "unknown key 'material'"),
-        ("states: s.yaml\n", "unknown key 'states'"),
+        ("states: [nope.yaml]\n", "s.yaml: states: "),
+        (f"states: [{STATES}]\ngravity: [up]\n", "--gravity up: not with --state/--states (multi-state designs take"),
+        (f"states: [{STATES}]\nrobust: default\n", "--robust: not with --state/--states (a robust design has one"),
+        ("states: [3]\n", "s.yaml: states: 3 is not a name or a file name"),
         ("materials: []\n", "empty grid (materials: no values)"),
     ],
 )
@@ -200,3 +208,21 @@ def test_a_local_cluster_over_materials_and_gravity_equals_serial(tmp_path, caps
         return [(j, r["levels"], r["fitness"], r["evaluations"]) for j, r in rows]
 
     assert same((x["job"], x["result"]) for x in doc["results"]) == same(serial.rows)
+
+
+@pytest.mark.slow
+def test_states_files_under_gravity_equal_voxfab_design_states(tmp_path, capsys):
+    foot = STATES.with_name("states_theta10_foot.yaml")
+    shutil.copy(foot, tmp_path / "foot.yaml")  # relative to the spec, as targets and materials are
+    text = TINY.replace("[quarter_circle]", "[dog_front]").replace("[10]", "[5]").replace("layers: [1]\n", "")
+    spec = load_spec(_spec(tmp_path, text + f"states: [{STATES}, foot.yaml]\ngravity: [down]\n"))
+    run = run_grid(spec, ResultStore(tmp_path / "store"), serial=True)
+    for (job, r), f in zip(run.rows, (STATES, foot)):
+        assert job["states"]["name"] == f.stem.replace("states_", "dog-leg-").replace("_", "-")
+        assert main(["design", "dog_front", "--voxel-length-mm", "5", "--method", "ea", "--generations", "2",
+                     "--population", "6", "--states", str(f), "--gravity", "down", "-o", str(tmp_path / "m.yaml"),
+                     "--json"]) == 0  # fmt: skip
+        d = json.loads(capsys.readouterr().out)
+        assert (r["levels"], r["fitness"], r["evaluations"]) == (d["levels"], d["fitness"], d["evaluations"])
+        assert r["states_satisfied"] == [s["satisfied"] for s in d["states"]]
+    assert summary_columns(run)[4] == "states"

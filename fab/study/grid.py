@@ -83,7 +83,7 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
     _LOCAL.rng = random.Random()
     t0 = time.perf_counter()
     try:
-        r = design(rq)
+        r = design(rq) if "states" not in job else _design_states(rq, job["states"])
     except NotConvergedError as exc:
         return {"converged": False, "error": str(exc), "wall_s": time.perf_counter() - t0}
     finally:
@@ -92,8 +92,22 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
         "converged": True, "levels": list(r.design.levels), "fitness": r.design.fitness,
         "method": r.search.method, "evaluations": r.search.evaluations, "voxels": rq.beam.voxels,
         "layers": rq.beam.layers, "field_mT": rq.field.magnitude_mT, "wall_s": time.perf_counter() - t0,
-        **_robust_result(rq, r),
+        **_robust_result(rq, r), **_states_result(r),
     }  # fmt: skip
+
+
+def _design_states(rq: Any, entry: dict[str, Any]) -> Any:
+    """A multi-state job: design.multistate.design_states, as `voxfab design --states FILE`."""
+    from design.multistate import design_states
+    from fab.study.spec import states_of
+
+    return design_states(rq, states_of(entry), name=entry["name"])
+
+
+def _states_result(r: Any) -> dict[str, Any]:
+    """A multi-state job's per-state verdicts (met, not met, or null: scored); nothing otherwise."""
+    outcomes = getattr(r, "outcomes", ())
+    return {"states_satisfied": [o.satisfied for o in outcomes]} if outcomes else {}
 
 
 def _robust_result(rq: Any, r: Any) -> dict[str, Any]:
@@ -265,21 +279,28 @@ def _material_name(job: dict[str, Any]) -> str:
 
 
 def varying(run: GridRun) -> dict[str, bool]:
-    """Which of the new axes the summary shows: material and gravity where they vary over the jobs,
+    """Which of the new axes the summary shows: material, gravity, states where they vary over the jobs,
     the robust objective where the jobs are robust (else the summary is what it always was)."""
     jobs = [j for j, _r in run.rows]
     return {
         "material": len({_material_name(j) + str(j.get("material", {}).get("sha256")) for j in jobs}) > 1,
         "gravity": len({j.get("gravity", "off") for j in jobs}) > 1,
         "robust": any("robust" in j for j in jobs),
+        "states": len({_states_name(j) for j in jobs}) > 1,
     }
 
 
+def _states_name(job: dict[str, Any]) -> str:
+    st = job.get("states")
+    return "-" if st is None else st["name"] or f"{len(st['states'])} states"
+
+
 def summary_columns(run: GridRun) -> list[str]:
-    """SUMMARY_COLUMNS with a material and a gravity column after the field where they vary, and the
-    robust objective after the fitness for robust jobs."""
+    """SUMMARY_COLUMNS with a material, a gravity and a states column after the field where they vary,
+    and the robust objective after the fitness for robust jobs (a multi-state job's fitness is its
+    weighted score, as in its design file)."""
     v, cols = varying(run), list(SUMMARY_COLUMNS)
-    extra = [c for c, on in (("material", v["material"]), ("gravity", v["gravity"])) if on]
+    extra = [c for c, on in (("material", v["material"]), ("gravity", v["gravity"]), ("states", v["states"])) if on]
     cols[4:4] = extra
     if v["robust"]:
         obj = next(j["robust"]["objective"] for j, _r in run.rows if "robust" in j)
@@ -293,7 +314,10 @@ def summary_rows(run: GridRun) -> list[list]:
     for job, r in run.rows:
         fit = f"{100 * r['fitness']:.3f}" if r.get("converged") else "not converged"
         fit = f"timed out ({r['timeout_s']:g} s)" if r.get("timed_out") else fit
-        extra = [x for x, on in ((_material_name(job), v["material"]), (job.get("gravity", "off"), v["gravity"])) if on]
+        extra = [
+            x for x, on in ((_material_name(job), v["material"]), (job.get("gravity", "off"), v["gravity"]),
+                            (_states_name(job), v["states"])) if on
+        ]  # fmt: skip
         robust = [f"{100 * r['robust_fitness']:.3f}" if r.get("robust_fitness") is not None else ""] if v["robust"] else []
         out.append([
             Path(job["target"]).name, f"{job['voxel_length_mm']:g}", r.get("layers", job["layers"]),
@@ -304,8 +328,8 @@ def summary_rows(run: GridRun) -> list[list]:
 
 
 def summary_png(run: GridRun) -> bytes:
-    """Fitness against voxel length: one line per (target, layers, field[, material][, gravity]), each
-    seed a point."""
+    """Fitness against voxel length: one line per (target, layers, field[, material][, gravity][,
+    states]), each seed a point."""
     import matplotlib.pyplot as plt
 
     from fab.report import _png
@@ -316,12 +340,14 @@ def summary_png(run: GridRun) -> bytes:
     for job, r in run.rows:
         if r.get("converged"):
             g = (Path(job["target"]).name, r.get("layers"), r.get("field_mT"),
-                 _material_name(job) if v["material"] else "", job.get("gravity", "off") if v["gravity"] else "")  # fmt: skip
+                 _material_name(job) if v["material"] else "", job.get("gravity", "off") if v["gravity"] else "",
+                 _states_name(job) if v["states"] else "")  # fmt: skip
             groups.setdefault(g, []).append((job["voxel_length_mm"], 100 * r["fitness"]))
-    for (t, n, b, m, g), pts in sorted(groups.items(), key=str):
+    for (t, n, b, m, g, st), pts in sorted(groups.items(), key=str):
         xs = sorted({x for x, _ in pts})
         best = [min(y for x, y in pts if x == vl) for vl in xs]
         label = f"{t}, {n} layers, {b:g} mT" + (f", {m}" if m else "") + (f", gravity {g}" if g else "")
+        label += f", states {st}" if st else ""
         line = ax.plot(xs, best, "o-", label=f"{label} (best seed)")[0]
         ax.scatter([x for x, _ in pts], [y for _, y in pts], s=12, color=line.get_color(), alpha=0.5)
     ax.set(xlabel="voxel length (mm)", ylabel="fitness (% RMS/L)", title="Design study: fitness per job")

@@ -8,6 +8,7 @@ The spec::
     fields_mT: [40]                  # optional: the paper case's
     materials: [paper-ink, ink.yaml] # optional: shipped names or material files (relative to the spec)
     gravity: [off, down]             # optional: off | down | up ([off])
+    states: [lift.yaml]              # optional: multi-state designs, states files (relative to the spec)
     seeds: [0, 1]                    # optional: [0]
     method: auto                     # optional: auto | ea | exhaustive
     generations: 20                  # optional: EA budget (default 60; 20 with robust)
@@ -43,7 +44,7 @@ from fab.errors import BadInput
 
 JOB_VERSION = 1  # in every job's key: bump when a job's meaning changes, so old results are not reused
 MAX_JOBS = 100_000  # above this a grid needs yes=True (--yes): hours of work from a typo
-LIST_KEYS = ("targets", "voxel_lengths_mm", "layers", "fields_mT", "materials", "gravity", "seeds")
+LIST_KEYS = ("targets", "voxel_lengths_mm", "layers", "fields_mT", "materials", "gravity", "states", "seeds")
 SCALAR_KEYS = (
     "method", "generations", "population", "robust", "robust_objective", "robust_samples", "profile",
     "job_timeout_s",
@@ -74,10 +75,14 @@ class GridSpec:
     robust: dict[str, Any] | None = None  # {"tolerances": canonical text, "objective", "samples"}
     profile: str | None = None
     inks: tuple[dict[str, Any], ...] | None = None  # per material: the job's material/beam keys
+    states: tuple[str | None, ...] = (None,)  # states files (paths resolved against the spec); None: one state
+    state_sets: tuple[dict[str, Any] | None, ...] | None = None  # per states file: the job's states entry
 
     def __post_init__(self) -> None:
         if self.inks is None or len(self.inks) != len(self.materials):
             object.__setattr__(self, "inks", resolve_inks(self.materials, self.profile, "spec"))
+        if self.state_sets is None or len(self.state_sets) != len(self.states):
+            object.__setattr__(self, "state_sets", tuple(None if f is None else states_entry(f, "spec") for f in self.states))
 
     @property
     def size(self) -> int:
@@ -86,9 +91,9 @@ class GridSpec:
     def jobs(self) -> list[dict[str, Any]]:
         """Every job as plain data (its key is the hash of this dict), in a fixed order."""
         out = []
-        for t, v, n, b, ink, g, s in itertools.product(
+        for t, v, n, b, ink, g, st, s in itertools.product(
             self.targets, self.voxel_lengths_mm, self.layers, self.fields_mT, self.inks, self.gravity,
-            self.seeds,
+            self.state_sets, self.seeds,
         ):  # fmt: skip
             job = {
                 "version": JOB_VERSION, "target": t, "voxel_length_mm": float(v), "layers": n,
@@ -99,6 +104,8 @@ class GridSpec:
                 job["gravity"] = g
             if self.robust is not None:
                 job["robust"] = dict(self.robust)
+            if st is not None:
+                job["states"] = st
             out.append(job)
         return out
 
@@ -176,6 +183,7 @@ def load_spec(path: Path, *, yes: bool = False) -> GridSpec:
     for g in gravity:
         _gravity_word(g, where)
     mats: tuple[str | None, ...] = materials if "materials" in doc else (None,)
+    states = tuple(_beside(path, f) for f in _strings(doc, "states", where, ())) if "states" in doc else (None,)
     spec = GridSpec(
         targets=tuple(_beside(path, t) for t in targets),
         voxel_lengths_mm=tuple(float(v) for v in _list(doc, "voxel_lengths_mm", where, float, ())),
@@ -189,6 +197,7 @@ def load_spec(path: Path, *, yes: bool = False) -> GridSpec:
         materials=mats, gravity=gravity,
         robust=_robust(doc, where), profile=profile,
         inks=resolve_inks(mats, profile, where) if mats else (),
+        states=states, state_sets=tuple(None if f is None else states_entry(f, where) for f in states),
     )  # fmt: skip
     if spec.size == 0:
         empty = [k for k in LIST_KEYS if not getattr(spec, k)]
@@ -277,6 +286,34 @@ def resolve_inks(materials: tuple[str | None, ...], profile: str | None, where: 
     return tuple(out)
 
 
+def states_entry(path: str, where: str) -> dict[str, Any]:
+    """A states file as a job holds it: its name and states by value (design.states' to_data), a
+    target goal's curve file by its absolute path (as a curve target of the grid is)."""
+    from design.states import StatesError, load_states
+
+    try:
+        sf = load_states(path)
+    except StatesError as exc:
+        raise BadInput(f"{where}: states: {exc}") from None
+    data = []
+    for st in sf.states:
+        d = st.to_data()
+        tgt = d["goal"].get("target")
+        if isinstance(tgt, dict) and "file" in tgt:
+            d["goal"]["target"] = {**tgt, "file": str((Path(path).parent / tgt["file"]).resolve())}
+        data.append(d)
+    return {"name": sf.name, "states": data}
+
+
+def states_of(entry: dict[str, Any]) -> tuple[Any, ...]:
+    """The State objects of a job's states entry."""
+    from design.states import STATES_FORMAT, STATES_VERSION, StatesFile
+    from design.validate import from_dict
+
+    doc = {"format": STATES_FORMAT, "version": STATES_VERSION, "name": entry["name"], "states": entry["states"]}
+    return from_dict(StatesFile, doc, "job states").states
+
+
 def check_timeout(value: Any, where: str) -> float | None:
     """A job time limit: None, or a positive finite number of seconds (BadInput naming ``where``)."""
     if value is None:
@@ -290,15 +327,16 @@ def check_timeout(value: Any, where: str) -> float | None:
 
 
 def _check_jobs(spec: GridSpec, where: str) -> None:
-    """Resolve a job for every (target, length, material, gravity) and every layer count and field: a
-    bad target, length, setting or combination (gravity on the inchworm, robust with gravity) is
+    """Resolve a job for every (target, length, material, gravity, states) and every layer count and field:
+    a bad target, length, setting or combination (gravity on the inchworm, robust with gravity) is
     refused before any work (layers and fields, checked once each with the first of the others)."""
     jobs = spec.jobs()
     base = jobs[0]
     seen = set()
     for job in jobs:  # every distinct (target, length, material, gravity), the first layers, field, seed
         k = (job["target"], job["voxel_length_mm"], job["layers"], job["field_mT"], job["seed"],
-             job.get("material", {}).get("sha256"), job.get("gravity"))  # fmt: skip
+             job.get("material", {}).get("sha256"), job.get("gravity"), (job.get("states") or {}).get("name"),
+             str(job.get("states")))  # fmt: skip
         if (job["layers"], job["field_mT"], job["seed"]) == (base["layers"], base["field_mT"], base["seed"]):
             if k not in seen:
                 seen.add(k)
@@ -334,7 +372,9 @@ def request_of(job: dict[str, Any], where: str | None = None) -> Any:
 
     try:
         rq = DesignRequest.resolve(job["target"], design_options(job))
-        if rq.robust is not None:  # refused by design() itself, after the search's set-up: here before any work
+        if "states" in job:
+            _check_states(rq, job["states"])
+        elif rq.robust is not None:  # refused by design() itself, after the search's set-up: here before any work
             try:
                 check_load_only(rq.material, rq.boundary)
             except ToleranceError as exc:
@@ -343,6 +383,18 @@ def request_of(job: dict[str, Any], where: str | None = None) -> Any:
     except RequestError as exc:
         prefix = f"{where}: {job['target']} at {job['voxel_length_mm']:g} mm: " if where else ""
         raise BadInput(f"{prefix}{exc}") from None
+
+
+def _check_states(rq: Any, entry: dict[str, Any]) -> None:
+    """`voxfab design --states`'s refusals (the same lines) and the states checked against the beam."""
+    from design.multistate import resolve_states
+    from design.request import RequestError
+
+    if rq.gravity == "up":
+        raise RequestError("--gravity up: not with --state/--states (multi-state designs take gravity down only)")
+    if rq.robust is not None:
+        raise RequestError("--robust: not with --state/--states (a robust design has one target)")
+    resolve_states(states_of(entry), rq.beam, rq.boundary)
 
 
 __all__ = [
