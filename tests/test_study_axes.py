@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from fab.cli import main
-from fab.study.grid import run_grid, summary_columns, write_summary
+from fab.study.grid import axes, run_grid, summary_columns, write_summary
 from fab.study.spec import load_spec
 from fab.study.store import ResultStore, job_key
 
@@ -179,6 +179,7 @@ def test_the_summary_of_a_plain_spec_is_what_it_was(tmp_path):
 
     run = GridRun(tuple((j, {"converged": True, "fitness": 0.1}) for j in spec.jobs()), 0, 4, 0.0, "serial")
     assert summary_columns(run) == SUMMARY_COLUMNS  # one material: it does not vary, no column
+    assert axes(run) == {}  # and --json has no "axes"
 
 
 @pytest.mark.slow
@@ -203,6 +204,7 @@ def test_a_local_cluster_over_materials_and_gravity_equals_serial(tmp_path, caps
     assert main(["study", "grid", str(path), "--store", str(tmp_path / "dask"), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["where"] == "local cluster (2 workers)" and doc["computed"] == 4
+    assert doc["axes"] == {"material": ["paper-ink", "soft-ink"], "gravity": ["off", "down"]}
 
     def same(rows):
         return [(j, r["levels"], r["fitness"], r["evaluations"]) for j, r in rows]

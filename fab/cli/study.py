@@ -153,6 +153,7 @@ def grid_cmd(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from fab.study.grid import (
+        axes,
         check_timeout,
         load_spec,
         run_grid,
@@ -183,7 +184,7 @@ def grid_cmd(
             "spec": str(spec), "store": str(rs.root), "jobs": len(run.rows), "computed": run.computed,
             "skipped": run.skipped, "wall_s": round(run.wall_s, 3), "where": run.where,
             "results": [{"job": j, "result": r} for j, r in run.rows], "written": [str(p) for p in written],
-            "timed_out": [job_key(j) for j in run.timed_out],
+            "timed_out": [job_key(j) for j in run.timed_out], **({"axes": ax} if (ax := axes(run)) else {}),
         }  # fmt: skip
         typer.echo(json.dumps(doc, indent=2))
         return

@@ -295,6 +295,21 @@ def _states_name(job: dict[str, Any]) -> str:
     return "-" if st is None else st["name"] or f"{len(st['states'])} states"
 
 
+def axes(run: GridRun) -> dict[str, list]:
+    """The new axes that vary over the jobs and their values in spec order (material names, gravity
+    words, states names), and the robust setting of robust jobs: ``--json``'s ``axes`` ({} for a spec
+    without them, whose JSON then is what it was)."""
+    v, jobs = varying(run), [j for j, _r in run.rows]
+    out: dict[str, list] = {}
+    for axis, of in (("material", _material_name), ("gravity", lambda j: j.get("gravity", "off")),
+                     ("states", _states_name)):  # fmt: skip
+        if v[axis]:
+            out[axis] = list(dict.fromkeys(of(j) for j in jobs))
+    if v["robust"]:
+        out["robust"] = [next(j["robust"] for j in jobs if "robust" in j)]
+    return out
+
+
 def summary_columns(run: GridRun) -> list[str]:
     """SUMMARY_COLUMNS with a material, a gravity and a states column after the field where they vary,
     and the robust objective after the fitness for robust jobs (a multi-state job's fitness is its
@@ -377,5 +392,5 @@ def write_summary(run: GridRun, store: ResultStore) -> list[Path]:
 
 __all__ = [
     "JOB_VERSION", "MAX_JOBS", "GridRun", "GridSpec", "SchedulerUnreachable", "check_timeout", "load_spec",
-    "run_grid", "run_job", "summary_columns", "summary_rows", "write_summary",
+    "axes", "run_grid", "run_job", "summary_columns", "summary_rows", "write_summary",
 ]  # fmt: skip
