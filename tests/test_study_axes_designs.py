@@ -62,11 +62,11 @@ def test_voxel_length_with_a_material_and_gravity_up_writes_designs_evaluate_agr
         ev = evaluate(d, path)  # one solve, mirrored for gravity up (design.inputs.solve_design)
         assert ev.report["fitness"] == pytest.approx(p["fitness"], rel=1e-9, abs=1e-12)
         fits.append(p["fitness"])
-    # the same study without the material and gravity: other designs (the options took effect)
-    assert main([*args[:9], "--out", str(tmp_path / "plain"), "--json"]) == 0
-    plain = json.loads(capsys.readouterr().out)
-    assert "gravity" not in plain and "material" not in plain
-    assert [p["fitness"] for p in plain["points"]] != fits
+    # the options took effect: the same length designed without them scores otherwise
+    from design.request import DesignOptions, DesignRequest, design
+
+    plain = design(DesignRequest.resolve("quarter_circle", DesignOptions(voxel_length_mm=10, layers=1)))
+    assert abs(plain.design.fitness - doc["points"][1]["fitness"]) > 1e-3
 
 
 @pytest.mark.slow
