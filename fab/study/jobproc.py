@@ -3,7 +3,7 @@
 
 Why a process: a job is numpy-bound Python in a Dask worker's thread, and a thread cannot be stopped
 from outside. The child arms SIGALRM once its imports are done, so the limit is the design's own
-time (the interpreter's start-up, ~1 s, is not charged); the alarm interrupts the search at its next
+time (the interpreter's start-up and loading the compiled rod model, ~1-2 s, are not charged); the alarm interrupts the search at its next
 Python step and the child reports the job as timed out. The parent kills the child outright if it
 has not answered ``STARTUP_ALLOWANCE_S`` after the limit (a native call that never returns).
 A timed-out job is a result like a non-converged one: stored, shown in the summary, not retried
@@ -61,7 +61,10 @@ def _alarm(_signum, _frame) -> None:
 
 def main(argv: list[str]) -> int:
     import design.request  # noqa: F401  (the search's imports are start-up, not the job's time)
+    from design.rod import warmup
     from fab.study.grid import run_job
+
+    warmup.warm()  # so is loading the rod model's compiled kernels (~0.5-1 s from numba's cache)
 
     timeout_s = float(argv[0])
     job = json.loads(sys.stdin.read())
