@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from design.rod import ground_kernel
 from design.rod.banded import _kkt_step_ground
 from design.rod.contact import (
     _AS_LOOSE,
@@ -29,6 +30,7 @@ from design.rod.contact import (
     _trust_scale,
 )
 from design.rod.free import _centreline, _Mesh
+from design.rod.ground_kernel import _FORCE_ROUNDOFF
 from design.rod.problem import RodProblem, RodSolution
 
 _GROUND_STEPS = 1  # weight steps of the ground solve (each from the previous equilibrium)
@@ -64,7 +66,7 @@ def on_the_ground(
         for steps, polish, maxit in passes:
             for c0 in range(0, rows.size, _CONTACT_CHUNK):
                 r = rows[c0 : c0 + _CONTACT_CHUNK]
-                it_c = np.zeros(r.size, dtype=int)
+                it_c = np.zeros(r.size, dtype=np.int64)
                 gs = _ground_solve(w[r], q, phi, q_weight, free[r], tol, it_c, steps, polish, maxit)
                 theta[r], lam[r], conv[r], res[r] = gs.theta, gs.lam, gs.converged, gs.residual
                 iters[r] += it_c
@@ -78,7 +80,6 @@ def on_the_ground(
 
 
 _GROUND_MAXIT = 30  # active-set Newton iterations of one weight step at most (x 3 letting every node join)
-_FORCE_ROUNDOFF = 1e-12  # nodal forces down to -this x (1 + q + q_g) count as zero (round-off)
 _GROUND_RETRY_STEPS = 12  # weight steps for the designs the one-step solve does not settle
 
 
@@ -249,21 +250,41 @@ def _ground_solve(
     yf = -np.min(y, axis=1)
     act = y + yf[:, None] <= CONTACT_TOL  # the lowest node(s): a flat stretch all at once
     lam = np.zeros((p, nn))
-    for k in range(1, steps + 1):
-        qk = q_g * k / steps
-        th, yf, lam, act = _ground_active_set(cp, w, th, yf, lam, act, qk * tau, qk, tol, iters, False, maxit)
+    th, yf, lam, act = _active_set(cp, w, th, yf, lam, act, tau, q_g, steps, tol, iters, False, maxit)
     out = _ground_kkt(cp, w, th, yf, lam, act, q_g * tau, q_g, tol)
     bad = np.flatnonzero(~out.converged)
     if bad.size and polish:
-        it_b = np.zeros(bad.size, dtype=int)
-        t1, y1, l1, a1 = _ground_active_set(
-            cp, w[bad], th[bad], yf[bad], lam[bad], act[bad], q_g * tau, q_g, tol, it_b, True, maxit
-        )
+        it_b = np.zeros(bad.size, dtype=np.int64)
+        t1, y1, l1, a1 = _active_set(cp, w[bad], th[bad], yf[bad], lam[bad], act[bad], tau, q_g, 1, tol, it_b, True, maxit)
         iters[bad] += it_b
         o2 = _ground_kkt(cp, w[bad], t1, y1, l1, a1, q_g * tau, q_g, tol)
         for name in ("theta", "y_foot", "lam", "converged", "residual"):
             getattr(out, name)[bad] = getattr(o2, name)
     return out
+
+
+_USE_KERNEL = True  # the compiled iteration when numba is there (tests switch it off to compare)
+
+
+def _active_set(cp: _ContactProblem, w, th, yf, lam, act, tau, q_g, steps, tol, iters, every_node, maxit):
+    """The weight ramped over ``steps`` (q_g k / steps), each step by ``_ground_active_set`` from the
+    previous one's end: by the compiled per-design iteration (ground_kernel) when available, the same
+    iteration as the numpy one. Returns new (th, yf, lam, act); ``iters`` (int64) gets the steps."""
+    if ground_kernel.AVAILABLE and _USE_KERNEL:
+        f64 = np.float64
+        th, yf, lam = (np.array(a, dtype=f64, order="C") for a in (th, yf, lam))
+        act = np.array(act, dtype=np.bool_, order="C")
+        ground_kernel.active_set_rows(
+            np.ascontiguousarray(w, dtype=f64), th, yf, lam, act, np.ascontiguousarray(tau, dtype=f64),
+            float(q_g), int(steps), float(cp.q), float(cp.phi), float(cp.mesh.h),
+            np.ascontiguousarray(cp.mesh.kdiag, dtype=f64), np.ascontiguousarray(cp.inv_lump, dtype=f64),
+            float(tol), bool(every_node), int(maxit), iters,
+        )  # fmt: skip
+        return th, yf, lam, act
+    for k in range(1, steps + 1):
+        qk = q_g * k / steps
+        th, yf, lam, act = _ground_active_set(cp, w, th, yf, lam, act, qk * tau, qk, tol, iters, every_node, maxit)
+    return th, yf, lam, act
 
 
 def _ground_kkt(cp, w, th, yf, lam, act, wt, q_g, tol) -> _Ground:
