@@ -278,7 +278,7 @@ def _active_set(cp: _ContactProblem, w, th, yf, lam, act, tau, q_g, steps, tol, 
             np.ascontiguousarray(w, dtype=f64), th, yf, lam, act, np.ascontiguousarray(tau, dtype=f64),
             float(q_g), int(steps), float(cp.q), float(cp.phi), float(cp.mesh.h),
             np.ascontiguousarray(cp.mesh.kdiag, dtype=f64), np.ascontiguousarray(cp.inv_lump, dtype=f64),
-            float(tol), bool(every_node), int(maxit), iters,
+            float(tol), bool(every_node), int(maxit), iters, ground_kernel.workspace(th.shape[1]),
         )  # fmt: skip
         return th, yf, lam, act
     for k in range(1, steps + 1):

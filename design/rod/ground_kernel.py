@@ -42,33 +42,30 @@ def _jit(fn):
 
 @_jit
 def _pairwise_sum(a, n):  # pragma: no cover - compiled
-    """numpy's pairwise summation of a[:n] (np.sum's order, so the same round-off)."""
+    """sum(a[:n]) in numpy's order up to 128 terms (np.sum's eight partial sums: the same round-off);
+    longer ones with the same eight partial sums (numpy splits them in halves first: round-off)."""
     if n < 8:
         res = 0.0
         for i in range(n):
             res += a[i]
         return res
-    if n <= 128:
-        r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
-        i = 8
-        while i < n - (n % 8):
-            r0 += a[i]
-            r1 += a[i + 1]
-            r2 += a[i + 2]
-            r3 += a[i + 3]
-            r4 += a[i + 4]
-            r5 += a[i + 5]
-            r6 += a[i + 6]
-            r7 += a[i + 7]
-            i += 8
-        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while i < n:
-            res += a[i]
-            i += 1
-        return res
-    n2 = n // 2
-    n2 -= n2 % 8
-    return _pairwise_sum(a, n2) + _pairwise_sum(a[n2:], n - n2)
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[i]
+        i += 1
+    return res
 
 
 @_jit
@@ -367,114 +364,11 @@ def _state(T, YF, L, AA, w, wt, q_g, q, phi, h, kdiag, inv_lump, wk, Y):  # prag
         qw = q * w[i]
         g0[i] = kg * inv_h + qw * math.sin(T[i] - phi)
         d0[i] = kdiag[i] + qw * math.cos(T[i] - phi)
-    r = _forces(T, L, wt, h, inv_lump, wk)
-    return r, q_g - _pairwise_sum(L, n + 1)
-
-
-@_jit
-def _forces(T, L, wt, h, inv_lump, wk):  # pragma: no cover - compiled
-    """The Lagrangian's gradient and Hessian in wk from its force-free terms and the forces L."""
-    return _lagrangian(
+    r = _lagrangian(
         T, L, wt, wk[_FA], wk[_FB], wk[_FAA], wk[_FBB], wk[_FAB], wk[_G0], wk[_D0], h, inv_lump,
         wk[_G], wk[_DIAG], wk[_OFF], wk[_CUM],
     )  # fmt: skip
-
-
-@_jit
-def _one_design(w, T, YF, L, AA, wt, q_g, q, phi, h, kdiag, inv_lump, tol, every_node, maxit, ws):
-    # pragma: no cover - compiled
-    """ground._ground_active_set for one design, in place on (T, L, AA); returns (YF, steps taken).
-    ws: the workspaces (active_set_rows)."""
-    wk, wN, flags, U, X, S, ab, bm, iw = ws
-    n = T.size
-    nn = n + 1
-    G, diag, off, dth = wk[_G], wk[_DIAG], wk[_OFF], wk[_DTH]
-    Y, dl = wN[_Y], wN[_DL]
-    add, drop = flags[0], flags[1]
-    qa = abs(q)
-    scale = (1.0 + qa) / (1.0 + qa + q_g)
-    ftol = _FORCE_ROUNDOFF * (1.0 + qa + q_g)
-    big = 1.7976931348623157e308  # numpy.nan_to_num's stand-in for inf
-    for i in range(nn):
-        drop[i] = False
-    steps = 0
-    for _it in range(maxit * (3 if every_node else 1)):
-        r, rY = _state(T, YF, L, AA, w, wt, q_g, q, phi, h, kdiag, inv_lump, wk, Y)
-        r = r * scale
-        rys = abs(rY) / (1.0 + qa + q_g)
-        yerr = 0.0
-        nact = 0
-        for i in range(nn):
-            if AA[i]:
-                nact += 1
-                yerr = max(yerr, abs(Y[i]))
-        settled = (r <= _AS_LOOSE) and (yerr <= _AS_LOOSE) and (rys <= _AS_LOOSE)
-        worst = -1
-        if settled and nact > 1:  # the most negative force (the first of equals)
-            for i in range(nn):
-                if AA[i] and L[i] < -ftol and (worst < 0 or L[i] < L[worst]):
-                    worst = i
-        has_neg = worst >= 0
-        any_add = False
-        cyc = False
-        for i in range(nn):
-            a_i = False
-            if settled and not has_neg and not AA[i]:
-                if every_node:
-                    a_i = Y[i] < -CONTACT_TOL
-                else:  # the lowest node of a dip below the ground (the loaded ones at 0)
-                    yl = np.inf if i == 0 else (0.0 if AA[i - 1] else Y[i - 1])
-                    yr = np.inf if i == nn - 1 else (0.0 if AA[i + 1] else Y[i + 1])
-                    a_i = (Y[i] < -CONTACT_TOL) and (Y[i] <= yl) and (Y[i] <= yr)
-                if 0 < i < nn - 1 and not drop[i] and Y[i] <= CONTACT_TOL and AA[i - 1] and AA[i + 1]:
-                    a_i = True  # on the ground between two loaded nodes: a flat stretch
-            add[i] = a_i
-            any_add |= a_i
-            cyc |= a_i and drop[i]
-        change = has_neg or any_add
-        done = (r <= tol) and (yerr <= 0.1 * CONTACT_TOL) and (rys <= tol) and not change
-        finite = True
-        for i in range(n):
-            finite &= math.isfinite(T[i])
-        if done or (cyc and not every_node) or not finite:
-            return YF, steps
-        if has_neg:
-            AA[worst] = False
-            drop[worst] = True
-            L[worst] = 0.0
-        for i in range(nn):
-            AA[i] |= add[i]
-        if change:  # the forces changed (the heights did not)
-            L[n] = q_g - _pairwise_sum(L, n) if AA[n] else 0.0
-            _forces(T, L, wt, h, inv_lump, wk)
-            rY = q_g - _pairwise_sum(L, nn)
-        steps += 1
-        nact = 0
-        for i in range(nn):
-            nact += AA[i]
-        ok = False
-        dyf = 0.0
-        if _tri_factor(diag, off, wk[_DD], wk[_EE]) and 0 < nact <= _SCHUR_MAX:
-            ok, dyf = _schur_step(
-                wk[_DD], wk[_EE], G, wk[_FA], wk[_FB], AA, Y, rY, dth, dl, U, X, S, bm, iw[0]
-            )
-        if not ok:
-            dyf = _band_step(diag, off, wk[_FA], wk[_FB], G, AA, Y, rY, dth, dl, ab, bm, iw[1])
-        smax = 0.0  # the trust limit (contact._trust_scale; NaN propagates as np.max's)
-        isnan = False
-        for j in range(n):
-            v = abs(dth[j])
-            if v != v:
-                isnan = True
-            elif v > smax:
-                smax = v
-        a = np.nan if isnan else min(1.0, _TRUST_RAD / max(smax, 1e-300))
-        for j in range(n):
-            T[j] += _finite(a * dth[j], big)
-        YF += _finite(a * dyf, big)
-        for i in range(nn):
-            L[i] += _finite(a * dl[i], big)
-    return YF, steps
+    return r, q_g - _pairwise_sum(L, n + 1)
 
 
 @_jit
@@ -489,28 +383,122 @@ def _finite(x, big):  # pragma: no cover - compiled
     return x
 
 
-@_jit
-def active_set_rows(w, th, yf, lam, act, tau, q_g, steps, q, phi, h, kdiag, inv_lump, tol, every_node, maxit, iters):
-    # pragma: no cover - compiled
-    """Each design (row) through ``steps`` weight steps q_g k / steps of the active-set Newton
-    (ground._ground_solve's loop of ground._ground_active_set), in place on th (P, n), yf (P,),
-    lam (P, N), act (P, N); the steps taken added to iters (P,)."""
-    p, n = th.shape
-    nn = n + 1
-    m = 3 * n + 1
-    ws = (
+def workspace(n: int) -> tuple:
+    """The buffers ``active_set_rows`` works in, for n free nodes (allocated by the caller: numba then
+    compiles no allocation)."""
+    nn, m, k = n + 1, 3 * n + 1, _SCHUR_MAX
+    return (
         np.zeros((_DTH + 1, n)), np.zeros((_WT + 1, nn)), np.zeros((2, nn), np.bool_),  # (added, dropped)
-        np.zeros((_SCHUR_MAX, n)), np.zeros((_SCHUR_MAX + 1, n)), np.zeros((_SCHUR_MAX + 1, _SCHUR_MAX + 1)),
-        np.zeros((m, _LDAB)), np.zeros(m), np.zeros((2, m), np.int64),  # band; order of the loaded, pivots
+        np.zeros((k, n)), np.zeros((k + 1, n)), np.zeros((k + 1, k + 1)),  # Schur: U, T^-1 [-g, U], S
+        np.zeros((m, _LDAB)), np.zeros(m), np.zeros((2, m), np.int64),  # band; loaded nodes' order, pivots
     )  # fmt: skip
-    wt = ws[1][_WT]
-    for r in range(p):
-        for k in range(1, steps + 1):
-            qk = q_g * k / steps
+
+
+@_jit
+def active_set_rows(w, th, yf, lam, act, tau, q_g, steps, q, phi, h, kdiag, inv_lump, tol, every_node, maxit, iters, ws):
+    # pragma: no cover - compiled
+    """Each design (row) through ``steps`` weight steps q_g k / steps, each by ground._ground_active_set's
+    iteration (ground._ground_solve's loop), in place on th (P, n), yf (P,), lam (P, N), act (P, N);
+    the steps taken added to iters (P,). ws: ``workspace(n)``. (One function, not one per design:
+    numba re-optimises a callee in every caller, so each level of calls adds to the compile time.)"""
+    wk, wN, flags, U, X, S, ab, bm, iw = ws
+    n = th.shape[1]
+    nn = n + 1
+    G, diag, off, dth = wk[_G], wk[_DIAG], wk[_OFF], wk[_DTH]
+    Y, dl, wt = wN[_Y], wN[_DL], wN[_WT]
+    add, drop = flags[0], flags[1]
+    big = 1.7976931348623157e308  # numpy.nan_to_num's stand-in for inf
+    for row in range(th.shape[0]):
+        T, L, AA, wr = th[row], lam[row], act[row], w[row]
+        YF = yf[row]
+        for kstep in range(1, steps + 1):
+            qk = q_g * kstep / steps
             for i in range(nn):
                 wt[i] = qk * tau[i]
-            y, it = _one_design(
-                w[r], th[r], yf[r], lam[r], act[r], wt, qk, q, phi, h, kdiag, inv_lump, tol, every_node, maxit, ws
-            )
-            yf[r] = y
-            iters[r] += it
+            qa = abs(q)
+            scale = (1.0 + qa) / (1.0 + qa + qk)
+            ftol = _FORCE_ROUNDOFF * (1.0 + qa + qk)
+            for i in range(nn):
+                drop[i] = False
+            taken = 0
+            for _it in range(maxit * (3 if every_node else 1)):
+                r, rY = _state(T, YF, L, AA, wr, wt, qk, q, phi, h, kdiag, inv_lump, wk, Y)
+                r = r * scale
+                rys = abs(rY) / (1.0 + qa + qk)
+                yerr = 0.0
+                nact = 0
+                for i in range(nn):
+                    if AA[i]:
+                        nact += 1
+                        yerr = max(yerr, abs(Y[i]))
+                settled = (r <= _AS_LOOSE) and (yerr <= _AS_LOOSE) and (rys <= _AS_LOOSE)
+                worst = -1
+                if settled and nact > 1:  # the most negative force (the first of equals)
+                    for i in range(nn):
+                        if AA[i] and L[i] < -ftol and (worst < 0 or L[i] < L[worst]):
+                            worst = i
+                has_neg = worst >= 0
+                any_add = False
+                cyc = False
+                for i in range(nn):
+                    a_i = False
+                    if settled and not has_neg and not AA[i]:
+                        if every_node:
+                            a_i = Y[i] < -CONTACT_TOL
+                        else:  # the lowest node of a dip below the ground (the loaded ones at 0)
+                            yl = np.inf if i == 0 else (0.0 if AA[i - 1] else Y[i - 1])
+                            yr = np.inf if i == nn - 1 else (0.0 if AA[i + 1] else Y[i + 1])
+                            a_i = (Y[i] < -CONTACT_TOL) and (Y[i] <= yl) and (Y[i] <= yr)
+                        if 0 < i < nn - 1 and not drop[i] and Y[i] <= CONTACT_TOL and AA[i - 1] and AA[i + 1]:
+                            a_i = True  # on the ground between two loaded nodes: a flat stretch
+                    add[i] = a_i
+                    any_add |= a_i
+                    cyc |= a_i and drop[i]
+                change = has_neg or any_add
+                done = (r <= tol) and (yerr <= 0.1 * CONTACT_TOL) and (rys <= tol) and not change
+                finite = True
+                for i in range(n):
+                    finite &= math.isfinite(T[i])
+                if done or (cyc and not every_node) or not finite:
+                    break
+                if has_neg:
+                    AA[worst] = False
+                    drop[worst] = True
+                    L[worst] = 0.0
+                for i in range(nn):
+                    AA[i] |= add[i]
+                if change:  # the forces changed (the heights did not)
+                    L[n] = qk - _pairwise_sum(L, n) if AA[n] else 0.0
+                    _lagrangian(
+                        T, L, wt, wk[_FA], wk[_FB], wk[_FAA], wk[_FBB], wk[_FAB], wk[_G0], wk[_D0], h, inv_lump,
+                        G, diag, off, wk[_CUM],
+                    )  # fmt: skip
+                    rY = qk - _pairwise_sum(L, nn)
+                taken += 1
+                nact = 0
+                for i in range(nn):
+                    nact += AA[i]
+                ok = False
+                dyf = 0.0
+                if _tri_factor(diag, off, wk[_DD], wk[_EE]) and 0 < nact <= _SCHUR_MAX:
+                    ok, dyf = _schur_step(
+                        wk[_DD], wk[_EE], G, wk[_FA], wk[_FB], AA, Y, rY, dth, dl, U, X, S, bm, iw[0]
+                    )
+                if not ok:
+                    dyf = _band_step(diag, off, wk[_FA], wk[_FB], G, AA, Y, rY, dth, dl, ab, bm, iw[1])
+                smax = 0.0  # the trust limit (contact._trust_scale; NaN propagates as np.max's)
+                isnan = False
+                for j in range(n):
+                    v = abs(dth[j])
+                    if v != v:
+                        isnan = True
+                    elif v > smax:
+                        smax = v
+                a = np.nan if isnan else min(1.0, _TRUST_RAD / max(smax, 1e-300))
+                for j in range(n):
+                    T[j] += _finite(a * dth[j], big)
+                YF += _finite(a * dyf, big)
+                for i in range(nn):
+                    L[i] += _finite(a * dl[i], big)
+            yf[row] = YF
+            iters[row] += taken
