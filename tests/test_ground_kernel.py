@@ -162,10 +162,11 @@ def test_tridiagonal_factor_and_solve(seed, n, shift):
     if abs(lam[0]) > 1e-9 * max(1.0, abs(lam[-1])):  # not on the edge: the decision is Sylvester's
         assert pd == (lam[0] > 0)
     if pd:
-        b = rng.normal(size=n)
+        b = rng.normal(size=(3, n))
         x = b.copy()
-        K._tri_solve(d, e, x)
-        np.testing.assert_allclose(t @ x, b, rtol=0, atol=1e-9 * np.linalg.cond(t) * max(1.0, np.abs(b).max()))
+        K._tri_solve(d, e, x, 2)  # the first two rows, the third untouched
+        np.testing.assert_allclose(x[:2] @ t, b[:2], rtol=0, atol=1e-9 * np.linalg.cond(t) * max(1.0, np.abs(b).max()))
+        assert np.array_equal(x[2], b[2])
 
 
 def test_segments_as_numpy():
@@ -201,3 +202,35 @@ def test_without_the_jit_the_numpy_path_runs():
     out = subprocess.run([sys.executable, "-c", code], env=env, cwd=root, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+def test_kkt_test_decides_as_numpy():
+    """ground._kkt (compiled first-order and tridiagonal tests, the dense one by numpy) against
+    ground._ground_kkt on settled states of random designs and on states spoilt in each of the ways
+    the test checks: a residual, a negative force, a loaded node lifted, a node below the ground."""
+    from design.rod.contact import _ContactProblem
+    from design.rod.free import _Mesh, free_shapes
+
+    pb = INCHWORM
+    m = np.random.default_rng(7).integers(-3, 4, size=(40, 5)) / 3.0
+    q_g = pb.q_gravity
+    theta, _conv, _res, _it, w, tol = free_shapes(pb, m, 0.0, None, 1e-10, 50)
+    nn = theta.shape[1]
+    cp = _ContactProblem(_Mesh(nn - 1), pb.q_full, pb.field_angle_rad)
+    tau = ground._ground_weights(nn)
+    gs = ground._ground_solve(w, pb.q_full, pb.field_angle_rad, q_g, theta, tol, np.zeros(40, np.int64))
+    th, lam = gs.theta[:, 1:].copy(), gs.lam.copy()
+    act = lam > 0
+    yf = gs.y_foot.copy()
+    rng = np.random.default_rng(8)
+    th[5:10] += rng.normal(0.0, 1e-7, (5, nn - 1))  # residual
+    lam[10:15, np.argmax(act[10:15], axis=1)] = -1e-3  # a negative force
+    yf[15:20] += 1e-6  # every loaded node lifted (the foot height is free)
+    yf[20:25] -= 1e-6  # below the ground
+    th[25, 3] = np.nan
+    new = ground._kkt(cp, w, th.copy(), yf.copy(), lam.copy(), act.copy(), tau, q_g, tol)
+    ref = ground._ground_kkt(cp, w, th, yf, lam, act, q_g * tau, q_g, tol)
+    assert np.array_equal(new.converged, ref.converged)
+    assert 0.2 < new.converged.mean() < 0.8
+    np.testing.assert_allclose(new.residual, ref.residual, rtol=1e-12, atol=1e-300)
+    np.testing.assert_array_equal(new.lam, ref.lam)

@@ -251,13 +251,13 @@ def _ground_solve(
     act = y + yf[:, None] <= CONTACT_TOL  # the lowest node(s): a flat stretch all at once
     lam = np.zeros((p, nn))
     th, yf, lam, act = _active_set(cp, w, th, yf, lam, act, tau, q_g, steps, tol, iters, False, maxit)
-    out = _ground_kkt(cp, w, th, yf, lam, act, q_g * tau, q_g, tol)
+    out = _kkt(cp, w, th, yf, lam, act, tau, q_g, tol)
     bad = np.flatnonzero(~out.converged)
     if bad.size and polish:
         it_b = np.zeros(bad.size, dtype=np.int64)
         t1, y1, l1, a1 = _active_set(cp, w[bad], th[bad], yf[bad], lam[bad], act[bad], tau, q_g, 1, tol, it_b, True, maxit)
         iters[bad] += it_b
-        o2 = _ground_kkt(cp, w[bad], t1, y1, l1, a1, q_g * tau, q_g, tol)
+        o2 = _kkt(cp, w[bad], t1, y1, l1, a1, tau, q_g, tol)
         for name in ("theta", "y_foot", "lam", "converged", "residual"):
             getattr(out, name)[bad] = getattr(o2, name)
     return out
@@ -272,8 +272,8 @@ def _active_set(cp: _ContactProblem, w, th, yf, lam, act, tau, q_g, steps, tol, 
     iteration as the numpy one. Returns new (th, yf, lam, act); ``iters`` (int64) gets the steps."""
     if ground_kernel.AVAILABLE and _USE_KERNEL:
         f64 = np.float64
-        th, yf, lam = (np.array(a, dtype=f64, order="C") for a in (th, yf, lam))
-        act = np.array(act, dtype=np.bool_, order="C")
+        th, yf, lam = (np.ascontiguousarray(a, dtype=f64) for a in (th, yf, lam))  # in place: the
+        act = np.ascontiguousarray(act, dtype=np.bool_)  # callers' arrays are their own (fresh or indexed)
         ground_kernel.active_set_rows(
             np.ascontiguousarray(w, dtype=f64), th, yf, lam, act, np.ascontiguousarray(tau, dtype=f64),
             float(q_g), int(steps), float(cp.q), float(cp.phi), float(cp.mesh.h),
@@ -285,6 +285,29 @@ def _active_set(cp: _ContactProblem, w, th, yf, lam, act, tau, q_g, steps, tol, 
         qk = q_g * k / steps
         th, yf, lam, act = _ground_active_set(cp, w, th, yf, lam, act, qk * tau, qk, tol, iters, every_node, maxit)
     return th, yf, lam, act
+
+
+def _kkt(cp: _ContactProblem, w, th, yf, lam, act, tau, q_g, tol) -> _Ground:
+    """``_ground_kkt`` under the weight q_g: its first-order tests and the tridiagonal one compiled
+    (ground_kernel.kkt_rows; lam's foot column set as _ground_kkt sets its copy's) when available,
+    the designs that need the dense second-order test then by ``_ground_kkt`` itself."""
+    if not (ground_kernel.AVAILABLE and _USE_KERNEL):
+        return _ground_kkt(cp, w, th, yf, lam, act, q_g * tau, q_g, tol)
+    p = th.shape[0]
+    res, ok, pd = np.empty(p), np.empty(p, dtype=np.bool_), np.empty(p, dtype=np.bool_)
+    ground_kernel.kkt_rows(
+        np.ascontiguousarray(w, dtype=np.float64), th, yf, lam, act, np.ascontiguousarray(tau, dtype=np.float64),
+        float(q_g), float(cp.q), float(cp.phi), float(cp.mesh.h), cp.mesh.kdiag, cp.inv_lump, float(tol),
+        ground_kernel.workspace(th.shape[1]), res, ok, pd,
+    )  # fmt: skip
+    out = _Ground(
+        theta=_full(th), y_foot=yf, lam=np.where(act, np.maximum(lam, 0.0), 0.0), converged=ok & pd, residual=res
+    )
+    dense = np.flatnonzero(ok & ~pd)
+    if dense.size:
+        o2 = _ground_kkt(cp, w[dense], th[dense], yf[dense], lam[dense], act[dense], q_g * tau, q_g, tol)
+        out.converged[dense], out.residual[dense] = o2.converged, o2.residual
+    return out
 
 
 def _ground_kkt(cp, w, th, yf, lam, act, wt, q_g, tol) -> _Ground:

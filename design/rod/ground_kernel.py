@@ -117,7 +117,9 @@ def _lagrangian(th, L, wt, Fa, Fb, Faa, Fbb, Fab, g0, d0, h, inv_lump, G, diag, 
             off[k] = cum[k + 1] * Fab[k + 1] - 1.0 / h
         G[k] = g0[k] + gk
         diag[k] = d0[k] + dk
-        r = max(r, abs(G[k]) * inv_lump[k])
+        v = abs(G[k]) * inv_lump[k]
+        if v > r or v != v:  # (np.max: NaN sticks)
+            r = v
     return r
 
 
@@ -140,14 +142,18 @@ def _tri_factor(diag, off, d, e):  # pragma: no cover - compiled
 
 
 @_jit
-def _tri_solve(d, e, b):  # pragma: no cover - compiled
-    """LAPACK dptts2: solve L D L^T x = b in place (one column)."""
+def _tri_solve(d, e, B, c):  # pragma: no cover - compiled
+    """LAPACK dptts2 on the rows B[:c] at once: each solves L D L^T x = b in place, with dptts2's
+    operations (the same values); the rows side by side, so their division chains overlap."""
     n = d.size
     for i in range(1, n):
-        b[i] = b[i] - b[i - 1] * e[i - 1]
-    b[n - 1] = b[n - 1] / d[n - 1]
+        for j in range(c):
+            B[j, i] = B[j, i] - B[j, i - 1] * e[i - 1]
+    for j in range(c):
+        B[j, n - 1] = B[j, n - 1] / d[n - 1]
     for i in range(n - 2, -1, -1):
-        b[i] = b[i] / d[i] - b[i + 1] * e[i]
+        for j in range(c):
+            B[j, i] = B[j, i] / d[i] - B[j, i + 1] * e[i]
 
 
 @_jit
@@ -205,8 +211,7 @@ def _schur_step(dd, ee, G, Fa, Fb, AA, Y, rY, dth, dl, U, X, S, bs, order):  # p
             U[a, i - 1] = -Fa[i]
         for j in range(n):
             X[a + 1, j] = U[a, j]
-    for c in range(k + 1):
-        _tri_solve(dd, ee, X[c])
+    _tri_solve(dd, ee, X, k + 1)
     for a in range(k):
         for b in range(k):
             s = 0.0
@@ -502,3 +507,43 @@ def active_set_rows(w, th, yf, lam, act, tau, q_g, steps, q, phi, h, kdiag, inv_
                     L[i] += _finite(a * dl[i], big)
             yf[row] = YF
             iters[row] += taken
+
+
+@_jit
+def kkt_rows(w, th, yf, lam, act, tau, q_g, q, phi, h, kdiag, inv_lump, tol, ws, res, ok, pd):
+    # pragma: no cover - compiled
+    """ground._ground_kkt's test per design under the weight q_g (its state written into lam's foot
+    column, as _ground_kkt's copy): residual into res, the first-order tests into ok, and into pd
+    whether the tridiagonal Hessian is positive definite (where it is not, the dense second-order
+    test decides: ground.py runs it). NaN fails every test, as in numpy."""
+    wk, wN = ws[0], ws[1]
+    n = th.shape[1]
+    nn = n + 1
+    Y, wt = wN[_Y], wN[_WT]
+    for i in range(nn):
+        wt[i] = q_g * tau[i]
+    qa = abs(q)
+    s = 1.0 + qa + q_g
+    for row in range(th.shape[0]):
+        T, L, AA = th[row], lam[row], act[row]
+        r, rY = _state(T, yf[row], L, AA, w[row], wt, q_g, q, phi, h, kdiag, inv_lump, wk, Y)
+        r = r * (1.0 + qa) / s
+        ry = abs(rY) / s
+        rr = r if (r != r or r >= ry) else ry  # np.maximum: NaN wins
+        res[row] = ry if ry != ry else rr
+        good = res[row] <= tol
+        lowest = np.inf
+        lifted = 0.0
+        loaded = False
+        for i in range(nn):
+            good &= L[i] >= -_FORCE_ROUNDOFF * s
+            if not Y[i] >= lowest:  # (NaN sticks)
+                lowest = Y[i]
+            if AA[i] and L[i] > 0.0:
+                loaded = True
+                lifted = max(lifted, abs(Y[i]))
+        good &= (-lowest <= CONTACT_TOL) and (lifted <= CONTACT_TOL) and loaded
+        for i in range(n):
+            good &= math.isfinite(T[i])
+        ok[row] = good
+        pd[row] = _tri_factor(wk[_DIAG], wk[_OFF], wk[_DD], wk[_EE])
