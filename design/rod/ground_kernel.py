@@ -2,7 +2,8 @@
 ``ground._ground_active_set`` (same tests, same steps, same order of operations where it matters), run
 as one loop per design instead of one numpy pass per iteration over the batch, whose cost on the few
 designs of the polish and the weight ramp was per-call overhead. ``AVAILABLE`` is False without numba
-(or with NUMBA_DISABLE_JIT): ground.py then runs its numpy iteration.
+(or with NUMBA_DISABLE_JIT): ground.py then runs its numpy iteration. One difference by design: an
+exactly singular Schur system sends only its own design to the banded step (numpy: the whole batch).
 
 The model, its numerics and measured figures: docs/rod-model.md (Speed).
 """
@@ -13,6 +14,7 @@ import math
 
 import numpy as np
 
+from design.rod.banded import _KL  # half bandwidth of the interleaved KKT system
 from design.rod.contact import _AS_LOOSE, _SCHUR_MAX, CONTACT_TOL
 from design.rod.free import _TRUST_RAD
 
@@ -25,7 +27,6 @@ except ImportError:  # pragma: no cover - numba is installed with voxfab
     numba = None
     AVAILABLE = False
 
-_KL = 3  # half bandwidth of the interleaved KKT system (banded._KL)
 _LDAB = 3 * _KL + 1  # band storage rows with LU fill-in (LAPACK dgbtrf: 2 kl + ku + 1)
 _FORCE_ROUNDOFF = 1e-12  # nodal forces down to -this x (1 + q + q_g) count as zero (round-off)
 
