@@ -63,6 +63,28 @@ def test_frame_numbers_and_checksums_a_line():
     assert xor_checksum("N0 M110 N0") == 125  # Marlin's documented example
 
 
+def test_no_head_of_a_framed_line_xors_to_zero_so_an_overflow_merge_fails_its_checksum():
+    # found by hypothesis: "N95 G0 X69.5 Y" XORs to 0, so that head + the whole of line 97 passed
+    # Marlin's checks (first number, last checksum) and ran as line 95
+    merged = "N95 G0 X69.5 Y" + "N97 G0 X21.5 Y31.75 Z1.3 F1200"
+    assert xor_checksum(merged) == xor_checksum("N97 G0 X21.5 Y31.75 Z1.3 F1200")
+    wire = frame(95, "G0 X69.5 Y31.75 Z1.3 F1200").decode().strip()
+    assert wire.startswith("N095 G0 X69.5 Y31.75")  # a leading zero: Marlin's strtol reads 95
+    heads = [wire[:k] for k in range(1, len(wire) + 1)]
+    assert all(xor_checksum(h) != 0 for h in heads)
+    fw = VirtualMarlin(PROFILE, require_homing=False)
+    fw(frame(0, "M110 N0") + frame(1, "G28"))
+    for cut in heads[:-1]:  # any cut of line 2 followed by a whole line 3 is refused
+        before = list(fw.executed)
+        out = fw((cut + "\n").encode()[:-1] + frame(3, "G0 X21.5 Y31.75 Z1.3 F1200"))
+        assert b"Resend: 2" in out and fw.executed == before, (cut, out)
+    lines = [frame(n, command).decode().strip() for n, (command, _) in enumerate(gcode(5000), 1)]
+    exposed = [w for w in lines if not all(xor_checksum(w[:k]) for k in range(1, len(w) + 1))]
+    plain = [f"N{n} {c}" for n, (c, _) in enumerate(gcode(5000), 1)]
+    exposed_plain = [w for w in plain if not all(xor_checksum(w[:k]) for k in range(1, len(w) + 1))]
+    assert len(exposed) < 0.01 * len(lines) and len(exposed_plain) > 0.1 * len(lines)
+
+
 def test_program_commands_drop_comments_and_blanks():
     assert program_commands(["; header", "", "G28 ; home", "  G0 X1"]) == [("G28", 2), ("G0 X1", 3)]
     assert program_commands(["G28", "G0 X1"], start_at=1) == [("G0 X1", 1)]
@@ -413,6 +435,7 @@ class Scripted:
         for raw in wire_lines(data):
             body, _, cs = raw.rpartition("*")
             head, _, command = body.partition(" ")
+            command = command.lstrip(" ")  # Marlin's parser skips the spaces after N<n>
             n = int(head[1:])
             assert int(cs) == xor_checksum(body)
             if command.startswith("M110"):
@@ -454,6 +477,9 @@ def test_scripted_faults_never_skip_or_repeat_a_line(script, ok_after_resend, rx
 
 
 @settings(max_examples=25, deadline=None)
+# found by hypothesis: an overflow cut line 95 after a head XORing to 0 and line 97 ran into it; the
+# merge passed the checksum and ran as line 95 (frame now gives no line such a head)
+@example(seed=10000, fw_rx=48, ok_after_resend=False, noise=0.02)
 @given(
     seed=st.integers(0, 10_000),
     fw_rx=st.sampled_from([48, 64, 100]),

@@ -5,7 +5,9 @@ How it streams (the reasoning, so the rules can be checked):
 - ``N0 M110 N0`` first, then ``M115``: the firmware must name itself (``FIRMWARE_NAME``, and its
   ``Cap:`` lines) before its ``ok``, or the port is refused (PrinterIOError, exit 3: anything that
   answers ``ok`` to every line is not a printer). What it said is logged and in ``kind``.
-- Every line goes out as ``N<n> <cmd>*<xor>``.
+- Every line goes out as ``N<n> <cmd>*<xor>``, where it can with no head XORing to 0 (``N0<n>``
+  and/or two spaces after the number if needed): an overflow that cuts a line and runs the next
+  one into it then fails the checksum instead of running as the cut line (``marlin_link.frame``).
 - Window: the bytes of lines sent and not yet answered never exceed the firmware's receive
   buffer (``profile.connection.rx_buffer_bytes``), so its UART ring can never overflow. If the
   firmware's buffer is smaller than the profile says, lines sent behind others are lost and refused

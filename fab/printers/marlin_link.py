@@ -46,10 +46,33 @@ def xor_checksum(payload: str) -> int:
     return cs
 
 
-def frame(n: int, command: str) -> bytes:
-    """The wire form of one line: ``N<n> <cmd>*<cs>\\n``."""
+def frame(n: int, command: str, max_bytes: int | None = None) -> bytes:
+    """The wire form of one line: ``N<n> <cmd>*<cs>\\n``, made merge-proof where it can be.
+
+    A receive-buffer overflow can cut a line and run the next one into it (``N95 G0 X69.5 Y`` +
+    ``N97 G0 ...*19``); Marlin checks the first number and the last checksum, so the merge passes
+    iff the cut-off head XORs to 0 (1 line in ~8 has such a head). A leading zero in the number
+    (``N095``) and/or a second space after it, both skipped by Marlin's parser, give all but ~0.6 %
+    of lines a form none of whose heads XORs to 0 (within ``max_bytes``; else the plain form)."""
+    for zeros, spaces in ((0, 1), (1, 1), (0, 2), (1, 2)):
+        payload = f"N{'0' * zeros}{n}{' ' * spaces}{command}"
+        wire = f"{payload}*{xor_checksum(payload)}"
+        if zeros + spaces > 1 and max_bytes is not None and len(wire) + 1 > max_bytes:
+            break
+        if _merge_proof(wire):
+            return f"{wire}\n".encode("ascii")
     payload = f"N{n} {command}"
     return f"{payload}*{xor_checksum(payload)}\n".encode("ascii")
+
+
+def _merge_proof(wire: str) -> bool:
+    """No head of the line (a cut anywhere before its newline) XORs to 0."""
+    cs = 0
+    for b in wire.encode("ascii"):
+        cs ^= b
+        if cs == 0:
+            return False
+    return True
 
 
 def program_commands(lines: list[str], start_at: int = 0) -> list[tuple[str, int]]:
@@ -214,6 +237,7 @@ class MarlinLink:
         """Forget every line: the firmware's line number is ``last_n`` (after an M110)."""
         self._wire: dict[int, bytes] = {}
         self._index: dict[int, int | None] = {}
+        self._text: dict[int, str] = {}  # each line's command as given (the wire's may have more spaces)
         self.last_assigned = last_n
         self.send_n = last_n + 1
         self.sent_max = last_n  # the highest line number ever written (a rewind lowers send_n only)
@@ -273,9 +297,8 @@ class MarlinLink:
         return sum(e.probe for e in (*self._ledger, *self._stale))
 
     def command(self, n: int) -> str:
-        """The command (no number, no checksum) of wire line ``n``."""
-        payload = self._wire[n].decode("ascii").rsplit("*", 1)[0]
-        return payload.split(" ", 1)[1] if " " in payload else ""
+        """The command (no number, no checksum) of wire line ``n``, as it was given."""
+        return self._text[n]
 
     def index_of(self, n: int) -> int | None:
         """The program index of wire line ``n`` (None: a driver command or forgotten)."""
@@ -306,16 +329,17 @@ class MarlinLink:
             if word not in MESSAGE_WORDS:
                 raise BadInput(f"{line_name(index)}: {command!r} has characters a firmware cannot take")
             command = "".join(c if " " <= c <= "~" else "?" for c in command)  # a display message
-        wire = frame(n, command)
+        wire = frame(n, command, limit)
         while len(wire) > limit and word in MESSAGE_WORDS and " " in command:
             command = command[:-1].rstrip()  # a shorter message on the printer's display
-            wire = frame(n, command)
+            wire = frame(n, command, limit)
         if len(wire) > limit:
             raise PrinterIOError(
                 f"{line_name(index)}: {len(wire)} bytes on the wire, more than {limit}, {_what(limit)}"
             )
         self._wire[n] = wire
         self._index[n] = index
+        self._text[n] = command
         self.last_assigned = n
 
     def _assign_next(self) -> bool:
@@ -389,6 +413,7 @@ class MarlinLink:
             self._pruned += 1
             self._wire.pop(self._pruned, None)
             self._index.pop(self._pruned, None)
+            self._text.pop(self._pruned, None)
 
     def _settle(self, entry: _InFlight) -> None:
         self.in_flight -= entry.nbytes
