@@ -203,6 +203,24 @@ def test_resend_rewinds_and_the_echoes_of_lines_on_the_wire_are_ignored():
     assert [c.n for c in link.confirmed()] == [1]
 
 
+def test_a_keepalive_between_a_resend_and_its_ok_does_not_teach_the_wrong_habit():
+    # found by hypothesis: the busy line was taken for "no ok after Resend", so the next error's ok
+    # settled the line it refused, and the Resend after it looked like a reset
+    link = make_link(rx=1000)
+    link.start(gcode(4), 0.0)
+    _sent(link)
+    link.receive("Error:Line Number is not Last Line Number+1, Last Line: 0", 0.0)
+    link.receive("Resend: 1", 0.0)
+    link.receive("echo:busy: processing", 0.0)
+    link.receive("ok", 0.0)
+    assert link.ok_after_resend is True and list(link.confirmed()) == []
+    link.receive("Error:checksum mismatch, Last Line: 0", 0.0)
+    link.receive("busy: processing", 0.0)
+    assert link.receive("Resend: 1", 0.0) is None
+    link.receive("ok", 0.0)  # that Resend's own ok: swallowed, line 1 is not confirmed
+    assert list(link.confirmed()) == [] and link.acked == 0
+
+
 def test_without_an_ok_after_resend_the_habit_is_learnt_after_the_grace():
     link = make_link(rx=1000, resend_grace_s=0.5)
     link.start(gcode(3), 0.0)
@@ -385,6 +403,10 @@ PROFILE = load_profile("marlin-pneumatic")
 # every probe to be answered before it was done)
 @example(seed=210, rates=(0.0, 0.0, 0.0, 0.08, 0.0), ok_after_resend=True, advanced_ok=True, rx=127,
          busy=[False, False, False, True, False, False])  # fmt: skip
+# found by hypothesis: a busy: line between the first Resend and its ok taught the link "no ok after
+# Resend"; a later error's ok then settled the line it refused (busy lines now teach nothing)
+@example(seed=2377, rates=(0.08, 0.08, 0.08, 0.08, 0.0), ok_after_resend=True, advanced_ok=False, rx=64,
+         busy=[False, False, False, False, False, False, False, False, True])  # fmt: skip
 @given(
     seed=st.integers(0, 10_000),
     rates=st.tuples(*[st.sampled_from([0.0, 0.02, 0.08])] * 5),

@@ -491,6 +491,8 @@ class MarlinLink:
         if not _PRINTABLE.match(text):
             return self._garbled()
         lower = text.lower()
+        if lower.startswith(("echo:busy", "busy:")):  # a keepalive, at any line boundary: it says
+            return self._other(text, lower)  # nothing of a Resend's ok or of an ok to swallow
         if self.await_mode_until is not None:  # the line after the first Resend tells the habit
             self.await_mode_until = None
             self.ok_after_resend = lower == "ok"
