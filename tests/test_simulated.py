@@ -9,13 +9,13 @@ import time
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from design.designfile import Beam, Design, Field
 from fab.errors import EXIT_INTERRUPTED, BadInput, MachineFault, PrinterIOError, VoxfabError
 from fab.printers.faults import FaultPlan
-from fab.printers.simulated import SimulatedPrinter
+from fab.printers.simulated import PROBES, SimulatedPrinter
 from fab.profiles import load_profile
 from fab.toolpath import Print, ToolChange
 
@@ -396,7 +396,26 @@ def test_bad_run_arguments_are_bad_input_and_nothing_runs():
     assert pr.decode_levels(tp.beams) == [(1, -1)]
 
 
+def test_garbled_replies_show_the_controller_is_there_and_a_garble_storm_is_too_noisy():
+    # found by hypothesis (seed 766 below): nine replies in a row to one line lost or garbled, six of
+    # them garbled, were counted as nine silent probes: "no answer" from a controller that answered
+    lines = long_program(5)
+    pr = SimulatedPrinter(SIM, FaultPlan(seed=3, garble=0.5), verify_header=False)
+    pr.run(lines)
+    assert pr.machine.executed == list(range(len(lines))) and pr.stats.garbled > PROBES
+    pr = SimulatedPrinter(SIM, FaultPlan(seed=3, garble=0.999), verify_header=False)
+    with pytest.raises(PrinterIOError, match=f"line 1: {SIM.connection.resend_limit + 1} replies garbled"):
+        pr.run(lines)
+    assert pr.machine.is_safe() and pr.machine.executed == [0]  # it ran once, its answers were noise
+    pr = SimulatedPrinter(SIM, FaultPlan(seed=3, drop_reply=0.999), verify_header=False)
+    with pytest.raises(PrinterIOError, match=f"no answer to line 1 after {PROBES} probes"):
+        pr.run(lines)
+    assert pr.machine.is_safe()
+
+
 @settings(max_examples=20, deadline=None)
+# found by hypothesis: garbled replies counted as silence (see the test above)
+@example(seed=766, p_drop=0.109375, p_garble=0.125, p_resend=0.0, stall=0)
 @given(
     seed=st.integers(0, 10_000),
     p_drop=st.floats(0, 0.2),

@@ -345,7 +345,7 @@ class SimulatedPrinter(Printer):
         n = self._n + 1
         cs = _cs(f"N{n} {text}")
         limit = self.profile.connection.resend_limit
-        resends = probes = 0
+        resends = probes = garbled = 0
         if self.faults.disconnect_at == index:
             self._controller.host_lost()
         while True:
@@ -366,11 +366,19 @@ class SimulatedPrinter(Printer):
             final = next((r for r in replies if r.split(" ", 1)[0] in ("ok", "err", "fault", "rs")), None)
             if final is None:
                 self.stats.timeouts += 1
-                if not raw:
-                    self.stats.dropped += 1
                 wait = self.profile.connection.timeout_s
                 self.stats.wait_s += wait
                 self.machine.advance_clock(wait)
+                if raw:  # garbled: the controller is there and answering; the link is noisy
+                    probes = 0
+                    garbled += 1
+                    if garbled > limit:
+                        raise PrinterIOError(
+                            f"simulated printer: line {index + 1}: {garbled} replies garbled "
+                            f"(connection.resend_limit {limit}); the link is too noisy"
+                        )
+                    continue  # the same line number again (a duplicate is answered from cache)
+                self.stats.dropped += 1
                 probes += 1
                 if probes > PROBES:
                     raise _Silent()
