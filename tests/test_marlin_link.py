@@ -502,6 +502,11 @@ def test_scripted_faults_never_skip_or_repeat_a_line(script, ok_after_resend, rx
 # found by hypothesis: an overflow cut line 95 after a head XORing to 0 and line 97 ran into it; the
 # merge passed the checksum and ran as line 95 (frame now gives no line such a head)
 @example(seed=10000, fw_rx=48, ok_after_resend=False, noise=0.02)
+# found by hypothesis once merges failed their checksum: with the window restored (the heads of cut
+# lines spoiling lines sent alone looked like noise), every burst overflowed and left a head that
+# spoilt the next line: line 65 refused 50 times (now sent alone after two requests)
+@example(seed=35, fw_rx=48, ok_after_resend=True, noise=0.02)
+@example(seed=46, fw_rx=48, ok_after_resend=True, noise=0.02)
 @given(
     seed=st.integers(0, 10_000),
     fw_rx=st.sampled_from([48, 64, 100]),
@@ -523,6 +528,36 @@ def test_a_firmware_buffer_smaller_than_the_profile_says_is_found_and_every_line
     confirmed = drive(link, fw, commands)
     _check_exactly_once(commands, confirmed, fw.executed)
     assert fw.overflow_bytes > 0 and link.window.smallest_bytes <= fw_rx  # found (noise may restore it)
+
+
+def test_a_line_requested_again_twice_goes_alone():
+    link = make_link(rx=1000)
+    link.start(gcode(6), 0.0)
+    link.ok_after_resend = True
+    for tries in range(3):
+        sent = _sent(link)
+        assert sent == ([1, 2, 3, 4, 5, 6] if tries == 0 else [1, 2, 3, 4, 5, 6][: 6 if tries < 2 else 1])
+        link.receive("Error:checksum mismatch, Last Line: 0", 0.0)
+        link.receive("Resend: 1", 0.0)
+        link.receive("ok", 0.0)
+        for _ in range(len(sent) - 1):  # the lines behind it, refused as they arrive
+            link.receive("Error:Line Number is not Last Line Number+1, Last Line: 0", 0.0)
+            link.receive("Resend: 1", 0.0)
+            link.receive("ok", 0.0)
+    assert _sent(link) == [1]  # alone: nothing behind it until it is answered
+    link.receive("ok", 0.0)
+    assert _sent(link) == [2, 3, 4, 5, 6]
+
+
+def test_a_line_alone_spoilt_by_the_head_of_a_cut_line_is_not_taken_for_noise():
+    from fab.printers.marlin_window import OverflowWatch
+
+    w = OverflowWatch(127)
+    w.window_bytes = 63  # reduced
+    for sent in range(0, 40, 2):  # a line behind others refused (its head stays), then one alone
+        assert w.refused(sent, 30, 60) is None or w.window_bytes < 63
+        w.refused(sent + 1, 30, 30)
+    assert w.window_bytes <= 63  # never restored on that evidence
 
 
 def test_overflow_watch_halves_on_the_pattern_and_not_on_noise():

@@ -12,7 +12,8 @@ How it streams (the reasoning, so the rules can be checked):
   buffer (``profile.connection.rx_buffer_bytes``), so its UART ring can never overflow. If the
   firmware's buffer is smaller than the profile says, lines sent behind others are lost and refused
   while lines alone are not: on that pattern the window halves (down to stop-and-wait), said once
-  (``notify`` and the log, naming ``rx_buffer_bytes``).
+  (``notify`` and the log, naming ``rx_buffer_bytes``). A line requested again twice then goes
+  alone: the head of a line an overflow cut may spoil it each time, and alone it meets at most one.
 - An ``ok`` with no line outstanding answers nothing; a few of them are a protocol fault.
 - Each answer (``ok``, or a ``Resend:`` that refuses a line) settles the oldest line in flight;
   the firmware executes in order, so a lost ``ok`` only makes the bookkeeping conservative.

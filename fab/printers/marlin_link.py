@@ -26,6 +26,7 @@ from fab.profiles import Profile
 _RESEND = re.compile(r"(?:Resend|rs)[: ]\s*N?:?(\d+)\s*\Z", re.IGNORECASE)
 MAX_LINE_BYTES = 96  # Marlin's MAX_CMD_SIZE: a longer line loses its tail (and checksum)
 UNREQUESTED_OK_LIMIT = 2  # more bare oks than lines ever in flight: no printer's protocol does that
+ALONE_AFTER_RESENDS = 2  # a line requested again this many times is then sent alone (see next_bytes)
 HISTORY_KEEP = 256  # confirmed lines kept for the log/status; resends only ever ask for unconfirmed ones
 PAUSE_WORDS = ("M0", "M1")  # operator pause: Marlin waits for the LCD button or M108
 # Commands Marlin runs only once its planner is empty (planner.synchronize(): G4.cpp, G28.cpp,
@@ -374,6 +375,10 @@ class MarlinLink:
         if self.await_mode_until is not None:
             return b""  # learning whether the firmware follows Resend: with ok: nothing goes meanwhile
         budget = self.window.window_bytes if budget is None else budget
+        if self._resend_tries.get(self.send_n, 0) >= ALONE_AFTER_RESENDS:
+            # refused again and again: the head of a line an overflow cut may be spoiling it each
+            # time, and each burst behind it may leave another; alone, it meets at most one
+            budget = 0
         batch: list[bytes] = []
         while True:
             if self.send_n > self.last_assigned and not self._assign_next():

@@ -9,7 +9,8 @@ fast, because each lost byte risks a merged line whose checksum happens to match
 with more bytes in flight than any line answered ok within the span (a refusal that does not fit
 starts the count again), halve the window, down to stop-and-wait (0: one line at a time, since no
 command line fits in under 16 bytes). Overflow never refuses a line that was alone on the wire (but
-for the first line after a rewind, which may meet the part line an overflow left), so
+for the first line after a rewind, or any line after a refusal of a line sent behind others and
+before the next ok, which may meet the part line an overflow left: that line's tail was lost), so
 ``NOISE_REFUSALS`` such refusals within ``NOISE_SPAN`` lines while the window is reduced mean it was
 noise: the window goes back to the profile's and no reduction is tried for ``BACKOFF`` lines. The first
 reduction is said to the operator, every change to the log.
@@ -72,17 +73,21 @@ class OverflowWatch:
         self._alone: deque[int] = deque()  # lines sent so far, at each refusal of a line sent alone
         self._quiet_until = -1  # no reduction before this many lines sent (after a restore)
         self._said = False
+        self._part_line = False  # a line sent behind others was refused since the last ok: its
+        # head may still sit in the firmware's buffer and spoil the next line, even one sent alone
 
     def answered(self, sent: int, fill: int) -> None:
         """A line sent with ``fill`` bytes in flight (itself included) was answered ok."""
         self._ok_fills.append((sent, fill))
+        self._part_line = False
 
     def refused(
         self, sent: int, nbytes: int, fill: int, after_rewind: bool = False
     ) -> WindowReduced | WindowRestored | None:
         """A line of ``nbytes`` sent with ``fill`` bytes in flight was refused (a resend request);
         ``after_rewind``: it was the first line written after a rewind."""
-        if self.window_bytes < self.configured_bytes and fill <= nbytes and not after_rewind:
+        spoilt, self._part_line = self._part_line, self._part_line or nbytes < fill
+        if self.window_bytes < self.configured_bytes and fill <= nbytes and not (after_rewind or spoilt):
             self._alone.append(sent)
             while self._alone[0] < sent - NOISE_SPAN:
                 self._alone.popleft()
