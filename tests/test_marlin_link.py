@@ -221,6 +221,23 @@ def test_a_keepalive_between_a_resend_and_its_ok_does_not_teach_the_wrong_habit(
     assert list(link.confirmed()) == [] and link.acked == 0
 
 
+def test_an_ok_garbled_into_printable_text_after_the_first_resend_teaches_no_habit():
+    # found by hypothesis (seed 7235): "%k" after the first Resend taught "no ok after Resend", so a
+    # later error's ok settled the line it refused
+    link = make_link(rx=1000)
+    link.start(gcode(4), 0.0)
+    _sent(link)
+    link.receive("Error:checksum mismatch, Last Line: 0", 0.0)
+    link.receive("Resend: 1", 0.0)
+    assert link.receive("%k", 0.0) == Note("unrecognised reply ignored")
+    assert link.ok_after_resend is None
+    _sent(link)
+    link.receive("Error:checksum mismatch, Last Line: 0", 0.0)
+    link.receive("%%\x87@?d: 1".replace("\x87", "?"), 0.0)  # the Resend, garbled
+    link.receive("ok", 0.0)  # that error's own ok: line 1 is not confirmed
+    assert list(link.confirmed()) == [] and link.acked == 0
+
+
 def test_without_an_ok_after_resend_the_habit_is_learnt_after_the_grace():
     link = make_link(rx=1000, resend_grace_s=0.5)
     link.start(gcode(3), 0.0)
@@ -407,6 +424,9 @@ PROFILE = load_profile("marlin-pneumatic")
 # Resend"; a later error's ok then settled the line it refused (busy lines now teach nothing)
 @example(seed=2377, rates=(0.08, 0.08, 0.08, 0.08, 0.0), ok_after_resend=True, advanced_ok=False, rx=64,
          busy=[False, False, False, False, False, False, False, False, True])  # fmt: skip
+# found by hypothesis: the Resend's ok garbled into printable text ("%k") taught the same wrong habit
+@example(seed=7235, rates=(0.02, 0.0, 0.0, 0.02, 0.08), ok_after_resend=True, advanced_ok=False, rx=64,
+         busy=[])  # fmt: skip
 @given(
     seed=st.integers(0, 10_000),
     rates=st.tuples(*[st.sampled_from([0.0, 0.02, 0.08])] * 5),

@@ -498,14 +498,17 @@ class MarlinLink:
         lower = text.lower()
         if lower.startswith(("echo:busy", "busy:")):  # a keepalive, at any line boundary: it says
             return self._other(text, lower)  # nothing of a Resend's ok or of an ok to swallow
+        if self.await_mode_until is not None and not lower.startswith(_KNOWN_PREFIXES):
+            self.await_mode_until = None  # noise, maybe that ok garbled into printable text: the
+            return Note("unrecognised reply ignored")  # habit is learnt at a later Resend
         if self.await_mode_until is not None:  # the line after the first Resend tells the habit
             self.await_mode_until = None
             self.ok_after_resend = lower == "ok"
             if self.ok_after_resend:
                 return None  # that Resend's own ok
-        if lower == "ok" and self._quiet_since_resend and self.ok_after_resend is False:
+        if lower == "ok" and self._quiet_since_resend and self.ok_after_resend is not True:
             # nothing was resent yet, so this ok can only be the Resend's own: the firmware does
-            # send one after all (the grace period was too short on a loaded host)
+            # send one after all (the grace period was too short on a loaded host, or not learnt)
             self.ok_after_resend = True
             self._quiet_since_resend = False
             return None
@@ -516,7 +519,8 @@ class MarlinLink:
         if m:
             self._probes_unanswered = 0
             return self._on_resend(int(m.group(1)), now)
-        self._swallow_ok = False
+        if lower.startswith(_KNOWN_PREFIXES):  # unrecognised: maybe the Resend between an error
+            self._swallow_ok = False  # and its ok, garbled into printable text: that ok still comes
         return self._other(text, lower)
 
     def _garbled(self) -> Event:
