@@ -63,6 +63,28 @@ def test_frame_numbers_and_checksums_a_line():
     assert xor_checksum("N0 M110 N0") == 125  # Marlin's documented example
 
 
+def test_no_head_of_a_framed_line_xors_to_zero_so_an_overflow_merge_fails_its_checksum():
+    # found by hypothesis: "N95 G0 X69.5 Y" XORs to 0, so that head + the whole of line 97 passed
+    # Marlin's checks (first number, last checksum) and ran as line 95
+    merged = "N95 G0 X69.5 Y" + "N97 G0 X21.5 Y31.75 Z1.3 F1200"
+    assert xor_checksum(merged) == xor_checksum("N97 G0 X21.5 Y31.75 Z1.3 F1200")
+    wire = frame(95, "G0 X69.5 Y31.75 Z1.3 F1200").decode().strip()
+    assert wire.startswith("N095 G0 X69.5 Y31.75")  # a leading zero: Marlin's strtol reads 95
+    heads = [wire[:k] for k in range(1, len(wire) + 1)]
+    assert all(xor_checksum(h) != 0 for h in heads)
+    fw = VirtualMarlin(PROFILE, require_homing=False)
+    fw(frame(0, "M110 N0") + frame(1, "G28"))
+    for cut in heads[:-1]:  # any cut of line 2 followed by a whole line 3 is refused
+        before = list(fw.executed)
+        out = fw((cut + "\n").encode()[:-1] + frame(3, "G0 X21.5 Y31.75 Z1.3 F1200"))
+        assert b"Resend: 2" in out and fw.executed == before, (cut, out)
+    lines = [frame(n, command).decode().strip() for n, (command, _) in enumerate(gcode(5000), 1)]
+    exposed = [w for w in lines if not all(xor_checksum(w[:k]) for k in range(1, len(w) + 1))]
+    plain = [f"N{n} {c}" for n, (c, _) in enumerate(gcode(5000), 1)]
+    exposed_plain = [w for w in plain if not all(xor_checksum(w[:k]) for k in range(1, len(w) + 1))]
+    assert len(exposed) < 0.01 * len(lines) and len(exposed_plain) > 0.1 * len(lines)
+
+
 def test_program_commands_drop_comments_and_blanks():
     assert program_commands(["; header", "", "G28 ; home", "  G0 X1"]) == [("G28", 2), ("G0 X1", 3)]
     assert program_commands(["G28", "G0 X1"], start_at=1) == [("G0 X1", 1)]
@@ -179,6 +201,41 @@ def test_resend_rewinds_and_the_echoes_of_lines_on_the_wire_are_ignored():
     assert link.stats["resends"] == 1 and link.stats["ignored_resends"] == 4
     assert _sent(link) == [2, 3, 4, 5, 6]  # the same bytes again, from line 2
     assert [c.n for c in link.confirmed()] == [1]
+
+
+def test_a_keepalive_between_a_resend_and_its_ok_does_not_teach_the_wrong_habit():
+    # found by hypothesis: the busy line was taken for "no ok after Resend", so the next error's ok
+    # settled the line it refused, and the Resend after it looked like a reset
+    link = make_link(rx=1000)
+    link.start(gcode(4), 0.0)
+    _sent(link)
+    link.receive("Error:Line Number is not Last Line Number+1, Last Line: 0", 0.0)
+    link.receive("Resend: 1", 0.0)
+    link.receive("echo:busy: processing", 0.0)
+    link.receive("ok", 0.0)
+    assert link.ok_after_resend is True and list(link.confirmed()) == []
+    link.receive("Error:checksum mismatch, Last Line: 0", 0.0)
+    link.receive("busy: processing", 0.0)
+    assert link.receive("Resend: 1", 0.0) is None
+    link.receive("ok", 0.0)  # that Resend's own ok: swallowed, line 1 is not confirmed
+    assert list(link.confirmed()) == [] and link.acked == 0
+
+
+def test_an_ok_garbled_into_printable_text_after_the_first_resend_teaches_no_habit():
+    # found by hypothesis (seed 7235): "%k" after the first Resend taught "no ok after Resend", so a
+    # later error's ok settled the line it refused
+    link = make_link(rx=1000)
+    link.start(gcode(4), 0.0)
+    _sent(link)
+    link.receive("Error:checksum mismatch, Last Line: 0", 0.0)
+    link.receive("Resend: 1", 0.0)
+    assert link.receive("%k", 0.0) == Note("unrecognised reply ignored")
+    assert link.ok_after_resend is None
+    _sent(link)
+    link.receive("Error:checksum mismatch, Last Line: 0", 0.0)
+    link.receive("%%\x87@?d: 1".replace("\x87", "?"), 0.0)  # the Resend, garbled
+    link.receive("ok", 0.0)  # that error's own ok: line 1 is not confirmed
+    assert list(link.confirmed()) == [] and link.acked == 0
 
 
 def test_without_an_ok_after_resend_the_habit_is_learnt_after_the_grace():
@@ -363,6 +420,13 @@ PROFILE = load_profile("marlin-pneumatic")
 # every probe to be answered before it was done)
 @example(seed=210, rates=(0.0, 0.0, 0.0, 0.08, 0.0), ok_after_resend=True, advanced_ok=True, rx=127,
          busy=[False, False, False, True, False, False])  # fmt: skip
+# found by hypothesis: a busy: line between the first Resend and its ok taught the link "no ok after
+# Resend"; a later error's ok then settled the line it refused (busy lines now teach nothing)
+@example(seed=2377, rates=(0.08, 0.08, 0.08, 0.08, 0.0), ok_after_resend=True, advanced_ok=False, rx=64,
+         busy=[False, False, False, False, False, False, False, False, True])  # fmt: skip
+# found by hypothesis: the Resend's ok garbled into printable text ("%k") taught the same wrong habit
+@example(seed=7235, rates=(0.02, 0.0, 0.0, 0.02, 0.08), ok_after_resend=True, advanced_ok=False, rx=64,
+         busy=[])  # fmt: skip
 @given(
     seed=st.integers(0, 10_000),
     rates=st.tuples(*[st.sampled_from([0.0, 0.02, 0.08])] * 5),
@@ -413,6 +477,7 @@ class Scripted:
         for raw in wire_lines(data):
             body, _, cs = raw.rpartition("*")
             head, _, command = body.partition(" ")
+            command = command.lstrip(" ")  # Marlin's parser skips the spaces after N<n>
             n = int(head[1:])
             assert int(cs) == xor_checksum(body)
             if command.startswith("M110"):
@@ -454,6 +519,14 @@ def test_scripted_faults_never_skip_or_repeat_a_line(script, ok_after_resend, rx
 
 
 @settings(max_examples=25, deadline=None)
+# found by hypothesis: an overflow cut line 95 after a head XORing to 0 and line 97 ran into it; the
+# merge passed the checksum and ran as line 95 (frame now gives no line such a head)
+@example(seed=10000, fw_rx=48, ok_after_resend=False, noise=0.02)
+# found by hypothesis once merges failed their checksum: with the window restored (the heads of cut
+# lines spoiling lines sent alone looked like noise), every burst overflowed and left a head that
+# spoilt the next line: line 65 refused 50 times (now sent alone after two requests)
+@example(seed=35, fw_rx=48, ok_after_resend=True, noise=0.02)
+@example(seed=46, fw_rx=48, ok_after_resend=True, noise=0.02)
 @given(
     seed=st.integers(0, 10_000),
     fw_rx=st.sampled_from([48, 64, 100]),
@@ -475,6 +548,36 @@ def test_a_firmware_buffer_smaller_than_the_profile_says_is_found_and_every_line
     confirmed = drive(link, fw, commands)
     _check_exactly_once(commands, confirmed, fw.executed)
     assert fw.overflow_bytes > 0 and link.window.smallest_bytes <= fw_rx  # found (noise may restore it)
+
+
+def test_a_line_requested_again_twice_goes_alone():
+    link = make_link(rx=1000)
+    link.start(gcode(6), 0.0)
+    link.ok_after_resend = True
+    for tries in range(3):
+        sent = _sent(link)
+        assert sent == ([1, 2, 3, 4, 5, 6] if tries == 0 else [1, 2, 3, 4, 5, 6][: 6 if tries < 2 else 1])
+        link.receive("Error:checksum mismatch, Last Line: 0", 0.0)
+        link.receive("Resend: 1", 0.0)
+        link.receive("ok", 0.0)
+        for _ in range(len(sent) - 1):  # the lines behind it, refused as they arrive
+            link.receive("Error:Line Number is not Last Line Number+1, Last Line: 0", 0.0)
+            link.receive("Resend: 1", 0.0)
+            link.receive("ok", 0.0)
+    assert _sent(link) == [1]  # alone: nothing behind it until it is answered
+    link.receive("ok", 0.0)
+    assert _sent(link) == [2, 3, 4, 5, 6]
+
+
+def test_a_line_alone_spoilt_by_the_head_of_a_cut_line_is_not_taken_for_noise():
+    from fab.printers.marlin_window import OverflowWatch
+
+    w = OverflowWatch(127)
+    w.window_bytes = 63  # reduced
+    for sent in range(0, 40, 2):  # a line behind others refused (its head stays), then one alone
+        assert w.refused(sent, 30, 60) is None or w.window_bytes < 63
+        w.refused(sent + 1, 30, 30)
+    assert w.window_bytes <= 63  # never restored on that evidence
 
 
 def test_overflow_watch_halves_on_the_pattern_and_not_on_noise():

@@ -26,6 +26,7 @@ from fab.profiles import Profile
 _RESEND = re.compile(r"(?:Resend|rs)[: ]\s*N?:?(\d+)\s*\Z", re.IGNORECASE)
 MAX_LINE_BYTES = 96  # Marlin's MAX_CMD_SIZE: a longer line loses its tail (and checksum)
 UNREQUESTED_OK_LIMIT = 2  # more bare oks than lines ever in flight: no printer's protocol does that
+ALONE_AFTER_RESENDS = 2  # a line requested again this many times is then sent alone (see next_bytes)
 HISTORY_KEEP = 256  # confirmed lines kept for the log/status; resends only ever ask for unconfirmed ones
 PAUSE_WORDS = ("M0", "M1")  # operator pause: Marlin waits for the LCD button or M108
 # Commands Marlin runs only once its planner is empty (planner.synchronize(): G4.cpp, G28.cpp,
@@ -46,10 +47,33 @@ def xor_checksum(payload: str) -> int:
     return cs
 
 
-def frame(n: int, command: str) -> bytes:
-    """The wire form of one line: ``N<n> <cmd>*<cs>\\n``."""
+def frame(n: int, command: str, max_bytes: int | None = None) -> bytes:
+    """The wire form of one line: ``N<n> <cmd>*<cs>\\n``, made merge-proof where it can be.
+
+    A receive-buffer overflow can cut a line and run the next one into it (``N95 G0 X69.5 Y`` +
+    ``N97 G0 ...*19``); Marlin checks the first number and the last checksum, so the merge passes
+    iff the cut-off head XORs to 0 (1 line in ~8 has such a head). A leading zero in the number
+    (``N095``) and/or a second space after it, both skipped by Marlin's parser, give all but ~0.6 %
+    of lines a form none of whose heads XORs to 0 (within ``max_bytes``; else the plain form)."""
+    for zeros, spaces in ((0, 1), (1, 1), (0, 2), (1, 2)):
+        payload = f"N{'0' * zeros}{n}{' ' * spaces}{command}"
+        wire = f"{payload}*{xor_checksum(payload)}"
+        if zeros + spaces > 1 and max_bytes is not None and len(wire) + 1 > max_bytes:
+            break
+        if _merge_proof(wire):
+            return f"{wire}\n".encode("ascii")
     payload = f"N{n} {command}"
     return f"{payload}*{xor_checksum(payload)}\n".encode("ascii")
+
+
+def _merge_proof(wire: str) -> bool:
+    """No head of the line (a cut anywhere before its newline) XORs to 0."""
+    cs = 0
+    for b in wire.encode("ascii"):
+        cs ^= b
+        if cs == 0:
+            return False
+    return True
 
 
 def program_commands(lines: list[str], start_at: int = 0) -> list[tuple[str, int]]:
@@ -214,6 +238,7 @@ class MarlinLink:
         """Forget every line: the firmware's line number is ``last_n`` (after an M110)."""
         self._wire: dict[int, bytes] = {}
         self._index: dict[int, int | None] = {}
+        self._text: dict[int, str] = {}  # each line's command as given (the wire's may have more spaces)
         self.last_assigned = last_n
         self.send_n = last_n + 1
         self.sent_max = last_n  # the highest line number ever written (a rewind lowers send_n only)
@@ -273,9 +298,8 @@ class MarlinLink:
         return sum(e.probe for e in (*self._ledger, *self._stale))
 
     def command(self, n: int) -> str:
-        """The command (no number, no checksum) of wire line ``n``."""
-        payload = self._wire[n].decode("ascii").rsplit("*", 1)[0]
-        return payload.split(" ", 1)[1] if " " in payload else ""
+        """The command (no number, no checksum) of wire line ``n``, as it was given."""
+        return self._text[n]
 
     def index_of(self, n: int) -> int | None:
         """The program index of wire line ``n`` (None: a driver command or forgotten)."""
@@ -306,16 +330,17 @@ class MarlinLink:
             if word not in MESSAGE_WORDS:
                 raise BadInput(f"{line_name(index)}: {command!r} has characters a firmware cannot take")
             command = "".join(c if " " <= c <= "~" else "?" for c in command)  # a display message
-        wire = frame(n, command)
+        wire = frame(n, command, limit)
         while len(wire) > limit and word in MESSAGE_WORDS and " " in command:
             command = command[:-1].rstrip()  # a shorter message on the printer's display
-            wire = frame(n, command)
+            wire = frame(n, command, limit)
         if len(wire) > limit:
             raise PrinterIOError(
                 f"{line_name(index)}: {len(wire)} bytes on the wire, more than {limit}, {_what(limit)}"
             )
         self._wire[n] = wire
         self._index[n] = index
+        self._text[n] = command
         self.last_assigned = n
 
     def _assign_next(self) -> bool:
@@ -350,6 +375,10 @@ class MarlinLink:
         if self.await_mode_until is not None:
             return b""  # learning whether the firmware follows Resend: with ok: nothing goes meanwhile
         budget = self.window.window_bytes if budget is None else budget
+        if self._resend_tries.get(self.send_n, 0) >= ALONE_AFTER_RESENDS:
+            # refused again and again: the head of a line an overflow cut may be spoiling it each
+            # time, and each burst behind it may leave another; alone, it meets at most one
+            budget = 0
         batch: list[bytes] = []
         while True:
             if self.send_n > self.last_assigned and not self._assign_next():
@@ -389,6 +418,7 @@ class MarlinLink:
             self._pruned += 1
             self._wire.pop(self._pruned, None)
             self._index.pop(self._pruned, None)
+            self._text.pop(self._pruned, None)
 
     def _settle(self, entry: _InFlight) -> None:
         self.in_flight -= entry.nbytes
@@ -466,14 +496,19 @@ class MarlinLink:
         if not _PRINTABLE.match(text):
             return self._garbled()
         lower = text.lower()
+        if lower.startswith(("echo:busy", "busy:")):  # a keepalive, at any line boundary: it says
+            return self._other(text, lower)  # nothing of a Resend's ok or of an ok to swallow
+        if self.await_mode_until is not None and not lower.startswith(_KNOWN_PREFIXES):
+            self.await_mode_until = None  # noise, maybe that ok garbled into printable text: the
+            return Note("unrecognised reply ignored")  # habit is learnt at a later Resend
         if self.await_mode_until is not None:  # the line after the first Resend tells the habit
             self.await_mode_until = None
             self.ok_after_resend = lower == "ok"
             if self.ok_after_resend:
                 return None  # that Resend's own ok
-        if lower == "ok" and self._quiet_since_resend and self.ok_after_resend is False:
+        if lower == "ok" and self._quiet_since_resend and self.ok_after_resend is not True:
             # nothing was resent yet, so this ok can only be the Resend's own: the firmware does
-            # send one after all (the grace period was too short on a loaded host)
+            # send one after all (the grace period was too short on a loaded host, or not learnt)
             self.ok_after_resend = True
             self._quiet_since_resend = False
             return None
@@ -484,7 +519,8 @@ class MarlinLink:
         if m:
             self._probes_unanswered = 0
             return self._on_resend(int(m.group(1)), now)
-        self._swallow_ok = False
+        if lower.startswith(_KNOWN_PREFIXES):  # unrecognised: maybe the Resend between an error
+            self._swallow_ok = False  # and its ok, garbled into printable text: that ok still comes
         return self._other(text, lower)
 
     def _garbled(self) -> Event:
