@@ -10,9 +10,13 @@ import math
 
 import numpy as np
 
-from design.rod import kernel
-from design.rod.kernel import _ARMIJO, _KICK_RAD, _MAX_BACKTRACK, _TRUST_RAD  # noqa: F401 (roller, contact)
 from design.rod.problem import RodProblem, _as_batch, voxel_load_weights
+
+# the damped Newton's constants (design.rod.kernel runs it; roller.py and contact.py share them)
+_TRUST_RAD = 0.6  # largest |delta theta| of one Newton step (rad): a trust limit on the quadratic model
+_ARMIJO = 1e-4
+_MAX_BACKTRACK = 6  # step halvings (x 1/4 each) before the damping mu is raised instead
+_KICK_RAD = 0.1  # size of the step off a saddle along its negative-curvature mode (rad)
 
 _TOL_RAMP = 1e-3  # scaled-gradient tolerance on the intermediate load steps
 _TOL_F32 = 3e-4  # float32 phase of the last load step stops here; float64 Newton polishes
@@ -94,6 +98,7 @@ def _newton(
     fails, and shrinks after full steps; a trust limit caps each step at _TRUST_RAD; a stationary but
     unstable design leaves its saddle along the lowest mode of (H, K). ``sc_t``: (sin, cos) of
     theta - phi if known. Returns (theta_t, converged, residual, sc_t)."""
+    from design.rod import kernel  # numba: imported on the first solve, not by every voxfab command
     n, p = th_t.shape
     th = np.array(th_t, dtype=mesh.dtype, order="C")
     if sc_t is None:
@@ -200,6 +205,7 @@ def free_shapes(
 
 def _centreline(theta: np.ndarray, length_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Integrate (cos, sin) of a piecewise-linear theta (P, N) exactly over each segment (compiled)."""
+    from design.rod import kernel
     p, nn = theta.shape
     th_t = np.ascontiguousarray(theta.T, dtype=np.float64)
     x_t, y_t = np.empty_like(th_t), np.empty_like(th_t)

@@ -10,7 +10,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from design.rod import ground_kernel
 from design.rod.banded import _kkt_step_ground
 from design.rod.contact import (
     _AS_LOOSE,
@@ -30,7 +29,6 @@ from design.rod.contact import (
     _trust_scale,
 )
 from design.rod.free import _centreline, _Mesh
-from design.rod.ground_kernel import _FORCE_ROUNDOFF
 from design.rod.problem import RodProblem, RodSolution
 
 _GROUND_STEPS = 1  # weight steps of the ground solve (each from the previous equilibrium)
@@ -79,6 +77,7 @@ def on_the_ground(
     return _contact_solution(problem, x, y, theta, lam, conv, iters, res, ground)
 
 
+_FORCE_ROUNDOFF = 1e-12  # nodal forces down to -this x (1 + q + q_g) count as zero (round-off)
 _GROUND_MAXIT = 30  # active-set Newton iterations of one weight step at most (x 3 letting every node join)
 _GROUND_RETRY_STEPS = 12  # weight steps for the designs the one-step solve does not settle
 
@@ -270,6 +269,8 @@ def _active_set(cp: _ContactProblem, w, th, yf, lam, act, tau, q_g, steps, tol, 
     """The weight ramped over ``steps`` (q_g k / steps), each step by ``_ground_active_set`` from the
     previous one's end: by the compiled per-design iteration (ground_kernel) when available, the same
     iteration as the numpy one. Returns new (th, yf, lam, act); ``iters`` (int64) gets the steps."""
+    from design.rod import ground_kernel  # numba: imported on the first ground solve
+
     if ground_kernel.AVAILABLE and _USE_KERNEL:
         f64 = np.float64
         th, yf, lam = (np.ascontiguousarray(a, dtype=f64) for a in (th, yf, lam))  # in place: the
@@ -291,6 +292,8 @@ def _kkt(cp: _ContactProblem, w, th, yf, lam, act, tau, q_g, tol) -> _Ground:
     """``_ground_kkt`` under the weight q_g: its first-order tests and the tridiagonal one compiled
     (ground_kernel.kkt_rows; lam's foot column set as _ground_kkt sets its copy's) when available,
     the designs that need the dense second-order test then by ``_ground_kkt`` itself."""
+    from design.rod import ground_kernel
+
     if not (ground_kernel.AVAILABLE and _USE_KERNEL):
         return _ground_kkt(cp, w, th, yf, lam, act, q_g * tau, q_g, tol)
     p = th.shape[0]

@@ -17,6 +17,7 @@ import numpy as np
 from design.rod.banded import _KL  # half bandwidth of the interleaved KKT system
 from design.rod.contact import _AS_LOOSE, _SCHUR_MAX, CONTACT_TOL
 from design.rod.free import _TRUST_RAD
+from design.rod.ground import _FORCE_ROUNDOFF
 
 try:  # numba is a dependency; without it (or with the JIT disabled) ground.py uses numpy
     import numba
@@ -28,7 +29,6 @@ except ImportError:  # pragma: no cover - numba is installed with voxfab
     AVAILABLE = False
 
 _LDAB = 3 * _KL + 1  # band storage rows with LU fill-in (LAPACK dgbtrf: 2 kl + ku + 1)
-_FORCE_ROUNDOFF = 1e-12  # nodal forces down to -this x (1 + q + q_g) count as zero (round-off)
 
 
 def _jit(fn):

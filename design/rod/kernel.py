@@ -13,11 +13,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from design.rod.free import _ARMIJO, _KICK_RAD, _MAX_BACKTRACK, _TRUST_RAD
+
 _jit = njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
-_TRUST_RAD = 0.6  # largest |delta theta| of one Newton step (rad): a trust limit on the quadratic model
-_ARMIJO = 1e-4
-_MAX_BACKTRACK = 6  # step halvings (x 1/4 each) before the damping mu is raised instead
-_KICK_RAD = 0.1  # size of the step off a saddle along its negative-curvature mode (rad)
 
 # Cody-Waite splits of pi/2 (each head times a small integer is exact in its precision)
 _PIO2_32 = (1.5703125, 4.837512969970703125e-4, 7.54978995489188216e-8)
