@@ -475,38 +475,20 @@ def test_bench_design_json(capsys):
 
 
 @pytest.mark.parametrize("n_bad", [0, 1, 3, 9])
-def test_stacked_tridiagonal_solve_and_definiteness_match_dense(n_bad):
-    from design.rod import _pd_blocks, _solve_pd
+def test_stacked_tridiagonal_definiteness_matches_dense(n_bad):
+    from design.rod.banded import _tri_pd
 
     rng = np.random.default_rng(n_bad)
     p, n = 12, 9
-    eblk = -rng.uniform(0.5, 2.0, p)
+    off = -rng.uniform(0.5, 2.0, (p, n - 1))
     diag = rng.uniform(4.5, 6.0, (p, n))  # diagonally dominant: positive definite
     bad = rng.choice(p, n_bad, replace=False)
     diag[bad, rng.integers(0, n, n_bad)] = -3.0  # a negative pivot: indefinite
-    rhs = rng.normal(size=(p, n))
-    x, ok = _solve_pd(diag, eblk, rhs)
-    ok2 = _pd_blocks(diag, eblk)
+    ok = _tri_pd(diag, off)
     for i in range(p):
-        dense = np.diag(diag[i]) + np.diag(np.full(n - 1, eblk[i]), 1) + np.diag(np.full(n - 1, eblk[i]), -1)
-        pd = np.linalg.eigvalsh(dense)[0] > 0
-        assert ok[i] == pd and ok2[i] == pd
-        if pd:
-            assert np.allclose(x[i], np.linalg.solve(dense, rhs[i]), rtol=1e-12, atol=1e-12)
+        dense = np.diag(diag[i]) + np.diag(off[i], 1) + np.diag(off[i], -1)
+        assert ok[i] == (np.linalg.eigvalsh(dense)[0] > 0)
     assert (~ok).sum() == n_bad
-
-
-@pytest.mark.parametrize("dtype, tol", [(np.float64, 4e-16), (np.float32, 4e-7)])
-@pytest.mark.parametrize("dmax", [0.6, 0.05, 1e-5])
-def test_rotation_kernel_matches_library_trig(dtype, tol, dmax):
-    from design.rod import _rotate
-
-    rng = np.random.default_rng(1)
-    x = rng.uniform(-7, 7, (50, 40))
-    d = rng.uniform(-dmax, dmax, x.shape)
-    s, c = _rotate(np.sin(x).astype(dtype), np.cos(x).astype(dtype), d.astype(dtype))
-    assert s.dtype == dtype
-    assert np.max(np.abs(s - np.sin(x + d))) < 4 * tol and np.max(np.abs(c - np.cos(x + d))) < 4 * tol
 
 
 # --- robustness over the whole input space ---------------------------------------------------------

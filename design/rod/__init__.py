@@ -13,9 +13,8 @@ import math
 
 import numpy as np
 
-from design.rod.banded import _pd_blocks, _solve_pd  # noqa: F401 (tests import them from here)
 from design.rod.contact import CONTACT_TOL
-from design.rod.free import _centreline, _rotate, default_steps, free_shapes, hessian_tridiagonal  # noqa: F401
+from design.rod.free import _centreline, default_steps, free_shapes, hessian_tridiagonal  # noqa: F401
 from design.rod.ground import on_the_ground
 from design.rod.problem import (
     BOUNDARIES,

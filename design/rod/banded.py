@@ -1,5 +1,6 @@
-"""Stacked linear algebra for a population: P tridiagonal systems solved (and tested for positive
-definiteness) in one LAPACK call, and the banded KKT systems of the contact solves (one dgbsv).
+"""Stacked linear algebra for a population: P tridiagonal systems tested for positive definiteness
+in one LAPACK call, and the banded KKT systems of the contact solves (one dgbsv). (The free beam's
+tridiagonal solves are in the compiled kernel, design/rod/kernel.py.)
 
 The model, its numerics and measured figures: docs/rod-model.md.
 """
@@ -15,37 +16,6 @@ if TYPE_CHECKING:  # pragma: no cover
     from design.rod.contact import _Segments
 
 _KL = 3  # half bandwidth of the interleaved (dy_k, V_k, dtheta_{k+1}) KKT system
-
-
-def _stack_off(eblk: np.ndarray, n: int) -> np.ndarray:
-    """Off-diagonal of P stacked n x n blocks with per-block constant coupling eblk (P,)."""
-    e = np.repeat(eblk, n)
-    e[n - 1 :: n] = 0.0  # no coupling between stacked designs
-    return e[:-1]
-
-
-def _pd_pivots(diag: np.ndarray, eblk: np.ndarray) -> np.ndarray:
-    """Per block: is the tridiagonal (diag, eblk) positive definite? (Sylvester: all L D L^T pivots > 0)."""
-    e2 = eblk * eblk
-    piv = diag[:, 0].copy()
-    ok = piv > 0
-    for i in range(1, diag.shape[1]):
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            piv = diag[:, i] - e2 / piv
-        ok &= piv > 0
-    return ok
-
-
-def _pd_blocks(diag: np.ndarray, eblk: np.ndarray, info: int | None = None) -> np.ndarray:
-    """Positive definiteness of each stacked block. LAPACK dpttrf factors block after block and stops
-    at the first failing one, so the blocks before it are positive definite; the rest go to the
-    vectorised pivot recursion. ``info``: a dptsv/dpttrf result already known for these blocks."""
-    p, n = diag.shape
-    pttrf = lapack.spttrf if diag.dtype == np.float32 else lapack.dpttrf
-    ok, start = _lapack_pd(p, n, lambda k: pttrf(diag[k:].ravel(), _stack_off(eblk[k:], n))[2], info)
-    if start < p:  # many: the vectorised pivot recursion for the rest
-        ok[start:] = _pd_pivots(diag[start:], eblk[start:])
-    return ok
 
 
 def _lapack_pd(p: int, n: int, factor, info: int | None = None) -> tuple[np.ndarray, int]:
@@ -65,28 +35,6 @@ def _lapack_pd(p: int, n: int, factor, info: int | None = None) -> tuple[np.ndar
             return ok, p
         info = factor(start)
     return ok, (p if info == 0 else start)
-
-
-def _solve_pd(diag: np.ndarray, eblk: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Solve the stacked tridiagonal systems (diag, eblk) x = rhs; returns (x, positive_definite).
-
-    One LAPACK dptsv call (L D L^T) for the whole batch when every block is positive definite (the
-    common case); otherwise the indefinite blocks are found and only the others are solved."""
-    p, n = diag.shape
-    ptsv = lapack.sptsv if diag.dtype == np.float32 else lapack.dptsv
-    _d, _e, x, info = ptsv(diag.ravel(), _stack_off(eblk, n), rhs.reshape(-1, 1))
-    if info == 0:
-        return x.reshape(p, n), np.ones(p, dtype=bool)
-    ok = _pd_blocks(diag, eblk, info)
-    out = np.zeros((p, n), dtype=diag.dtype)
-    if ok.any():
-        k = int(ok.sum())
-        _d, _e, xs, info = ptsv(diag[ok].ravel(), _stack_off(eblk[ok], n), rhs[ok].reshape(-1, 1))
-        if info == 0:
-            out[ok] = xs.reshape(k, n)
-        else:  # pragma: no cover - round-off disagreement between the two tests: report as indefinite
-            ok[:] = False
-    return out, ok
 
 
 def _stack_offv(off: np.ndarray) -> np.ndarray:

@@ -49,10 +49,6 @@ class _Mesh:
         self.wg = (q_g * wg).astype(self.dtype)
         self.cphi, self.sphi = math.cos(phi), math.sin(phi)
 
-    def gravity_sc(self, s_: np.ndarray, c_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(sin theta, cos theta) from (sin, cos) of theta - phi."""
-        return s_ * self.cphi + c_ * self.sphi, c_ * self.cphi - s_ * self.sphi
-
     @staticmethod
     def _diff(th: np.ndarray) -> np.ndarray:
         """theta_i - theta_{i-1} with theta_0 = 0 (the clamp)."""
@@ -117,36 +113,6 @@ def _newton(
         np.empty((11, p), dt), np.empty((7, p), bool), np.empty(p, np.int64), np.empty((5, n), dt),
     )  # fmt: skip
     return th, conv, res, (s, c)
-
-
-def _rotate(
-    s: np.ndarray, c: np.ndarray, d: np.ndarray, x: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """(sin, cos) of an angle moved by d, from (s, c) = (sin, cos) of the old angle, by the addition
-    theorem with sin d and cos d from their Taylor series cut where the next term is below 1e-17:
-    cheaper than np.sin + np.cos for the small steps of Newton's endgame. ``x`` (the new angle) lets
-    large steps use the library functions instead."""
-    dmax = float(np.max(np.abs(d))) if d.size else 0.0
-    cut = 0.1 * float(np.finfo(d.dtype).eps)
-    k = 1  # number of series terms beyond the first
-    term = dmax
-    while k < 12:
-        term = term * dmax * dmax / ((2 * k) * (2 * k + 1))
-        if term < cut:
-            break
-        k += 1
-    if k > 3 and x is not None:  # large steps: the library functions are cheaper than a long series
-        return np.sin(x), np.cos(x)
-    z = d * d
-    sd = np.ones_like(d)  # sin d / d, Horner from the highest term
-    cd = np.ones_like(d)  # cos d
-    for j in range(k, 0, -1):
-        sd *= z * (-1.0 / ((2 * j) * (2 * j + 1)))
-        sd += 1.0
-        cd *= z * (-1.0 / ((2 * j - 1) * (2 * j)))
-        cd += 1.0
-    sd *= d
-    return s * cd + c * sd, c * cd - s * sd
 
 
 def _roundoff_floor(dtype: type, nodes: int, q: float) -> float:
