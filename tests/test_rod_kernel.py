@@ -131,3 +131,21 @@ def test_field_angles_and_coarse_meshes():
     m = np.random.default_rng(8).integers(-3, 4, size=(60, 5)) / 3.0
     for phi in (0.3, 2.0, -1.2, math.pi):
         _same(_problem(40.0, phi, nodes=21), m)
+
+
+@pytest.mark.slow
+def test_imports_where_no_cache_location_is_writable():
+    """A read-only install and home: numba has no cache locator, so the kernels compile in each process
+    instead of failing at import (numba raises RuntimeError at decoration with cache=True)."""
+    import subprocess
+
+    code = (
+        "import numba.core.caching as c\n"
+        "for L in c.CacheImpl._locator_classes:\n"
+        "    L.from_function = classmethod(lambda cls, f, p: None)\n"
+        "import design.rod.kernel as k, design.rod.ground_kernel as g\n"
+        "print(k.newton_lockstep.__class__.__name__, g.AVAILABLE)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-500:]
+    assert out.stdout.split() == ["CPUDispatcher", "True"]

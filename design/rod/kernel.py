@@ -15,7 +15,16 @@ from numba import njit
 
 from design.rod.free import _ARMIJO, _KICK_RAD, _MAX_BACKTRACK, _TRUST_RAD
 
-_jit = njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+_OPTIONS = {"nogil": True, "error_model": "numpy", "fastmath": {"contract"}}
+
+
+def _jit(fn):
+    """njit with numba's on-disk cache; where no cache location is writable (a read-only install and
+    home), compiled in each process instead of refusing to import."""
+    try:
+        return njit(cache=True, **_OPTIONS)(fn)
+    except RuntimeError:  # numba: "cannot cache function ...: no locator available"
+        return njit(**_OPTIONS)(fn)
 
 # Cody-Waite splits of pi/2 (each head times a small integer is exact in its precision)
 _PIO2_32 = (1.5703125, 4.837512969970703125e-4, 7.54978995489188216e-8)
