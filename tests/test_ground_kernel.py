@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import solve_banded
 
@@ -78,7 +78,14 @@ def test_kernel_matches_the_numpy_iteration(field_T, seed, monkeypatch):
     angle_deg=st.floats(45.0, 135.0),
     nodes=st.sampled_from([41, 101]),
 )
+@example(levels=[0, 0, 0, 1], field_mT=10.0, angle_deg=45.0, nodes=41)  # a degenerate contact, below
 def test_kernel_matches_the_numpy_iteration_on_any_design(levels, field_mT, angle_deg, nodes):
+    """Any design: the same converged flag and, to round-off, the same shape and total ground force.
+    Not the same steps everywhere: where a flat stretch lies on the ground, a node within CONTACT_TOL
+    of it may carry a force of round-off size or none (the example: node 0 at y = 2.5e-11 L carries
+    7e-8 N with the numpy iteration and 0 with the compiled one, which here equals the frozen
+    baseline to 1e-16 rad); the shapes then differ by ~1e-8 rad and the loaded sets by that node.
+    The seeded test above holds the steps identical."""
     pb = dataclasses.replace(
         INCHWORM, field_T=field_mT * 1e-3, field_angle_rad=math.radians(angle_deg), nodes=nodes
     )
@@ -89,7 +96,11 @@ def test_kernel_matches_the_numpy_iteration_on_any_design(levels, field_mT, angl
         ref = solve(pb, m)
     finally:
         ground._USE_KERNEL = True
-    _assert_same(new, ref, pb)
+    assert np.array_equal(new.converged, ref.converged)
+    both = new.converged & ref.converged
+    np.testing.assert_allclose(new.theta_rad[both], ref.theta_rad[both], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(new.y_m[both], ref.y_m[both], rtol=0, atol=1e-9 * pb.length_m)
+    np.testing.assert_allclose(new.contact_total_N[both], ref.contact_total_N[both], rtol=1e-9)
 
 
 def _band(rng: np.random.Generator, m: int, kl: int, weak_diag: bool) -> np.ndarray:
