@@ -19,7 +19,7 @@ from scipy.linalg import solve_banded
 import design.rod.ground as ground
 from design.rod import RodProblem, solve
 from design.rod import ground_kernel as K
-from design.rod.contact import _Segments
+from design.rod.contact import CONTACT_TOL, _Segments
 
 pytestmark = pytest.mark.skipif(not K.AVAILABLE, reason="numba not available (the numpy path runs)")
 
@@ -79,6 +79,7 @@ def test_kernel_matches_the_numpy_iteration(field_T, seed, monkeypatch):
     nodes=st.sampled_from([41, 101]),
 )
 @example(levels=[0, 0, 0, 1], field_mT=10.0, angle_deg=45.0, nodes=41)  # a degenerate contact, below
+@example(levels=[0, -3, 2, 3, 1], field_mT=25.84375, angle_deg=119.92896926575376, nodes=101)  # (CI)
 def test_kernel_matches_the_numpy_iteration_on_any_design(levels, field_mT, angle_deg, nodes):
     """Any design: the same converged flag and, to round-off, the same shape and total ground force.
     Not the same steps everywhere: where a flat stretch lies on the ground, a node within CONTACT_TOL
@@ -98,8 +99,11 @@ def test_kernel_matches_the_numpy_iteration_on_any_design(levels, field_mT, angl
         ground._USE_KERNEL = True
     assert np.array_equal(new.converged, ref.converged)
     both = new.converged & ref.converged
-    np.testing.assert_allclose(new.theta_rad[both], ref.theta_rad[both], rtol=0, atol=1e-7)
-    np.testing.assert_allclose(new.y_m[both], ref.y_m[both], rtol=0, atol=1e-9 * pb.length_m)
+    # degenerate contacts agree to the contact tolerance (the second example: dy 9.9e-10 L, dtheta
+    # 1.4e-7 rad, the compiled result equal to the frozen baseline's to 8e-15 rad, the numpy one not)
+    np.testing.assert_allclose(new.theta_rad[both], ref.theta_rad[both], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(new.y_m[both], ref.y_m[both], rtol=0, atol=2 * CONTACT_TOL * pb.length_m)
+    np.testing.assert_allclose(new.x_m[both], ref.x_m[both], rtol=0, atol=2 * CONTACT_TOL * pb.length_m)
     np.testing.assert_allclose(new.contact_total_N[both], ref.contact_total_N[both], rtol=1e-9)
 
 
